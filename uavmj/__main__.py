@@ -1,0 +1,3 @@
+from uavmj.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,67 @@
+"""The ``uavmj`` command line: train, curriculum, eval, crossplay, render, reproduce, bench.
+
+Each subcommand lives in the module that implements it, which provides
+``add_arguments(parser)`` and ``run(args) -> int``; they are imported only when used, so that
+``uavmj --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+#: subcommand -> (module, one-line help). Modules that do not exist yet are left out of --help.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "scenarios": ("uavmj.scenarios_cli", "sample obstacle layouts into a scenario file"),
+    "train": ("uavmj.agents.commands", "train DDPG or MADDPG on one stage"),
+    "curriculum": ("uavmj.agents.curriculum_cli", "run the whole transfer curriculum"),
+    "eval": ("uavmj.evaluation", "Monte Carlo evaluation of a policy pair"),
+    "crossplay": ("uavmj.crossplay", "win-rate matrix of attackers against defenders"),
+    "render": ("uavmj.render.commands", "render duels to mp4 / gif / png"),
+    "reproduce": ("uavmj.reproduce", "train or reuse policies and rebuild the results table"),
+    "bench": ("benchmarks.__main__", "run the benchmark suite"),
+    "plot": ("uavmj.plots", "plot training curves and win rates"),
+}
+
+
+def _load(module: str):
+    try:
+        return importlib.import_module(module)
+    except ModuleNotFoundError as e:
+        if e.name and module.startswith(e.name):
+            return None
+        raise
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="uavmj", description=__doc__.splitlines()[0])
+    from uavmj import __version__
+
+    parser.add_argument("--version", action="version", version=f"uavmj {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module, help_text) in COMMANDS.items():
+        mod = _load(module)
+        if mod is None or not hasattr(mod, "add_arguments"):
+            continue
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        mod.add_arguments(p)
+        p.set_defaults(_run=mod.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return 1
+    try:
+        return int(args._run(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,528 @@
+"""Every number of the paper's Tables 3 and 5 and of DESIGN.md section 3, in frozen dataclasses.
+
+Units are in the field names (km, s, rad). Every field carries an allowed range; constructing a
+config with a value outside it raises :class:`ConfigError` naming the dotted key and the range.
+Configs round-trip through TOML (:func:`load_config`, :func:`dump_config`) and take CLI-style
+overrides (``"attacker.max_speed_kmps=0.3"``, :func:`apply_overrides`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import tomllib
+
+__all__ = [
+    "ArenaConfig",
+    "ConfigError",
+    "Config",
+    "DDPGConfig",
+    "DynamicsConfig",
+    "LidarConfig",
+    "ObstacleConfig",
+    "RewardConfig",
+    "SimConfig",
+    "TargetConfig",
+    "UavConfig",
+    "apply_overrides",
+    "config_from_dict",
+    "config_to_dict",
+    "dump_config",
+    "load_config",
+    "replace",
+]
+
+UAV_NAMES = ("attacker", "defender")
+MODEL_NAMES = ("kinematic", "dynamic")
+INF = math.inf
+
+
+class ConfigError(ValueError):
+    """A config value, key or file is invalid; the message names the dotted key."""
+
+
+def _f(
+    default: Any,
+    lo: float | None = None,
+    hi: float | None = None,
+    *,
+    doc: str = "",
+    choices: tuple | None = None,
+    lo_open: bool = False,
+    hi_open: bool = False,
+) -> Any:
+    """A dataclass field with its allowed range (inclusive unless ``*_open``) and a docstring."""
+    meta = {
+        "lo": lo,
+        "hi": hi,
+        "lo_open": lo_open,
+        "hi_open": hi_open,
+        "doc": doc,
+        "choices": choices,
+    }
+    if isinstance(default, (list, tuple)):
+        return field(default_factory=lambda: tuple(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+def _range_text(meta: dict) -> str:
+    if meta.get("choices"):
+        return "one of " + ", ".join(repr(c) for c in meta["choices"])
+    lo, hi = meta["lo"], meta["hi"]
+    left = "(" if meta["lo_open"] else "["
+    right = ")" if meta["hi_open"] else "]"
+    lo_s = "-inf" if lo is None else f"{lo:g}"
+    hi_s = "inf" if hi is None else f"{hi:g}"
+    return f"{left}{lo_s}, {hi_s}{right}"
+
+
+def _check_scalar(key: str, value: Any, meta: dict, kind: type) -> Any:
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key} = {value!r} must be true or false")
+        return value
+    if kind is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key} = {value!r} must be a string, {_range_text(meta)}")
+        if meta.get("choices") and value not in meta["choices"]:
+            raise ConfigError(f"{key} = {value!r} is not allowed: {_range_text(meta)}")
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{key} = {value!r} must be a number in {_range_text(meta)}")
+    if kind is int:
+        if isinstance(value, float):
+            if not value.is_integer():
+                raise ConfigError(f"{key} = {value!r} must be an integer in {_range_text(meta)}")
+            value = int(value)
+    else:
+        value = float(value)
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ConfigError(f"{key} = {value!r} must be finite, in {_range_text(meta)}")
+    lo, hi = meta["lo"], meta["hi"]
+    bad = (lo is not None and (value < lo or (meta["lo_open"] and value == lo))) or (
+        hi is not None and (value > hi or (meta["hi_open"] and value == hi))
+    )
+    if bad:
+        raise ConfigError(f"{key} = {value!r} is out of range: allowed {_range_text(meta)}")
+    return value
+
+
+class _Validated:
+    """Mixin: validates and normalises every field against its metadata after construction."""
+
+    _prefix: str = ""
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            key = f"{self._prefix}{f.name}" if self._prefix else f.name
+            value = getattr(self, f.name)
+            meta = f.metadata
+            if not meta:
+                continue
+            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+            if isinstance(default, tuple):
+                if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
+                    raise ConfigError(f"{key} = {value!r} must be a list of numbers")
+                kind = type(default[0]) if default else float
+                checked = tuple(
+                    _check_scalar(f"{key}[{i}]", v, meta, kind) for i, v in enumerate(value)
+                )
+                if not checked:
+                    raise ConfigError(f"{key} must not be empty")
+                object.__setattr__(self, f.name, checked)
+            else:
+                object.__setattr__(self, f.name, _check_scalar(key, value, meta, type(default)))
+        self._check_relations()
+
+    def _check_relations(self) -> None:
+        """Cross-field checks; subclasses override."""
+
+
+@dataclass(frozen=True)
+class ArenaConfig(_Validated):
+    """The rectangular battlefield (Table 3). Leaving it ends the episode."""
+
+    x_min_km: float = _f(0.0, -1e4, 1e4, doc="left boundary")
+    x_max_km: float = _f(100.0, -1e4, 1e4, doc="right boundary")
+    y_min_km: float = _f(0.0, -1e4, 1e4, doc="bottom boundary")
+    y_max_km: float = _f(80.0, -1e4, 1e4, doc="top boundary")
+    wall_thickness_km: float = _f(1.0, 0.01, 100.0, doc="thickness of the ray-blocking walls")
+
+    _prefix = "arena."
+
+    def _check_relations(self) -> None:
+        if self.x_max_km <= self.x_min_km:
+            raise ConfigError(
+                f"arena.x_max_km = {self.x_max_km} must exceed arena.x_min_km = {self.x_min_km}"
+            )
+        if self.y_max_km <= self.y_min_km:
+            raise ConfigError(
+                f"arena.y_max_km = {self.y_max_km} must exceed arena.y_min_km = {self.y_min_km}"
+            )
+
+
+@dataclass(frozen=True)
+class ObstacleConfig(_Validated):
+    """Randomised cylinder obstacles (Table 3; overlap and clearance rules of DESIGN.md 3.8)."""
+
+    radii_km: tuple[float, ...] = _f(
+        (4.0, 4.0, 4.0, 5.0, 5.0, 5.0, 6.0, 6.0, 6.0),
+        0.01,
+        1e3,
+        doc="radius of each obstacle; the count is the length (paper: 3 each of 4, 5, 6 km)",
+    )
+    region_x_km: tuple[float, ...] = _f(
+        (15.0, 85.0), -1e4, 1e4, doc="[min, max] of obstacle centre x"
+    )
+    region_y_km: tuple[float, ...] = _f(
+        (15.0, 65.0), -1e4, 1e4, doc="[min, max] of obstacle centre y"
+    )
+    allow_overlap: bool = _f(False, doc="let obstacle circles overlap (the paper does not say)")
+    min_gap_km: float = _f(0.0, 0.0, 1e3, doc="least free gap between two obstacle circles")
+    start_clearance_km: float = _f(
+        2.0, 0.0, 1e3, doc="least gap between an obstacle and a UAV start"
+    )
+    target_clearance_km: float = _f(
+        2.0, 0.0, 1e3, doc="least gap between an obstacle and the target circle"
+    )
+    height_km: float = _f(2.0, 0.1, 100.0, doc="cylinder height (visual; rays fly at lidar height)")
+    max_tries: int = _f(10000, 1, 10**7, doc="rejection-sampling attempts per obstacle")
+
+    _prefix = "obstacles."
+
+    def _check_relations(self) -> None:
+        for name in ("region_x_km", "region_y_km"):
+            lo_hi = getattr(self, name)
+            if len(lo_hi) != 2 or lo_hi[1] < lo_hi[0]:
+                raise ConfigError(
+                    f"obstacles.{name} = {list(lo_hi)} must be [min, max], min <= max"
+                )
+
+
+@dataclass(frozen=True)
+class UavConfig(_Validated):
+    """One UAV's limits, lidar range, start and size (Table 3; speeds in km/s)."""
+
+    max_speed_kmps: float = _f(0.34, 0.0, 10.0, lo_open=True, doc="v_max (340 m/s attacker)")
+    max_accel_kmps2: float = _f(0.02, 0.0, 1.0, lo_open=True, doc="a_max (20 m/s^2)")
+    max_turn_rate_radps: float = _f(
+        math.pi / 15.7, 0.0, 2 * math.pi, lo_open=True, doc="omega_max (attacker pi/15.7 rad/s)"
+    )
+    lidar_range_km: float = _f(12.0, 0.0, 1e3, lo_open=True, doc="lidar range R (12 km attacker)")
+    start_x_km: float = _f(2.5, -1e4, 1e4, doc="start x")
+    start_y_km: float = _f(2.5, -1e4, 1e4, doc="start y")
+    start_heading_rad: float = _f(math.pi / 4, -100.0, 100.0, doc="start heading (wrapped)")
+    start_speed_fraction: float = _f(0.5, 0.0, 1.0, doc="start speed as a fraction of v_max")
+    hull_radius_km: float = _f(0.5, 0.001, 10.0, doc="radius of the hull the other lidar sees")
+
+    _prefix = "uav."
+
+
+def _attacker() -> UavConfig:
+    return UavConfig()
+
+
+def _defender() -> UavConfig:
+    return UavConfig(
+        max_speed_kmps=0.30,
+        max_turn_rate_radps=math.pi / 22.6,
+        lidar_range_km=8.0,
+        start_x_km=97.5,
+        start_y_km=77.5,
+        start_heading_rad=5 * math.pi / 4,
+    )
+
+
+@dataclass(frozen=True)
+class LidarConfig(_Validated):
+    """The lidar fan: ``n_rays`` rays evenly over ``fov_deg``, centred on the heading."""
+
+    n_rays: int = _f(7, 2, 64, doc="rays per UAV (paper: 7)")
+    fov_deg: float = _f(120.0, 1.0, 360.0, doc="angle covered, first to last ray (paper: 120)")
+    height_km: float = _f(1.0, 0.01, 100.0, doc="height of the horizontal ray plane")
+    defender_visible_in_duel: bool = _f(
+        True, doc="in the duel, the attacker's lidar sees the defender's hull (DESIGN 3.7)"
+    )
+
+    _prefix = "lidar."
+
+
+@dataclass(frozen=True)
+class TargetConfig(_Validated):
+    """The target zone the attacker must reach and the defender's kill radius (Table 3)."""
+
+    x_km: float = _f(95.0, -1e4, 1e4, doc="target centre x")
+    y_km: float = _f(75.0, -1e4, 1e4, doc="target centre y")
+    radius_km: float = _f(5.0, 0.0, 1e3, lo_open=True, doc="R_t")
+    kill_radius_km: float = _f(1.0, 0.0, 1e3, lo_open=True, doc="R_f, defender's attack distance")
+
+    _prefix = "target."
+
+
+@dataclass(frozen=True)
+class RewardConfig(_Validated):
+    """Paper eq. 7-9 as read in DESIGN.md 3.3-3.4: weighted guided terms plus sparse +-10."""
+
+    w_distance: float = _f(0.3, -100.0, 100.0, doc="alpha_1 on R_d = d_{t-1} - d_t (km)")
+    w_lidar: float = _f(0.2, -100.0, 100.0, doc="alpha_2 on R_h = sum(x_n - 1)")
+    w_speed: float = _f(0.2, -100.0, 100.0, doc="alpha_3 on R_v = v / v_max")
+    w_heading: float = _f(0.3, -100.0, 100.0, doc="alpha_4 on R_c = -|wrap(psi_opt - psi)| / pi")
+    collision_reward: float = _f(-10.0, -1e4, 0.0, doc="R_1 = R_2: boundary or obstacle")
+    success_reward: float = _f(10.0, 0.0, 1e4, doc="R_3: target reached / attacker destroyed")
+
+    _prefix = "reward."
+
+
+@dataclass(frozen=True)
+class DynamicsConfig(_Validated):
+    """The dynamic (MuJoCo actuator) UAV model; DESIGN.md 6. Unit mass, km and s."""
+
+    mass: float = _f(1.0, 1e-3, 1e3, doc="UAV mass (normalised units)")
+    yaw_inertia: float = _f(0.05, 1e-5, 1e3, doc="moment of inertia about the vertical axis")
+    speed_gain_per_s: float = _f(
+        8.0, 0.1, 1e3, doc="thrust servo gain: force = mass * gain * (v_set - v_fwd)"
+    )
+    max_thrust_per_mass_kmps2: float = _f(
+        0.2, 1e-4, 10.0, doc="thrust limit / mass (10 x a_max by default)"
+    )
+    drag_per_s: float = _f(
+        0.0, 0.0, 100.0, doc="linear aerodynamic drag / mass along the body axis (1/s)"
+    )
+    side_slip_damping_per_s: float = _f(50.0, 0.0, 1e4, doc="lateral (body-y) damping / mass (1/s)")
+    yaw_gain_per_s: float = _f(
+        40.0, 0.1, 1e4, doc="yaw-rate servo gain: torque = inertia * gain * (w_cmd - w)"
+    )
+    max_yaw_torque: float = _f(1.0, 1e-5, 1e4, doc="yaw torque limit")
+    min_speed_fraction: float = _f(
+        0.0, 0.0, 1.0, doc="stall speed: the speed set-point stays above this x v_max"
+    )
+
+    _prefix = "dynamics."
+
+
+@dataclass(frozen=True)
+class SimConfig(_Validated):
+    """Time steps, episode length and the UAV model switch."""
+
+    model: str = _f(
+        "kinematic",
+        choices=MODEL_NAMES,
+        doc="kinematic (paper eq. 3 written into qpos) or dynamic (MuJoCo actuators)",
+    )
+    ctrl_dt_s: float = _f(1.0, 0.001, 100.0, doc="control step dT (paper: 1 s)")
+    sim_dt_s: float = _f(0.05, 1e-5, 10.0, doc="physics substep of the dynamic model")
+    max_steps: int = _f(500, 1, 10**6, doc="steps before truncation (paper: 500)")
+
+    _prefix = "sim."
+
+    @property
+    def n_substeps(self) -> int:
+        """Physics substeps per control step (``ctrl_dt_s / sim_dt_s``)."""
+        return int(round(self.ctrl_dt_s / self.sim_dt_s))
+
+    def _check_relations(self) -> None:
+        n = self.ctrl_dt_s / self.sim_dt_s
+        if abs(n - round(n)) > 1e-6 or round(n) < 1:
+            raise ConfigError(
+                f"sim.ctrl_dt_s = {self.ctrl_dt_s} must be a whole multiple of "
+                f"sim.sim_dt_s = {self.sim_dt_s}"
+            )
+
+
+@dataclass(frozen=True)
+class DDPGConfig(_Validated):
+    """DDPG / MADDPG hyperparameters; the defaults are Table 5 of the paper (``paper`` preset)."""
+
+    gamma: float = _f(0.95, 0.0, 1.0, doc="discount factor")
+    tau: float = _f(0.01, 0.0, 1.0, doc="soft-update rate of the target networks")
+    target_update_every: int = _f(10, 1, 10**6, doc="env steps between soft updates (c)")
+    buffer_size: int = _f(100_000, 1, 10**8, doc="replay capacity M")
+    batch_size: int = _f(64, 1, 65536, doc="minibatch size")
+    actor_lr: float = _f(1e-5, 0.0, 1.0, lo_open=True, doc="actor Adam learning rate")
+    critic_lr: float = _f(1e-4, 0.0, 1.0, lo_open=True, doc="critic Adam learning rate")
+    epsilon_start: float = _f(0.1, 0.0, 1.0, doc="probability of a uniform random action, start")
+    epsilon_end: float = _f(0.0, 0.0, 1.0, doc="... at the last episode (linear decay)")
+    noise_sigma_start: float = _f(
+        3.0, 0.0, 100.0, doc="Gaussian noise sigma in m/s^2 of acceleration (DESIGN 3.6)"
+    )
+    noise_sigma_end: float = _f(0.0, 0.0, 100.0, doc="... at the last episode (linear decay)")
+    learning_starts: int = _f(
+        100_000, 0, 10**8, doc="transitions stored before updates begin (paper: buffer full)"
+    )
+    updates_per_step: int = _f(1, 0, 100, doc="gradient updates per env step")
+    episodes: int = _f(1500, 1, 10**7, doc="training episodes")
+    actor_hidden: tuple[int, ...] = _f((128, 64), 1, 4096, doc="actor hidden layer widths")
+    critic_hidden: tuple[int, ...] = _f((128, 64), 1, 4096, doc="critic hidden layer widths")
+    checkpoint_every: int = _f(50, 1, 10**6, doc="episodes between checkpoints")
+
+    _prefix = "ddpg."
+
+
+@dataclass(frozen=True)
+class Config(_Validated):
+    """The whole uavmj configuration: Table 3 world, Table 5 agent, DESIGN.md settings."""
+
+    arena: ArenaConfig = field(default_factory=ArenaConfig)
+    obstacles: ObstacleConfig = field(default_factory=ObstacleConfig)
+    attacker: UavConfig = field(default_factory=_attacker)
+    defender: UavConfig = field(default_factory=_defender)
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+    target: TargetConfig = field(default_factory=TargetConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    ddpg: DDPGConfig = field(default_factory=DDPGConfig)
+
+    def uav(self, name: str) -> UavConfig:
+        """The :class:`UavConfig` of ``"attacker"`` or ``"defender"``."""
+        if name not in UAV_NAMES:
+            raise ConfigError(f"uav = {name!r} is not allowed: one of 'attacker', 'defender'")
+        return getattr(self, name)
+
+    def _check_relations(self) -> None:
+        a = self.arena
+        for name in UAV_NAMES:
+            u = self.uav(name)
+            if not (
+                a.x_min_km < u.start_x_km < a.x_max_km and a.y_min_km < u.start_y_km < a.y_max_km
+            ):
+                raise ConfigError(
+                    f"{name}.start_x_km/start_y_km = ({u.start_x_km}, {u.start_y_km}) must lie "
+                    f"inside the arena ({a.x_min_km}, {a.x_max_km}) x ({a.y_min_km}, {a.y_max_km})"
+                )
+
+
+_SECTIONS = {f.name: f for f in dataclasses.fields(Config)}
+
+
+def _section_type(name: str) -> type:
+    return {
+        "arena": ArenaConfig,
+        "obstacles": ObstacleConfig,
+        "attacker": UavConfig,
+        "defender": UavConfig,
+        "lidar": LidarConfig,
+        "target": TargetConfig,
+        "reward": RewardConfig,
+        "dynamics": DynamicsConfig,
+        "sim": SimConfig,
+        "ddpg": DDPGConfig,
+    }[name]
+
+
+def _build_section(name: str, values: dict, base: Any) -> Any:
+    cls = _section_type(name)
+    known = {f.name for f in dataclasses.fields(cls)}
+    for key in values:
+        if key not in known:
+            raise ConfigError(
+                f"unknown key {name}.{key}: allowed keys are " + ", ".join(sorted(known))
+            )
+    merged = {f.name: getattr(base, f.name) for f in dataclasses.fields(cls)}
+    merged.update(values)
+    obj = cls.__new__(cls)
+    for k, v in merged.items():
+        object.__setattr__(obj, k, v)
+    # Validate with the section's own dotted prefix so the error names e.g. "defender.x".
+    try:
+        obj.__post_init__()
+    except ConfigError as e:
+        msg = str(e)
+        if msg.startswith("uav."):
+            msg = f"{name}." + msg[len("uav.") :]
+        raise ConfigError(msg) from None
+    return obj
+
+
+def config_from_dict(data: dict, base: Config | None = None) -> Config:
+    """Build a :class:`Config` from nested dicts (as read from TOML) on top of ``base``."""
+    base = base or Config()
+    if not isinstance(data, dict):
+        raise ConfigError(f"config must be a table of sections, got {type(data).__name__}")
+    sections = {}
+    for name, values in data.items():
+        if name not in _SECTIONS:
+            raise ConfigError(
+                f"unknown section {name!r}: allowed sections are " + ", ".join(_SECTIONS)
+            )
+        if not isinstance(values, dict):
+            raise ConfigError(f"section {name!r} must be a table of keys")
+        sections[name] = _build_section(name, values, getattr(base, name))
+    merged = {n: sections.get(n, getattr(base, n)) for n in _SECTIONS}
+    return Config(**merged)
+
+
+def config_to_dict(config: Config) -> dict:
+    """Nested plain dicts (tuples as lists), ready for TOML or JSON."""
+    out = {}
+    for name in _SECTIONS:
+        sec = getattr(config, name)
+        out[name] = {
+            f.name: list(v) if isinstance(v := getattr(sec, f.name), tuple) else v
+            for f in dataclasses.fields(sec)
+        }
+    return out
+
+
+def dump_config(config: Config, path: str | Path | None = None) -> str:
+    """Write ``config`` as TOML (atomically when ``path`` is given) and return the text."""
+    import tomli_w
+
+    text = tomli_w.dumps(config_to_dict(config))
+    if path is not None:
+        from uavmj.io import atomic_write_text
+
+        atomic_write_text(Path(path), text)
+    return text
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
+    """Read a TOML config (any subset of sections and keys) over the defaults, then overrides."""
+    config = Config()
+    if path is not None:
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"config file {path} does not exist") from None
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(f"config file {path} is not valid TOML: {e}") from None
+        config = config_from_dict(data, config)
+    if overrides:
+        config = apply_overrides(config, overrides)
+    return config
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text  # a bare word such as dynamic
+
+
+def apply_overrides(config: Config, overrides: list[str]) -> Config:
+    """Apply ``["section.key=value", ...]`` (values in TOML syntax; bare words are strings)."""
+    data: dict[str, dict] = {}
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"override {item!r} must look like section.key=value")
+        key, _, value = item.partition("=")
+        parts = key.strip().split(".")
+        if len(parts) != 2:
+            raise ConfigError(f"override key {key!r} must be section.key, e.g. sim.model")
+        data.setdefault(parts[0], {})[parts[1]] = _parse_value(value.strip())
+    return config_from_dict(data, config)
+
+
+def replace(config: Config, **sections: dict) -> Config:
+    """``replace(cfg, sim={"model": "dynamic"})``: a copy with some keys changed."""
+    return config_from_dict(sections, config)
+
+
+def field_docs(section: type) -> dict[str, str]:
+    """The docstring of each field of a config section, for CLI help and generated docs."""
+    return {f.name: f.metadata.get("doc", "") for f in dataclasses.fields(section)}
