@@ -1,0 +1,92 @@
+"""dm_control tasks of the curriculum (paper Table 1) and the duel; registry and adapters.
+
+>>> from uavmj import tasks
+>>> env = tasks.load("stage1", model="kinematic", seed=0)
+>>> ts = env.reset(); ts.observation["state"].shape
+(11,)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+from dm_control.rl import control
+from uavmj.tasks.duel import STATE_SIZE, ScenarioLike, ScenarioSource, UavTask, make_environment
+from uavmj.tasks.heuristics import HEURISTICS, OptimalRayPilot
+
+from uavmj.config import Config, replace
+from uavmj.physics import make_physics
+
+__all__ = ["ALL_TASKS", "STATE_SIZE", "UavTask", "load", "make_task"]
+
+#: name -> (learners, opponent side or None, attacker sees defender, early end)
+_TASKS: dict[str, tuple[tuple[str, ...], str | None, bool | None, bool]] = {
+    "stage1": (("attacker",), None, False, False),
+    "stage2": (("defender",), "attacker", False, True),
+    "stage3": (("attacker",), "defender", True, True),
+    "duel": (("attacker", "defender"), None, None, True),
+}
+ALL_TASKS = tuple(_TASKS)
+
+
+def make_task(
+    name: str,
+    *,
+    config: Config,
+    seed=None,
+    scenario: ScenarioLike = None,
+    opponent: Callable | None = None,
+) -> UavTask:
+    """The :class:`UavTask` of ``name`` (see :func:`load`)."""
+    if name not in _TASKS:
+        raise ValueError(f"task = {name!r} is not allowed: one of {', '.join(ALL_TASKS)}")
+    learners, opp_side, sees, early = _TASKS[name]
+    opponents = {}
+    if opp_side is not None:
+        opponents[opp_side] = opponent if opponent is not None else HEURISTICS[opp_side](config)
+    elif opponent is not None:
+        raise ValueError(f"task {name!r} takes no opponent: every UAV in it learns or is absent")
+    if sees is None:
+        sees = config.lidar.defender_visible_in_duel
+    return UavTask(
+        config=config,
+        learners=learners,
+        opponents=opponents,
+        attacker_sees_defender=sees,
+        early_end=early,
+        scenarios=ScenarioSource(scenario),
+        random=seed,
+    )
+
+
+def load(
+    name: str,
+    *,
+    model: str | None = "kinematic",
+    seed=None,
+    scenario: ScenarioLike | Path = None,
+    config: Config | None = None,
+    opponent: Callable | None = None,
+) -> control.Environment:
+    """A dm_control ``Environment`` for task ``name`` (one of :data:`ALL_TASKS`).
+
+    Args:
+      name: ``stage1``, ``stage2``, ``stage3`` or ``duel``.
+      model: ``"kinematic"`` or ``"dynamic"``; ``None`` keeps ``config.sim.model``.
+      seed: seed of the task's random layouts (int, ``RandomState`` or None).
+      scenario: a scenario dict (one line of a scenario file), a :class:`Scenario`, a list of
+        them, or a path to a JSON-lines file whose lines are used in turn; None samples layouts.
+      config: settings (default: the paper's).
+      opponent: frozen policy of the other UAV in stage2 (the attacker) and stage3 (the
+        defender); default the scripted pilot of :mod:`uavmj.tasks.heuristics`.
+    """
+    config = config or Config()
+    if model is not None and model != config.sim.model:
+        config = replace(config, sim={"model": model})
+    task = make_task(name, config=config, seed=seed, scenario=scenario, opponent=opponent)
+    physics = make_physics(config, radii_km=task.scenarios.radii_km(config))
+    return make_environment(task, physics)
+
+
+__all__ += ["OptimalRayPilot", "HEURISTICS"]

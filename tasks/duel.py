@@ -1,0 +1,291 @@
+"""The curriculum stages and the duel as one dm_control ``Task`` class with per-stage settings.
+
+* ``stage1``: the attacker alone must reach the target among obstacles.
+* ``stage2``: the defender learns; a frozen attacker policy flies the attacker; the attacker's
+  lidar does not see the defender (DESIGN.md 3.7).
+* ``stage3``: the attacker learns against a frozen defender and its lidar sees the defender.
+* ``duel``: both act (dict actions), rewards per side, for MADDPG and cross-play.
+
+A frozen opponent is any callable from its 11-number observation to an action in [-1, 1]^2;
+the task only calls it (no noise, no training).
+"""
+
+from __future__ import annotations
+
+import collections
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from dm_control.rl import control
+from dm_control.suite import base
+from dm_env import specs
+from uavmj.tasks import rules
+
+from uavmj import names
+from uavmj.config import Config
+from uavmj.outcomes import CODE, OUTCOMES, RUNNING, classify
+from uavmj.physics import UavPhysics
+from uavmj.scenarios import Scenario, ScenarioError, load_scenarios, parse_scenario, sample_scenario
+
+Policy = Callable[[np.ndarray], np.ndarray]
+ScenarioLike = Scenario | Mapping | str | Path | Sequence[Scenario] | None
+STATE_SIZE = 11
+
+
+class ScenarioSource:
+    """Where each episode's layout comes from: sampled, fixed, or a file's lines in turn."""
+
+    def __init__(self, scenario: ScenarioLike) -> None:
+        self._fixed: list[Scenario] | None
+        if scenario is None:
+            self._fixed = None
+        elif isinstance(scenario, Scenario):
+            self._fixed = [scenario]
+        elif isinstance(scenario, Mapping):
+            self._fixed = [parse_scenario(dict(scenario))]
+        elif isinstance(scenario, (str, Path)):
+            self._fixed = load_scenarios(scenario)
+        else:
+            self._fixed = list(scenario)
+        if self._fixed:
+            first = self._fixed[0].radii_km
+            for k, sc in enumerate(self._fixed):
+                if sc.radii_km != first:
+                    raise ScenarioError(
+                        f"scenario {k + 1} has obstacle radii {list(sc.radii_km)} but scenario 1 "
+                        f"has {list(first)}: one environment needs one set of radii"
+                    )
+        self.index = 0
+
+    def radii_km(self, config: Config) -> tuple[float, ...]:
+        if self._fixed:
+            return self._fixed[0].radii_km
+        return tuple(sorted(config.obstacles.radii_km))
+
+    def next(self, config: Config, random: np.random.RandomState) -> Scenario:
+        """The next episode's scenario (file lines cycle)."""
+        if self._fixed is None:
+            return sample_scenario(config, random)
+        sc = self._fixed[self.index % len(self._fixed)]
+        self.index += 1
+        return sc
+
+
+class UavTask(base.Task):
+    """One uavmj task: which UAVs fly, which learn, who sees whom, the early end.
+
+    Args:
+      config: world and reward settings.
+      learners: UAVs whose actions come from the agent (``("attacker",)``, ``("defender",)``,
+        or both for the duel).
+      opponents: frozen policies of the other active UAVs, keyed by UAV name.
+      attacker_sees_defender: the attacker's lidar sees the defender's hull.
+      early_end: end the episode when the attacker is closer to the target than the defender.
+      scenarios: where layouts come from.
+      random: seed or ``RandomState`` (dm_control convention).
+    """
+
+    def __init__(
+        self,
+        *,
+        config: Config,
+        learners: tuple[str, ...],
+        opponents: Mapping[str, Policy] | None = None,
+        attacker_sees_defender: bool = False,
+        early_end: bool = False,
+        scenarios: ScenarioSource | None = None,
+        random=None,
+    ) -> None:
+        super().__init__(random=random)
+        self.config = config
+        self.learners = tuple(u for u in names.UAVS if u in learners)
+        self.opponents = dict(opponents or {})
+        self.active_uavs = tuple(u for u in names.UAVS if u in self.learners or u in self.opponents)
+        self.attacker_sees_defender = attacker_sees_defender
+        self.early_end = early_end
+        self.scenarios = scenarios or ScenarioSource(None)
+        self.scenario: Scenario | None = None
+        self.steps = 0
+        self.outcome: str | None = None
+        self.reward_terms: dict[str, dict[str, float]] = {}
+        self.raw_terms: dict[str, dict[str, float]] = {}
+        self.rewards: dict[str, float] = {}
+        self._states: dict[str, np.ndarray] = {}
+        self._goal_distance: dict[str, float] = {}
+        self._fresh = False
+
+    # ------------------------------------------------------------------ specs
+    @property
+    def learner(self) -> str | None:
+        """The single learning UAV, or None in the duel."""
+        return self.learners[0] if len(self.learners) == 1 else None
+
+    def _one_action_spec(self, uav: str) -> specs.BoundedArray:
+        return specs.BoundedArray((2,), np.float64, -1.0, 1.0, name=f"{uav}_action")
+
+    def action_spec(self, physics: UavPhysics):
+        if self.learner:
+            return self._one_action_spec(self.learner)
+        return {u: self._one_action_spec(u) for u in self.learners}
+
+    def reward_spec(self):
+        if self.learner:
+            return specs.Array((), np.float64, name="reward")
+        return {u: specs.Array((), np.float64, name=f"{u}_reward") for u in self.learners}
+
+    def observation_spec(self, physics: UavPhysics):
+        shape = (4 + self.config.lidar.n_rays,)
+        keys = (["state"] if self.learner else []) + [f"{u}_state" for u in self.active_uavs]
+        return collections.OrderedDict((k, specs.Array(shape, np.float64, name=k)) for k in keys)
+
+    # -------------------------------------------------------------- episodes
+    def _goal(self, physics: UavPhysics, uav: str) -> np.ndarray:
+        if uav == "attacker":
+            return physics.target_km()
+        return physics.position("attacker")
+
+    def initialize_episode(self, physics: UavPhysics) -> None:
+        sc = self.scenarios.next(self.config, self.random)
+        self.scenario = sc
+        physics.set_obstacles(sc.sorted_obstacles())
+        physics.set_active(self.active_uavs)
+        for uav in self.active_uavs:
+            s = sc.start(uav, self.config)
+            physics.set_pose(uav, s.x, s.y, s.heading, s.speed)
+        physics.set_lidar_visible("attacker", False)
+        physics.set_lidar_visible(
+            "defender", self.attacker_sees_defender and "defender" in self.active_uavs
+        )
+        self.steps = 0
+        self.outcome = None
+        self.reward_terms, self.raw_terms, self.rewards = {}, {}, {}
+        self._goal_distance = {
+            u: float(rules.distance(physics.position(u), self._goal(physics, u)))
+            for u in self.active_uavs
+        }
+        self._fresh = False  # sensors are computed by after_reset, after this method
+        super().initialize_episode(physics)
+
+    def _refresh(self, physics: UavPhysics) -> dict[str, dict[str, Any]]:
+        """Read every active UAV and compute its state; returns the readings per UAV."""
+        arena = self.config.arena
+        offsets = physics.ray_offsets()
+        readings = {}
+        for uav in self.active_uavs:
+            pos, heading, speed = physics.position(uav), physics.heading(uav), physics.speed(uav)
+            frac = physics.rays(uav)
+            opt = int(rules.optimal_index(frac, heading, pos, self._goal(physics, uav), offsets))
+            v_max = self.config.uav(uav).max_speed_kmps
+            state = rules.uav_state(
+                pos, heading, speed, frac, opt, arena.x_max_km, arena.y_max_km, v_max
+            )
+            self._states[uav] = state
+            readings[uav] = dict(pos=pos, speed=speed, frac=frac, offset=offsets[opt])
+        self._fresh = True
+        return readings
+
+    def before_step(self, action, physics: UavPhysics) -> None:
+        if not self._fresh:
+            self._refresh(physics)
+        if self.learner:
+            physics.set_action(self.learner, np.asarray(action, dtype=float))
+        else:
+            for uav in self.learners:
+                physics.set_action(uav, np.asarray(action[uav], dtype=float))
+        for uav, policy in self.opponents.items():
+            physics.set_action(uav, np.asarray(policy(self._states[uav].copy()), dtype=float))
+
+    def _event_code(self, physics: UavPhysics) -> int:
+        cfg = self.config
+        both = "defender" in self.active_uavs and "attacker" in self.active_uavs
+        a_in = "attacker" in self.active_uavs
+        d_in = "defender" in self.active_uavs
+        d_uavs = physics.distance_between_uavs() if both else np.inf
+        a_target = physics.distance_to_target("attacker") if a_in else np.inf
+        d_target = physics.distance_to_target("defender") if d_in else np.inf
+        code = classify(
+            a_in and physics.out_of_bounds("attacker"),
+            a_in and physics.hit_obstacle("attacker"),
+            d_in and physics.out_of_bounds("defender"),
+            d_in and physics.hit_obstacle("defender"),
+            both and d_uavs <= cfg.target.kill_radius_km,
+            a_in and a_target <= cfg.target.radius_km,
+            both and self.early_end and a_target < d_target,
+        )
+        return int(code)
+
+    def after_step(self, physics: UavPhysics) -> None:
+        self.steps += 1
+        readings = self._refresh(physics)
+        code = self._event_code(physics)
+        if code == RUNNING and self.steps >= self.config.sim.max_steps:
+            code = CODE["timeout"]
+        self.outcome = OUTCOMES[code] if code != RUNNING else None
+        sparse = dict(
+            zip(names.UAVS, rules.sparse_rewards(np.array(code), self.config.reward), strict=True)
+        )
+        for uav in self.active_uavs:
+            r = readings[uav]
+            d_now = float(rules.distance(r["pos"], self._goal(physics, uav)))
+            parts = rules.guided_terms(
+                self._goal_distance[uav],
+                d_now,
+                r["frac"],
+                r["speed"],
+                self.config.uav(uav).max_speed_kmps,
+                r["offset"],
+            )
+            self._goal_distance[uav] = d_now
+            weighted = parts.weighted(self.config.reward, sparse[uav])
+            self.reward_terms[uav] = {k: float(v) for k, v in weighted.items()}
+            self.raw_terms[uav] = {
+                k: float(getattr(parts, k)) for k in ("distance", "lidar", "speed", "heading")
+            }
+            self.rewards[uav] = float(sum(self.reward_terms[uav][k] for k in rules.REWARD_TERMS))
+
+    def get_observation(self, physics: UavPhysics) -> collections.OrderedDict:
+        if not self._fresh:
+            self._refresh(physics)
+        obs = collections.OrderedDict()
+        if self.learner:
+            obs["state"] = self._states[self.learner].copy()
+        for uav in self.active_uavs:
+            obs[f"{uav}_state"] = self._states[uav].copy()
+        return obs
+
+    def get_reward(self, physics: UavPhysics):
+        if self.learner:
+            return self.rewards.get(self.learner, 0.0)
+        return {u: self.rewards.get(u, 0.0) for u in self.learners}
+
+    def get_termination(self, physics: UavPhysics) -> float | None:
+        if self.outcome is None:
+            return None
+        return 1.0 if self.outcome == "timeout" else 0.0
+
+    def success(self, outcome: str | None = None) -> bool:
+        """Whether ``outcome`` (default: this episode's) is a win for the single learner."""
+        from uavmj.outcomes import is_attacker_win, is_defender_win
+
+        outcome = self.outcome if outcome is None else outcome
+        if outcome is None:
+            return False
+        if self.learner == "defender":
+            return is_defender_win(outcome)
+        if self.active_uavs == ("attacker",):
+            return outcome == "target_reached"
+        return is_attacker_win(outcome)
+
+
+def make_environment(task: UavTask, physics: UavPhysics) -> control.Environment:
+    """Wrap a task in a dm_control Environment with ``ctrl_dt_s`` control steps.
+
+    The 500-step limit is the task's own truncation (discount 1) so that an event on the last
+    step still ends the episode with discount 0.
+    """
+    cfg = task.config.sim
+    return control.Environment(
+        physics, task, time_limit=float("inf"), control_timestep=cfg.ctrl_dt_s
+    )

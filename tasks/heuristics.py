@@ -1,0 +1,55 @@
+"""Scripted pilots: frozen opponents and baselines.
+
+Both read only the UAV's own 11-number observation: the lidar entry marked 2 is the optimal ray
+(paper Fig. 4), i.e. the freest direction closest to the goal's line of sight. The attacker's goal
+is the target, the defender's the attacker (ground radar), so the same rule gives the lidar
+optimal-heading attacker and a pure-pursuit defender that avoids obstacles through its rays.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from uavmj.config import Config
+from uavmj.lidar import OPTIMAL_MARK
+from uavmj.world import lidar_offsets_rad
+
+
+class OptimalRayPilot:
+    """Full throttle, turn toward the optimal ray as fast as allowed.
+
+    Args:
+      uav: ``"attacker"`` or ``"defender"`` (for its turn-rate limit).
+      config: the world's settings (ray angles, limits, control step).
+      throttle: action u0 in [-1, 1] (1 = full acceleration).
+    """
+
+    def __init__(
+        self, uav: str = "attacker", config: Config | None = None, throttle: float = 1.0
+    ) -> None:
+        config = config or Config()
+        self.uav = uav
+        self.throttle = float(throttle)
+        self._offsets = np.array(lidar_offsets_rad(config.lidar.n_rays, config.lidar.fov_deg))
+        self._max_turn = config.uav(uav).max_turn_rate_radps * config.sim.ctrl_dt_s
+
+    def __call__(self, state: np.ndarray) -> np.ndarray:
+        """``state`` ``(..., 11)`` -> action ``(..., 2)`` in [-1, 1]."""
+        state = np.asarray(state, dtype=float)
+        rays = state[..., 4:]
+        c = np.argmax(rays >= OPTIMAL_MARK - 1e-9, axis=-1)
+        turn = np.clip(self._offsets[c] / self._max_turn, -1.0, 1.0)
+        return np.stack([np.full(turn.shape, self.throttle), turn], axis=-1)
+
+
+def optimal_heading_attacker(config: Config | None = None) -> OptimalRayPilot:
+    """The lidar optimal-heading attacker (DESIGN.md 7: about 99.7% in stage 1)."""
+    return OptimalRayPilot("attacker", config)
+
+
+def pure_pursuit_defender(config: Config | None = None) -> OptimalRayPilot:
+    """Turns toward the attacker, avoiding obstacles via the optimal ray."""
+    return OptimalRayPilot("defender", config)
+
+
+HEURISTICS = {"attacker": optimal_heading_attacker, "defender": pure_pursuit_defender}
