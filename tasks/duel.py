@@ -166,7 +166,6 @@ class UavTask(base.Task):
             for u in self.active_uavs
         }
         self._fresh = False  # sensors are computed by after_reset, after this method
-        super().initialize_episode(physics)
 
     def _refresh(self, physics: UavPhysics) -> dict[str, dict[str, Any]]:
         """Read every active UAV and compute its state; returns the readings per UAV."""
@@ -279,6 +278,13 @@ class UavTask(base.Task):
         return is_attacker_win(outcome)
 
 
+class UavEnvironment(control.Environment):
+    """A dm_control Environment whose reward spec is the task's (a dict in the duel)."""
+
+    def reward_spec(self):
+        return self.task.reward_spec()
+
+
 def make_environment(task: UavTask, physics: UavPhysics) -> control.Environment:
     """Wrap a task in a dm_control Environment with ``ctrl_dt_s`` control steps.
 
@@ -286,6 +292,4 @@ def make_environment(task: UavTask, physics: UavPhysics) -> control.Environment:
     step still ends the episode with discount 0.
     """
     cfg = task.config.sim
-    return control.Environment(
-        physics, task, time_limit=float("inf"), control_timestep=cfg.ctrl_dt_s
-    )
+    return UavEnvironment(physics, task, time_limit=float("inf"), control_timestep=cfg.ctrl_dt_s)

@@ -1,0 +1,262 @@
+"""Gymnasium and PettingZoo adapters over the dm_control tasks.
+
+* :class:`UavGymEnv`: a ``gymnasium.Env`` for a single-learner stage (stage1, stage2, stage3).
+* :class:`UavDuelParallelEnv`: a PettingZoo ``ParallelEnv`` for the duel.
+
+Both use the same task, physics and rules as :func:`uavmj.tasks.load`. Seeding follows each API:
+``reset(seed=s)`` reseeds the task's layout generator. ``render_mode="rgb_array"`` returns the
+frames of :mod:`uavmj.render`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from uavmj.config import Config
+
+OBS_LOW, OBS_HIGH = -1.0, 2.0  # positions may leave [0, 1] by a step on the way out
+
+
+def _obs_space(n: int) -> spaces.Box:
+    return spaces.Box(OBS_LOW, OBS_HIGH, shape=(n,), dtype=np.float32)
+
+
+def _act_space() -> spaces.Box:
+    return spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+
+
+class _Frames:
+    """Trails and frames for ``render_mode="rgb_array"`` (imports the renderer lazily)."""
+
+    def __init__(self, width: int, height: int, camera: str) -> None:
+        self.width, self.height, self.camera = width, height, camera
+        self.recorder = None
+
+    def reset(self, env) -> None:
+        from uavmj.render import TrailRecorder
+
+        self.recorder = TrailRecorder(env.physics, env.task.active_uavs)
+
+    def step(self, env) -> None:
+        if self.recorder is not None:
+            self.recorder.record(env.physics)
+
+    def frame(self, env) -> np.ndarray:
+        from uavmj.render import render_frame
+
+        return render_frame(
+            env.physics,
+            self.recorder,
+            width=self.width,
+            height=self.height,
+            camera=self.camera,
+            outcome=env.task.outcome,
+        )
+
+
+class UavGymEnv(gym.Env):
+    """A single-learner uavmj stage as a Gymnasium environment.
+
+    Args:
+      task: ``stage1``, ``stage2`` or ``stage3``.
+      model: ``kinematic`` or ``dynamic``.
+      config, scenario, opponent: as :func:`uavmj.tasks.load`.
+      render_mode: None or ``"rgb_array"``.
+      render_size: (width, height) of rendered frames.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+
+    def __init__(
+        self,
+        task: str = "stage1",
+        *,
+        model: str = "kinematic",
+        config: Config | None = None,
+        scenario=None,
+        opponent: Callable | None = None,
+        render_mode: str | None = None,
+        render_size: tuple[int, int] = (640, 480),
+        camera: str = "top",
+    ) -> None:
+        from uavmj import tasks
+
+        if task == "duel":
+            raise ValueError("task = 'duel' has two learners: use UavDuelParallelEnv")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode = {render_mode!r} is not allowed: None or 'rgb_array'")
+        self._env = tasks.load(
+            task, model=model, config=config, scenario=scenario, opponent=opponent, seed=None
+        )
+        n = self._env.observation_spec()["state"].shape[0]
+        self.observation_space = _obs_space(n)
+        self.action_space = _act_space()
+        self.render_mode = render_mode
+        self._frames = _Frames(*render_size, camera) if render_mode else None
+
+    @property
+    def dm_env(self):
+        """The wrapped dm_control environment."""
+        return self._env
+
+    def _info(self) -> dict[str, Any]:
+        t = self._env.task
+        return {
+            "outcome": t.outcome,
+            "reward_terms": dict(t.reward_terms.get(t.learner, {})),
+            "success": t.success() if t.outcome else False,
+            "steps": t.steps,
+        }
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self._env.task._random = np.random.RandomState(seed)
+        ts = self._env.reset()
+        if self._frames:
+            self._frames.reset(self._env)
+        return ts.observation["state"].astype(np.float32), self._info()
+
+    def step(self, action):
+        ts = self._env.step(np.asarray(action, dtype=np.float64))
+        if self._frames:
+            self._frames.step(self._env)
+        outcome = self._env.task.outcome
+        terminated = outcome is not None and outcome != "timeout"
+        truncated = outcome == "timeout"
+        obs = ts.observation["state"].astype(np.float32)
+        return obs, float(ts.reward), terminated, truncated, self._info()
+
+    def render(self):
+        if self._frames is None:
+            return None
+        return self._frames.frame(self._env)
+
+
+class UavDuelParallelEnv(ParallelEnv):
+    """The duel as a PettingZoo ``ParallelEnv``: agents ``attacker`` and ``defender``."""
+
+    metadata = {"name": "uavmj_duel_v0", "render_modes": ["rgb_array"], "render_fps": 20}
+
+    def __init__(
+        self,
+        *,
+        model: str = "kinematic",
+        config: Config | None = None,
+        scenario=None,
+        render_mode: str | None = None,
+        render_size: tuple[int, int] = (640, 480),
+        camera: str = "top",
+    ) -> None:
+        from uavmj import tasks
+
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode = {render_mode!r} is not allowed: None or 'rgb_array'")
+        self._env = tasks.load("duel", model=model, config=config, scenario=scenario)
+        self.possible_agents = ["attacker", "defender"]
+        self.agents: list[str] = []
+        n = self._env.observation_spec()["attacker_state"].shape[0]
+        self._obs_spaces = {a: _obs_space(n) for a in self.possible_agents}
+        self._act_spaces = {a: _act_space() for a in self.possible_agents}
+        self.render_mode = render_mode
+        self._frames = _Frames(*render_size, camera) if render_mode else None
+
+    # PettingZoo API
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self._obs_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Box:
+        return self._act_spaces[agent]
+
+    @property
+    def dm_env(self):
+        return self._env
+
+    def _obs(self, ts) -> dict[str, np.ndarray]:
+        return {a: ts.observation[f"{a}_state"].astype(np.float32) for a in self.possible_agents}
+
+    def _infos(self) -> dict[str, dict]:
+        t = self._env.task
+        return {
+            a: {"outcome": t.outcome, "reward_terms": dict(t.reward_terms.get(a, {}))}
+            for a in self.possible_agents
+        }
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self._env.task._random = np.random.RandomState(seed)
+            for a, space in {**self._obs_spaces, **self._act_spaces}.items():
+                space.seed(seed + (0 if a == "attacker" else 1))
+        ts = self._env.reset()
+        self.agents = list(self.possible_agents)
+        if self._frames:
+            self._frames.reset(self._env)
+        return self._obs(ts), self._infos()
+
+    def step(self, actions: dict[str, np.ndarray]):
+        if not self.agents:
+            raise RuntimeError("step() after the episode ended: call reset()")
+        ts = self._env.step(
+            {a: np.asarray(actions[a], dtype=np.float64) for a in self.possible_agents}
+        )
+        if self._frames:
+            self._frames.step(self._env)
+        outcome = self._env.task.outcome
+        terminated = outcome is not None and outcome != "timeout"
+        truncated = outcome == "timeout"
+        obs = self._obs(ts)
+        rewards = {a: float(ts.reward[a]) for a in self.possible_agents}
+        terms = {a: terminated for a in self.possible_agents}
+        truncs = {a: truncated for a in self.possible_agents}
+        infos = self._infos()
+        if terminated or truncated:
+            self.agents = []
+        return obs, rewards, terms, truncs, infos
+
+    def render(self):
+        if self._frames is None:
+            return None
+        return self._frames.frame(self._env)
+
+    def close(self) -> None:
+        pass
+
+    def state(self) -> np.ndarray:
+        """Global state: both observations concatenated."""
+        ts_obs = self._env.task.get_observation(self._env.physics)
+        return np.concatenate([ts_obs["attacker_state"], ts_obs["defender_state"]]).astype(
+            np.float32
+        )
+
+    @property
+    def unwrapped(self):
+        return self
+
+    @property
+    def num_agents(self) -> int:
+        return len(self.agents)
+
+    @property
+    def max_num_agents(self) -> int:
+        return len(self.possible_agents)
+
+
+def _register() -> None:
+    for name in ("stage1", "stage2", "stage3"):
+        env_id = f"uavmj/{name.capitalize()}-v0"
+        if env_id not in gym.registry:
+            gym.register(
+                id=env_id,
+                entry_point="uavmj.tasks.adapters:UavGymEnv",
+                kwargs={"task": name},
+                max_episode_steps=None,
+            )
+
+
+_register()
