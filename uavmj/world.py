@@ -67,7 +67,9 @@ def _add_uav(
         name=names.hull_geom(uav),
         type="cylinder",
         size=_fmt(u.hull_radius_km, 0.25),
-        material="hull_material",
+        # rgba, not a material: mj_ray takes a geom's alpha from its material when it has one,
+        # so set_lidar_visible (which writes geom_rgba) could not hide a hull with a material.
+        rgba="0.5 0.5 0.5 1",
         group=3,
         contype=0,
         conaffinity=0,

@@ -1,0 +1,1 @@
+"""uavmj benchmarks: throughput and cost figures, printed side by side with a baseline."""

@@ -1,0 +1,66 @@
+"""``uavmj scenarios``: sample obstacle layouts into a scenario file (JSON lines).
+
+    uavmj scenarios --n 10000 --seed 0 --out layouts.jsonl [--config file.toml] [--set key=value]
+
+Layout ``k`` is drawn from one generator, ``numpy.random.default_rng(seed)``, after layouts
+``0 .. k-1``: the same seed and config give the same file. Each line is
+``{"obstacles": [[x_km, y_km, r_km], ...]}``; the UAVs start where the config says.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from uavmj.config import ConfigError, load_config
+from uavmj.io import atomic_write
+from uavmj.scenarios import ScenarioError, sample_scenario
+
+__all__ = ["add_arguments", "run", "write_scenarios"]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--n", type=int, required=True, metavar="N", help="number of layouts")
+    parser.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
+    parser.add_argument("--out", type=Path, required=True, metavar="FILE.jsonl", help="output")
+    parser.add_argument("--config", metavar="FILE.toml", help="TOML file of config sections")
+    parser.add_argument(
+        "--set",
+        metavar="KEY=VALUE",
+        action="append",
+        default=[],
+        help="override one key, e.g. --set obstacles.min_gap_km=1 (repeatable)",
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def write_scenarios(config, n: int, seed: int, out: Path, progress: bool = True) -> Path:
+    """Sample ``n`` layouts with ``default_rng(seed)`` and write them to ``out`` atomically."""
+    from tqdm import tqdm
+
+    rng = np.random.default_rng(seed)
+
+    def write(f) -> None:
+        for _ in tqdm(range(n), desc="layouts", unit="layout", disable=not progress):
+            line = json.dumps(sample_scenario(config, rng).to_dict()) + "\n"
+            f.write(line.encode())
+
+    return atomic_write(out, write)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.n < 1:
+        print(f"uavmj scenarios: --n = {args.n} must be at least 1", file=sys.stderr)
+        return 2
+    try:
+        config = load_config(args.config, args.set)
+        path = write_scenarios(config, args.n, args.seed, args.out, not args.no_progress)
+    except (ConfigError, ScenarioError) as e:
+        print(f"uavmj scenarios: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {args.n} layouts to {path}")
+    return 0
