@@ -249,3 +249,21 @@ def test_rebuilding_physics_1000_episodes():
     print(f"RSS growth over 1000 rebuilt episodes {growth} kB")
     assert growth < 4096
     _no_slowdown(times)
+
+
+def test_scenario_with_other_radii_gets_its_own_model(tmp_path):
+    from uavmj.scenarios import load_scenarios
+
+    path = tmp_path / "s.jsonl"
+    path.write_text('{"obstacles": [[60, 30, 7.5], [30, 40, 3], [50, 50, 3]]}\n')
+    (sc,) = load_scenarios(path)
+    p = make_physics(CFG, radii_km=sc.radii_km)
+    assert p.radii_km.tolist() == [3.0, 3.0, 7.5]
+    p.set_obstacles(sc.sorted_obstacles())
+    assert p.obstacles().tolist() == [[30, 40, 3], [50, 50, 3], [60, 30, 7.5]]
+    p.set_pose("attacker", 60.0, 37.5, 0.0, 0.1)  # on the big circle's rim
+    assert p.hit_obstacle("attacker")
+    p.set_pose("attacker", 60.0, 37.5 + 1e-9, 0.0, 0.1)
+    assert not p.hit_obstacle("attacker")
+    with pytest.raises(ValueError, match="radii"):
+        p.set_obstacles(sc.obstacles)  # unsorted rows do not match the slots
