@@ -1,0 +1,133 @@
+"""Training checkpoints: everything needed to continue a run exactly, written atomically.
+
+A checkpoint (``checkpoint.pt``) is a ``torch.save`` dict readable with ``weights_only=True``::
+
+    {"format": "uavmj-checkpoint", "version": 1,
+     "algo", "stage", "learner",          # what run it belongs to (checked on resume)
+     "obs_dim", "act_dim", "seed",
+     "episode",                           # episodes completed = the next episode's index
+     "env_steps",                         # environment steps so far
+     "agent": {...},                      # networks, targets, optimisers, update counter
+     "buffer": {...},                     # replay contents, write position, sampling RNG
+     "rng": {...},                        # python, numpy, torch and the task's RandomState
+     "history": {...},                    # last-100 windows for the progress bar and the log
+     "wall_s": float}                     # training time so far
+
+It is written with :func:`uavmj.io.atomic_write`, so a ``kill -9`` leaves either the previous
+or the new file, never half of one; a truncated or foreign file raises :class:`CheckpointError`.
+"""
+
+from __future__ import annotations
+
+import random
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from uavmj.io import atomic_write
+
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "CheckpointError",
+    "capture_rng",
+    "load_checkpoint",
+    "restore_rng",
+    "save_checkpoint",
+]
+
+CHECKPOINT_FORMAT = "uavmj-checkpoint"
+CHECKPOINT_VERSION = 1
+_REQUIRED = ("algo", "stage", "episode", "env_steps", "agent", "buffer", "rng", "history")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is missing, truncated, foreign, or belongs to another run."""
+
+
+def _random_state_to_dict(rs: np.random.RandomState) -> dict:
+    name, keys, pos, has_gauss, cached = rs.get_state(legacy=True)
+    return {
+        "name": name,
+        "keys": torch.from_numpy(keys.astype(np.int64)),
+        "pos": int(pos),
+        "has_gauss": int(has_gauss),
+        "cached": float(cached),
+    }
+
+
+def _random_state_from_dict(rs: np.random.RandomState, d: dict) -> None:
+    keys = d["keys"].numpy().astype(np.uint32)
+    rs.set_state((d["name"], keys, d["pos"], d["has_gauss"], d["cached"]))
+
+
+def capture_rng(task_random: np.random.RandomState | None = None) -> dict:
+    """The global Python, NumPy and torch RNG states, and the task's ``RandomState``."""
+    out: dict[str, Any] = {
+        "python": random.getstate(),
+        "numpy": _random_state_to_dict(np.random.mtrand._rand),
+        "torch": torch.get_rng_state(),
+    }
+    if task_random is not None:
+        out["task"] = _random_state_to_dict(task_random)
+    return out
+
+
+def restore_rng(state: dict, task_random: np.random.RandomState | None = None) -> None:
+    """Inverse of :func:`capture_rng`."""
+    random.setstate(state["python"])
+    _random_state_from_dict(np.random.mtrand._rand, state["numpy"])
+    torch.set_rng_state(state["torch"])
+    if task_random is not None and "task" in state:
+        _random_state_from_dict(task_random, state["task"])
+
+
+def save_checkpoint(path: str | Path, payload: dict) -> Path:
+    """Write ``payload`` (the keys of the module docstring) atomically with the format header."""
+    data = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, **payload}
+    return atomic_write(path, lambda f: torch.save(data, f))
+
+
+def load_checkpoint(path: str | Path, *, expect: dict[str, Any] | None = None) -> dict:
+    """Read a checkpoint and check it belongs to the run described by ``expect``.
+
+    Args:
+        path: the ``checkpoint.pt`` file.
+        expect: keys that must match, e.g. ``{"algo": "ddpg", "stage": "stage2", "obs_dim": 11}``.
+
+    Raises:
+        CheckpointError: missing, truncated or not a torch file, not a uavmj checkpoint, another
+            version, or a mismatch with ``expect`` (each named with both values).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} does not exist")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # truncated zip, foreign pickle, random bytes
+        raise CheckpointError(
+            f"checkpoint {path} is truncated or not a uavmj checkpoint ({type(e).__name__}: "
+            f"{str(e).splitlines()[0] if str(e) else ''}); delete it or the run directory to "
+            "start over"
+        ) from None
+    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
+        found = data.get("format") if isinstance(data, dict) else type(data).__name__
+        raise CheckpointError(
+            f"{path} is not a uavmj checkpoint (format {found!r}, expected {CHECKPOINT_FORMAT!r})"
+        )
+    if data.get("version") != CHECKPOINT_VERSION:
+        raise CheckpointError(
+            f"checkpoint {path} has version {data.get('version')!r}; this uavmj reads "
+            f"version {CHECKPOINT_VERSION}"
+        )
+    missing = [k for k in _REQUIRED if k not in data]
+    if missing:
+        raise CheckpointError(f"checkpoint {path} lacks {', '.join(missing)}")
+    for key, want in (expect or {}).items():
+        if data.get(key) != want:
+            raise CheckpointError(
+                f"checkpoint {path} belongs to another run: {key} = {data.get(key)!r}, "
+                f"this run has {key} = {want!r}"
+            )
+    return data

@@ -1,0 +1,140 @@
+"""Run logs a user can plot: one CSV row per episode, ``run.json``, optional TensorBoard.
+
+``episodes.csv`` columns (single learner; the duel has ``_attacker`` / ``_defender`` variants)::
+
+    episode, return, r_<term> (each reward term summed over the episode), steps, outcome,
+    success, mean100_return (the paper's curve: mean of the last 100 returns), success100,
+    epsilon, sigma, updates, critic_loss, actor_loss (means over the episode's updates),
+    env_steps, wall_s
+
+The header is written with the first row; on resume the rows of episodes after the checkpoint
+are dropped, so that no episode appears twice.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import subprocess
+import warnings
+from pathlib import Path
+from typing import Any
+
+from uavmj.io import atomic_write_json, atomic_write_text
+
+__all__ = ["EpisodeLog", "git_revision", "update_run_info"]
+
+
+def git_revision() -> dict[str, Any]:
+    """``{"commit": sha or None, "dirty": bool or None}`` of the source tree uavmj runs from."""
+    import uavmj
+
+    cwd = Path(uavmj.__file__).resolve().parent
+    try:
+        sha = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, timeout=10
+        )
+        if sha.returncode != 0:
+            return {"commit": None, "dirty": None}
+        status = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=cwd,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
+        return {"commit": sha.stdout.strip(), "dirty": bool(status.stdout.strip())}
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "dirty": None}
+
+
+def update_run_info(path: str | Path, **fields: Any) -> dict:
+    """Merge ``fields`` into the JSON file ``path`` (created if absent), atomically."""
+    path = Path(path)
+    info = json.loads(path.read_text()) if path.is_file() else {}
+    info.update(fields)
+    atomic_write_json(path, info)
+    return info
+
+
+class EpisodeLog:
+    """Appends one row per episode to ``path`` (CSV), optionally mirrored to TensorBoard.
+
+    Args:
+        path: the CSV file.
+        resume_from: on resume, the checkpoint's episode count: rows with ``episode >=`` it are
+            dropped (they were logged after the checkpoint and will be run again).
+        tensorboard: a directory for TensorBoard event files, or None. Needs the
+            ``tensorboard`` package; without it a warning is given and only the CSV is written.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        resume_from: int | None = None,
+        tensorboard: str | Path | None = None,
+    ) -> None:
+        self.path = Path(path)
+        self.columns: list[str] | None = None
+        if resume_from is not None and self.path.is_file():
+            self._truncate(resume_from)
+        elif self.path.exists():
+            self.path.unlink()
+        self._tb = None
+        if tensorboard is not None:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+
+                self._tb = SummaryWriter(str(tensorboard))
+            except ImportError:
+                warnings.warn(
+                    "tensorboard is not installed: logging to CSV only", RuntimeWarning, 2
+                )
+
+    def _truncate(self, episodes: int) -> None:
+        with self.path.open(newline="") as f:
+            rows = list(csv.reader(f))
+        if not rows:
+            return
+        self.columns = rows[0]
+        keep = [r for r in rows[1:] if r and r[0].isdigit() and int(r[0]) < episodes]
+        buf = io.StringIO()
+        writer = csv.writer(buf)
+        writer.writerow(self.columns)
+        writer.writerows(keep)
+        atomic_write_text(self.path, buf.getvalue())
+
+    def write(self, row: dict[str, Any]) -> None:
+        """Append ``row``; the first row fixes the columns (later rows must have the same)."""
+        new = self.columns is None
+        if new:
+            self.columns = list(row)
+        elif list(row) != self.columns:
+            raise ValueError(
+                f"episode log {self.path}: row keys {list(row)} differ from the header "
+                f"{self.columns}"
+            )
+        with self.path.open("a", newline="") as f:
+            writer = csv.writer(f)
+            if new:
+                writer.writerow(self.columns)
+            writer.writerow([_fmt(v) for v in row.values()])
+        if self._tb is not None:
+            step = int(row["episode"])
+            for k, v in row.items():
+                if isinstance(v, (int, float)) and not isinstance(v, bool) and k != "episode":
+                    self._tb.add_scalar(k, v, step)
+
+    def close(self) -> None:
+        if self._tb is not None:
+            self._tb.close()
+
+
+def _fmt(v: Any) -> Any:
+    if isinstance(v, bool):
+        return int(v)
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return v

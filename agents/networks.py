@@ -1,0 +1,119 @@
+"""Networks and helpers shared by DDPG and MADDPG: the MLP builder, actor, critic, soft update.
+
+Sizes are paper section 5.1: actor ``[obs, 128, 64, act]`` with ReLU and a tanh output (the
+actions are normalised to [-1, 1], so the "maximum action limit" is 1); critic
+``[obs + act, 128, 64, 1]`` with ReLU. MADDPG's centralised critic is the same :class:`Critic`
+over both sides' observations and actions.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+__all__ = [
+    "Actor",
+    "Critic",
+    "ShapeMismatchError",
+    "hard_update",
+    "load_matching",
+    "make_adam",
+    "mlp",
+    "param_hash",
+    "soft_update",
+]
+
+
+class ShapeMismatchError(ValueError):
+    """Saved weights do not fit a network; the message lists every differing tensor."""
+
+
+def mlp(sizes: Sequence[int], *, activation: type[nn.Module] = nn.ReLU) -> nn.Sequential:
+    """Linear layers ``sizes[0] -> sizes[1] -> ... -> sizes[-1]``, ``activation`` between them."""
+    layers: list[nn.Module] = []
+    for i in range(len(sizes) - 1):
+        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
+        if i < len(sizes) - 2:
+            layers.append(activation())
+    return nn.Sequential(*layers)
+
+
+class Actor(nn.Module):
+    """Deterministic policy ``mu(s)``: ``(n, obs_dim) -> (n, act_dim)`` in [-1, 1]."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int]) -> None:
+        super().__init__()
+        self.obs_dim, self.act_dim, self.hidden = int(obs_dim), int(act_dim), tuple(hidden)
+        self.net = mlp([self.obs_dim, *self.hidden, self.act_dim])
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.net(obs))
+
+
+class Critic(nn.Module):
+    """Action value ``Q(s, a)``: ``(n, obs_dim), (n, act_dim) -> (n,)``."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int]) -> None:
+        super().__init__()
+        self.obs_dim, self.act_dim, self.hidden = int(obs_dim), int(act_dim), tuple(hidden)
+        self.net = mlp([self.obs_dim + self.act_dim, *self.hidden, 1])
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([obs, action], dim=-1)).squeeze(-1)
+
+
+def make_adam(params, lr: float) -> torch.optim.Adam:
+    """Adam, fused where this torch build has it (about 15% faster for these tiny nets)."""
+    params = list(params)
+    try:
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    except (RuntimeError, TypeError, ValueError):
+        return torch.optim.Adam(params, lr=lr)
+
+
+@torch.no_grad()
+def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
+    """Paper eq. 18: ``target <- tau * source + (1 - tau) * target``, parameter by parameter."""
+    for t, s in zip(target.parameters(), source.parameters(), strict=True):
+        t.lerp_(s, tau)
+
+
+@torch.no_grad()
+def hard_update(target: nn.Module, source: nn.Module) -> None:
+    """Copy ``source``'s parameters into ``target``."""
+    for t, s in zip(target.parameters(), source.parameters(), strict=True):
+        t.copy_(s)
+
+
+def param_hash(module: nn.Module) -> str:
+    """SHA-256 of every parameter's name, shape and bytes: equal iff the weights are equal."""
+    h = hashlib.sha256()
+    for name, t in module.state_dict().items():
+        h.update(name.encode())
+        h.update(str(tuple(t.shape)).encode())
+        h.update(t.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def load_matching(module: nn.Module, state: dict[str, torch.Tensor], *, what: str) -> None:
+    """Load ``state`` into ``module`` after checking every tensor's name and shape.
+
+    Raises :class:`ShapeMismatchError` naming ``what`` and each missing, unexpected or
+    differently shaped tensor (e.g. an 11-input actor loaded into a 22-input network).
+    """
+    own = module.state_dict()
+    problems = []
+    for k in own:
+        if k not in state:
+            problems.append(f"missing {k} (expected shape {tuple(own[k].shape)})")
+        elif tuple(state[k].shape) != tuple(own[k].shape):
+            problems.append(
+                f"{k}: saved shape {tuple(state[k].shape)}, network needs {tuple(own[k].shape)}"
+            )
+    problems += [f"unexpected {k} (shape {tuple(state[k].shape)})" for k in state if k not in own]
+    if problems:
+        raise ShapeMismatchError(f"cannot load {what}: " + "; ".join(problems))
+    module.load_state_dict(state)

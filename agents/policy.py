@@ -1,0 +1,221 @@
+"""Policy export and loading: a trained actor as a small file, and a callable to fly with it.
+
+Export format (``policy.pt``, written by :func:`export_policy`, read with
+``torch.load(weights_only=True)``; about 45 kB for the paper's sizes)::
+
+    {"format": "uavmj-policy", "version": 1,
+     "side": "attacker" | "defender",      # which UAV it flies
+     "stage": "stage1" | "stage2" | "stage3" | "duel",
+     "algo": "ddpg" | "maddpg",
+     "obs_dim": 11, "act_dim": 2, "hidden": [128, 64],
+     "actor": {"net.0.weight": Tensor, ...},   # state_dict of uavmj.agents.networks.Actor
+     "episodes": int,                      # episodes trained
+     "config": {...},                      # uavmj.config.config_to_dict of the training config
+     "git": "<revision>" | None}
+
+:func:`load_policy` takes a path to such a file, a run directory (its ``policy.pt``),
+``shipped:NAME`` (``uavmj.assets.path("policies") / "NAME.pt"``) or ``heuristic:attacker`` /
+``heuristic:defender`` (the scripted pilots of :mod:`uavmj.tasks.heuristics`), and returns a
+:class:`Policy`: a frozen callable ``(11,) or (n, 11) -> (2,) or (n, 2)`` in [-1, 1].
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from uavmj.agents.networks import Actor, ShapeMismatchError, load_matching, param_hash
+
+from uavmj.io import atomic_write
+
+__all__ = [
+    "POLICY_FORMAT",
+    "Policy",
+    "PolicyError",
+    "export_policy",
+    "load_policy",
+    "read_policy_file",
+]
+
+POLICY_FORMAT = "uavmj-policy"
+POLICY_VERSION = 1
+_REQUIRED = ("side", "stage", "algo", "obs_dim", "act_dim", "hidden", "actor")
+
+
+class PolicyError(ValueError):
+    """A policy spec or file cannot be used; the message names the file and what is wrong."""
+
+
+class Policy:
+    """A frozen actor: ``policy(obs)`` maps ``(obs_dim,)`` or ``(n, obs_dim)`` to actions.
+
+    Attributes:
+        actor: the :class:`~uavmj.agents.networks.Actor` (eval mode, no gradients).
+        side, stage, algo: where it was trained (see the module docstring).
+        meta: the rest of the exported dict (config, episodes, git), without the weights.
+        source: the file or spec it came from.
+    """
+
+    def __init__(self, actor: Actor, meta: dict[str, Any], source: str = "") -> None:
+        self.actor = actor.eval().requires_grad_(False)
+        self.meta = meta
+        self.side: str = meta.get("side", "")
+        self.stage: str = meta.get("stage", "")
+        self.algo: str = meta.get("algo", "")
+        self.obs_dim = actor.obs_dim
+        self.act_dim = actor.act_dim
+        self.source = source
+
+    @property
+    def config(self) -> dict:
+        """The training config as nested dicts (``uavmj.config.config_from_dict`` rebuilds it)."""
+        return self.meta.get("config", {})
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs, dtype=np.float32)
+        if obs.shape[-1] != self.obs_dim:
+            raise PolicyError(
+                f"policy {self.source or self.side} takes observations of length {self.obs_dim}, "
+                f"got shape {obs.shape}"
+            )
+        with torch.inference_mode():
+            return self.actor(torch.from_numpy(obs)).numpy().astype(np.float64)
+
+    def param_hash(self) -> str:
+        """SHA-256 of the actor's weights."""
+        return param_hash(self.actor)
+
+    def __repr__(self) -> str:
+        return (
+            f"Policy(side={self.side!r}, stage={self.stage!r}, algo={self.algo!r}, "
+            f"obs_dim={self.obs_dim}, act_dim={self.act_dim}, source={self.source!r})"
+        )
+
+
+def export_policy(
+    path: str | Path,
+    actor: Actor,
+    *,
+    side: str,
+    stage: str,
+    algo: str,
+    config: dict,
+    episodes: int,
+    git: str | None = None,
+) -> Path:
+    """Write ``actor`` and what is needed to fly it to ``path`` atomically (format above)."""
+    payload = {
+        "format": POLICY_FORMAT,
+        "version": POLICY_VERSION,
+        "side": side,
+        "stage": stage,
+        "algo": algo,
+        "obs_dim": actor.obs_dim,
+        "act_dim": actor.act_dim,
+        "hidden": list(actor.hidden),
+        "actor": {k: v.detach().clone() for k, v in actor.state_dict().items()},
+        "episodes": int(episodes),
+        "config": config,
+        "git": git,
+    }
+    return atomic_write(path, lambda f: torch.save(payload, f))
+
+
+def read_policy_file(path: str | Path) -> dict:
+    """The exported dict of a policy file, checked for format and keys (:class:`PolicyError`)."""
+    path = Path(path)
+    if not path.is_file():
+        raise PolicyError(f"policy file {path} does not exist")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # truncated zip, pickle of foreign objects, not a torch file
+        raise PolicyError(f"policy file {path} is unreadable or truncated: {e}") from None
+    if not isinstance(data, dict) or data.get("format") != POLICY_FORMAT:
+        found = data.get("format") if isinstance(data, dict) else type(data).__name__
+        hint = " (a training checkpoint? export one with its run's policy.pt)"
+        raise PolicyError(
+            f"{path} is not a uavmj policy (format {found!r}, expected {POLICY_FORMAT!r})"
+            + (hint if found == "uavmj-checkpoint" else "")
+        )
+    if data.get("version") != POLICY_VERSION:
+        raise PolicyError(
+            f"policy file {path} has version {data.get('version')!r}; this uavmj reads "
+            f"version {POLICY_VERSION}"
+        )
+    missing = [k for k in _REQUIRED if k not in data]
+    if missing:
+        raise PolicyError(f"policy file {path} lacks {', '.join(missing)}")
+    return data
+
+
+def _heuristic(name: str) -> Callable[[np.ndarray], np.ndarray]:
+    from uavmj.tasks.heuristics import HEURISTICS
+
+    if name not in HEURISTICS:
+        known = ", ".join(f"heuristic:{k}" for k in HEURISTICS)
+        raise PolicyError(f"heuristic:{name} is unknown: one of {known}")
+    return HEURISTICS[name]()
+
+
+def resolve_policy_path(spec: str | Path) -> Path:
+    """The file a path, run directory or ``shipped:NAME`` spec points at."""
+    text = str(spec)
+    if text.startswith("shipped:"):
+        from uavmj.assets import path as asset_path
+
+        name = text[len("shipped:") :]
+        root = asset_path("policies")
+        candidates = [root / name, root / f"{name}.pt", root / name / "policy.pt"]
+        for c in candidates:
+            if c.is_file():
+                return c
+        shipped = sorted(p.stem for p in root.glob("*.pt")) if root.is_dir() else []
+        raise PolicyError(
+            f"no shipped policy {name!r} in {root}: shipped are "
+            + (", ".join(shipped) if shipped else "none")
+        )
+    path = Path(text)
+    if path.is_dir():
+        path = path / "policy.pt"
+    return path
+
+
+def load_policy(
+    spec: str | Path | Policy | Callable, *, side: str | None = None
+) -> Policy | Callable[[np.ndarray], np.ndarray]:
+    """A frozen policy from a spec (see the module docstring); callables pass through.
+
+    Args:
+        spec: ``path/to/policy.pt``, a run directory, ``shipped:NAME``, ``heuristic:SIDE``,
+            or an already loaded policy / callable.
+        side: if given, the policy must fly this UAV (``"attacker"`` or ``"defender"``).
+
+    Raises:
+        PolicyError: unknown spec, missing, truncated or foreign file, wrong side, or weights
+            that do not fit the stated sizes.
+    """
+    if callable(spec) and not isinstance(spec, (str, Path)):
+        return spec
+    text = str(spec)
+    if text.startswith("heuristic:"):
+        name = text[len("heuristic:") :]
+        if side is not None and name != side:
+            raise PolicyError(f"{text} flies the {name}, but a {side} policy is needed here")
+        return _heuristic(name)
+    path = resolve_policy_path(spec)
+    data = read_policy_file(path)
+    if side is not None and data["side"] != side:
+        raise PolicyError(
+            f"policy {path} flies the {data['side']} (trained in {data['stage']}), "
+            f"but a {side} policy is needed here"
+        )
+    actor = Actor(int(data["obs_dim"]), int(data["act_dim"]), tuple(data["hidden"]))
+    try:
+        load_matching(actor, data["actor"], what=f"policy {path}")
+    except ShapeMismatchError as e:
+        raise PolicyError(str(e)) from None
+    meta = {k: v for k, v in data.items() if k != "actor"}
+    return Policy(actor, meta, source=str(path))

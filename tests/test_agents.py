@@ -1,0 +1,704 @@
+"""Tests of uavmj.agents: buffer, networks, DDPG/MADDPG updates, transfer, checkpoints, resume.
+
+Most tests run on :class:`FakeReach`, a tiny dm_env environment with the uavmj task API (points
+on a line that must reach x >= 0.8 within 20 steps), so that learning shows in seconds; the
+resume-after-kill and curriculum tests use the real kinematic tasks with short episodes.
+"""
+
+from __future__ import annotations
+
+import collections
+import copy
+import csv
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import dm_env
+import numpy as np
+import pytest
+import torch
+from dm_env import specs
+from uavmj.agents.buffer import Batch, ReplayBuffer
+from uavmj.agents.checkpoint import CheckpointError, load_checkpoint
+from uavmj.agents.ddpg import DDPG, NonFiniteError
+from uavmj.agents.exploration import linear_decay, noise_scale, noisy_action, schedule
+from uavmj.agents.maddpg import MADDPG
+from uavmj.agents.networks import Actor, ShapeMismatchError, param_hash, soft_update
+from uavmj.agents.policy import PolicyError, export_policy, load_policy
+from uavmj.agents.training import RunSpec, episode_seed, train
+
+from uavmj.config import Config, replace
+
+OBS = 11
+ACT = 2
+SIDES = ("attacker", "defender")
+STAGE_LEARNERS = {
+    "stage1": ("attacker",),
+    "stage2": ("defender",),
+    "stage3": ("attacker",),
+    "duel": SIDES,
+}
+STAGE_OPPONENT = {"stage2": "attacker", "stage3": "defender"}
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """Training uses one thread; so do these tests (two threads crawl on a shared 2-core box)."""
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+# ----------------------------------------------------------------------------- a tiny task
+class FakeTask:
+    """The part of uavmj.tasks.UavTask the trainer uses."""
+
+    def __init__(self, learners, seed):
+        self.random = np.random.RandomState(seed)
+        self.learners = learners
+        self.learner = learners[0] if len(learners) == 1 else None
+        self.reward_terms: dict = {}
+        self.outcome: str | None = None
+
+    def success(self, outcome=None):
+        outcome = self.outcome if outcome is None else outcome
+        if self.learner == "defender":
+            return outcome == "intercepted"
+        return outcome == "target_reached"
+
+
+class FakeReach(dm_env.Environment):
+    """Each UAV is a point x in [-1, 1] moved by ``0.2 * action[0]`` a step.
+
+    A learner wins at x >= 0.8 (+10, terminal) and crashes at x <= -0.8 (-10, terminal); the
+    guided reward is ``5 * (x_t - x_{t-1})``; 20 steps truncate (discount 1). Stage 2/3's frozen
+    opponent moves the other point by its policy. ``nan_at_episode`` makes rewards NaN from that
+    (0-based) episode on, for the non-finite guard.
+    """
+
+    max_steps = 20
+
+    def __init__(self, stage, opponent=None, seed=0, nan_at_episode=None):
+        self.stage = stage
+        self.learners = STAGE_LEARNERS[stage]
+        self.opp_side = STAGE_OPPONENT.get(stage)
+        self.opponent = opponent
+        self.active = tuple(u for u in SIDES if u in self.learners or u == self.opp_side)
+        self._task = FakeTask(self.learners, seed)
+        self.nan_at_episode = nan_at_episode
+        self.episodes = 0
+        self.opponent_calls = 0
+
+    @property
+    def task(self):
+        return self._task
+
+    def _obs(self):
+        obs = collections.OrderedDict()
+        states = {}
+        for u in self.active:
+            s = np.zeros(OBS)
+            s[0] = self.x[u]
+            s[1] = self.t / self.max_steps
+            states[u] = s
+        if self._task.learner:
+            obs["state"] = states[self._task.learner].copy()
+        for u in self.active:
+            obs[f"{u}_state"] = states[u]
+        return obs
+
+    def reset(self):
+        r = self._task.random
+        self.x = {u: float(r.uniform(-0.3, 0.3)) for u in self.active}
+        self.t = 0
+        self._task.outcome = None
+        self.episodes += 1
+        return dm_env.restart(self._obs())
+
+    def step(self, action):
+        acts = dict(action) if isinstance(action, dict) else {self.learners[0]: action}
+        if self.opp_side is not None:
+            self.opponent_calls += 1
+            acts[self.opp_side] = self.opponent(self._obs()[f"{self.opp_side}_state"])
+        self.t += 1
+        rewards, terms, done = {}, {}, None
+        for u in self.active:
+            old = self.x[u]
+            self.x[u] = float(np.clip(old + 0.2 * float(np.asarray(acts[u])[0]), -1.0, 1.0))
+            guided = 5.0 * (self.x[u] - old)
+            sparse = 0.0
+            if self.x[u] >= 0.8:
+                win = "target_reached" if u == "attacker" else "intercepted"
+                sparse, done = 10.0, done or win
+            elif self.x[u] <= -0.8:
+                sparse, done = -10.0, done or f"{u}_out_of_bounds"
+            rewards[u] = guided + sparse
+            terms[u] = {"progress": guided, "sparse": sparse}
+        if self.nan_at_episode is not None and self.episodes > self.nan_at_episode:
+            rewards = {u: math.nan for u in rewards}
+        self._task.reward_terms = terms
+        obs = self._obs()
+        reward = rewards[self.learners[0]] if self._task.learner else rewards
+        if done:
+            self._task.outcome = done
+            return dm_env.termination(reward, obs)
+        if self.t >= self.max_steps:
+            self._task.outcome = "timeout"
+            return dm_env.truncation(reward, obs)
+        return dm_env.transition(reward, obs)
+
+    def observation_spec(self):
+        return {k: specs.Array((OBS,), np.float64, name=k) for k in self._obs_keys()}
+
+    def _obs_keys(self):
+        return (["state"] if self._task.learner else []) + [f"{u}_state" for u in self.active]
+
+    def action_spec(self):
+        one = specs.BoundedArray((ACT,), np.float64, -1.0, 1.0)
+        if self._task.learner:
+            return one
+        return {u: one for u in self.learners}
+
+
+def fake_factory(**kw):
+    made = []
+
+    def make_env(spec, opponent):
+        env = FakeReach(spec.stage, opponent=opponent, seed=spec.seed, **kw)
+        made.append(env)
+        return env
+
+    make_env.made = made
+    return make_env
+
+
+def tiny_config(**ddpg) -> Config:
+    """Small buffer, early updates and fast learning rates for the fake task."""
+    values = dict(
+        buffer_size=5000,
+        learning_starts=64,
+        batch_size=32,
+        actor_lr=1e-3,
+        critic_lr=1e-3,
+        tau=0.05,
+        target_update_every=1,
+        episodes=40,
+        checkpoint_every=10,
+        actor_hidden=[32, 32],
+        critic_hidden=[32, 32],
+    )
+    values.update(ddpg)
+    return replace(Config(), ddpg=values)
+
+
+def evaluate(policy, stage="stage1", episodes=50, seed=123) -> float:
+    """Success rate of a deterministic policy on fresh fake episodes."""
+    env = FakeReach(stage, seed=seed)
+    wins = 0
+    for _ in range(episodes):
+        ts = env.reset()
+        while not ts.last():
+            ts = env.step(policy(ts.observation["state"]))
+        wins += env.task.success()
+    return wins / episodes
+
+
+def random_batch(n=64, obs_shape=(OBS,), act_shape=(ACT,), reward_shape=(), seed=0) -> Batch:
+    g = torch.Generator().manual_seed(seed)
+    return Batch(
+        obs=torch.rand(n, *obs_shape, generator=g),
+        action=torch.rand(n, *act_shape, generator=g) * 2 - 1,
+        reward=torch.randn(n, *reward_shape, generator=g),
+        discount=(torch.rand(n, generator=g) > 0.2).float(),
+        next_obs=torch.rand(n, *obs_shape, generator=g),
+    )
+
+
+# ----------------------------------------------------------------------------- buffer
+def test_buffer_shapes_ring_and_round_trip():
+    buf = ReplayBuffer(5, (3,), (2,), seed=1)
+    for i in range(7):
+        buf.add(np.full(3, i), np.full(2, -i), float(i), 1.0 if i % 2 else 0.0, np.full(3, i + 1))
+    assert len(buf) == 5 and buf.full
+    # the two oldest were overwritten
+    assert sorted(buf._data["reward"].tolist()) == [2, 3, 4, 5, 6]
+    b = buf.sample(8)
+    assert isinstance(b, Batch)
+    assert b.obs.shape == (8, 3) and b.action.shape == (8, 2) and b.reward.shape == (8,)
+    assert b.discount.shape == (8,) and b.next_obs.shape == (8, 3)
+    assert all(t.dtype == torch.float32 for t in b)
+    assert torch.equal(b.next_obs[:, 0], b.obs[:, 0] + 1)
+
+    state = buf.state_dict()
+    other = ReplayBuffer(5, (3,), (2,), seed=99)
+    other.load_state_dict(copy.deepcopy(state))
+    for _ in range(3):
+        x, y = buf.sample(4), other.sample(4)
+        assert all(torch.equal(p, q) for p, q in zip(x, y, strict=True))
+    with pytest.raises(ValueError, match="replay buffer mismatch"):
+        ReplayBuffer(6, (3,), (2,)).load_state_dict(state)
+
+
+def test_buffer_multi_agent_shapes():
+    buf = ReplayBuffer(10, (2, OBS), (2, ACT), reward_shape=(2,), seed=0)
+    buf.add(np.ones((2, OBS)), np.zeros((2, ACT)), [1.0, -1.0], 0.0, np.ones((2, OBS)))
+    b = buf.sample(3)
+    assert b.obs.shape == (3, 2, OBS) and b.action.shape == (3, 2, ACT)
+    assert b.reward.shape == (3, 2) and b.discount.shape == (3,)
+
+
+# ----------------------------------------------------------------------------- networks
+def test_paper_network_sizes():
+    agent = DDPG(OBS, ACT, Config().ddpg)
+    actor_shapes = [tuple(p.shape) for p in agent.actor.parameters()]
+    critic_shapes = [tuple(p.shape) for p in agent.critic.parameters()]
+    assert actor_shapes == [(128, 11), (128,), (64, 128), (64,), (2, 64), (2,)]
+    assert critic_shapes == [(128, 13), (128,), (64, 128), (64,), (1, 64), (1,)]
+    out = agent.actor(torch.randn(5, OBS) * 100)
+    assert out.shape == (5, 2) and out.abs().max() <= 1.0
+    m = MADDPG(OBS, ACT, Config().ddpg)
+    assert [tuple(p.shape) for p in m.actors[0].parameters()] == actor_shapes
+    assert tuple(next(m.critics[0].parameters()).shape) == (128, 2 * OBS + 2 * ACT)
+
+
+def test_soft_update_is_tau_mixing():
+    torch.manual_seed(0)
+    src, tgt = Actor(4, 2, (8,)), Actor(4, 2, (8,))
+    tau = 0.01
+    pairs = zip(src.parameters(), tgt.parameters(), strict=True)
+    expected = [tau * s.detach() + (1 - tau) * t.detach() for s, t in pairs]
+    soft_update(tgt, src, tau)
+    for e, t in zip(expected, tgt.parameters(), strict=True):
+        torch.testing.assert_close(t.detach(), e, rtol=0, atol=1e-7)
+
+
+# ----------------------------------------------------------------------------- updates
+def _fixed_batch_losses(agent, batch, n_updates=150):
+    hashes = {k: param_hash(m) for k, m in agent.modules().items()}
+    first = agent.update(batch)
+    for _ in range(n_updates):
+        last = agent.update(batch)
+    changed = {k: param_hash(m) != hashes[k] for k, m in agent.modules().items()}
+    return first, last, changed
+
+
+def test_ddpg_update_changes_parameters_and_fits_a_fixed_batch():
+    torch.manual_seed(0)
+    agent = DDPG(OBS, ACT, tiny_config(actor_hidden=[128, 64], critic_hidden=[128, 64]).ddpg)
+    first, last, changed = _fixed_batch_losses(agent, random_batch())
+    assert changed == {
+        "actor": True,
+        "critic": True,
+        "actor_target": False,  # targets move only through update_targets()
+        "critic_target": False,
+    }
+    assert last["critic_loss"] < 0.1 * first["critic_loss"]
+    assert last["actor_loss"] < first["actor_loss"]  # Q(s, mu(s)) rises
+    agent.update_targets()
+    assert param_hash(agent.actor_target) != param_hash(copy.deepcopy(agent.actor))
+
+
+def test_maddpg_update_changes_parameters_and_fits_a_fixed_batch():
+    torch.manual_seed(0)
+    agent = MADDPG(OBS, ACT, tiny_config(actor_hidden=[128, 64], critic_hidden=[128, 64]).ddpg)
+    batch = random_batch(obs_shape=(2, OBS), act_shape=(2, ACT), reward_shape=(2,))
+    first, last, changed = _fixed_batch_losses(agent, batch)
+    for side in SIDES:
+        assert changed[f"{side}_actor"] and changed[f"{side}_critic"]
+        assert not changed[f"{side}_actor_target"] and not changed[f"{side}_critic_target"]
+        assert last[f"{side}_critic_loss"] < 0.1 * first[f"{side}_critic_loss"]
+        assert last[f"{side}_actor_loss"] < first[f"{side}_actor_loss"]
+
+
+def test_terminal_discount_stops_bootstrap():
+    """With reward 0 and discount 0 the target is exactly 0; with discount 1 it is gamma Q'."""
+    torch.manual_seed(0)
+    cfg = tiny_config(critic_lr=1e-9, actor_lr=1e-9).ddpg
+    agent = DDPG(OBS, ACT, cfg)
+    batch = random_batch(n=8)
+    batch = batch._replace(reward=torch.zeros(8), discount=torch.tensor([0.0, 1.0] * 4))
+    with torch.no_grad():
+        q = agent.critic(batch.obs, batch.action)
+        next_q = agent.critic_target(batch.next_obs, agent.actor_target(batch.next_obs))
+    y = cfg.gamma * batch.discount * next_q
+    loss = agent.update(batch)["critic_loss"]
+    assert loss == pytest.approx(float(((q - y) ** 2).mean()), rel=1e-5)
+    assert torch.all(y[0::2] == 0)
+
+
+def test_update_nan_guard():
+    agent = DDPG(OBS, ACT, tiny_config().ddpg)
+    batch = random_batch()
+    batch = batch._replace(reward=torch.full_like(batch.reward, math.nan))
+    before = param_hash(agent.critic)
+    with pytest.raises(NonFiniteError, match="critic loss is nan"):
+        agent.update(batch)
+    assert param_hash(agent.critic) == before
+
+
+# ----------------------------------------------------------------------------- exploration
+def test_exploration_schedule_units():
+    cfg = Config()
+    eps0, sig0 = schedule(cfg.ddpg, 0, cfg.attacker)
+    eps_end, sig_end = schedule(cfg.ddpg, cfg.ddpg.episodes - 1, cfg.attacker)
+    assert (eps0, sig0) == pytest.approx((0.1, 0.15))  # sigma 3 m/s^2 / a_max 20 m/s^2
+    assert (eps_end, sig_end) == (0.0, 0.0)
+    assert linear_decay(3.0, 0.0, 749, 1499) == pytest.approx(1.5)
+    assert noise_scale(cfg.defender) == pytest.approx(1 / 20)
+    rng = np.random.default_rng(0)
+    acts = np.array([noisy_action(np.array([0.99, 0.0]), 0.0, 0.15, rng) for _ in range(500)])
+    assert acts.max() <= 1.0 and acts.min() >= -1.0
+    assert acts[:, 1].std() == pytest.approx(0.15, rel=0.15)
+
+
+# ----------------------------------------------------------------------------- learning
+def test_ddpg_learns_the_fake_task(tmp_path):
+    t0 = time.perf_counter()
+    untrained = DDPG(OBS, ACT, tiny_config().ddpg)
+    base = evaluate(untrained.act)
+    result = train(
+        RunSpec(
+            stage="stage1",
+            out=tmp_path / "run",
+            config=tiny_config(episodes=50),
+            progress=False,
+            make_env=fake_factory(),
+        )
+    )
+    learned = evaluate(load_policy(result.policies["attacker"]))
+    assert result.done and result.episodes == 50 and result.updates > 300
+    assert learned >= 0.9 and learned > base + 0.5, (base, learned)
+    assert time.perf_counter() - t0 < 30
+
+
+# ----------------------------------------------------------------------------- transfer
+def _stage1_policy(tmp_path) -> Path:
+    res = train(
+        RunSpec(
+            stage="stage1",
+            out=tmp_path / "s1",
+            config=tiny_config(episodes=8),
+            progress=False,
+            make_env=fake_factory(),
+        )
+    )
+    return res.policies["attacker"]
+
+
+def test_transfer_stage2_defender_starts_from_stage1_actor(tmp_path):
+    s1 = _stage1_policy(tmp_path)
+    source = load_policy(s1)
+    # no updates happen (learning starts beyond the run), so the exported actor is the start
+    res = train(
+        RunSpec(
+            stage="stage2",
+            out=tmp_path / "s2",
+            config=tiny_config(episodes=1, learning_starts=5000),
+            opponent=s1,
+            init_actor=s1,
+            progress=False,
+            make_env=fake_factory(),
+        )
+    )
+    assert res.updates == 0
+    defender = load_policy(res.policies["defender"], side="defender")
+    assert defender.side == "defender" and defender.stage == "stage2"
+    assert defender.param_hash() == source.param_hash()
+    # and the agent-level API copies into the target too
+    agent = DDPG(OBS, ACT, tiny_config().ddpg)
+    agent.init_actor(source.actor.state_dict(), what="test")
+    assert param_hash(agent.actor) == param_hash(agent.actor_target) == source.param_hash()
+
+
+def test_frozen_opponent_unchanged_by_training(tmp_path):
+    opponent = load_policy(_stage1_policy(tmp_path), side="attacker")
+    before = opponent.param_hash()
+    factory = fake_factory()
+    res = train(
+        RunSpec(
+            stage="stage2",
+            out=tmp_path / "s2",
+            config=tiny_config(episodes=30, learning_starts=32),
+            opponent=opponent,
+            progress=False,
+            make_env=factory,
+        )
+    )
+    assert res.updates > 20
+    assert factory.made[0].opponent is opponent
+    assert factory.made[0].opponent_calls == res.env_steps
+    assert opponent.param_hash() == before
+    assert not any(p.requires_grad for p in opponent.actor.parameters())
+
+
+def test_shape_mismatch_is_explained(tmp_path):
+    path = export_policy(
+        tmp_path / "p.pt",
+        Actor(22, 2, (128, 64)),
+        side="attacker",
+        stage="stage1",
+        algo="ddpg",
+        config={},
+        episodes=0,
+    )
+    agent = DDPG(OBS, ACT, Config().ddpg)
+    with pytest.raises(ShapeMismatchError, match=r"net\.0\.weight: saved shape \(128, 22\)"):
+        agent.init_actor(load_policy(path).actor.state_dict(), what=str(path))
+    with pytest.raises(PolicyError, match="flies the attacker"):
+        load_policy(path, side="defender")
+
+
+# ----------------------------------------------------------------------------- policy files
+def test_policy_export_round_trip_and_size(tmp_path):
+    torch.manual_seed(0)
+    actor = Actor(OBS, ACT, (128, 64))
+    path = export_policy(
+        tmp_path / "policy.pt",
+        actor,
+        side="defender",
+        stage="stage2",
+        algo="ddpg",
+        config={"ddpg": {"gamma": 0.95}},
+        episodes=7,
+        git="abc",
+    )
+    assert path.stat().st_size < 100_000
+    pol = load_policy(tmp_path)  # a run directory works too
+    assert (pol.side, pol.stage, pol.algo, pol.obs_dim, pol.act_dim) == (
+        "defender",
+        "stage2",
+        "ddpg",
+        OBS,
+        ACT,
+    )
+    assert pol.meta["episodes"] == 7 and pol.config == {"ddpg": {"gamma": 0.95}}
+    obs = np.random.default_rng(0).random((4, OBS))
+    with torch.no_grad():
+        ref = actor(torch.as_tensor(obs, dtype=torch.float32)).numpy()
+    np.testing.assert_allclose(pol(obs), ref, rtol=0, atol=0)
+    assert pol(obs[0]).shape == (2,)
+    with pytest.raises(PolicyError, match="length 11"):
+        pol(np.zeros(5))
+
+
+def test_policy_spec_errors(tmp_path):
+    with pytest.raises(PolicyError, match="does not exist"):
+        load_policy(tmp_path / "nope.pt")
+    with pytest.raises(PolicyError, match="no shipped policy 'nope'"):
+        load_policy("shipped:nope")
+    (tmp_path / "junk.pt").write_bytes(b"not a zip file at all")
+    with pytest.raises(PolicyError, match="unreadable or truncated"):
+        load_policy(tmp_path / "junk.pt")
+    torch.save({"format": "something-else"}, tmp_path / "foreign.pt")
+    with pytest.raises(PolicyError, match="is not a uavmj policy"):
+        load_policy(tmp_path / "foreign.pt")
+    pilot = load_policy("heuristic:attacker")
+    assert pilot(np.array([0.1, 0.1, 0.1, 0.5, 1, 1, 1, 2, 1, 1, 1.0])).shape == (2,)
+    with pytest.raises(PolicyError, match="flies the attacker"):
+        load_policy("heuristic:attacker", side="defender")
+
+
+# ----------------------------------------------------------------------------- checkpoints
+def _final_weights(out: Path) -> dict:
+    ck = load_checkpoint(out / "checkpoint.pt")
+    return ck["agent"]["nets"]
+
+
+def _csv_rows(path: Path, drop=("wall_s",)) -> list[dict]:
+    with path.open() as f:
+        return [{k: v for k, v in r.items() if k not in drop} for r in csv.DictReader(f)]
+
+
+def _assert_same_nets(a: dict, b: dict):
+    assert a.keys() == b.keys()
+    for name in a:
+        for k in a[name]:
+            assert torch.equal(a[name][k], b[name][k]), f"{name}.{k} differs"
+
+
+@pytest.mark.parametrize("stage,algo", [("stage1", "ddpg"), ("duel", "maddpg")])
+def test_resume_is_bit_identical(tmp_path, stage, algo):
+    cfg = tiny_config(episodes=12, checkpoint_every=4)
+
+    def spec(out, **kw):
+        return RunSpec(
+            stage=stage,
+            algo=algo,
+            out=out,
+            config=cfg,
+            seed=3,
+            progress=False,
+            make_env=fake_factory(),
+            **kw,
+        )
+
+    full = train(spec(tmp_path / "full"))
+    part = train(spec(tmp_path / "part", stop_after=6))  # checkpoints at 4 and at the stop
+    assert part.episodes == 6 and not part.done
+    with pytest.raises(CheckpointError, match="pass --resume"):
+        train(spec(tmp_path / "part"))
+    resumed = train(spec(tmp_path / "part", resume=True))
+    assert resumed.done and resumed.episodes == full.episodes == 12
+    assert resumed.updates == full.updates and resumed.env_steps == full.env_steps
+    _assert_same_nets(_final_weights(tmp_path / "full"), _final_weights(tmp_path / "part"))
+    assert _csv_rows(tmp_path / "full" / "episodes.csv") == _csv_rows(
+        tmp_path / "part" / "episodes.csv"
+    )
+
+
+def test_episode_seed_depends_on_seed_and_episode():
+    seeds = {episode_seed(s, k) for s in range(3) for k in range(50)}
+    assert len(seeds) == 150 and episode_seed(1, 2) == episode_seed(1, 2)
+
+
+def test_bad_checkpoints_give_clear_errors(tmp_path):
+    out = tmp_path / "run"
+    cfg = tiny_config(episodes=2, checkpoint_every=1)
+    train(RunSpec(stage="stage1", out=out, config=cfg, progress=False, make_env=fake_factory()))
+    ck = out / "checkpoint.pt"
+    good = ck.read_bytes()
+
+    ck.write_bytes(good[: len(good) // 2])
+    with pytest.raises(CheckpointError, match="truncated"):
+        train(
+            RunSpec(
+                stage="stage1",
+                out=out,
+                config=cfg,
+                resume=True,
+                progress=False,
+                make_env=fake_factory(),
+            )
+        )
+    torch.save({"weights": torch.zeros(3)}, ck)
+    with pytest.raises(CheckpointError, match="not a uavmj checkpoint"):
+        load_checkpoint(ck)
+    ck.write_bytes(good)
+    with pytest.raises(CheckpointError, match="belongs to another run: stage = 'stage1'"):
+        train(
+            RunSpec(
+                stage="stage3",
+                out=out,
+                config=cfg,
+                resume=True,
+                progress=False,
+                make_env=fake_factory(),
+            )
+        )
+    other = tiny_config(episodes=2, checkpoint_every=1, batch_size=16)
+    with pytest.raises(CheckpointError, match="ddpg.batch_size: checkpoint 32, now 16"):
+        train(
+            RunSpec(
+                stage="stage1",
+                out=out,
+                config=other,
+                resume=True,
+                progress=False,
+                make_env=fake_factory(),
+            )
+        )
+    with pytest.raises(PolicyError, match="a training checkpoint"):
+        load_policy(ck)
+
+
+def test_nan_guard_stops_without_a_corrupt_checkpoint(tmp_path):
+    out = tmp_path / "run"
+    cfg = tiny_config(episodes=10, checkpoint_every=1)
+    with pytest.raises(NonFiniteError, match="non-finite reward"):
+        train(
+            RunSpec(
+                stage="stage1",
+                out=out,
+                config=cfg,
+                progress=False,
+                make_env=fake_factory(nan_at_episode=3),
+            )
+        )
+    ck = load_checkpoint(out / "checkpoint.pt")
+    assert ck["episode"] == 3  # the last good one
+    for nets in ck["agent"]["nets"].values():
+        assert all(torch.isfinite(t).all() for t in nets.values())
+    import json
+
+    assert json.loads((out / "run.json").read_text())["status"].startswith("failed")
+
+
+# ----------------------------------------------------------------------------- real tasks
+def _real_overrides(episodes: int) -> list[str]:
+    return [
+        "--episodes",
+        str(episodes),
+        "--set",
+        "sim.max_steps=30",
+        "--set",
+        "ddpg.buffer_size=400",
+        "--set",
+        "ddpg.learning_starts=100",
+        "--set",
+        "ddpg.batch_size=16",
+        "--set",
+        "ddpg.checkpoint_every=3",
+        "--no-progress",
+    ]
+
+
+def test_kill_9_and_resume_matches_uninterrupted_run(tmp_path):
+    """A real kinematic stage-1 run killed with SIGKILL mid-way and resumed equals a clean run."""
+    from uavmj.cli import main
+
+    episodes = 14
+    args = _real_overrides(episodes)
+    assert main(["train", "--stage", "stage1", "--out", str(tmp_path / "full"), *args]) == 0
+
+    out = tmp_path / "killed"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    cmd = [sys.executable, "-m", "uavmj", "train", "--stage", "stage1", "--out", str(out), *args]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    log = out / "episodes.csv"
+    deadline = time.time() + 60
+    rows = 0
+    while time.time() < deadline and proc.poll() is None:
+        rows = len(log.read_text().splitlines()) - 1 if log.exists() else 0
+        if rows >= 5:  # past the checkpoint of episode 3, before the end
+            break
+        time.sleep(0.01)
+    killed_mid_run = proc.poll() is None
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert killed_mid_run, proc.stderr.read().decode()
+    assert load_checkpoint(out / "checkpoint.pt")["episode"] < episodes
+
+    assert main(["train", "--stage", "stage1", "--out", str(out), *args, "--resume"]) == 0
+    _assert_same_nets(_final_weights(tmp_path / "full"), _final_weights(out))
+    full_rows, resumed_rows = _csv_rows(tmp_path / "full" / "episodes.csv"), _csv_rows(log)
+    assert [r["episode"] for r in resumed_rows] == [str(k) for k in range(episodes)]
+    assert full_rows == resumed_rows
+
+
+def test_curriculum_end_to_end_on_the_real_tasks(tmp_path, capsys):
+    from uavmj.cli import main
+
+    args = _real_overrides(2)
+    assert main(["curriculum", "--out", str(tmp_path), *args]) == 0
+    names = ["stage1", "stage2", "stage3_transfer", "stage3_scratch", "maddpg"]
+    for name in names:
+        assert (tmp_path / name / "run.json").is_file()
+        assert (tmp_path / name / "config.toml").is_file()
+        assert len(_csv_rows(tmp_path / name / "episodes.csv")) == 2
+    s1 = load_policy(tmp_path / "stage1")
+    assert load_policy(tmp_path / "stage2", side="defender").stage == "stage2"
+    assert load_policy(tmp_path / "stage3_transfer", side="attacker").stage == "stage3"
+    assert load_policy(tmp_path / "maddpg" / "policy_defender.pt", side="defender").algo == "maddpg"
+    duel_cols = _csv_rows(tmp_path / "maddpg" / "episodes.csv")[0]
+    assert {"return_attacker", "return_defender", "r_defender_sparse"} <= duel_cols.keys()
+    # a second call finds every run finished and changes nothing
+    before = s1.param_hash()
+    assert main(["curriculum", "--out", str(tmp_path), *args]) == 0
+    assert load_policy(tmp_path / "stage1").param_hash() == before
+    assert len(_csv_rows(tmp_path / "stage3_scratch" / "episodes.csv")) == 2
