@@ -12,11 +12,11 @@ from collections.abc import Callable
 from pathlib import Path
 
 from dm_control.rl import control
-from uavmj.tasks.duel import STATE_SIZE, ScenarioLike, ScenarioSource, UavTask, make_environment
-from uavmj.tasks.heuristics import HEURISTICS, OptimalRayPilot
 
 from uavmj.config import Config, replace
 from uavmj.physics import make_physics
+from uavmj.tasks.duel import STATE_SIZE, ScenarioLike, ScenarioSource, UavTask, make_environment
+from uavmj.tasks.heuristics import HEURISTICS, OptimalRayPilot
 
 __all__ = ["ALL_TASKS", "STATE_SIZE", "UavTask", "load", "make_task"]
 

@@ -21,13 +21,13 @@ import numpy as np
 from dm_control.rl import control
 from dm_control.suite import base
 from dm_env import specs
-from uavmj.tasks import rules
 
 from uavmj import names
 from uavmj.config import Config
 from uavmj.outcomes import CODE, OUTCOMES, RUNNING, classify
 from uavmj.physics import UavPhysics
 from uavmj.scenarios import Scenario, ScenarioError, load_scenarios, parse_scenario, sample_scenario
+from uavmj.tasks import rules
 
 Policy = Callable[[np.ndarray], np.ndarray]
 ScenarioLike = Scenario | Mapping | str | Path | Sequence[Scenario] | None

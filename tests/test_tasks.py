@@ -8,11 +8,11 @@ import unittest
 import numpy as np
 import pytest
 from dm_env import test_utils
-from uavmj.tasks.heuristics import optimal_heading_attacker, pure_pursuit_defender
 
 from uavmj import tasks
 from uavmj.config import Config, replace
 from uavmj.outcomes import OUTCOMES
+from uavmj.tasks.heuristics import optimal_heading_attacker, pure_pursuit_defender
 
 MODELS = ("kinematic", "dynamic")
 SHORT = replace(Config(), sim={"max_steps": 40})
@@ -144,6 +144,7 @@ del _case
 def test_gymnasium_check_env_and_pettingzoo_parallel_api():
     from gymnasium.utils.env_checker import check_env
     from pettingzoo.test import parallel_api_test
+
     from uavmj.tasks.adapters import UavDuelParallelEnv, UavGymEnv
 
     for name in ("stage1", "stage2", "stage3"):

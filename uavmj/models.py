@@ -21,6 +21,8 @@ from uavmj.lidar import TWO_PI
 if TYPE_CHECKING:
     from uavmj.physics import UavPhysics
 
+_SENSOR_OFF = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+
 __all__ = ["DynamicModel", "KinematicModel", "UavModel", "kinematic_step", "make_model"]
 
 
@@ -98,7 +100,13 @@ class DynamicModel:
 
     def advance(self, physics: UavPhysics, nstep: int) -> None:
         parked = physics.parked_state()
-        mujoco.mj_step(physics.model.ptr, physics.data.ptr, nstep)
+        model = physics.model.ptr
+        # Rays are read once, at the control instant: skip the sensors on every substep.
+        model.opt.disableflags |= _SENSOR_OFF
+        try:
+            mujoco.mj_step(model, physics.data.ptr, nstep)
+        finally:
+            model.opt.disableflags &= ~_SENSOR_OFF
         physics.restore_parked(parked)
         physics.update_sensors()
 
