@@ -23,11 +23,19 @@ def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, floa
     z2 = z * z
     centre = (p + z2 / (2 * n)) / (1 + z2 / n)
     half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / (1 + z2 / n)
-    return max(0.0, centre - half), min(1.0, centre + half)
+    lo = 0.0 if successes == 0 else max(0.0, centre - half)
+    hi = 1.0 if successes == n else min(1.0, centre + half)
+    return lo, hi
 
 
-def summarize(outcomes: Mapping[str, int], *, mean_episode_length: float,
-              wall_seconds: float, env_steps: int, **extra) -> dict:
+def summarize(
+    outcomes: Mapping[str, int],
+    *,
+    mean_episode_length: float,
+    wall_seconds: float,
+    env_steps: int,
+    **extra,
+) -> dict:
     """The evaluation JSON: counts of every label, win rates with Wilson 95% intervals.
 
     ``attacker_win_rate`` counts :data:`~uavmj.outcomes.ATTACKER_WINS`, ``defender_win_rate``
@@ -65,12 +73,18 @@ def format_summary(result: Mapping) -> str:
         c = result["outcomes"][label]
         lines.append(f"{label:28s} {c:8d} {100 * c / max(n, 1):7.2f}%")
     lo, hi = result["attacker_win_ci95"]
-    lines.append(f"{'attacker win rate':28s} {100 * result['attacker_win_rate']:7.2f}%  "
-                 f"(95% CI {100 * lo:.2f}-{100 * hi:.2f}%)")
+    lines.append(
+        f"{'attacker win rate':28s} {100 * result['attacker_win_rate']:7.2f}%  "
+        f"(95% CI {100 * lo:.2f}-{100 * hi:.2f}%)"
+    )
     lo, hi = result["defender_win_ci95"]
-    lines.append(f"{'defender win rate':28s} {100 * result['defender_win_rate']:7.2f}%  "
-                 f"(95% CI {100 * lo:.2f}-{100 * hi:.2f}%)")
-    lines.append(f"{n} episodes, mean length {result['mean_episode_length']:.1f} steps, "
-                 f"{result['env_steps']} env-steps in {result['wall_seconds']:.2f} s "
-                 f"({result['env_steps_per_s']:.0f} steps/s)")
+    lines.append(
+        f"{'defender win rate':28s} {100 * result['defender_win_rate']:7.2f}%  "
+        f"(95% CI {100 * lo:.2f}-{100 * hi:.2f}%)"
+    )
+    lines.append(
+        f"{n} episodes, mean length {result['mean_episode_length']:.1f} steps, "
+        f"{result['env_steps']} env-steps in {result['wall_seconds']:.2f} s "
+        f"({result['env_steps_per_s']:.0f} steps/s)"
+    )
     return "\n".join(lines)

@@ -1,0 +1,131 @@
+"""Wilson intervals, evaluation summaries and the eval command."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from uavmj.cli import main
+from uavmj.evaluation import episode_scenarios, evaluate
+from uavmj.outcomes import OUTCOMES
+from uavmj.scenarios import Scenario, save_scenarios
+from uavmj.stats import summarize, wilson_interval
+
+
+def score_test_interval(k: int, n: int, z: float = 1.959963984540054):
+    """Invert the score test numerically: all p with |k/n - p| <= z sqrt(p (1 - p) / n)."""
+    grid = np.linspace(0.0, 1.0, 2_000_001)
+    ok = np.abs(k / n - grid) <= z * np.sqrt(grid * (1 - grid) / n)
+    inside = grid[ok]
+    return inside.min(), inside.max()
+
+
+@pytest.mark.parametrize("k,n", [(0, 10), (3, 10), (10, 10), (50, 100), (9929, 10000), (1, 7)])
+def test_wilson_matches_inverted_score_test(k, n):
+    lo, hi = wilson_interval(k, n)
+    rlo, rhi = score_test_interval(k, n)
+    assert lo == pytest.approx(rlo, abs=2e-6)
+    assert hi == pytest.approx(rhi, abs=2e-6)
+    assert lo <= k / n <= hi
+
+
+def test_wilson_bad_input():
+    with pytest.raises(ValueError, match="successes"):
+        wilson_interval(5, 3)
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+
+
+def test_summary_counts_and_rates():
+    counts = {"target_reached": 7, "intercepted": 2, "timeout": 1}
+    s = summarize(counts, mean_episode_length=10.0, wall_seconds=2.0, env_steps=100)
+    assert s["episodes"] == 10 and sum(s["outcomes"].values()) == 10
+    assert set(s["outcomes"]) == set(OUTCOMES)
+    assert s["attacker_win_rate"] == 0.7 and s["defender_win_rate"] == 0.2
+    assert s["attacker_win_ci95"] == list(wilson_interval(7, 10))
+    with pytest.raises(ValueError, match="unknown outcome"):
+        summarize({"won": 1}, mean_episode_length=1, wall_seconds=1, env_steps=1)
+
+
+def test_episode_layouts_do_not_depend_on_chunking():
+    from uavmj.config import Config
+
+    cfg = Config()
+    whole = episode_scenarios(cfg, 7, 0, 6)
+    parts = episode_scenarios(cfg, 7, 0, 2) + episode_scenarios(cfg, 7, 2, 4)
+    for a, b in zip(whole, parts, strict=True):
+        np.testing.assert_array_equal(a.obstacles, b.obstacles)
+    other = episode_scenarios(cfg, 8, 0, 1)[0]
+    assert not np.array_equal(other.obstacles, whole[0].obstacles)
+
+
+@pytest.mark.parametrize("stage", ["stage1", "stage2", "stage3", "duel"])
+def test_single_backend_counts_sum_to_episodes(stage):
+    r = evaluate(stage, episodes=4, backend="single", seed=1)
+    assert r["episodes"] == 4 and sum(r["outcomes"].values()) == 4
+    assert r["env_steps"] >= 4 and math.isfinite(r["mean_episode_length"])
+    assert len(r["episode_outcomes"]) == 4
+
+
+def test_scenario_file_replays_the_same_layouts(tmp_path):
+    from uavmj.config import Config
+
+    layouts = episode_scenarios(Config(), 3, 0, 3)
+    path = save_scenarios(tmp_path / "s.jsonl", layouts)
+    a = evaluate("stage2", episodes=5, scenarios=path, backend="single", seed=0)
+    b = evaluate("stage2", episodes=5, scenarios=path, backend="single", seed=99)
+    assert a["episode_outcomes"] == b["episode_outcomes"]
+    # episode 3 uses line 0 again: the same layout gives the same outcome
+    assert a["episode_outcomes"][3] == a["episode_outcomes"][0]
+
+
+def test_eval_cli_writes_json(tmp_path, capsys):
+    out = tmp_path / "r.json"
+    rc = main(
+        [
+            "eval",
+            "--stage",
+            "stage1",
+            "--episodes",
+            "3",
+            "--backend",
+            "single",
+            "--quiet",
+            "--json",
+            str(out),
+        ]
+    )
+    assert rc == 0
+    data = json.loads(out.read_text())
+    for key in (
+        "episodes",
+        "outcomes",
+        "attacker_win_rate",
+        "attacker_win_ci95",
+        "defender_win_rate",
+        "wall_seconds",
+        "env_steps",
+    ):
+        assert key in data
+    assert data["episodes"] == 3
+    assert "attacker win rate" in capsys.readouterr().out
+
+
+def test_bad_spec_errors():
+    from uavmj.agents.policy import PolicyError
+
+    with pytest.raises(PolicyError):
+        evaluate("stage1", attacker="heuristic:defender", episodes=1, backend="single")
+    with pytest.raises(PolicyError, match="does not exist"):
+        evaluate("stage1", attacker="/nonexistent/policy.pt", episodes=1, backend="single")
+    with pytest.raises(ValueError, match="stage"):
+        evaluate("stage9", episodes=1)
+
+
+def test_fixed_scenario_object_is_accepted(tmp_path):
+    sc = Scenario(np.array([[50.0, 40.0, 5.0]]))
+    path = save_scenarios(tmp_path / "one.jsonl", [sc])
+    r = evaluate("stage1", episodes=2, scenarios=path, backend="single")
+    assert r["episode_outcomes"][0] == r["episode_outcomes"][1]

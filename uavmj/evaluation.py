@@ -1,0 +1,241 @@
+"""Monte Carlo evaluation of a policy pair: ``uavmj eval``.
+
+Episode ``k`` of an evaluation with seed ``s`` flies the layout sampled from
+``numpy.random.default_rng([s, k])`` or, with ``--scenarios FILE``, line ``k`` of the file
+(cycling), so that every policy pair meets the same layouts and the outcome of an episode does not
+depend on how the episodes are split into batches or chunks. Actors run deterministically.
+
+Two backends run the same rules: ``batch`` (default; all worlds stepped together, one batched
+actor call per step, :mod:`uavmj.batch`) and ``single`` (one dm_control environment, episode after
+episode; the reference the batch is tested against).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections import Counter
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from uavmj.config import Config, load_config, replace
+from uavmj.io import atomic_write_json
+from uavmj.scenarios import Scenario, load_scenarios, sample_scenario
+from uavmj.stats import format_summary, summarize
+
+STAGES = ("stage1", "stage2", "stage3", "duel")
+Policy = Callable[[np.ndarray], np.ndarray]
+
+
+def episode_scenarios(
+    config: Config, seed: int, start: int, count: int, scenarios: list[Scenario] | None = None
+) -> list[Scenario]:
+    """Scenarios of episodes ``start .. start + count - 1`` (see the module docstring)."""
+    if scenarios:
+        return [scenarios[k % len(scenarios)] for k in range(start, start + count)]
+    return [
+        sample_scenario(config, np.random.default_rng([seed, k]))
+        for k in range(start, start + count)
+    ]
+
+
+def resolve_spec(spec: str | Policy | None, side: str) -> Policy:
+    """A frozen policy for ``side`` from a SPEC: a path, run directory, ``shipped:NAME``,
+    ``heuristic`` (the scripted pilot of this side) or ``heuristic:SIDE``; callables pass."""
+    if spec is None or spec == "heuristic":
+        spec = f"heuristic:{side}"
+    if callable(spec):
+        return spec
+    from uavmj.agents.policy import load_policy
+
+    return load_policy(spec, side=side)
+
+
+def _policies(stage: str, attacker, defender) -> dict[str, Policy]:
+    pol = {"attacker": resolve_spec(attacker, "attacker")}
+    if stage != "stage1":
+        pol["defender"] = resolve_spec(defender, "defender")
+    return pol
+
+
+def run_single(
+    stage: str,
+    policies: dict[str, Policy],
+    scenarios: list[Scenario],
+    *,
+    config: Config,
+    progress: bool = False,
+) -> dict:
+    """Episodes one after another in the dm_control task (the reference backend).
+
+    Returns ``{"outcomes": [...], "lengths": [...], "env_steps": int}``, one entry per scenario.
+    """
+    from uavmj import tasks
+
+    # stage2/3 differ only in who sees whom; both UAVs act from their policies in eval.
+    opponent = None
+    if stage == "stage2":
+        opponent = policies["attacker"]
+    elif stage == "stage3":
+        opponent = policies["defender"]
+    env = tasks.load(stage, model=None, config=config, scenario=scenarios, opponent=opponent)
+    learners = env.task.learners
+    outcomes, lengths = [], []
+    bar = _bar(len(scenarios), progress, "episodes")
+    for _ in scenarios:
+        ts = env.reset()
+        while not ts.last():
+            if env.task.learner:
+                action = policies[env.task.learner](ts.observation["state"])
+            else:
+                action = {u: policies[u](ts.observation[f"{u}_state"]) for u in learners}
+            ts = env.step(action)
+        outcomes.append(env.task.outcome)
+        lengths.append(env.task.steps)
+        bar.update(1)
+    bar.close()
+    return {"outcomes": outcomes, "lengths": lengths, "env_steps": int(sum(lengths))}
+
+
+def _bar(total: int, enabled: bool, unit: str):
+    from tqdm import tqdm
+
+    return tqdm(total=total, disable=not enabled, unit=unit, dynamic_ncols=True)
+
+
+def evaluate(
+    stage: str,
+    *,
+    attacker=None,
+    defender=None,
+    episodes: int = 1000,
+    model: str | None = None,
+    seed: int = 0,
+    scenarios: str | Path | None = None,
+    config: Config | None = None,
+    backend: str = "batch",
+    batch_size: int = 10_000,
+    progress: bool = False,
+) -> dict:
+    """Evaluate a policy pair on ``stage``; returns the summary of :func:`uavmj.stats.summarize`.
+
+    Args:
+      stage: ``stage1`` (attacker alone), ``stage2`` / ``stage3`` (the attacker's lidar does not
+        / does see the defender), ``duel``.
+      attacker, defender: SPECs (see :func:`resolve_spec`); default the scripted pilots.
+      episodes: number of episodes.
+      model: ``kinematic`` or ``dynamic`` (default ``config.sim.model``).
+      seed: layout seed (ignored for layouts when ``scenarios`` is given).
+      scenarios: a JSON-lines scenario file; episode k uses line k, cycling.
+      backend: ``batch`` or ``single``.
+    """
+    if stage not in STAGES:
+        raise ValueError(f"stage = {stage!r} is not allowed: one of {', '.join(STAGES)}")
+    if episodes < 1:
+        raise ValueError(f"episodes = {episodes} must be >= 1")
+    config = config or Config()
+    if model is not None and model != config.sim.model:
+        config = replace(config, sim={"model": model})
+    file_scenarios = load_scenarios(scenarios) if scenarios else None
+    policies = _policies(stage, attacker, defender)
+    start = time.perf_counter()
+    if backend == "single":
+        layouts = episode_scenarios(config, seed, 0, episodes, file_scenarios)
+        raw = run_single(stage, policies, layouts, config=config, progress=progress)
+    elif backend == "batch":
+        from uavmj.batch import evaluate_batched
+
+        raw = evaluate_batched(
+            stage,
+            policies,
+            episodes,
+            config=config,
+            seed=seed,
+            scenarios=file_scenarios,
+            batch_size=batch_size,
+            progress=progress,
+        )
+    else:
+        raise ValueError(f"backend = {backend!r} is not allowed: 'batch' or 'single'")
+    wall = time.perf_counter() - start
+    counts = Counter(raw["outcomes"])
+    lengths = np.asarray(raw["lengths"], dtype=float)
+    return summarize(
+        counts,
+        mean_episode_length=float(lengths.mean()),
+        wall_seconds=wall,
+        env_steps=raw["env_steps"],
+        stage=stage,
+        model=config.sim.model,
+        seed=seed,
+        scenarios=str(scenarios) if scenarios else None,
+        backend=backend,
+        attacker=str(attacker or "heuristic"),
+        defender=None if stage == "stage1" else str(defender or "heuristic"),
+        episode_outcomes=list(raw["outcomes"]) if len(raw["outcomes"]) <= 100_000 else None,
+    )
+
+
+# ---------------------------------------------------------------------- CLI
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--stage", choices=STAGES, default="stage1")
+    p.add_argument(
+        "--attacker",
+        default="heuristic",
+        help="policy.pt path, run dir, shipped:NAME or heuristic (default)",
+    )
+    p.add_argument("--defender", default="heuristic", help="as --attacker; unused in stage1")
+    p.add_argument("--episodes", type=int, default=1000)
+    p.add_argument(
+        "--model",
+        choices=("kinematic", "dynamic"),
+        default=None,
+        help="UAV model (default: the config's, kinematic)",
+    )
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--scenarios", help="JSON-lines scenario file; episode k uses line k")
+    p.add_argument("--config", help="TOML config file")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="config override, e.g. sim.max_steps=300 (repeatable)",
+    )
+    p.add_argument("--backend", choices=("batch", "single"), default="batch")
+    p.add_argument(
+        "--batch-size",
+        type=int,
+        default=10_000,
+        help="worlds stepped together (memory grows with it)",
+    )
+    p.add_argument("--json", help="write the result JSON here (atomically)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    config = load_config(args.config, args.set)
+    result = evaluate(
+        args.stage,
+        attacker=args.attacker,
+        defender=args.defender,
+        episodes=args.episodes,
+        model=args.model,
+        seed=args.seed,
+        scenarios=args.scenarios,
+        config=config,
+        backend=args.backend,
+        batch_size=args.batch_size,
+        progress=not args.quiet,
+    )
+    title = f"{args.stage} on the {result['model']} model: attacker {result['attacker']}"
+    if result["defender"]:
+        title += f" vs defender {result['defender']}"
+    print(title)
+    print(format_summary(result))
+    if args.json:
+        atomic_write_json(args.json, result)
+        print(f"wrote {args.json}")
+    return 0
