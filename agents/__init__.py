@@ -1,0 +1,47 @@
+"""PyTorch agents: replay buffer, DDPG, MADDPG, the transfer curriculum, checkpoints, policies.
+
+=================  ==========================================================================
+module             what it holds
+=================  ==========================================================================
+``buffer``         :class:`ReplayBuffer` (pre-allocated, uniform sampling, typed batches)
+``networks``       MLP builder, :class:`Actor`, :class:`Critic`, soft update, shape-checked load
+``exploration``    eq. 10-11 noise and epsilon-random actions, their linear schedules
+``ddpg``           :class:`DDPG` (paper section 3.4)
+``maddpg``         :class:`MADDPG`: ``ddpg`` with centralised critics
+``training``       :func:`train` one stage into a run directory (:class:`RunSpec`)
+``curriculum``     the five runs of paper Table 1 plus MADDPG
+``checkpoint``     atomic ``checkpoint.pt`` with everything needed to resume exactly
+``policy``         ``policy.pt`` export and :func:`load_policy` (path, run dir, ``shipped:NAME``,
+                   ``heuristic:SIDE``)
+``presets``        ``paper`` and ``tuned`` config overlays
+``commands``       ``uavmj train``; ``curriculum_cli``: ``uavmj curriculum``
+=================  ==========================================================================
+
+The names below are imported lazily, so that ``import uavmj.agents`` does not load torch.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+_LAZY = {
+    "DDPG": "uavmj.agents.ddpg",
+    "MADDPG": "uavmj.agents.maddpg",
+    "Policy": "uavmj.agents.policy",
+    "PolicyError": "uavmj.agents.policy",
+    "export_policy": "uavmj.agents.policy",
+    "load_policy": "uavmj.agents.policy",
+    "ReplayBuffer": "uavmj.agents.buffer",
+    "RunSpec": "uavmj.agents.training",
+    "train": "uavmj.agents.training",
+    "run_curriculum": "uavmj.agents.curriculum",
+    "build_config": "uavmj.agents.presets",
+}
+
+__all__ = sorted(_LAZY)
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'uavmj.agents' has no attribute {name!r}")

@@ -21,7 +21,6 @@ from uavmj.agents.networks import ShapeMismatchError
 from uavmj.agents.policy import PolicyError
 from uavmj.agents.presets import PRESETS, build_config
 from uavmj.agents.training import STAGES, RunResult, RunSpec, train
-
 from uavmj.config import Config, ConfigError
 
 __all__ = ["add_arguments", "add_common_arguments", "config_from_args", "run"]
@@ -38,8 +37,8 @@ USER_ERRORS = (
 )
 
 
-def add_common_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options shared by ``train`` and ``curriculum``."""
+def add_common_arguments(parser: argparse.ArgumentParser, *, resume: bool = True) -> None:
+    """Options shared by ``train`` and ``curriculum`` (which always resumes: no ``--resume``)."""
     g = parser.add_argument_group("configuration (later wins: preset, --config, --set, flags)")
     g.add_argument("--preset", choices=sorted(PRESETS), default="paper", help="default: paper")
     g.add_argument("--config", metavar="FILE.toml", help="TOML file of config sections")
@@ -54,7 +53,8 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--episodes", type=int, metavar="N", help="training episodes (ddpg.episodes)")
     r = parser.add_argument_group("run")
     r.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
-    r.add_argument("--resume", action="store_true", help="continue from OUT's checkpoint.pt")
+    if resume:
+        r.add_argument("--resume", action="store_true", help="continue from OUT's checkpoint.pt")
     r.add_argument("--threads", type=int, default=1, help="torch threads (default 1: fastest)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--tensorboard", action="store_true", help="also write OUT/tb (if installed)")
@@ -115,7 +115,7 @@ def spec_from_args(args: argparse.Namespace) -> RunSpec:
         init = args.attacker
     if init is not None and init.lower() == "none":
         init = None
-    return RunSpec(
+    spec = RunSpec(
         stage=stage,
         out=args.out,
         config=config_from_args(args),
@@ -130,10 +130,14 @@ def spec_from_args(args: argparse.Namespace) -> RunSpec:
         preset=args.preset,
         name=Path(args.out).name,
     )
+    spec.validate()
+    return spec
 
 
 def report(result: RunResult) -> str:
     """One line summarising a run."""
+    if result.session_episodes == 0:
+        return f"{result.out}: already finished ({result.episodes} episodes)"
     means = ", ".join(f"{s} {v:.2f}" for s, v in result.mean100.items())
     return (
         f"{result.out}: {result.episodes} episodes, {result.env_steps} env steps, "

@@ -21,7 +21,6 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from uavmj.agents.training import RunResult, RunSpec, policy_paths, train
-
 from uavmj.config import Config
 
 __all__ = ["CURRICULUM", "CurriculumStep", "curriculum_specs", "run_curriculum"]

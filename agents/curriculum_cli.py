@@ -28,7 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="NAMES",
         help="comma-separated subset of " + ", ".join(RUN_NAMES) + " (their inputs must exist)",
     )
-    add_common_arguments(parser)
+    add_common_arguments(parser, resume=False)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -22,9 +22,9 @@ import copy
 import numpy as np
 import torch
 import torch.nn.functional as F
+
 from uavmj.agents.buffer import Batch
 from uavmj.agents.networks import Actor, Critic, load_matching, make_adam, soft_update
-
 from uavmj.config import DDPGConfig
 
 __all__ = ["DDPG", "NonFiniteError"]

@@ -27,8 +27,8 @@ from typing import Any
 
 import numpy as np
 import torch
-from uavmj.agents.networks import Actor, ShapeMismatchError, load_matching, param_hash
 
+from uavmj.agents.networks import Actor, ShapeMismatchError, load_matching, param_hash
 from uavmj.io import atomic_write
 
 __all__ = [
@@ -68,6 +68,9 @@ class Policy:
         self.obs_dim = actor.obs_dim
         self.act_dim = actor.act_dim
         self.source = source
+        # NumPy views of the weights (no copies) for fast single-observation calls
+        linears = [m for m in self.actor.net if isinstance(m, torch.nn.Linear)]
+        self._layers = [(m.weight.detach().numpy(), m.bias.detach().numpy()) for m in linears]
 
     @property
     def config(self) -> dict:
@@ -75,12 +78,25 @@ class Policy:
         return self.meta.get("config", {})
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """Actions (float64) for ``(obs_dim,)`` or ``(n, obs_dim)`` observations.
+
+        A single observation takes a NumPy forward pass (about 6x faster than torch for one
+        row; equal to the torch actor up to float32 rounding); batches go through torch.
+        """
         obs = np.asarray(obs, dtype=np.float32)
         if obs.shape[-1] != self.obs_dim:
             raise PolicyError(
                 f"policy {self.source or self.side} takes observations of length {self.obs_dim}, "
                 f"got shape {obs.shape}"
             )
+        if obs.ndim == 1:
+            x = obs
+            last = len(self._layers) - 1
+            for i, (w, b) in enumerate(self._layers):
+                x = w @ x + b
+                if i < last:
+                    x = np.maximum(x, 0.0)
+            return np.tanh(x).astype(np.float64)
         with torch.inference_mode():
             return self.actor(torch.from_numpy(obs)).numpy().astype(np.float64)
 

@@ -11,9 +11,8 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import tomllib
+from pathlib import Path
 
 from uavmj.config import Config, ConfigError, apply_overrides, config_from_dict, replace
 

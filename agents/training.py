@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 import torch
+
 from uavmj.agents.buffer import ReplayBuffer
 from uavmj.agents.checkpoint import (
     CheckpointError,
@@ -41,7 +42,6 @@ from uavmj.agents.exploration import noisy_action, schedule
 from uavmj.agents.logging import EpisodeLog, git_revision, update_run_info
 from uavmj.agents.maddpg import MADDPG, SIDES
 from uavmj.agents.policy import export_policy, load_policy
-
 from uavmj.config import Config, config_to_dict, dump_config
 
 __all__ = [
@@ -125,6 +125,8 @@ class RunSpec:
             )
         if self.opponent is not None and STAGES[self.stage][1] is None:
             raise ValueError(f"stage {self.stage} has no frozen opponent, but one was given")
+        if self.seed < 0:
+            raise ValueError(f"seed = {self.seed} must be a non-negative integer")
         if self.threads < 1:
             raise ValueError(f"threads = {self.threads} must be at least 1")
 
@@ -144,6 +146,7 @@ class RunResult:
     env_steps_per_s: float
     updates_per_s: float
     done: bool
+    session_episodes: int = 0  # episodes run by this call (0: it was already finished)
 
 
 def policy_paths(out: Path, algo: str, sides: tuple[str, ...]) -> dict[str, Path]:
@@ -263,6 +266,8 @@ def train(spec: RunSpec) -> RunResult:
         log = EpisodeLog(out / "episodes.csv", resume_from=start_episode, tensorboard=tb)
         print(f"[{spec.name or spec.stage}] resuming {out} at episode {start_episode}", flush=True)
     else:
+        if spec.resume and (out / "episodes.csv").exists():
+            print(f"[{spec.name or spec.stage}] no checkpoint in {out}: starting over", flush=True)
         if spec.init_actor is not None:
             source = load_policy(spec.init_actor)
             if not hasattr(source, "actor"):
@@ -436,10 +441,13 @@ def train(spec: RunSpec) -> RunResult:
         mean100={s: float(np.mean(returns[s])) if returns[s] else math.nan for s in sides},
         success100=float(np.mean(successes)) if successes else math.nan,
         policies=paths,
-        env_steps_per_s=session_steps / el if el > 0 else math.nan,
+        env_steps_per_s=session_steps / el if session_steps else math.nan,
         updates_per_s=session_updates / updates_t if updates_t > 0 else math.nan,
         done=done,
+        session_episodes=episode - start_episode,
     )
+    if result.session_episodes == 0:
+        return result  # nothing ran: keep run.json as the last session left it
     update_run_info(
         out / "run.json",
         status="done" if done else f"stopped at episode {episode}",
@@ -450,13 +458,16 @@ def train(spec: RunSpec) -> RunResult:
         mean100=result.mean100,
         success100=result.success100,
         last_session={
-            "env_steps_per_s": round(result.env_steps_per_s, 1),
-            "updates_per_s": None
-            if math.isnan(result.updates_per_s)
-            else round(result.updates_per_s, 1),
+            "episodes": [start_episode, episode],
+            "env_steps_per_s": _round(result.env_steps_per_s),
+            "updates_per_s": _round(result.updates_per_s),
         },
     )
     return result
+
+
+def _round(x: float) -> float | None:
+    return None if math.isnan(x) else round(x, 1)
 
 
 def _describe(opponent: Any, side: str | None) -> str | None:

@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 import torch
 from dm_env import specs
+
 from uavmj.agents.buffer import Batch, ReplayBuffer
 from uavmj.agents.checkpoint import CheckpointError, load_checkpoint
 from uavmj.agents.ddpg import DDPG, NonFiniteError
@@ -31,7 +32,6 @@ from uavmj.agents.maddpg import MADDPG
 from uavmj.agents.networks import Actor, ShapeMismatchError, param_hash, soft_update
 from uavmj.agents.policy import PolicyError, export_policy, load_policy
 from uavmj.agents.training import RunSpec, episode_seed, train
-
 from uavmj.config import Config, replace
 
 OBS = 11
@@ -482,7 +482,8 @@ def test_policy_export_round_trip_and_size(tmp_path):
     with torch.no_grad():
         ref = actor(torch.as_tensor(obs, dtype=torch.float32)).numpy()
     np.testing.assert_allclose(pol(obs), ref, rtol=0, atol=0)
-    assert pol(obs[0]).shape == (2,)
+    for row, expected in zip(obs, ref, strict=True):  # the NumPy single-row path
+        np.testing.assert_allclose(pol(row), expected, rtol=0, atol=1e-6)
     with pytest.raises(PolicyError, match="length 11"):
         pol(np.zeros(5))
 
@@ -702,3 +703,47 @@ def test_curriculum_end_to_end_on_the_real_tasks(tmp_path, capsys):
     assert main(["curriculum", "--out", str(tmp_path), *args]) == 0
     assert load_policy(tmp_path / "stage1").param_hash() == before
     assert len(_csv_rows(tmp_path / "stage3_scratch" / "episodes.csv")) == 2
+
+
+# ----------------------------------------------------------------------------- CLI and presets
+def _parse(argv):
+    from uavmj.cli import build_parser
+
+    return build_parser().parse_args(argv)
+
+
+def test_cli_specs_and_presets(tmp_path):
+    from uavmj.agents.commands import spec_from_args
+
+    s = spec_from_args(_parse(["train", "--stage", "stage2", "--attacker", "a.pt", "--out", "x"]))
+    assert (s.stage, s.algo, s.opponent, s.init_actor) == ("stage2", "ddpg", "a.pt", "a.pt")
+    assert s.config == Config() and s.threads == 1  # paper preset = Table 5 defaults
+    s = spec_from_args(
+        _parse(["train", "--stage", "stage2", "--attacker", "a.pt", "--init-actor", "none"]
+               + ["--out", "x"])
+    )  # fmt: skip
+    assert s.init_actor is None
+    s = spec_from_args(_parse(["train", "--algo", "maddpg", "--out", "x"]))
+    assert (s.stage, s.algo) == ("duel", "maddpg")
+    toml = tmp_path / "c.toml"
+    toml.write_text("[ddpg]\nbatch_size = 128\nepisodes = 10\n")
+    s = spec_from_args(
+        _parse(["train", "--out", "x", "--preset", "tuned", "--config", str(toml)]
+               + ["--set", "ddpg.gamma=0.9", "--episodes", "7", "--model", "dynamic"])
+    )  # fmt: skip
+    d = s.config.ddpg
+    assert (d.learning_starts, d.batch_size, d.gamma, d.episodes) == (5000, 128, 0.9, 7)
+    assert s.config.sim.model == "dynamic"
+    with pytest.raises(ValueError, match="maddpg trains the duel"):
+        spec_from_args(_parse(["train", "--stage", "stage1", "--algo", "maddpg", "--out", "x"]))
+    with pytest.raises(ValueError, match="stage stage1 has none"):
+        spec_from_args(_parse(["train", "--defender", "d.pt", "--out", "x"]))
+
+
+def test_cli_reports_errors_without_traceback(tmp_path, capsys):
+    from uavmj.cli import main
+
+    rc = main(["train", "--stage", "stage2", "--attacker", str(tmp_path / "missing.pt")]
+              + ["--out", str(tmp_path / "run"), "--no-progress"])  # fmt: skip
+    assert rc == 2
+    assert "missing.pt does not exist" in capsys.readouterr().err
