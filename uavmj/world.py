@@ -36,6 +36,23 @@ def visual_height_km(config: Config) -> float:
     return config.obstacles.height_km + 0.5 - config.lidar.height_km
 
 
+#: Name of the aircraft-shaped visual mesh (``assets/uav_wing.obj``, see uavmj.render.mesh).
+UAV_MESH = "uav_wing"
+
+
+@functools.lru_cache(maxsize=1)
+def _uav_mesh_attrs() -> dict[str, str]:
+    """``vertex``/``face`` attributes of the UAV mesh, inlined so the MJCF is self-contained."""
+    vertices, faces = [], []
+    for line in asset_path(UAV_MESH + ".obj").read_text().splitlines():
+        parts = line.split()
+        if parts and parts[0] == "v":
+            vertices += parts[1:4]
+        elif parts and parts[0] == "f":
+            faces += [str(int(p.split("/")[0]) - 1) for p in parts[1:4]]
+    return {"vertex": " ".join(vertices), "face": " ".join(faces)}
+
+
 def _fmt(*values: float) -> str:
     return " ".join(f"{v:.12g}" for v in values)
 
@@ -79,8 +96,8 @@ def _add_uav(
         body,
         "geom",
         name=names.visual_geom(uav),
-        type="box",
-        size=_fmt(1.2, 0.8, 0.05),
+        type="mesh",
+        mesh=UAV_MESH,
         pos=_fmt(0, 0, vz),
         material=f"{uav}_material",
         group=1,
@@ -170,6 +187,7 @@ def world_xml(config: Config, radii_km: tuple[float, ...] | None = None) -> str:
     radii = tuple(config.obstacles.radii_km if radii_km is None else radii_km)
     root = ET.parse(asset_path("world_base.xml")).getroot()
     root.find("option").set("timestep", _fmt(config.sim.sim_dt_s))
+    _sub(root.find("asset"), "mesh", name=UAV_MESH, **_uav_mesh_attrs())
     world = root.find("worldbody")
     a = config.arena
     cx, cy = (a.x_min_km + a.x_max_km) / 2, (a.y_min_km + a.y_max_km) / 2

@@ -1,0 +1,425 @@
+"""``uavmj render``: play episodes of a stage or the duel and write mp4 / gif videos and png stills.
+
+Each episode is played headless first (fast) with its physics state recorded at every control
+step; an episode that passes ``--only-outcome`` is then rendered from those states, one frame per
+step plus the initial state, so that discarded episodes cost no rendering.
+
+Examples::
+
+    uavmj render --stage stage1 --out renders/stage1.gif --size 320x240
+    uavmj render --stage stage3 --attacker heuristic --defender shipped:stage2_defender \\
+        --only-outcome intercepted --episodes 2 --split --out renders/duel.mp4 --still duel.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "EpisodeRecord",
+    "add_arguments",
+    "learners_of",
+    "make_env",
+    "parse_size",
+    "play_episode",
+    "render_record",
+    "resolve_policy",
+    "run",
+]
+
+STAGES = ("stage1", "stage2", "stage3", "duel")
+#: The UAVs that fly in each stage; the policy of the first learner is fed ``obs["state"]``.
+LEARNERS = {
+    "stage1": ("attacker",),
+    "stage2": ("defender",),
+    "stage3": ("attacker",),
+    "duel": ("attacker", "defender"),
+}
+#: The frozen opponent of each single-learner stage (passed to ``uavmj.tasks.load``).
+OPPONENT = {"stage2": "attacker", "stage3": "defender"}
+
+
+class RenderCommandError(ValueError):
+    """A command-line value is unusable; the message says which and why."""
+
+
+# ---------------------------------------------------------------------- policies
+def resolve_policy(spec: str, side: str, config=None) -> Callable[[np.ndarray], np.ndarray]:
+    """A policy ``(11,) -> (2,)`` for ``side`` from a command-line SPEC.
+
+    ``heuristic`` (or ``heuristic:<side>``) is the scripted pilot of
+    :mod:`uavmj.tasks.heuristics` for this side and config; anything else (a checkpoint or
+    ``policy.pt`` path, a run directory, ``shipped:NAME``) goes to ``uavmj.agents``'
+    ``load_policy(spec, side=side)`` when that module is available.
+    """
+    spec = str(spec).strip()
+    if spec in ("heuristic", f"heuristic:{side}", "scripted"):
+        from uavmj.tasks.heuristics import HEURISTICS
+
+        return HEURISTICS[side](config)
+    if spec.startswith("heuristic:"):
+        raise RenderCommandError(f"--{side} {spec}: a heuristic for the {side} is 'heuristic'")
+    try:
+        from uavmj.agents.policy import load_policy
+    except ImportError as e:
+        raise RenderCommandError(
+            f"--{side} {spec}: loading trained policies needs uavmj.agents.policy ({e}); "
+            "use --{side} heuristic"
+        ) from None
+    try:
+        return load_policy(spec, side=side)
+    except (OSError, ValueError) as e:  # PolicyError is a ValueError
+        raise RenderCommandError(f"--{side} {spec}: {e}") from None
+
+
+# ---------------------------------------------------------------------- episodes
+@dataclass
+class EpisodeRecord:
+    """One played episode: the physics state at every control step (initial state first)."""
+
+    index: int
+    states: list[np.ndarray] = field(default_factory=list)
+    times: list[float] = field(default_factory=list)
+    outcome: str | None = None
+
+    @property
+    def steps(self) -> int:
+        return len(self.states) - 1
+
+
+def learners_of(stage: str) -> tuple[str, ...]:
+    return LEARNERS[stage]
+
+
+def make_env(
+    stage: str,
+    *,
+    policies: dict[str, Callable],
+    model: str = "kinematic",
+    seed: int | None = 0,
+    scenario=None,
+    config=None,
+):
+    """The dm_control environment of ``stage`` with the frozen opponent's policy plugged in."""
+    from uavmj import tasks
+
+    if stage not in STAGES:
+        raise RenderCommandError(f"--stage {stage!r} is not allowed: one of {', '.join(STAGES)}")
+    opponent = policies.get(OPPONENT[stage]) if stage in OPPONENT else None
+    return tasks.load(
+        stage, model=model, seed=seed, scenario=scenario, config=config, opponent=opponent
+    )
+
+
+def play_episode(env, stage: str, policies: dict[str, Callable], index: int = 0) -> EpisodeRecord:
+    """Play one episode headless, recording the physics state after reset and every step."""
+    physics = env.physics
+    ts = env.reset()
+    rec = EpisodeRecord(index)
+    rec.states.append(physics.get_state().copy())
+    rec.times.append(float(physics.data.time))
+    learners = LEARNERS[stage]
+    while not ts.last():
+        if len(learners) == 1:
+            action = policies[learners[0]](ts.observation["state"])
+        else:
+            action = {u: policies[u](ts.observation[f"{u}_state"]) for u in learners}
+        ts = env.step(action)
+        rec.states.append(physics.get_state().copy())
+        rec.times.append(float(physics.data.time))
+    rec.outcome = env.task.outcome
+    return rec
+
+
+def render_record(
+    physics,
+    record: EpisodeRecord,
+    *,
+    width: int,
+    height: int,
+    camera: str = "top",
+    hud: bool = True,
+    options=None,
+    frames: bool = True,
+    on_frame: Callable[[np.ndarray], None] | None = None,
+    progress=None,
+) -> np.ndarray:
+    """Replay ``record`` on ``physics`` (which still holds that episode's layout) and render.
+
+    Calls ``on_frame(frame)`` for every step (initial state first) if ``frames``; returns the
+    final frame with the full trails and the outcome in the HUD. Leaves ``physics`` in the
+    episode's final state.
+    """
+    from uavmj.render.renderer import render_frame
+    from uavmj.render.trails import TrailRecorder
+
+    trails = TrailRecorder()
+    last = None
+    n = len(record.states)
+    for k, (state, t) in enumerate(zip(record.states, record.times, strict=True)):
+        physics.set_state(state)
+        physics.data.time = t
+        physics.update_sensors()
+        if k == 0:
+            trails.reset(physics)
+        else:
+            trails.record(physics)
+        final = k == n - 1
+        if final:
+            trails.finish(record.outcome)
+        if frames or final:
+            last = render_frame(
+                physics,
+                trails,
+                width=width,
+                height=height,
+                camera=camera,
+                hud=hud,
+                options=options,
+            )
+            if frames and on_frame is not None:
+                on_frame(last)
+        if progress is not None:
+            progress.update(1)
+    return last
+
+
+# ---------------------------------------------------------------------- command line
+def parse_size(text: str) -> tuple[int, int]:
+    """``"640x480"`` -> (640, 480)."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise RenderCommandError(f"--size {text!r} must look like 640x480") from None
+    if not (16 <= w <= 4096 and 16 <= h <= 4096):
+        raise RenderCommandError(f"--size {text!r}: width and height must be in [16, 4096]")
+    return w, h
+
+
+def _numbered(path: Path, k: int, many: bool) -> Path:
+    return path.with_name(f"{path.stem}_{k:02d}{path.suffix}") if many else path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``uavmj render``."""
+    from uavmj.outcomes import OUTCOMES
+
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.epilog = __doc__.split("Examples::", 1)[1]
+    g = parser.add_argument_group("episodes")
+    g.add_argument(
+        "--stage", choices=STAGES, default="stage3", help="task to play (default stage3)"
+    )
+    g.add_argument(
+        "--attacker",
+        default="heuristic",
+        metavar="SPEC",
+        help="attacker policy: heuristic, a policy.pt / run directory, or shipped:NAME",
+    )
+    g.add_argument("--defender", default="heuristic", metavar="SPEC", help="defender policy")
+    g.add_argument("--model", choices=("kinematic", "dynamic"), default="kinematic")
+    g.add_argument("--seed", type=int, default=0, help="seed of the sampled layouts")
+    g.add_argument("--scenarios", metavar="FILE", help="JSON-lines scenario file (uavmj scenarios)")
+    g.add_argument(
+        "--index", type=int, metavar="K", help="use only line K (0-based) of --scenarios"
+    )
+    g.add_argument("--episodes", type=int, default=1, help="episodes to render (default 1)")
+    g.add_argument(
+        "--only-outcome",
+        choices=OUTCOMES,
+        metavar="OUTCOME",
+        help="render only episodes ending so (" + ", ".join(OUTCOMES) + ")",
+    )
+    g.add_argument(
+        "--max-tries",
+        type=int,
+        metavar="N",
+        help="episodes to play at most while looking for --only-outcome (default 50 x --episodes)",
+    )
+    g.add_argument("--config", metavar="FILE", help="TOML config over the paper's defaults")
+    g.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="config override, e.g. --set sim.max_steps=300 (repeatable)",
+    )
+    o = parser.add_argument_group("output")
+    o.add_argument("--out", metavar="FILE", help="video file, .mp4 (h264) or .gif")
+    o.add_argument("--still", metavar="FILE", help="png of each episode's final frame with trails")
+    o.add_argument("--split", action="store_true", help="one video (and still) per episode")
+    o.add_argument("--fps", type=float, default=20.0, help="frames per second (default 20)")
+    o.add_argument("--size", default="640x480", metavar="WxH", help="frame size (default 640x480)")
+    o.add_argument(
+        "--camera",
+        default="top",
+        help="top (whole arena, orthographic) or chase:attacker / chase:defender",
+    )
+    o.add_argument("--no-hud", action="store_true", help="no HUD line")
+    o.add_argument("--no-rays", action="store_true", help="do not draw the lidar rays")
+    o.add_argument(
+        "--antialias", type=int, default=0, metavar="N", help="MSAA samples (0 fastest, 4 smooth)"
+    )
+    o.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _config(args):
+    from uavmj.config import ConfigError, load_config
+
+    try:
+        return load_config(args.config, args.set or None)
+    except ConfigError as e:
+        raise RenderCommandError(str(e)) from None
+
+
+def _scenario(args):
+    if args.scenarios is None:
+        if args.index is not None:
+            raise RenderCommandError("--index needs --scenarios FILE")
+        return None
+    from uavmj.scenarios import ScenarioError, load_scenarios
+
+    try:
+        scenarios = load_scenarios(args.scenarios)
+    except ScenarioError as e:
+        raise RenderCommandError(str(e)) from None
+    if args.index is None:
+        return Path(args.scenarios)
+    if not 0 <= args.index < len(scenarios):
+        raise RenderCommandError(
+            f"--index {args.index} is out of range: {args.scenarios} has {len(scenarios)} lines"
+        )
+    return scenarios[args.index]
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``uavmj render``; returns 0, or 1 if fewer episodes than asked were found."""
+    try:
+        return _run(args)
+    except RenderCommandError as e:
+        print(f"uavmj render: error: {e}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from uavmj.render.renderer import RenderOptions, parse_camera
+    from uavmj.render.video import VideoWriter, video_format, write_still
+
+    width, height = parse_size(args.size)
+    if args.episodes < 1:
+        raise RenderCommandError(f"--episodes {args.episodes} must be >= 1")
+    if args.fps <= 0:
+        raise RenderCommandError(f"--fps {args.fps} must be > 0")
+    kind, chased = parse_camera(args.camera)
+    if kind == "chase" and chased not in LEARNERS[args.stage] + (
+        (OPPONENT[args.stage],) if args.stage in OPPONENT else ()
+    ):
+        raise RenderCommandError(f"--camera {args.camera}: no {chased} flies in {args.stage}")
+    out = Path(args.out) if args.out else None
+    if out is None and args.still is None:
+        out = Path("renders") / f"{args.stage}.mp4"
+    if out is not None:
+        try:
+            video_format(out)
+        except ValueError as e:
+            raise RenderCommandError(f"--out: {e}") from None
+    config = _config(args)
+    flying = LEARNERS[args.stage] + ((OPPONENT[args.stage],) if args.stage in OPPONENT else ())
+    specs = {"attacker": args.attacker, "defender": args.defender}
+    policies = {u: resolve_policy(specs[u], u, config) for u in flying}
+    env = make_env(
+        args.stage,
+        policies=policies,
+        model=args.model,
+        seed=args.seed,
+        scenario=_scenario(args),
+        config=config,
+    )
+    options = RenderOptions(antialias=args.antialias, rays=not args.no_rays)
+    max_tries = args.max_tries or (50 * args.episodes if args.only_outcome else args.episodes)
+    many = args.episodes > 1
+    writer = None
+    if out is not None and not args.split:
+        writer = VideoWriter(out, fps=args.fps)
+    written: list[str] = []
+    found = tried = frames = 0
+    t_render = 0.0
+    try:
+        while found < args.episodes and tried < max_tries:
+            rec = play_episode(env, args.stage, policies, index=tried)
+            tried += 1
+            if args.only_outcome and rec.outcome != args.only_outcome:
+                if not args.quiet:
+                    print(f"episode {rec.index}: {rec.outcome} after {rec.steps} steps, skipped")
+                continue
+            ep_writer = writer
+            if out is not None and args.split:
+                ep_writer = VideoWriter(_numbered(out, found, many), fps=args.fps)
+            bar = None
+            if not args.quiet:
+                bar = tqdm(
+                    total=len(rec.states),
+                    desc=f"episode {rec.index} ({rec.outcome})",
+                    unit="frame",
+                    leave=True,
+                    file=sys.stderr,
+                    mininterval=0.5,
+                )
+            t0 = time.perf_counter()
+            final = render_record(
+                env.physics,
+                rec,
+                width=width,
+                height=height,
+                camera=args.camera,
+                hud=not args.no_hud,
+                options=options,
+                frames=ep_writer is not None,
+                on_frame=ep_writer.append if ep_writer is not None else None,
+                progress=bar,
+            )
+            t_render += time.perf_counter() - t0
+            frames += len(rec.states) if ep_writer is not None else 1
+            if bar is not None:
+                bar.close()
+            if ep_writer is not None and ep_writer is not writer:
+                written.append(str(ep_writer.close()))
+            if args.still:
+                written.append(str(write_still(_numbered(Path(args.still), found, many), final)))
+            found += 1
+            print(f"episode {rec.index}: {rec.outcome} after {rec.steps} steps, rendered")
+    finally:
+        if writer is not None:
+            written.insert(0, str(writer.close()))
+    for path in written:
+        print(f"wrote {path}")
+    if frames and t_render > 0:
+        print(f"{frames} frames in {t_render:.1f} s ({frames / t_render:.1f} frames/s)")
+    if found < args.episodes:
+        want = f" ending {args.only_outcome}" if args.only_outcome else ""
+        print(
+            f"uavmj render: found {found} of {args.episodes} episodes{want} in {tried} tries "
+            "(raise --max-tries)",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="uavmj render", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

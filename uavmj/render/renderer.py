@@ -1,0 +1,615 @@
+"""Off-screen frames of a :class:`~uavmj.physics.UavPhysics`: arena, UAVs, trails, rays, HUD.
+
+:func:`render_frame` is the one entry point (the CLI, the Gymnasium adapters' ``render()`` and
+the tests all use it); it keeps one :class:`SceneRenderer` per physics and frame size, so repeated
+frames only update the scene. Everything drawn on top of the model (trail markers, lidar rays, the
+defender's kill circle) is a *user geom* appended to the ``mjvScene`` after ``mjv_updateScene``:
+it lives only in the picture, never in the model, so no ray can hit it.
+
+Cameras:
+  ``top``: orthographic, straight down, framing the whole arena and its walls at any aspect ratio
+  with a HUD band above it (the paper's Figs. 9-11).
+  ``chase:attacker`` / ``chase:defender``: perspective, behind and above one UAV, along its heading.
+  Any other name: that fixed camera of the model.
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+from dataclasses import dataclass, fields, replace
+
+import mujoco
+import numpy as np
+
+from uavmj import names
+from uavmj.render.backend import gl_context
+from uavmj.render.trails import TrailRecorder
+
+__all__ = [
+    "COLORS",
+    "RenderOptions",
+    "SceneRenderer",
+    "TopView",
+    "get_renderer",
+    "hud_text",
+    "parse_camera",
+    "render_frame",
+]
+
+#: RGBA colours of the decorations; the sides match the model's attacker/defender materials.
+COLORS = {
+    "attacker": (0.10, 0.35, 0.95, 1.0),
+    "defender": (0.90, 0.12, 0.10, 1.0),
+    "ray_free": (0.15, 0.70, 0.30, 0.9),
+    "ray_hit": (1.00, 0.55, 0.00, 1.0),
+    "kill_circle": (0.95, 0.10, 0.45, 1.0),
+    "hud_band": (0.12, 0.12, 0.14, 1.0),
+    "hud_text": (0.95, 0.95, 0.95),
+    "hud_outcome": (1.0, 0.85, 0.2),
+    "target_ring": (0.75, 0.35, 0.55, 1.0),
+}
+
+_FONT_SCALES = {
+    50: mujoco.mjtFontScale.mjFONTSCALE_50,
+    100: mujoco.mjtFontScale.mjFONTSCALE_100,
+    150: mujoco.mjtFontScale.mjFONTSCALE_150,
+    200: mujoco.mjtFontScale.mjFONTSCALE_200,
+}
+
+
+@dataclass(frozen=True)
+class RenderOptions:
+    """What to draw and how expensively. The defaults are the tuned, fast settings.
+
+    ``antialias`` is the number of MSAA samples of the off-screen buffer; ``slices``, ``stacks``
+    and ``quads`` are MuJoCo's tessellation of round and box primitives (``visual/quality``).
+    :meth:`mujoco_defaults` gives MuJoCo's own defaults (the slow baseline of the benchmark).
+    """
+
+    antialias: int = 0
+    shadows: bool = False
+    reflections: bool = False
+    skybox: bool = False
+    slices: int = 16
+    stacks: int = 6
+    quads: int = 1
+    shadow_size: int = 0
+    trails: bool = True
+    trail_lines: bool = True
+    tick_every: int = 5  # a larger trail marker every this many steps (the paper's 5 s); 0: none
+    target_ring: bool = True
+    rays: bool = True
+    kill_circle: bool = True
+    font_scale: int | None = None  # 50, 100, 150 or 200; None picks one from the frame height
+
+    @classmethod
+    def mujoco_defaults(cls) -> RenderOptions:
+        """MuJoCo's default visuals: shadows, reflections, skybox, 4x MSAA, fine tessellation."""
+        return cls(
+            antialias=4,
+            shadows=True,
+            reflections=True,
+            skybox=True,
+            slices=28,
+            stacks=16,
+            quads=4,
+            shadow_size=4096,
+        )
+
+
+@dataclass(frozen=True)
+class TopView:
+    """The top camera's pixel mapping: ``col = (x - left) * scale``, ``row = (top - y) * scale``."""
+
+    scale_px_per_km: float
+    left_km: float
+    top_km: float
+    hud_px: int
+
+    def to_pixel(self, xy_km: np.ndarray) -> np.ndarray:
+        """``(..., 2)`` km -> ``(..., 2)`` integer (row, col) pixel indices."""
+        xy = np.asarray(xy_km, dtype=float)
+        col = (xy[..., 0] - self.left_km) * self.scale_px_per_km
+        row = (self.top_km - xy[..., 1]) * self.scale_px_per_km
+        return np.stack([np.floor(row), np.floor(col)], axis=-1).astype(int)
+
+
+def parse_camera(camera: str) -> tuple[str, str | None]:
+    """``"top"`` -> ("top", None); ``"chase:attacker"`` -> ("chase", "attacker"); other names
+    -> ("fixed", name)."""
+    if camera == names.TOP_CAMERA:
+        return "top", None
+    if camera.startswith("chase"):
+        _, _, uav = camera.partition(":")
+        uav = uav or "attacker"
+        if uav not in names.UAVS:
+            raise ValueError(f"camera {camera!r}: chase needs one of {', '.join(names.UAVS)}")
+        return "chase", uav
+    return "fixed", camera
+
+
+def _hud_fields(physics, trails: TrailRecorder | None, level: int) -> list[str]:
+    """HUD fields at a level of detail: 0 full, 1 compact, 2 no speeds, 3 time only."""
+    t = trails.time_s if trails is not None and len(trails) else float(physics.data.time)
+    parts = [f"t {t:3.0f} s"]
+    if level >= 3:
+        return parts
+    active = tuple(physics.active_uavs)
+    if "attacker" in active:
+        v, d = physics.speed("attacker") * 1000, physics.distance_to_target("attacker")
+        parts.append(
+            (
+                f"attacker {v:3.0f} m/s, {d:4.1f} km to target",
+                f"A {v:3.0f} m/s {d:4.1f} km",
+                f"A {d:4.1f} km",
+            )[level]
+        )
+    if "defender" in active:
+        v = physics.speed("defender") * 1000
+        text = (f"defender {v:3.0f} m/s", f"D {v:3.0f} m/s", "D")[level]
+        if "attacker" in active:
+            d = physics.distance_between_uavs()
+            text += (f", {d:4.1f} km to attacker", f" {d:4.1f} km", f" {d:4.1f} km")[level]
+        if level < 2 or "attacker" in active:
+            parts.append(text)
+    return parts
+
+
+def _outcome_label(outcome: str | None) -> str:
+    return outcome.replace("_", " ").upper() if outcome else ""
+
+
+def hud_text(physics, trails: TrailRecorder | None = None, outcome: str | None = None) -> str:
+    """The default HUD line: time, each active UAV's speed and distance, the outcome if known.
+
+    The attacker's distance is to the target centre, the defender's to the attacker.
+    """
+    outcome = outcome if outcome is not None else (trails.outcome if trails else None)
+    parts = _hud_fields(physics, trails, level=0)
+    if outcome:
+        parts.append(_outcome_label(outcome))
+    return "  |  ".join(parts)
+
+
+_EYE = np.eye(3).ravel()
+_ZERO3 = np.zeros(3)
+_SPHERE = mujoco.mjtGeom.mjGEOM_SPHERE
+_LINE = mujoco.mjtGeom.mjGEOM_LINE
+_DECOR = mujoco.mjtCatBit.mjCAT_DECOR
+
+
+class SceneRenderer:
+    """One off-screen GL context, MuJoCo render context and scene for one model and frame size.
+
+    Trail geoms persist in the scene between frames of the same :class:`TrailRecorder` episode,
+    so a frame only adds the newest step's markers. Not thread-safe; create one per thread.
+    :func:`render_frame` caches these per physics.
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        width: int = 640,
+        height: int = 480,
+        options: RenderOptions | None = None,
+        *,
+        max_trail: int = 1000,
+    ) -> None:
+        self.model = model
+        self.width, self.height = int(width), int(height)
+        if self.width < 16 or self.height < 16:
+            raise ValueError(f"frame size {width}x{height} must be at least 16x16")
+        self.options = options or RenderOptions()
+        self._closed = True
+        self._ctx = gl_context(self.width, self.height)
+        self._ctx.make_current()
+        self._closed = False
+        vis = model.vis
+        saved = (
+            vis.global_.offwidth,
+            vis.global_.offheight,
+            vis.quality.offsamples,
+            vis.quality.numslices,
+            vis.quality.numstacks,
+            vis.quality.numquads,
+            vis.quality.shadowsize,
+        )
+        o = self.options
+        try:  # the render context reads these once; the model itself is left as it was
+            vis.global_.offwidth = max(self.width, vis.global_.offwidth)
+            vis.global_.offheight = max(self.height, vis.global_.offheight)
+            vis.quality.offsamples = o.antialias
+            vis.quality.numslices = o.slices
+            vis.quality.numstacks = o.stacks
+            vis.quality.numquads = o.quads
+            vis.quality.shadowsize = o.shadow_size
+            font = o.font_scale or (150 if self.height >= 900 else 100)
+            self._con = mujoco.MjrContext(model, _FONT_SCALES[font].value)
+        finally:
+            (
+                vis.global_.offwidth,
+                vis.global_.offheight,
+                vis.quality.offsamples,
+                vis.quality.numslices,
+                vis.quality.numstacks,
+                vis.quality.numquads,
+                vis.quality.shadowsize,
+            ) = saved
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._con)
+        self.max_trail = int(max_trail)
+        # Model geoms + per trail point and side a marker and a line segment + rings and rays.
+        self._scene = mujoco.MjvScene(model, maxgeom=model.ngeom + 4 * self.max_trail + 400)
+        flags = self._scene.flags
+        flags[mujoco.mjtRndFlag.mjRND_SHADOW] = o.shadows
+        flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = o.reflections
+        flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = o.skybox
+        self._option = mujoco.MjvOption()
+        self._camera = mujoco.MjvCamera()
+        self._rect = mujoco.MjrRect(0, 0, self.width, self.height)
+        self._buffer = np.empty((self.height, self.width, 3), dtype=np.uint8)
+        self._rgba = {k: np.array(v, dtype=np.float32) for k, v in COLORS.items() if len(v) == 4}
+        self._row_h = int(self._con.charHeight * 1.3)
+        self._persist_key: tuple | None = None  # what the persistent geoms in the scene show
+        self._persist_steps = 0  # trail steps already in the scene
+        self._persist_end = 0  # scene index after the persistent geoms
+        self.top_view: TopView | None = None
+
+    # ------------------------------------------------------------------ lifecycle
+    def close(self) -> None:
+        """Free the GL resources (also done on garbage collection)."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._ctx.make_current()
+            self._con.free()
+        finally:
+            self._ctx.free()
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown
+            pass
+
+    def __enter__(self) -> SceneRenderer:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ layout
+    def _top_view(self, physics, hud_px: int) -> TopView:
+        a = physics.config.arena
+        t = a.wall_thickness_km + 0.5
+        x0, x1 = a.x_min_km - t, a.x_max_km + t
+        y0, y1 = a.y_min_km - t, a.y_max_km + t
+        avail_h = max(self.height - hud_px, 1)
+        scale = min(self.width / (x1 - x0), avail_h / (y1 - y0))
+        left = (x0 + x1) / 2 - self.width / (2 * scale)
+        bottom = (y0 + y1) / 2 - avail_h / (2 * scale)  # centred below the HUD band
+        top = bottom + self.height / scale
+        return TopView(scale, left, top, hud_px)
+
+    def _set_top_camera(self, view: TopView) -> None:
+        half_w = self.width / (2 * view.scale_px_per_km)
+        half_h = self.height / (2 * view.scale_px_per_km)
+        cx, cy = view.left_km + half_w, view.top_km - half_h
+        for cam in self._scene.camera:
+            cam.pos[:] = (cx, cy, 100.0)
+            cam.forward[:] = (0.0, 0.0, -1.0)
+            cam.up[:] = (0.0, 1.0, 0.0)
+            cam.orthographic = 1
+            cam.frustum_center = 0.0
+            cam.frustum_width = 0.0  # 0: left and right follow the aspect ratio
+            cam.frustum_bottom = -half_h
+            cam.frustum_top = half_h
+            cam.frustum_near = 1.0
+            cam.frustum_far = 200.0
+
+    def _text_width(self, text: str) -> int:
+        widths = self._con.charWidth
+        return int(sum(widths[ord(c)] if ord(c) < len(widths) else widths[63] for c in text))
+
+    def _hud_rows(self, physics, trails, hud: bool | str, outcome: str | None) -> list:
+        """Rows of (left text, right text) that fit the frame width."""
+        if not hud:
+            return []
+        if isinstance(hud, str):
+            return [(hud, "")]
+        outcome = outcome if outcome is not None else (trails.outcome if trails else None)
+        right = _outcome_label(outcome)
+        pad = 6
+        room = self.width - 2 * pad - (self._text_width(right) + 3 * pad if right else 0)
+        for level, sep in ((0, "   "), (1, "  "), (2, "  "), (3, "")):
+            left = sep.join(_hud_fields(physics, trails, level))
+            if self._text_width(left) <= room:
+                return [(left, right)]
+        return [(left, ""), ("", right)] if right else [(left, "")]
+
+    def _draw_hud(self, rows: list, band: bool) -> None:
+        con = self._con
+        w, rh = self.width, self._row_h
+        h = len(rows) * rh + 4
+        rect = mujoco.MjrRect(0, self.height - h, w, h)
+        if band:
+            r, g, b, a = COLORS["hud_band"]
+            mujoco.mjr_rectangle(rect, r, g, b, a)
+        else:
+            mujoco.mjr_rectangle(rect, 0.0, 0.0, 0.0, 0.55)
+        # mjr_rectangle leaves the viewport on the band: mjr_text positions are relative to it.
+        pad = 6
+        for k, (left, right) in enumerate(rows):
+            y = (h - 2 - (k + 1) * rh + (rh - con.charHeight) / 2 + 3) / h
+            if left:
+                r, g, b = COLORS["hud_text"]
+                mujoco.mjr_text(mujoco.mjtFont.mjFONT_NORMAL, left, con, pad / w, y, r, g, b)
+            if right:
+                x = (w - pad - self._text_width(right)) / w
+                r, g, b = COLORS["hud_outcome"]
+                mujoco.mjr_text(mujoco.mjtFont.mjFONT_NORMAL, right, con, x, y, r, g, b)
+
+    # ------------------------------------------------------------------ user geoms
+    def _add(self, gtype, size, pos, rgba) -> bool:
+        scene = self._scene
+        if scene.ngeom >= scene.maxgeom:
+            return False
+        g = scene.geoms[scene.ngeom]
+        mujoco.mjv_initGeom(g, gtype, size, pos, _EYE, rgba)
+        g.category = _DECOR
+        scene.ngeom += 1
+        return True
+
+    def _line(self, p0, p1, width: float, rgba) -> bool:
+        scene = self._scene
+        if scene.ngeom >= scene.maxgeom:
+            return False
+        g = scene.geoms[scene.ngeom]
+        mujoco.mjv_initGeom(g, _LINE, _ZERO3, _ZERO3, _EYE, rgba)
+        mujoco.mjv_connector(g, _LINE, width, p0, p1)
+        g.category = _DECOR
+        scene.ngeom += 1
+        return True
+
+    def _ring(self, centre, radius: float, z: float, width: float, rgba, n: int) -> None:
+        ang = np.linspace(0.0, 2 * math.pi, n + 1)
+        pts = np.column_stack(
+            [centre[0] + radius * np.cos(ang), centre[1] + radius * np.sin(ang), np.full(n + 1, z)]
+        )
+        for p0, p1 in zip(pts[:-1], pts[1:], strict=True):
+            self._line(p0, p1, width, rgba)
+
+    def _trail_steps(self, trails: TrailRecorder, start: int, style: tuple) -> int:
+        """Add the markers (and segments) of trail steps ``start..``; returns the next step."""
+        dot, tick, every, z, width = style
+        o = self.options
+        tracks = [(self._rgba[u], trails.positions(u)) for u in trails.uavs]
+        n = max((len(xy) for _, xy in tracks), default=0)
+        for i in range(start, n):
+            for rgba, xy in tracks:
+                if i >= len(xy):
+                    continue
+                p = (xy[i, 0], xy[i, 1], z)
+                if (
+                    o.trail_lines
+                    and i > 0
+                    and not self._line((xy[i - 1, 0], xy[i - 1, 1], z), p, width, rgba)
+                ):
+                    return i
+                if not self._add(_SPHERE, tick if every and i % every == 0 else dot, p, rgba):
+                    return i
+        return n
+
+    def _thinned(self, trails: TrailRecorder) -> TrailRecorder:
+        """A copy of ``trails`` with at most ``max_trail`` evenly spaced points a side."""
+        out = TrailRecorder()
+        n = len(trails)
+        stride = math.ceil(n / self.max_trail)
+        idx = np.unique(np.append(np.arange(0, n, stride), n - 1))
+        for uav in trails.uavs:
+            xy = trails.positions(uav)
+            for x, y in xy[idx[idx < len(xy)]]:
+                out.append_point(uav, x, y)
+        out.steps, out.ctrl_dt_s, out.outcome = len(idx) - 1, trails.ctrl_dt_s, trails.outcome
+        return out
+
+    def _draw_persistent(self, physics, trails, kind: str, style: tuple, n_model: int) -> None:
+        """Target ring and trails: kept in the scene, extended by the new steps only."""
+        o = self.options
+        thin = trails is not None and o.trails and len(trails) > self.max_trail
+        key = (
+            id(physics.data),
+            kind,
+            n_model,
+            style,
+            trails.token if trails is not None and o.trails and not thin else None,
+        )
+        scene = self._scene
+        if key != self._persist_key or thin or self._persist_steps > len(trails or ()):
+            scene.ngeom = n_model
+            if o.target_ring:
+                tg = physics.config.target
+                self._ring(
+                    (tg.x_km, tg.y_km), tg.radius_km, 0.05, style[4], self._rgba["target_ring"], 64
+                )
+            self._persist_key, self._persist_steps = key, 0
+        else:
+            scene.ngeom = self._persist_end
+        if trails is not None and o.trails:
+            drawn = self._thinned(trails) if thin else trails
+            self._persist_steps = self._trail_steps(drawn, self._persist_steps, style)
+        self._persist_end = scene.ngeom
+
+    def _draw_rays(self, physics, z: float, width: float) -> None:
+        offsets = physics.ray_offsets()
+        for uav in physics.active_uavs:
+            x, y = physics.position(uav)
+            psi = physics.heading(uav)
+            rng = physics.config.uav(uav).lidar_range_km
+            start = (x, y, z)
+            for phi, d in zip(offsets, physics.ray_distances(uav), strict=True):
+                hit = 0.0 <= d < rng
+                length = d if hit else rng
+                end = (x + length * math.cos(psi + phi), y + length * math.sin(psi + phi), z)
+                self._line(start, end, width, self._rgba["ray_hit" if hit else "ray_free"])
+
+    # ------------------------------------------------------------------ the frame
+    def render(
+        self,
+        physics,
+        trails: TrailRecorder | None = None,
+        *,
+        camera: str = "top",
+        hud: bool | str = True,
+        outcome: str | None = None,
+        out: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Render ``physics`` (and ``trails``) to an ``(H, W, 3)`` uint8 RGB image.
+
+        Args:
+          physics: a UavPhysics built on this renderer's model.
+          trails: past positions to draw (None: no trails).
+          camera: ``"top"``, ``"chase:<uav>"`` or a model camera's name.
+          hud: True for the default HUD (see :func:`hud_text`), a string for a custom line,
+            False for none.
+          outcome: shown in the HUD (default ``trails.outcome``).
+          out: optional ``(H, W, 3)`` uint8 array to write into.
+        """
+        if self._closed:
+            raise RuntimeError("render called after close")
+        if physics.model.ptr is not self.model:
+            raise ValueError("this SceneRenderer was made for another model")
+        m, d = physics.model.ptr, physics.data.ptr
+        self._ctx.make_current()
+        mujoco.mj_kinematics(m, d)  # mocap obstacles and poses in world frame; no sensors
+        kind, arg = parse_camera(camera)
+        cfg = physics.config
+        h_ray = cfg.lidar.height_km
+        cam = self._camera
+        if kind == "chase":
+            if arg not in physics.active_uavs:
+                raise ValueError(f"camera {camera!r}: the {arg} is not active in this episode")
+            cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+            x, y = physics.position(arg)
+            cam.lookat[:] = (x, y, h_ray)
+            cam.distance = 30.0
+            cam.azimuth = math.degrees(physics.heading(arg))
+            cam.elevation = -30.0
+            cam.orthographic = 0
+        else:
+            cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+            cam_name = names.TOP_CAMERA if kind == "top" else arg
+            cam.fixedcamid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, cam_name)
+            if cam.fixedcamid < 0:
+                raise ValueError(f"camera {camera!r} is not in the model (top, chase:<uav>)")
+        rows = self._hud_rows(physics, trails, hud, outcome)
+        mujoco.mjv_updateScene(
+            m, d, self._option, None, cam, mujoco.mjtCatBit.mjCAT_ALL.value, self._scene
+        )
+        n_model = self._scene.ngeom
+        for light in self._scene.lights[: self._scene.nlight]:
+            if self.options.shadows:
+                light.castshadow = 1
+            if kind == "top":
+                light.specular[:] = 0.0  # no glare spot in the middle of the map
+        o = self.options
+        if kind == "top":
+            view = self._top_view(physics, len(rows) * self._row_h + 4 if rows else 0)
+            self._set_top_camera(view)
+            self.top_view = view
+            px = 1.0 / view.scale_px_per_km  # km per pixel
+            width = 1.5 if view.scale_px_per_km < 4 else 2.0
+            # Ticks every tick_every steps, or a multiple of it, at least ~9 px apart.
+            step_px = cfg.attacker.max_speed_kmps * cfg.sim.ctrl_dt_s * view.scale_px_per_km
+            every = o.tick_every * max(1, math.ceil(9.0 / max(step_px * o.tick_every, 1e-9)))
+            style = (
+                np.full(3, max(0.15, 1.0 * px)),
+                np.full(3, max(0.35, 2.2 * px)),
+                every if o.tick_every else 0,
+                h_ray,
+                width,
+            )
+            z_ray, z_ring = h_ray + 0.02, cfg.obstacles.height_km + 2.0
+        else:
+            self.top_view = None
+            width = 2.0
+            style = (np.full(3, 0.12), np.full(3, 0.3), o.tick_every, h_ray, width)
+            z_ray, z_ring = h_ray, h_ray
+        self._draw_persistent(physics, trails, kind, tuple(_hashable(v) for v in style), n_model)
+        if o.rays:
+            self._draw_rays(physics, z_ray, 1.5)
+        if o.kill_circle and "defender" in physics.active_uavs:
+            r = cfg.target.kill_radius_km
+            self._ring(physics.position("defender"), r, z_ring, 2.0, self._rgba["kill_circle"], 40)
+        mujoco.mjr_render(self._rect, self._scene, self._con)
+        if rows:
+            self._draw_hud(rows, band=kind == "top")
+        mujoco.mjr_readPixels(self._buffer, None, self._rect, self._con)
+        if out is None:
+            return np.flipud(self._buffer).copy()
+        np.copyto(out, np.flipud(self._buffer))
+        return out
+
+
+def _hashable(v):
+    return tuple(float(x) for x in v) if isinstance(v, np.ndarray) else v
+
+
+# ---------------------------------------------------------------------- cached entry point
+_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_MAX_PER_PHYSICS = 4
+
+
+def get_renderer(
+    physics, width: int = 640, height: int = 480, options: RenderOptions | None = None
+) -> SceneRenderer:
+    """The cached :class:`SceneRenderer` of ``physics`` at this size and options."""
+    options = options or RenderOptions()
+    per = _CACHE.get(physics)
+    if per is None:
+        per = {}
+        _CACHE[physics] = per
+    key = (int(width), int(height), options)
+    r = per.get(key)
+    if r is not None and r.model is not physics.model.ptr:
+        r.close()
+        r = None
+    if r is None:
+        if len(per) >= _MAX_PER_PHYSICS:
+            oldest = next(iter(per))
+            per.pop(oldest).close()
+        max_trail = int(physics.config.sim.max_steps) + 1
+        r = SceneRenderer(physics.model.ptr, width, height, options, max_trail=max_trail)
+        per[key] = r
+    return r
+
+
+def render_frame(
+    physics,
+    trails: TrailRecorder | None = None,
+    *,
+    width: int = 640,
+    height: int = 480,
+    camera: str = "top",
+    hud: bool | str = True,
+    outcome: str | None = None,
+    options: RenderOptions | None = None,
+) -> np.ndarray:
+    """An ``(height, width, 3)`` uint8 RGB frame of ``physics`` with ``trails`` drawn.
+
+    Renderer objects are cached per physics, size and options, so calling this every step is
+    cheap (about 20-40 ms at 640x480 on a 2-core CPU with Mesa). See :class:`SceneRenderer`.
+    """
+    return get_renderer(physics, width, height, options).render(
+        physics, trails, camera=camera, hud=hud, outcome=outcome
+    )
+
+
+def options_with(options: RenderOptions | None = None, **changes) -> RenderOptions:
+    """A copy of ``options`` (default :class:`RenderOptions`) with some fields changed."""
+    known = {f.name for f in fields(RenderOptions)}
+    bad = set(changes) - known
+    if bad:
+        raise ValueError(f"unknown render option(s) {sorted(bad)}: allowed {sorted(known)}")
+    return replace(options or RenderOptions(), **changes)
