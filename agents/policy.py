@@ -14,9 +14,11 @@ Export format (``policy.pt``, written by :func:`export_policy`, read with
      "git": "<revision>" | None}
 
 :func:`load_policy` takes a path to such a file, a run directory (its ``policy.pt``),
-``shipped:NAME`` (``uavmj.assets.path("policies") / "NAME.pt"``) or ``heuristic:attacker`` /
+``shipped:NAME`` (``uavmj.assets.path("policies") / "NAME.pt"``), a training
+``checkpoint.pt`` (its current actor; MADDPG needs ``side``) or ``heuristic:attacker`` /
 ``heuristic:defender`` (the scripted pilots of :mod:`uavmj.tasks.heuristics`), and returns a
-:class:`Policy`: a frozen callable ``(11,) or (n, 11) -> (2,) or (n, 2)`` in [-1, 1].
+:class:`Policy`: a frozen callable ``(11,) or (n, 11) -> (2,) or (n, 2)`` in [-1, 1]
+(heuristics come back as the pilot object, also such a callable).
 """
 
 from __future__ import annotations
@@ -167,13 +169,47 @@ def read_policy_file(path: str | Path) -> dict:
     return data
 
 
-def _heuristic(name: str) -> Callable[[np.ndarray], np.ndarray]:
+def _heuristic(name: str, config=None) -> Callable[[np.ndarray], np.ndarray]:
     from uavmj.tasks.heuristics import HEURISTICS
 
     if name not in HEURISTICS:
         known = ", ".join(f"heuristic:{k}" for k in HEURISTICS)
         raise PolicyError(f"heuristic:{name} is unknown: one of {known}")
-    return HEURISTICS[name]()
+    return HEURISTICS[name](config)
+
+
+def _from_checkpoint(path: Path, data: dict, side: str | None) -> Policy:
+    """The current actor of a training checkpoint (MADDPG: of ``side``)."""
+    nets = data["agent"]["nets"]
+    sides = data.get("learner", "").split("+")
+    if len(sides) > 1:
+        if side is None:
+            raise PolicyError(f"{path} holds both sides' actors: say which side to load")
+        if side not in sides:
+            raise PolicyError(f"{path} has no {side} actor (it trained {', '.join(sides)})")
+        key = f"{side}_actor"
+    else:
+        if side is not None and sides[0] != side:
+            raise PolicyError(
+                f"checkpoint {path} trained the {sides[0]} ({data.get('stage')}), "
+                f"but a {side} policy is needed here"
+            )
+        key, side = "actor", sides[0]
+    hidden = tuple(data.get("config", {}).get("ddpg", {}).get("actor_hidden", (128, 64)))
+    actor = Actor(int(data["obs_dim"]), int(data["act_dim"]), hidden)
+    try:
+        load_matching(actor, nets[key], what=f"checkpoint {path} {key}")
+    except ShapeMismatchError as e:
+        raise PolicyError(str(e)) from None
+    meta = {
+        "side": side,
+        "stage": data.get("stage"),
+        "algo": data.get("algo"),
+        "episodes": data.get("episode"),
+        "config": data.get("config", {}),
+        "from_checkpoint": True,
+    }
+    return Policy(actor, meta, source=str(path))
 
 
 def resolve_policy_path(spec: str | Path) -> Path:
@@ -200,14 +236,16 @@ def resolve_policy_path(spec: str | Path) -> Path:
 
 
 def load_policy(
-    spec: str | Path | Policy | Callable, *, side: str | None = None
+    spec: str | Path | Policy | Callable, *, side: str | None = None, config=None
 ) -> Policy | Callable[[np.ndarray], np.ndarray]:
     """A frozen policy from a spec (see the module docstring); callables pass through.
 
     Args:
         spec: ``path/to/policy.pt``, a run directory, ``shipped:NAME``, ``heuristic:SIDE``,
-            or an already loaded policy / callable.
+            a training ``checkpoint.pt`` (its current actor), or an already loaded policy /
+            callable.
         side: if given, the policy must fly this UAV (``"attacker"`` or ``"defender"``).
+        config: the :class:`~uavmj.config.Config` a ``heuristic:`` pilot is built for.
 
     Raises:
         PolicyError: unknown spec, missing, truncated or foreign file, wrong side, or weights
@@ -220,8 +258,15 @@ def load_policy(
         name = text[len("heuristic:") :]
         if side is not None and name != side:
             raise PolicyError(f"{text} flies the {name}, but a {side} policy is needed here")
-        return _heuristic(name)
+        return _heuristic(name, config)
     path = resolve_policy_path(spec)
+    if path.name == "checkpoint.pt" and path.is_file():
+        from uavmj.agents.checkpoint import CheckpointError, load_checkpoint
+
+        try:
+            return _from_checkpoint(path, load_checkpoint(path), side)
+        except CheckpointError as e:
+            raise PolicyError(str(e)) from None
     data = read_policy_file(path)
     if side is not None and data["side"] != side:
         raise PolicyError(

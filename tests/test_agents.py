@@ -604,8 +604,13 @@ def test_bad_checkpoints_give_clear_errors(tmp_path):
                 make_env=fake_factory(),
             )
         )
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"format": "uavmj-checkpoint"}, foreign)
     with pytest.raises(PolicyError, match="a training checkpoint"):
-        load_policy(ck)
+        load_policy(foreign)
+    # a real checkpoint.pt gives its current actor
+    from_ck = load_policy(ck, side="attacker")
+    assert from_ck.param_hash() == load_policy(out / "policy.pt").param_hash()
 
 
 def test_nan_guard_stops_without_a_corrupt_checkpoint(tmp_path):
@@ -696,6 +701,12 @@ def test_curriculum_end_to_end_on_the_real_tasks(tmp_path, capsys):
     assert load_policy(tmp_path / "stage2", side="defender").stage == "stage2"
     assert load_policy(tmp_path / "stage3_transfer", side="attacker").stage == "stage3"
     assert load_policy(tmp_path / "maddpg" / "policy_defender.pt", side="defender").algo == "maddpg"
+    duel_ck = tmp_path / "maddpg" / "checkpoint.pt"
+    assert load_policy(duel_ck, side="defender").param_hash() == (
+        load_policy(tmp_path / "maddpg" / "policy_defender.pt").param_hash()
+    )
+    with pytest.raises(PolicyError, match="say which side"):
+        load_policy(duel_ck)
     duel_cols = _csv_rows(tmp_path / "maddpg" / "episodes.csv")[0]
     assert {"return_attacker", "return_defender", "r_defender_sparse"} <= duel_cols.keys()
     # a second call finds every run finished and changes nothing
