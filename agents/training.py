@@ -233,6 +233,8 @@ def train(spec: RunSpec) -> RunResult:
         "obs_dim": obs_dim,
         "act_dim": act_dim,
         "seed": spec.seed,
+        # a resumed run must face the same frozen opponent
+        "opponent_hash": opponent.param_hash() if hasattr(opponent, "param_hash") else None,
     }
 
     # ---- fresh start or resume
@@ -395,19 +397,17 @@ def train(spec: RunSpec) -> RunResult:
                 _row(
                     k,
                     sides,
-                    ep_return,
-                    terms,
-                    steps,
-                    outcome,
-                    success,
-                    returns,
-                    successes,
-                    eps_sigma,
-                    agent.updates,
-                    losses,
-                    ep_updates,
-                    env_steps,
-                    wall_s,
+                    returns=ep_return,
+                    terms=terms,
+                    steps=steps,
+                    outcome=outcome,
+                    success=success,
+                    windows=(returns, successes),
+                    eps_sigma=eps_sigma,
+                    updates=agent.updates,
+                    losses={key: v / ep_updates for key, v in losses.items()},
+                    env_steps=env_steps,
+                    wall_s=wall_s,
                 )
             )
             if bar is not None:
@@ -500,43 +500,42 @@ def _add_terms(acc: dict[str, float], terms: dict, sides: tuple[str, ...]) -> No
 
 
 def _row(
-    k,
-    sides,
-    ep_return,
-    terms,
-    steps,
-    outcome,
-    success,
-    returns,
-    successes,
-    eps_sigma,
-    updates,
-    losses,
-    ep_updates,
-    env_steps,
-    wall_s,
+    k: int,
+    sides: tuple[str, ...],
+    *,
+    returns: np.ndarray,
+    terms: dict[str, float],
+    steps: int,
+    outcome: str | None,
+    success: bool,
+    windows: tuple[dict[str, deque], deque],
+    eps_sigma: list[tuple[float, float]],
+    updates: int,
+    losses: dict[str, float],
+    env_steps: int,
+    wall_s: float,
 ) -> dict[str, Any]:
+    """One ``episodes.csv`` row (columns in :mod:`uavmj.agents.logging`)."""
     single = len(sides) == 1
+
+    def col(name: str, side: str) -> str:
+        return name if single else f"{name}_{side}"
+
     row: dict[str, Any] = {"episode": k}
     for i, s in enumerate(sides):
-        row["return" if single else f"return_{s}"] = float(ep_return[i])
+        row[col("return", s)] = float(returns[i])
     row.update(terms)
     row.update(steps=steps, outcome=outcome, success=success)
     for s in sides:
-        row["mean100_return" if single else f"mean100_{s}"] = float(np.mean(returns[s]))
-    row["success100"] = float(np.mean(successes))
+        row["mean100_return" if single else f"mean100_{s}"] = float(np.mean(windows[0][s]))
+    row["success100"] = float(np.mean(windows[1]))
     for i, s in enumerate(sides):
-        row["epsilon" if single else f"epsilon_{s}"] = eps_sigma[i][0]
-        row["sigma" if single else f"sigma_{s}"] = eps_sigma[i][1]
+        row[col("epsilon", s)], row[col("sigma", s)] = eps_sigma[i]
     row["updates"] = updates
-    if single:
-        for key in ("critic_loss", "actor_loss"):
-            row[key] = losses[key] / ep_updates if ep_updates else math.nan
-    else:
-        for s in sides:
-            for key in ("critic_loss", "actor_loss"):
-                full = f"{s}_{key}"
-                row[full] = losses[full] / ep_updates if ep_updates else math.nan
+    loss_names = ("critic_loss", "actor_loss")
+    keys = loss_names if single else [f"{s}_{key}" for s in sides for key in loss_names]
+    for key in keys:
+        row[key] = losses.get(key, math.nan)
     row.update(env_steps=env_steps, wall_s=wall_s)
     return row
 
