@@ -493,3 +493,16 @@ def test_bad_task_and_opponent_errors():
         tasks.load("stage4")
     with pytest.raises(ValueError, match="no opponent"):
         tasks.load("stage1", opponent=lambda o: o)
+
+
+def test_scenario_without_obstacles():
+    env = tasks.load("stage1", scenario={"obstacles": [], "attacker": pose(80, 70, 0.5, 0.3)})
+    ts = env.reset()
+    assert env.physics.obstacles().shape == (0, 3)
+    np.testing.assert_array_equal(ts.observation["state"][4:] <= 2.0, True)
+    n = 0
+    while not ts.last():
+        ts = env.step(np.array([1.0, 0.0]))
+        n += 1
+    # straight line at heading 0.5 from (80, 70) passes within 5 km of (95, 75)
+    assert env.task.outcome == "target_reached" and n < 60

@@ -68,7 +68,7 @@ class UavPhysics(dm_mujoco.Physics):
         n_rays = model.nsensor // len(names.UAVS)
         self._uav_index = {u: _index(model, u, n_rays) for u in names.UAVS}
         self._obstacle_geoms = np.array(
-            [model.geom(names.obstacle_geom(k)).id for k in range(model.nmocap)]
+            [model.geom(names.obstacle_geom(k)).id for k in range(model.nmocap)], dtype=int
         )
         self._radii = model.geom_size[self._obstacle_geoms, 0].copy()
 
