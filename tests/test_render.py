@@ -81,7 +81,7 @@ def _blue(img):
 
 def _red(img):
     r, g, b = (img[..., k].astype(int) for k in range(3))
-    return (r > 150) & (r > g + 80) & (r > b + 60)
+    return (r > 150) & (r > g + 80) & (g < 110) & (b < 110)  # not the pink target ring
 
 
 def test_frame_shape_not_blank_and_mapping_matches_walls():

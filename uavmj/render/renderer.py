@@ -38,16 +38,18 @@ __all__ = [
 ]
 
 #: RGBA colours of the decorations; the sides match the model's attacker/defender materials.
+#: Lit from above they come out about 1.5 times brighter (headlight plus sun), so the ray and
+#: ring colours are given darker than they look.
 COLORS = {
     "attacker": (0.10, 0.35, 0.95, 1.0),
     "defender": (0.90, 0.12, 0.10, 1.0),
-    "ray_free": (0.15, 0.70, 0.30, 0.9),
-    "ray_hit": (1.00, 0.55, 0.00, 1.0),
-    "kill_circle": (0.95, 0.10, 0.45, 1.0),
+    "ray_free": (0.07, 0.42, 0.14, 1.0),
+    "ray_hit": (0.70, 0.28, 0.0, 1.0),
+    "kill_circle": (0.60, 0.05, 0.40, 1.0),
+    "target_ring": (0.55, 0.22, 0.36, 1.0),
     "hud_band": (0.12, 0.12, 0.14, 1.0),
     "hud_text": (0.95, 0.95, 0.95),
     "hud_outcome": (1.0, 0.85, 0.2),
-    "target_ring": (0.75, 0.35, 0.55, 1.0),
 }
 
 _FONT_SCALES = {
@@ -76,7 +78,6 @@ class RenderOptions:
     quads: int = 1
     shadow_size: int = 0
     trails: bool = True
-    trail_lines: bool = True
     tick_every: int = 5  # a larger trail marker every this many steps (the paper's 5 s); 0: none
     target_ring: bool = True
     rays: bool = True
@@ -173,9 +174,8 @@ def hud_text(physics, trails: TrailRecorder | None = None, outcome: str | None =
 
 
 _EYE = np.eye(3).ravel()
-_ZERO3 = np.zeros(3)
-_SPHERE = mujoco.mjtGeom.mjGEOM_SPHERE
-_LINE = mujoco.mjtGeom.mjGEOM_LINE
+_BOX = mujoco.mjtGeom.mjGEOM_BOX
+_FLAT = 0.01  # half-thickness of the flat decoration boxes, km
 _DECOR = mujoco.mjtCatBit.mjCAT_DECOR
 
 
@@ -245,6 +245,8 @@ class SceneRenderer:
         flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = o.reflections
         flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = o.skybox
         self._option = mujoco.MjvOption()
+        # MuJoCo's own rangefinder lines (yellow): the rays are drawn here, coloured by hit/free.
+        self._option.flags[mujoco.mjtVisFlag.mjVIS_RANGEFINDER] = 0
         self._camera = mujoco.MjvCamera()
         self._rect = mujoco.MjrRect(0, 0, self.width, self.height)
         self._buffer = np.empty((self.height, self.width, 3), dtype=np.uint8)
@@ -351,53 +353,75 @@ class SceneRenderer:
                 mujoco.mjr_text(mujoco.mjtFont.mjFONT_NORMAL, right, con, x, y, r, g, b)
 
     # ------------------------------------------------------------------ user geoms
-    def _add(self, gtype, size, pos, rgba) -> bool:
+    # Every decoration is a flat box: MuJoCo's line geoms and round primitives cost 2-5 times
+    # more per geom in Mesa's software rasteriser (measured: spheres about 55 us, lines 22 us,
+    # boxes 12 us per geom under load), and trails need a geom per step and side.
+    def _add(self, gtype, size, pos, rgba, mat=_EYE) -> bool:
         scene = self._scene
         if scene.ngeom >= scene.maxgeom:
             return False
         g = scene.geoms[scene.ngeom]
-        mujoco.mjv_initGeom(g, gtype, size, pos, _EYE, rgba)
+        mujoco.mjv_initGeom(g, gtype, size, pos, mat, rgba)
         g.category = _DECOR
         scene.ngeom += 1
         return True
 
-    def _line(self, p0, p1, width: float, rgba) -> bool:
-        scene = self._scene
-        if scene.ngeom >= scene.maxgeom:
-            return False
-        g = scene.geoms[scene.ngeom]
-        mujoco.mjv_initGeom(g, _LINE, _ZERO3, _ZERO3, _EYE, rgba)
-        mujoco.mjv_connector(g, _LINE, width, p0, p1)
-        g.category = _DECOR
-        scene.ngeom += 1
-        return True
-
-    def _ring(self, centre, radius: float, z: float, width: float, rgba, n: int) -> None:
-        ang = np.linspace(0.0, 2 * math.pi, n + 1)
-        pts = np.column_stack(
-            [centre[0] + radius * np.cos(ang), centre[1] + radius * np.sin(ang), np.full(n + 1, z)]
+    def _segment(self, x0, y0, x1, y1, z: float, width_km: float, rgba, extend: float = 0.0):
+        """A flat bar from (x0, y0) to (x1, y1), ``width_km`` wide, ends pushed out by
+        ``extend`` (so that the bars of a polyline overlap at the joints)."""
+        dx, dy = x1 - x0, y1 - y0
+        length = math.hypot(dx, dy)
+        c, s = (dx / length, dy / length) if length > 1e-9 else (1.0, 0.0)
+        return self._add(
+            _BOX,
+            (length / 2 + extend, width_km / 2, _FLAT),
+            ((x0 + x1) / 2, (y0 + y1) / 2, z),
+            rgba,
+            (c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0),
         )
-        for p0, p1 in zip(pts[:-1], pts[1:], strict=True):
-            self._line(p0, p1, width, rgba)
+
+    def _marker(self, x, y, z: float, half_km: float, heading: float, rgba) -> bool:
+        """An octagon (two squares, one turned 45 degrees): the trail's round mark."""
+        ok = True
+        for a in (heading, heading + math.pi / 4):
+            c, s = math.cos(a), math.sin(a)
+            ok = ok and self._add(
+                _BOX,
+                (half_km * 0.92, half_km * 0.92, _FLAT),
+                (x, y, z),
+                rgba,
+                (c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0),
+            )
+        return ok
+
+    def _ring(self, centre, radius: float, z: float, width_km: float, rgba, n: int) -> None:
+        ang = np.linspace(0.0, 2 * math.pi, n + 1)
+        xs, ys = centre[0] + radius * np.cos(ang), centre[1] + radius * np.sin(ang)
+        for k in range(n):
+            self._segment(xs[k], ys[k], xs[k + 1], ys[k + 1], z, width_km, rgba, width_km / 2)
 
     def _trail_steps(self, trails: TrailRecorder, start: int, style: tuple) -> int:
-        """Add the markers (and segments) of trail steps ``start..``; returns the next step."""
-        dot, tick, every, z, width = style
-        o = self.options
+        """Add the geoms of trail steps ``start..`` (each step's bar from the previous
+        position, its dot and every ``every`` steps a larger mark); returns the next step."""
+        width, tick, dot, every, z = style
         tracks = [(self._rgba[u], trails.positions(u)) for u in trails.uavs]
         n = max((len(xy) for _, xy in tracks), default=0)
         for i in range(start, n):
             for rgba, xy in tracks:
                 if i >= len(xy):
                     continue
-                p = (xy[i, 0], xy[i, 1], z)
-                if (
-                    o.trail_lines
-                    and i > 0
-                    and not self._line((xy[i - 1, 0], xy[i - 1, 1], z), p, width, rgba)
-                ):
-                    return i
-                if not self._add(_SPHERE, tick if every and i % every == 0 else dot, p, rgba):
+                x, y = xy[i]
+                if i > 0:
+                    x0, y0 = xy[i - 1]
+                    if not self._segment(x0, y0, x, y, z, width, rgba, width / 2):
+                        return i
+                    heading = math.atan2(y - y0, x - x0)
+                else:
+                    heading = 0.0
+                if every and i % every == 0:
+                    if not self._marker(x, y, z + _FLAT, tick, heading, rgba):
+                        return i
+                elif dot and not self._marker(x, y, z + _FLAT, dot, heading, rgba):
                     return i
         return n
 
@@ -431,7 +455,7 @@ class SceneRenderer:
             if o.target_ring:
                 tg = physics.config.target
                 self._ring(
-                    (tg.x_km, tg.y_km), tg.radius_km, 0.05, style[4], self._rgba["target_ring"], 64
+                    (tg.x_km, tg.y_km), tg.radius_km, 0.05, style[0], self._rgba["target_ring"], 48
                 )
             self._persist_key, self._persist_steps = key, 0
         else:
@@ -441,18 +465,19 @@ class SceneRenderer:
             self._persist_steps = self._trail_steps(drawn, self._persist_steps, style)
         self._persist_end = scene.ngeom
 
-    def _draw_rays(self, physics, z: float, width: float) -> None:
+    def _draw_rays(self, physics, z: float, width_km: float) -> None:
         offsets = physics.ray_offsets()
         for uav in physics.active_uavs:
             x, y = physics.position(uav)
             psi = physics.heading(uav)
             rng = physics.config.uav(uav).lidar_range_km
-            start = (x, y, z)
             for phi, d in zip(offsets, physics.ray_distances(uav), strict=True):
                 hit = 0.0 <= d < rng
                 length = d if hit else rng
-                end = (x + length * math.cos(psi + phi), y + length * math.sin(psi + phi), z)
-                self._line(start, end, width, self._rgba["ray_hit" if hit else "ray_free"])
+                x1, y1 = x + length * math.cos(psi + phi), y + length * math.sin(psi + phi)
+                self._segment(
+                    x, y, x1, y1, z, width_km, self._rgba["ray_hit" if hit else "ray_free"]
+                )
 
     # ------------------------------------------------------------------ the frame
     def render(
@@ -519,29 +544,35 @@ class SceneRenderer:
             self._set_top_camera(view)
             self.top_view = view
             px = 1.0 / view.scale_px_per_km  # km per pixel
-            width = 1.5 if view.scale_px_per_km < 4 else 2.0
-            # Ticks every tick_every steps, or a multiple of it, at least ~9 px apart.
+            # Ticks every tick_every steps, or a multiple of it, at least ~9 px apart; a dot at
+            # every step only where steps are >= 4 px apart (closer, the bars show every step).
             step_px = cfg.attacker.max_speed_kmps * cfg.sim.ctrl_dt_s * view.scale_px_per_km
             every = o.tick_every * max(1, math.ceil(9.0 / max(step_px * o.tick_every, 1e-9)))
             style = (
-                np.full(3, max(0.15, 1.0 * px)),
-                np.full(3, max(0.35, 2.2 * px)),
+                (1.5 if view.scale_px_per_km < 4 else 2.0) * px,
+                max(0.3, 2.2 * px),
+                1.2 * px if step_px >= 4 else 0.0,
                 every if o.tick_every else 0,
                 h_ray,
-                width,
             )
-            z_ray, z_ring = h_ray + 0.02, cfg.obstacles.height_km + 2.0
+            z_ray, z_ring, ray_w, ring_w = (
+                h_ray + 0.03,
+                cfg.obstacles.height_km + 2.0,
+                1.5 * px,
+                2 * px,
+            )
         else:
             self.top_view = None
-            width = 2.0
-            style = (np.full(3, 0.12), np.full(3, 0.3), o.tick_every, h_ray, width)
-            z_ray, z_ring = h_ray, h_ray
-        self._draw_persistent(physics, trails, kind, tuple(_hashable(v) for v in style), n_model)
+            style = (0.15, 0.3, 0.12, o.tick_every, h_ray)
+            z_ray, z_ring, ray_w, ring_w = h_ray, h_ray, 0.06, 0.12
+        self._draw_persistent(physics, trails, kind, style, n_model)
         if o.rays:
-            self._draw_rays(physics, z_ray, 1.5)
+            self._draw_rays(physics, z_ray, ray_w)
         if o.kill_circle and "defender" in physics.active_uavs:
             r = cfg.target.kill_radius_km
-            self._ring(physics.position("defender"), r, z_ring, 2.0, self._rgba["kill_circle"], 40)
+            self._ring(
+                physics.position("defender"), r, z_ring, ring_w, self._rgba["kill_circle"], 24
+            )
         mujoco.mjr_render(self._rect, self._scene, self._con)
         if rows:
             self._draw_hud(rows, band=kind == "top")
@@ -550,10 +581,6 @@ class SceneRenderer:
             return np.flipud(self._buffer).copy()
         np.copyto(out, np.flipud(self._buffer))
         return out
-
-
-def _hashable(v):
-    return tuple(float(x) for x in v) if isinstance(v, np.ndarray) else v
 
 
 # ---------------------------------------------------------------------- cached entry point
