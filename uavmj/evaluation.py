@@ -105,6 +105,50 @@ def _bar(total: int, enabled: bool, unit: str):
     return tqdm(total=total, disable=not enabled, unit=unit, dynamic_ncols=True)
 
 
+def run_episodes(
+    stage: str,
+    attacker,
+    defender,
+    start: int,
+    count: int,
+    *,
+    config: Config,
+    seed: int = 0,
+    scenarios: list[Scenario] | None = None,
+    backend: str = "batch",
+    batch_size: int = 10_000,
+    progress: bool = False,
+) -> dict:
+    """Raw results of episodes ``start .. start + count - 1``: the unit of work of a chunk.
+
+    The outcome of episode k depends only on (stage, policies, config, seed or scenario line k),
+    never on ``start``/``count``, so chunked runs merge into the unchunked result.
+
+    Returns:
+      ``{"outcomes": [label, ...], "lengths": [steps, ...], "env_steps": int}`` in episode order.
+    """
+    policies = _policies(stage, attacker, defender)
+    layouts = episode_scenarios(config, seed, start, count, scenarios)
+    if backend == "single":
+        return run_single(stage, policies, layouts, config=config, progress=progress)
+    if backend == "batch":
+        from uavmj.batch import evaluate_batched
+
+        return evaluate_batched(
+            stage, policies, layouts, config=config, batch_size=batch_size, progress=progress
+        )
+    raise ValueError(f"backend = {backend!r} is not allowed: 'batch' or 'single'")
+
+
+def merge_raw(parts: list[dict]) -> dict:
+    """Concatenate chunk results (given in episode order)."""
+    return {
+        "outcomes": [o for p in parts for o in p["outcomes"]],
+        "lengths": [n for p in parts for n in p["lengths"]],
+        "env_steps": int(sum(p["env_steps"] for p in parts)),
+    }
+
+
 def evaluate(
     stage: str,
     *,
@@ -118,6 +162,8 @@ def evaluate(
     backend: str = "batch",
     batch_size: int = 10_000,
     progress: bool = False,
+    address: str | None = None,
+    chunks: int | None = None,
 ) -> dict:
     """Evaluate a policy pair on ``stage``; returns the summary of :func:`uavmj.stats.summarize`.
 
@@ -130,6 +176,9 @@ def evaluate(
       seed: layout seed (ignored for layouts when ``scenarios`` is given).
       scenarios: a JSON-lines scenario file; episode k uses line k, cycling.
       backend: ``batch`` or ``single``.
+      address: a Ray address (``auto``, ``ray://host:port``, or ``local`` for a new local
+        instance): the episodes run as ``chunks`` Ray tasks (:mod:`uavmj.distributed`) and merge
+        into the same result as a local run.
     """
     if stage not in STAGES:
         raise ValueError(f"stage = {stage!r} is not allowed: one of {', '.join(STAGES)}")
@@ -139,26 +188,30 @@ def evaluate(
     if model is not None and model != config.sim.model:
         config = replace(config, sim={"model": model})
     file_scenarios = load_scenarios(scenarios) if scenarios else None
-    policies = _policies(stage, attacker, defender)
+    _policies(stage, attacker, defender)  # fail fast on a bad spec, before any work
     start = time.perf_counter()
-    if backend == "single":
-        layouts = episode_scenarios(config, seed, 0, episodes, file_scenarios)
-        raw = run_single(stage, policies, layouts, config=config, progress=progress)
-    elif backend == "batch":
-        from uavmj.batch import evaluate_batched
+    kwargs = dict(
+        config=config,
+        seed=seed,
+        scenarios=file_scenarios,
+        backend=backend,
+        batch_size=batch_size,
+    )
+    if address:
+        from uavmj.distributed import run_chunked
 
-        raw = evaluate_batched(
+        raw = run_chunked(
             stage,
-            policies,
+            attacker,
+            defender,
             episodes,
-            config=config,
-            seed=seed,
-            scenarios=file_scenarios,
-            batch_size=batch_size,
+            address=address,
+            chunks=chunks,
             progress=progress,
+            **kwargs,
         )
     else:
-        raise ValueError(f"backend = {backend!r} is not allowed: 'batch' or 'single'")
+        raw = run_episodes(stage, attacker, defender, 0, episodes, progress=progress, **kwargs)
     wall = time.perf_counter() - start
     counts = Counter(raw["outcomes"])
     lengths = np.asarray(raw["lengths"], dtype=float)
@@ -211,6 +264,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=10_000,
         help="worlds stepped together (memory grows with it)",
     )
+    p.add_argument(
+        "--address",
+        help="Ray address (auto, ray://HOST:PORT, local): run the episodes as Ray tasks "
+        "(pip install uavmj[ray])",
+    )
+    p.add_argument("--chunks", type=int, help="number of Ray tasks (default: 4 per CPU)")
     p.add_argument("--json", help="write the result JSON here (atomically)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -229,6 +288,8 @@ def run(args: argparse.Namespace) -> int:
         backend=args.backend,
         batch_size=args.batch_size,
         progress=not args.quiet,
+        address=args.address,
+        chunks=args.chunks,
     )
     title = f"{args.stage} on the {result['model']} model: attacker {result['attacker']}"
     if result["defender"]:
