@@ -1,0 +1,201 @@
+"""Figures like the paper: training curves (Figs. 6-8), outcomes (Fig. 12), cross-play (Fig. 13).
+
+``uavmj plot curves RUN_DIR... --out curves.png``, ``uavmj plot outcomes EVAL.json... --out``,
+``uavmj plot crossplay CROSSPLAY.json --out``. Matplotlib with the Agg backend (no display).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from uavmj.outcomes import OUTCOMES
+
+__all__ = ["plot_crossplay", "plot_curves", "plot_outcomes", "read_curve"]
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def read_curve(run_dir: str | Path, column: str = "mean100_return") -> dict[str, np.ndarray]:
+    """Columns of a run's ``episodes.csv`` as float arrays (``episode``, ``column``, ``success``).
+
+    Duel runs log one return column per side (``mean100_return_attacker`` ...); ``column``
+    falls back to the first column that starts with it.
+    """
+    path = Path(run_dir)
+    if path.is_dir():
+        path = path / "episodes.csv"
+    if not path.is_file():
+        raise FileNotFoundError(f"no episodes.csv at {path}")
+    with path.open() as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        raise ValueError(f"{path} has no episodes")
+    keys = rows[0].keys()
+    col = column if column in keys else next((k for k in keys if k.startswith(column)), None)
+    if col is None:
+        raise ValueError(f"{path} has no column {column!r}; columns: {', '.join(keys)}")
+    out = {
+        "episode": np.array([float(r["episode"]) for r in rows]),
+        "value": np.array([float(r[col]) for r in rows]),
+    }
+    if "success" in keys:
+        out["success"] = np.array([float(r["success"]) for r in rows])
+    out["column"] = col
+    return out
+
+
+def plot_curves(
+    runs: Sequence[tuple[str, str | Path]],
+    out: str | Path,
+    *,
+    column: str = "mean100_return",
+    title: str | None = None,
+) -> Path:
+    """Mean of the last 100 episode returns against episode for each ``(label, run_dir)``,
+    on one axes (e.g. transfer vs non-transfer, paper Fig. 8)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
+    for label, run in runs:
+        c = read_curve(run, column)
+        ax.plot(c["episode"], c["value"], label=label, lw=1.6)
+    ax.set_xlabel("episode")
+    ax.set_ylabel("mean return of the last 100 episodes")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+    return out
+
+
+def plot_outcomes(
+    results: Sequence[tuple[str, dict]], out: str | Path, *, title: str | None = None
+) -> Path:
+    """Stacked outcome shares per evaluation (paper Fig. 12); ``results`` as ``(label, json)``."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8, 0.9 + 0.6 * len(results)), dpi=120)
+    colors = plt.get_cmap("tab10").colors
+    labels = [label for label, _ in results]
+    left = np.zeros(len(results))
+    for i, outcome in enumerate(OUTCOMES):
+        share = np.array([r["outcomes"][outcome] / max(r["episodes"], 1) for _, r in results])
+        if not share.any():
+            continue
+        ax.barh(labels, share * 100, left=left * 100, color=colors[i % 10], label=outcome)
+        for y, (s, x0) in enumerate(zip(share, left, strict=True)):
+            if s > 0.06:
+                ax.text(
+                    (x0 + s / 2) * 100,
+                    y,
+                    f"{100 * s:.1f}%",
+                    ha="center",
+                    va="center",
+                    fontsize=8,
+                    color="white",
+                )
+        left += share
+    ax.set_xlim(0, 100)
+    ax.set_xlabel("share of episodes (%)")
+    ax.invert_yaxis()
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.25), ncol=4, fontsize=7)
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, bbox_inches="tight")
+    plt.close(fig)
+    return out
+
+
+def plot_crossplay(table: dict, out: str | Path, *, title: str | None = None) -> Path:
+    """Attacker win-rate matrix (rows attackers, columns defenders) with 95% intervals."""
+    plt = _plt()
+    atts, defs = table["attackers"], table["defenders"]
+    rate = np.array([[table["cells"][a][d]["attacker_win_rate"] for d in defs] for a in atts])
+    fig, ax = plt.subplots(figsize=(1.8 + 1.6 * len(defs), 1.2 + 0.8 * len(atts)), dpi=120)
+    im = ax.imshow(rate * 100, vmin=0, vmax=100, cmap="RdYlBu_r")
+    for i, a in enumerate(atts):
+        for j, d in enumerate(defs):
+            cell = table["cells"][a][d]
+            lo, hi = cell["attacker_win_ci95"]
+            ax.text(
+                j,
+                i,
+                f"{100 * rate[i, j]:.1f}%\n[{100 * lo:.1f}, {100 * hi:.1f}]",
+                ha="center",
+                va="center",
+                fontsize=8,
+            )
+    ax.set_xticks(range(len(defs)), defs, rotation=20, ha="right")
+    ax.set_yticks(range(len(atts)), atts)
+    ax.set_xlabel("defender")
+    ax.set_ylabel("attacker")
+    fig.colorbar(im, ax=ax, label="attacker win rate (%)")
+    ax.set_title(title or f"attacker win rate, {table.get('episodes', '?')} episodes per cell")
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+    return out
+
+
+# ---------------------------------------------------------------------- CLI
+def _labelled(items: Sequence[str]) -> list[tuple[str, str]]:
+    out = []
+    for item in items:
+        label, sep, path = item.partition("=")
+        out.append((label, path) if sep else (Path(item).name or item, item))
+    return out
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    sub = p.add_subparsers(dest="kind", required=True)
+    c = sub.add_parser("curves", help="training curves from run directories (LABEL=DIR or DIR)")
+    c.add_argument("runs", nargs="+")
+    c.add_argument("--column", default="mean100_return")
+    o = sub.add_parser("outcomes", help="outcome bars from eval JSON files (LABEL=FILE or FILE)")
+    o.add_argument("results", nargs="+")
+    x = sub.add_parser("crossplay", help="cross-play matrix from a crossplay JSON")
+    x.add_argument("table")
+    for s in (c, o, x):
+        s.add_argument("--out", required=True, help="PNG path")
+        s.add_argument("--title")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.kind == "curves":
+        path = plot_curves(_labelled(args.runs), args.out, column=args.column, title=args.title)
+    elif args.kind == "outcomes":
+        results = [(label, json.loads(Path(f).read_text())) for label, f in _labelled(args.results)]
+        path = plot_outcomes(results, args.out, title=args.title)
+    else:
+        data = json.loads(Path(args.table).read_text())
+        tables = data.get("tables", {"": data})  # uavmj crossplay --json writes {"tables": ..}
+        for model, table in tables.items():
+            out = Path(args.out)
+            if len(tables) > 1:
+                out = out.with_name(f"{out.stem}_{model}{out.suffix}")
+            path = plot_crossplay(table, out, title=args.title)
+            print(f"wrote {path}")
+        return 0
+    print(f"wrote {path}")
+    return 0
