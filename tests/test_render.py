@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 
 import numpy as np
 import pytest
@@ -257,6 +258,9 @@ def test_cli_only_outcome_and_split(tmp_path):
     )
     assert commands.run(args) == 1  # stage 1 has no defender: never intercepted
     assert not (tmp_path / "none.png").exists()
+    args.out, args.still = str(tmp_path / "none.mp4"), None
+    assert commands.run(args) == 1
+    assert not (tmp_path / "none.mp4").exists()  # no empty video left behind
 
 
 def test_cli_rejects_bad_values(tmp_path):
@@ -272,3 +276,33 @@ def test_resolve_policy_heuristic():
     obs[4 + 3] = 2.0
     a = np.asarray(pol(obs))
     assert a.shape == (2,) and np.all(np.abs(a) <= 1)
+
+
+def test_backend_falls_back_to_osmesa_then_explains(monkeypatch):
+    from uavmj.render import backend
+
+    monkeypatch.setattr(backend, "_CHOSEN", None)
+    monkeypatch.setenv("MUJOCO_GL", "egl")
+    monkeypatch.setenv("PYOPENGL_PLATFORM", os.environ.get("PYOPENGL_PLATFORM", "egl"))
+    monkeypatch.setattr(backend, "_forget_opengl", lambda: None)  # keep this process's PyOpenGL
+    tried = []
+
+    def fake_try(name):
+        tried.append(name)
+        if name == "egl":
+            raise RuntimeError("no EGL display")
+        return object
+
+    monkeypatch.setattr(backend, "_try", fake_try)
+    assert backend.backend_name() == "osmesa" and tried == ["egl", "osmesa"]
+
+    def never(name):
+        raise ImportError(f"no {name}")
+
+    monkeypatch.setattr(backend, "_CHOSEN", None)
+    monkeypatch.setattr(backend, "_try", never)
+    with pytest.raises(backend.RenderBackendError, match="egl: ImportError.*osmesa: ImportError"):
+        backend.backend_name()
+    monkeypatch.setenv("MUJOCO_GL", "wgl")
+    with pytest.raises(backend.RenderBackendError, match="MUJOCO_GL"):
+        backend.backend_name()

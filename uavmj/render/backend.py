@@ -58,6 +58,10 @@ def _choose() -> tuple[str, type]:
     if _CHOSEN is not None:
         return _CHOSEN
     requested = os.environ.get("MUJOCO_GL", "egl").strip().lower() or "egl"
+    # Importing mujoco loads the MUJOCO_GL backend (and sets PYOPENGL_PLATFORM) as a side
+    # effect: let that happen first so that a fallback below can undo it.
+    import mujoco  # noqa: F401
+
     if requested in ("osmesa",):
         order = ["osmesa"]
     elif requested in ("glfw", "glx"):
@@ -72,8 +76,8 @@ def _choose() -> tuple[str, type]:
     for name in order:
         platform = os.environ.get("PYOPENGL_PLATFORM", "").lower()
         if platform and platform != name and name != "glfw":
-            if "OpenGL" in sys.modules and errors:
-                _forget_opengl()  # the failed backend loaded PyOpenGL for its own platform
+            if "OpenGL" in sys.modules:
+                _forget_opengl()  # PyOpenGL was loaded for another platform
             os.environ["PYOPENGL_PLATFORM"] = name
         try:
             cls = _try(name)

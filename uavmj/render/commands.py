@@ -71,7 +71,7 @@ def resolve_policy(spec: str, side: str, config=None) -> Callable[[np.ndarray], 
     except ImportError as e:
         raise RenderCommandError(
             f"--{side} {spec}: loading trained policies needs uavmj.agents.policy ({e}); "
-            "use --{side} heuristic"
+            f"use --{side} heuristic"
         ) from None
     try:
         return load_policy(spec, side=side)
@@ -102,7 +102,7 @@ def make_env(
     stage: str,
     *,
     policies: dict[str, Callable],
-    model: str = "kinematic",
+    model: str | None = None,
     seed: int | None = 0,
     scenario=None,
     config=None,
@@ -224,7 +224,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="attacker policy: heuristic, a policy.pt / run directory, or shipped:NAME",
     )
     g.add_argument("--defender", default="heuristic", metavar="SPEC", help="defender policy")
-    g.add_argument("--model", choices=("kinematic", "dynamic"), default="kinematic")
+    g.add_argument(
+        "--model",
+        choices=("kinematic", "dynamic"),
+        help="UAV model (default: the config's sim.model, kinematic)",
+    )
     g.add_argument("--seed", type=int, default=0, help="seed of the sampled layouts")
     g.add_argument("--scenarios", metavar="FILE", help="JSON-lines scenario file (uavmj scenarios)")
     g.add_argument(
@@ -399,7 +403,11 @@ def _run(args: argparse.Namespace) -> int:
             print(f"episode {rec.index}: {rec.outcome} after {rec.steps} steps, rendered")
     finally:
         if writer is not None:
-            written.insert(0, str(writer.close()))
+            path = writer.close()
+            if writer.frames:
+                written.insert(0, str(path))
+            else:
+                path.unlink(missing_ok=True)
     for path in written:
         print(f"wrote {path}")
     if frames and t_render > 0:

@@ -564,7 +564,7 @@ class SceneRenderer:
         else:
             self.top_view = None
             style = (0.15, 0.3, 0.12, o.tick_every, h_ray)
-            z_ray, z_ring, ray_w, ring_w = h_ray, h_ray, 0.06, 0.12
+            z_ray, z_ring, ray_w, ring_w = h_ray, h_ray, 0.1, 0.12
         self._draw_persistent(physics, trails, kind, style, n_model)
         if o.rays:
             self._draw_rays(physics, z_ray, ray_w)

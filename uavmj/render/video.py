@@ -92,7 +92,7 @@ class VideoWriter:
         """Finish the file; returns its path."""
         if self.format == "mp4":
             if self._writer is not None:
-                self._writer.close()
+                self._writer.close()  # imageio-ffmpeg starts ffmpeg at the first frame
                 self._writer = None
         elif self._gif:
             first, rest = self._gif[0], self._gif[1:]
