@@ -129,3 +129,19 @@ def test_fixed_scenario_object_is_accepted(tmp_path):
     path = save_scenarios(tmp_path / "one.jsonl", [sc])
     r = evaluate("stage1", episodes=2, scenarios=path, backend="single")
     assert r["episode_outcomes"][0] == r["episode_outcomes"][1]
+
+
+@pytest.mark.parametrize("stage", ["stage1", "stage2", "stage3", "duel"])
+def test_batch_backend_equals_single_backend(stage):
+    kw = dict(episodes=6, seed=11)
+    single = evaluate(stage, backend="single", **kw)
+    batch = evaluate(stage, backend="batch", batch_size=4, **kw)
+    assert batch["episode_outcomes"] == single["episode_outcomes"]
+    assert batch["env_steps"] == single["env_steps"]
+
+
+def test_heuristic_pair_200_episodes_batched():
+    r = evaluate("stage3", episodes=200, seed=0)
+    assert r["episodes"] == 200 and sum(r["outcomes"].values()) == 200
+    lo, hi = r["attacker_win_ci95"]
+    assert lo <= r["attacker_win_rate"] <= hi
