@@ -1,0 +1,312 @@
+"""``uavmj reproduce``: the paper's results table, rebuilt from our policies, beside the paper's.
+
+Without ``--shipped`` it first runs the whole curriculum (:mod:`uavmj.agents.curriculum`) into
+``--runs``; with ``--shipped`` it uses the policies in ``uavmj/assets/policies``. Then it
+evaluates every row with ``--episodes`` Monte Carlo episodes (10,000 as in the paper), on layouts
+drawn from ``(seed, episode)``, and writes ``results/results.json``, ``results/results.md`` and
+the figures. ``--ship`` copies a finished curriculum's policies, configs, training logs and
+evaluation JSONs into the package's ``assets/policies``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+from uavmj.io import atomic_write_json, atomic_write_text
+
+#: shipped name -> (run directory, file in it, side)
+SHIPPED = {
+    "stage1_attacker": ("stage1", "policy.pt", "attacker"),
+    "stage2_defender": ("stage2", "policy.pt", "defender"),
+    "stage3_transfer_attacker": ("stage3_transfer", "policy.pt", "attacker"),
+    "stage3_scratch_attacker": ("stage3_scratch", "policy.pt", "attacker"),
+    "maddpg_attacker": ("maddpg", "policy_attacker.pt", "attacker"),
+    "maddpg_defender": ("maddpg", "policy_defender.pt", "defender"),
+}
+
+#: (row id, description, stage, attacker, defender, which rate, paper's value in %)
+ROWS = (
+    (
+        "stage1",
+        "stage 1: attacker reaches the target",
+        "stage1",
+        "stage1_attacker",
+        None,
+        "attacker",
+        99.29,
+    ),
+    (
+        "stage1_heuristic",
+        "stage 1: scripted optimal-heading attacker (baseline)",
+        "stage1",
+        "heuristic",
+        None,
+        "attacker",
+        None,
+    ),
+    (
+        "stage2",
+        "stage 2: defender intercepts the stage-1 attacker",
+        "stage2",
+        "stage1_attacker",
+        "stage2_defender",
+        "defender",
+        55.54,
+    ),
+    (
+        "stage2_heuristic",
+        "stage 2: pure-pursuit defender vs the stage-1 attacker (baseline)",
+        "stage2",
+        "stage1_attacker",
+        "heuristic",
+        "defender",
+        None,
+    ),
+    (
+        "stage3_transfer",
+        "stage 3: attacker (transfer) beats the stage-2 defender",
+        "stage3",
+        "stage3_transfer_attacker",
+        "stage2_defender",
+        "attacker",
+        87.56,
+    ),
+    (
+        "stage3_scratch",
+        "stage 3: attacker (non-transfer) beats the stage-2 defender",
+        "stage3",
+        "stage3_scratch_attacker",
+        "stage2_defender",
+        "attacker",
+        86.05,
+    ),
+    (
+        "attack_ddpg_vs_maddpg",
+        "cross-play attack: DDPG-transfer attacker vs MADDPG defender",
+        "duel",
+        "stage3_transfer_attacker",
+        "maddpg_defender",
+        "attacker",
+        94.2,
+    ),
+    (
+        "attack_maddpg_vs_ddpg",
+        "cross-play attack: MADDPG attacker vs DDPG defender",
+        "duel",
+        "maddpg_attacker",
+        "stage2_defender",
+        "attacker",
+        45.2,
+    ),
+    (
+        "defence_ddpg_vs_maddpg",
+        "cross-play defence: DDPG defender vs MADDPG attacker",
+        "duel",
+        "maddpg_attacker",
+        "stage2_defender",
+        "defender",
+        54.8,
+    ),
+    (
+        "defence_maddpg_vs_ddpg",
+        "cross-play defence: MADDPG defender vs DDPG-transfer attacker",
+        "duel",
+        "stage3_transfer_attacker",
+        "maddpg_defender",
+        "defender",
+        6.8,
+    ),
+)
+
+
+def policies_dir() -> Path:
+    """Where shipped policies live in the installed package."""
+    from uavmj.assets import path
+
+    return path("policies")
+
+
+def policy_specs(runs: Path | None) -> dict[str, str]:
+    """Shipped name -> SPEC: files of a curriculum directory, or ``shipped:NAME``."""
+    if runs is None:
+        return {name: f"shipped:{name}" for name in SHIPPED}
+    specs = {}
+    for name, (run, fname, _) in SHIPPED.items():
+        specs[name] = str(Path(runs) / run / fname)
+    return specs
+
+
+def ship(runs: Path, dest: Path | None = None, evaluations: dict | None = None) -> list[Path]:
+    """Copy a finished curriculum's policies (+ config, training log, evaluation) to ``dest``."""
+    dest = Path(dest or policies_dir())
+    dest.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, (run, fname, _) in SHIPPED.items():
+        src = Path(runs) / run
+        if not (src / fname).is_file():
+            raise FileNotFoundError(f"{src / fname} is missing: finish the curriculum first")
+        shutil.copyfile(src / fname, dest / f"{name}.pt")
+        shutil.copyfile(src / "config.toml", dest / f"{name}.toml")
+        shutil.copyfile(src / "episodes.csv", dest / f"{run}_episodes.csv")
+        written.append(dest / f"{name}.pt")
+        if evaluations and name in evaluations:
+            atomic_write_json(dest / f"{name}.eval.json", evaluations[name])
+    return written
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2f}%"
+
+
+def results_markdown(rows: list[dict], episodes: int, model: str) -> str:
+    lines = [
+        f"Monte Carlo evaluation, {episodes} episodes per row, {model} model; layouts drawn "
+        "from (seed, episode), so every row meets the same layouts.",
+        "",
+        "| row | ours | 95% CI | paper |",
+        "|---|---|---|---|",
+    ]
+    for r in rows:
+        lo, hi = r["ci95"]
+        lines.append(
+            f"| {r['description']} | {_pct(100 * r['rate'])} | "
+            f"{100 * lo:.2f}-{100 * hi:.2f}% | {_pct(r['paper'])} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def reproduce(
+    out: Path,
+    *,
+    shipped: bool,
+    runs: Path,
+    episodes: int = 10_000,
+    seed: int = 0,
+    model: str | None = None,
+    preset: str = "paper",
+    train_episodes: int | None = None,
+    progress: bool = True,
+) -> dict:
+    """Train (unless ``shipped``), evaluate every row of :data:`ROWS`, write ``out``."""
+    from uavmj.evaluation import evaluate
+
+    out = Path(out)
+    if not shipped:
+        from uavmj.agents.curriculum import run_curriculum
+        from uavmj.agents.presets import build_config
+
+        config = build_config(preset, episodes=train_episodes)
+        run_curriculum(Path(runs), config, seed=seed)
+    specs = policy_specs(None if shipped else Path(runs))
+    specs["heuristic"] = "heuristic"
+    rows, evals = [], {}
+    for row_id, desc, stage, att, dfd, side, paper in ROWS:
+        r = evaluate(
+            stage,
+            attacker=specs[att],
+            defender=specs[dfd] if dfd else None,
+            episodes=episodes,
+            model=model,
+            seed=seed,
+            progress=progress,
+        )
+        r.pop("episode_outcomes", None)
+        rate = r[f"{side}_win_rate"]
+        rows.append(
+            {
+                "id": row_id,
+                "description": desc,
+                "stage": stage,
+                "attacker": att,
+                "defender": dfd,
+                "side": side,
+                "rate": rate,
+                "ci95": r[f"{side}_win_ci95"],
+                "paper": paper,
+                "evaluation": r,
+            }
+        )
+        evals[row_id] = r
+        print(f"{desc}: {100 * rate:.2f}% (paper {_pct(paper)})")
+    model_name = rows[0]["evaluation"]["model"]
+    result = {
+        "episodes": episodes,
+        "seed": seed,
+        "model": model_name,
+        "shipped": shipped,
+        "rows": rows,
+    }
+    atomic_write_json(out / "results.json", result)
+    atomic_write_text(out / "results.md", results_markdown(rows, episodes, model_name))
+    _figures(out, rows, None if shipped else Path(runs))
+    return result
+
+
+def _figures(out: Path, rows: list[dict], runs: Path | None) -> None:
+    from uavmj.plots import plot_curves, plot_outcomes
+
+    plot_outcomes(
+        [(r["id"], r["evaluation"]) for r in rows],
+        out / "outcomes.png",
+        title="outcomes per row (paper Fig. 12)",
+    )
+    logs = {}
+    for run in ("stage1", "stage2", "stage3_transfer", "stage3_scratch"):
+        path = (runs / run) if runs else policies_dir() / f"{run}_episodes.csv"
+        if path.exists():
+            logs[run] = path
+    for run, fig in (("stage1", "curve_stage1.png"), ("stage2", "curve_stage2.png")):
+        if run in logs:
+            plot_curves([(run, logs[run])], out / fig, title=f"{run} training")
+    if "stage3_transfer" in logs and "stage3_scratch" in logs:
+        plot_curves(
+            [("transfer", logs["stage3_transfer"]), ("non-transfer", logs["stage3_scratch"])],
+            out / "curve_stage3.png",
+            title="stage 3: transfer vs non-transfer",
+        )
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--shipped", action="store_true", help="reuse the shipped policies")
+    p.add_argument("--runs", default="runs/reproduce", help="curriculum directory (trained)")
+    p.add_argument("--out", default="results", help="results directory")
+    p.add_argument("--episodes", type=int, default=10_000, help="Monte Carlo episodes per row")
+    p.add_argument("--train-episodes", type=int, default=None, help="episodes per training run")
+    p.add_argument("--preset", choices=("paper", "tuned"), default="paper")
+    p.add_argument("--model", choices=("kinematic", "dynamic"), default=None)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--ship",
+        action="store_true",
+        help="copy the trained policies of --runs into the package's assets/policies",
+    )
+    p.add_argument("--quiet", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    result = reproduce(
+        Path(args.out),
+        shipped=args.shipped,
+        runs=Path(args.runs),
+        episodes=args.episodes,
+        seed=args.seed,
+        model=args.model,
+        preset=args.preset,
+        train_episodes=args.train_episodes,
+        progress=not args.quiet,
+    )
+    if args.ship and not args.shipped:
+        per_policy = {}
+        for row in result["rows"]:
+            for key in ("attacker", "defender"):
+                name = row[key]
+                if name in SHIPPED and SHIPPED[name][2] == row["side"]:
+                    per_policy.setdefault(name, row["evaluation"])
+        written = ship(Path(args.runs), evaluations=per_policy)
+        print(f"shipped {len(written)} policies to {written[0].parent}")
+    print(f"wrote {Path(args.out) / 'results.md'}")
+    print(json.dumps({r["id"]: round(100 * r["rate"], 2) for r in result["rows"]}))
+    return 0
