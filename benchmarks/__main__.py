@@ -1,0 +1,86 @@
+"""``python -m benchmarks`` / ``uavmj bench``: the throughput suite, printed side by side.
+
+Stage-1 Monte Carlo episodes with the scripted attacker on the same layouts: the vectorised NumPy
+reference, ``uavmj.batch`` on the kinematic and the dynamic model, the single-env dm_control loop
+(timed on a few episodes, extrapolated), peak memory, and the DDPG update rate. ``--json PATH``
+writes the results too. See :mod:`benchmarks.bench_batch`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--n", type=int, default=None, help="episodes per path (default 10000; --quick: 500)"
+    )
+    parser.add_argument(
+        "--quick", action="store_true", help="small run: 500 episodes, 1 single-env episode"
+    )
+    parser.add_argument("--json", type=Path, default=None, metavar="PATH", help="write results")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the layouts")
+    parser.add_argument(
+        "--models",
+        default="kinematic,dynamic",
+        help="comma-separated UAV models for the batch and single-env paths",
+    )
+    parser.add_argument(
+        "--single-episodes", type=int, default=None, help="episodes timed in the single env"
+    )
+    parser.add_argument(
+        "--ddpg-seconds", type=float, default=None, help="seconds of DDPG updates to time"
+    )
+    parser.add_argument("--workers", type=int, default=None, help="uavmj.batch worker threads")
+    parser.add_argument("--nthread", type=int, default=None, help="CPU threads for uavmj.batch")
+    parser.add_argument(
+        "--rays", default="ray", choices=("ray", "sensor"), help="uavmj.batch ray backend"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    from .bench_batch import format_report, run_suite
+
+    n = args.n if args.n is not None else (500 if args.quick else 10_000)
+    if n < 1:
+        print("--n must be >= 1", file=sys.stderr)
+        return 2
+    models = tuple(m.strip() for m in args.models.split(",") if m.strip())
+    bad = [m for m in models if m not in ("kinematic", "dynamic")]
+    if bad or not models:
+        print(f"--models: unknown {bad}; use kinematic, dynamic", file=sys.stderr)
+        return 2
+    results = run_suite(
+        n,
+        quick=args.quick,
+        seed=args.seed,
+        single_episodes=args.single_episodes,
+        ddpg_seconds=args.ddpg_seconds,
+        workers=args.workers,
+        nthread=args.nthread,
+        rays=args.rays,
+        models=models,
+        log=lambda msg: print(msg, file=sys.stderr, flush=True),
+    )
+    print(format_report(results))
+    if args.json is not None:
+        from uavmj.io import atomic_write_text
+
+        atomic_write_text(args.json, json.dumps(results, indent=2) + "\n")
+        print(f"wrote {args.json}", file=sys.stderr)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m benchmarks", description=__doc__.splitlines()[0]
+    )
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

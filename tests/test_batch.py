@@ -1,0 +1,192 @@
+"""uavmj.batch: world k replays the single-env task exactly; determinism; throughput smoke.
+
+The reference is the dm_control task of :func:`uavmj.tasks.load` stepped one episode at a time
+with the actions the batch saw (recorded per world and step).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from uavmj.batch import BatchEnv, episode_scenario, evaluate_batched, run_episodes
+from uavmj.config import Config, replace
+from uavmj.outcomes import OUTCOMES, RUNNING
+from uavmj.tasks import load
+from uavmj.tasks.heuristics import OptimalRayPilot, optimal_heading_attacker
+
+LEARNERS = {
+    "stage1": ("attacker",),
+    "stage2": ("defender",),
+    "stage3": ("attacker",),
+    "duel": ("attacker", "defender"),
+}
+#: short episodes keep the single-env replays cheap; some worlds time out on purpose
+CONFIG = replace(Config(), sim={"max_steps": 150})
+#: per-world flight: the scripted pilot, the pilot with noise, straight on at full throttle
+#: (into an obstacle), a steady left turn from the start corner (out of the arena)
+MODES = ("pilot", "noisy", "straight", "left")
+
+
+def _batch_run(task: str, model: str, rays: str, seed: int = 15):
+    """Run one world per flight mode; record the actions and what each world returned."""
+    n = len(MODES)
+    scs = [episode_scenario(CONFIG, seed, k) for k in range(n)]
+    env = BatchEnv(task, n, model=model, config=CONFIG, scenarios=scs, rays=rays)
+    pilots = {u: OptimalRayPilot(u, CONFIG) for u in LEARNERS[task]}
+    rng = np.random.default_rng(seed)
+    fixed = {"straight": (1.0, 0.0), "left": (1.0, 0.4)}
+    obs = env.reset()
+    history = [{"obs": obs, "actions": None, "reward": None}]
+    while env.n_active:
+        ids = env.active_ids
+        actions = {}
+        for u, pilot in pilots.items():
+            a = pilot(obs[u][ids])
+            for row, k in enumerate(ids):
+                if MODES[k] == "noisy":
+                    a[row] += rng.normal(0, 0.3, 2)
+                elif MODES[k] in fixed:
+                    a[row] = fixed[MODES[k]]
+            actions[u] = np.clip(a, -1, 1)
+        full = {u: np.full((n, 2), np.nan) for u in pilots}
+        for u in pilots:
+            full[u][ids] = actions[u]
+        step = env.step(actions if len(pilots) > 1 else actions[LEARNERS[task][0]])
+        obs = step.obs
+        history.append({"obs": obs, "actions": full, "reward": step.reward, "done": step.done})
+    return env, scs, history
+
+
+def _replay(task, model, env, scs, history, atol):
+    learners = LEARNERS[task]
+    for k, sc in enumerate(scs):
+        single = load(task, model=model, config=CONFIG, scenario=sc)
+        ts = single.reset()
+        for u in env.active_uavs:
+            np.testing.assert_allclose(
+                ts.observation[f"{u}_state"], history[0]["obs"][u][k], rtol=0, atol=atol
+            )
+        t = 0
+        while not ts.last():
+            t += 1
+            h = history[t]
+            if len(learners) == 1:
+                action = h["actions"][learners[0]][k]
+            else:
+                action = {u: h["actions"][u][k] for u in learners}
+            ts = single.step(action)
+            for u in env.active_uavs:
+                np.testing.assert_allclose(
+                    ts.observation[f"{u}_state"], h["obs"][u][k], rtol=0, atol=atol, err_msg=f"{u}"
+                )
+            if len(learners) == 1:
+                assert ts.reward == pytest.approx(h["reward"][k], abs=atol)
+            else:
+                for u in learners:
+                    assert ts.reward[u] == pytest.approx(h["reward"][u][k], abs=atol)
+            assert bool(h["done"][k]) == ts.last()
+        assert t == env.steps[k]
+        assert single.task.outcome == OUTCOMES[env.outcome[k]]
+
+
+@pytest.mark.parametrize(
+    "task, model, rays",
+    [
+        ("stage1", "kinematic", "sensor"),
+        ("stage1", "kinematic", "ray"),
+        ("stage1", "dynamic", "sensor"),
+        ("stage1", "dynamic", "ray"),
+        ("duel", "kinematic", "sensor"),
+        ("duel", "dynamic", "ray"),
+        ("stage2", "kinematic", "ray"),
+        ("stage3", "dynamic", "sensor"),
+    ],
+)
+def test_world_k_replays_the_single_env(task, model, rays):
+    env, scs, history = _batch_run(task, model, rays)
+    # rangefinders: the same C code on the same state; "ray": directions from numpy, which
+    # differ from the site frames in the last bits, amplified at grazing incidence
+    _replay(task, model, env, scs, history, atol=1e-12 if rays == "sensor" else 1e-9)
+    assert set(env.outcome) != {RUNNING}
+
+
+def test_the_replayed_flights_cover_crashes_and_timeouts():
+    env, _, _ = _batch_run("stage1", "kinematic", "ray")
+    labels = [OUTCOMES[c] for c in env.outcome]
+    assert labels[0] == labels[1] == "timeout"  # 150 steps are too few to reach the target
+    assert labels[2] == "attacker_hit_obstacle" and labels[3] == "attacker_out_of_bounds"
+
+
+def test_determinism_by_seed_and_independence_of_batch_size():
+    pilot = optimal_heading_attacker(CONFIG)
+    a = run_episodes("stage1", pilot, 60, config=CONFIG, seed=5, progress=False, batch_size=60)
+    b = run_episodes(
+        "stage1", pilot, 60, config=CONFIG, seed=5, progress=False, batch_size=25, workers=2
+    )
+    c = run_episodes("stage1", pilot, 60, config=CONFIG, seed=6, progress=False)
+    np.testing.assert_array_equal(a["outcome_codes"], b["outcome_codes"])
+    np.testing.assert_array_equal(a["lengths"], b["lengths"])
+    np.testing.assert_allclose(a["returns"]["attacker"], b["returns"]["attacker"], atol=1e-12)
+    env = BatchEnv("stage1", 4, config=CONFIG, seed=5)
+    first = env.reset([7, 8])
+    np.testing.assert_array_equal(env.obstacles[0], _obstacles(env, episode_scenario(CONFIG, 5, 7)))
+    assert env.done.tolist() == [False, False, True, True]
+    assert not np.array_equal(first["attacker"][0], np.zeros(11))
+    assert not np.allclose(a["returns"]["attacker"], c["returns"]["attacker"])
+
+
+def _obstacles(env, sc):
+    out = sc.sorted_obstacles().copy()
+    out[:, 2] = env._radii
+    return out
+
+
+def test_actions_by_row_or_full_and_bad_shapes():
+    env = BatchEnv("stage1", 3, config=CONFIG, seed=0)
+    env.reset()
+    step = env.step(np.zeros((3, 2)))
+    assert step.obs["attacker"].shape == (3, 11) and step.reward.shape == (3,)
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros((5, 2)))
+    duel = BatchEnv("duel", 2, config=CONFIG, seed=0)
+    duel.reset()
+    with pytest.raises(ValueError, match="dict"):
+        duel.step(np.zeros((2, 2)))
+    out = duel.step({"attacker": np.zeros((2, 2)), "defender": np.ones((2, 2))})
+    assert set(out.reward) == {"attacker", "defender"}
+
+
+def test_thousand_worlds_finish():
+    pilot = optimal_heading_attacker()
+    res = run_episodes("stage1", pilot, 1000, seed=0, progress=False)
+    assert sum(res["outcomes"].values()) == 1000
+    assert res["outcomes"]["target_reached"] > 950
+    assert (res["outcome_codes"] != RUNNING).all()
+    assert res["env_steps"] == res["lengths"].sum() > 1000 * 100
+
+
+def test_evaluate_batched_matches_the_eval_single_backend():
+    from uavmj.evaluation import run_single
+
+    layouts = [episode_scenario(CONFIG, 2, k) for k in range(4)]
+    policies = {u: OptimalRayPilot(u, CONFIG) for u in ("attacker", "defender")}
+    batched = evaluate_batched("stage3", policies, layouts, config=CONFIG)
+    single = run_single("stage3", policies, layouts, config=CONFIG)
+    assert batched == single
+
+
+def test_benchmark_entry_point_runs_small(tmp_path, capsys):
+    from benchmarks.__main__ import main
+
+    out = tmp_path / "bench.json"
+    argv = ["--n", "24", "--quick", "--ddpg-seconds", "0.05", "--single-episodes", "1"]
+    assert main([*argv, "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "NumPy reference" in printed and "DDPG update" in printed
+    data = json.loads(out.read_text())
+    assert set(data["paths"]) >= {"numpy_reference", "batch_kinematic", "batch_dynamic"}
+    assert data["kinematic_outcome_agreement"] > 0.9
+    assert data["ddpg_update"]["updates_per_s"] > 0
