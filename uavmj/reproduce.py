@@ -188,13 +188,15 @@ def reproduce(
     model: str | None = None,
     preset: str = "paper",
     train_episodes: int | None = None,
+    train: bool = True,
     progress: bool = True,
 ) -> dict:
-    """Train (unless ``shipped``), evaluate every row of :data:`ROWS`, write ``out``."""
+    """Train (unless ``shipped`` or not ``train``), evaluate every row of :data:`ROWS`, write
+    ``out``. With ``train=False`` the curriculum already in ``runs`` is evaluated as it is."""
     from uavmj.evaluation import evaluate
 
     out = Path(out)
-    if not shipped:
+    if not shipped and train:
         from uavmj.agents.curriculum import run_curriculum
         from uavmj.agents.presets import build_config
 
@@ -279,6 +281,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", choices=("kinematic", "dynamic"), default=None)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
+        "--no-train",
+        action="store_true",
+        help="evaluate the curriculum already in --runs without training",
+    )
+    p.add_argument(
         "--ship",
         action="store_true",
         help="copy the trained policies of --runs into the package's assets/policies",
@@ -296,6 +303,7 @@ def run(args: argparse.Namespace) -> int:
         model=args.model,
         preset=args.preset,
         train_episodes=args.train_episodes,
+        train=not args.no_train,
         progress=not args.quiet,
     )
     if args.ship and not args.shipped:
