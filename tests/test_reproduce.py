@@ -20,7 +20,7 @@ def curriculum(tmp_path):
     runs = tmp_path / "runs"
     torch.manual_seed(0)
     cfg = Config()
-    for name, (run, fname, side) in SHIPPED.items():
+    for _name, (run, fname, side) in SHIPPED.items():
         d = runs / run
         d.mkdir(parents=True, exist_ok=True)
         export_policy(
