@@ -27,3 +27,33 @@ def test_assets_resolve():
 
     assert (path("world_base.xml")).is_file()
     assert (path("uav_wing.obj")).is_file()
+
+
+def test_shipped_configs_equal_the_presets():
+    from uavmj.agents.presets import build_config
+    from uavmj.assets import path
+    from uavmj.config import load_config
+
+    for name in ("paper", "tuned"):
+        assert load_config(path(f"configs/{name}.toml")) == build_config(name), name
+    text = path("configs/paper.toml").read_text()
+    # Table 3 and Table 5 numbers, written out
+    for needle in (
+        "x_max_km = 100.0",
+        "max_speed_kmps = 0.34",
+        "max_speed_kmps = 0.3",
+        "lidar_range_km = 12.0",
+        "lidar_range_km = 8.0",
+        "radius_km = 5.0",
+        "kill_radius_km = 1.0",
+        "gamma = 0.95",
+        "tau = 0.01",
+        "buffer_size = 100000",
+        "batch_size = 64",
+        "actor_lr = 1e-05",
+        "critic_lr = 0.0001",
+        "noise_sigma_start = 3.0",
+        "episodes = 1500",
+        "max_steps = 500",
+    ):
+        assert needle in text, needle

@@ -9,12 +9,12 @@ overrides (``"attacker.max_speed_kmps=0.3"``, :func:`apply_overrides`).
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
+import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-
-import tomllib
 
 __all__ = [
     "ArenaConfig",
@@ -207,12 +207,20 @@ class ObstacleConfig(_Validated):
 class UavConfig(_Validated):
     """One UAV's limits, lidar range, start and size (Table 3; speeds in km/s)."""
 
-    max_speed_kmps: float = _f(0.34, 0.0, 10.0, lo_open=True, doc="v_max (340 m/s attacker)")
+    max_speed_kmps: float = _f(
+        0.34, 0.0, 10.0, lo_open=True, doc="v_max (Table 3: attacker 0.34, defender 0.30)"
+    )
     max_accel_kmps2: float = _f(0.02, 0.0, 1.0, lo_open=True, doc="a_max (20 m/s^2)")
     max_turn_rate_radps: float = _f(
-        math.pi / 15.7, 0.0, 2 * math.pi, lo_open=True, doc="omega_max (attacker pi/15.7 rad/s)"
+        math.pi / 15.7,
+        0.0,
+        2 * math.pi,
+        lo_open=True,
+        doc="omega_max (attacker pi/15.7, defender pi/22.6)",
     )
-    lidar_range_km: float = _f(12.0, 0.0, 1e3, lo_open=True, doc="lidar range R (12 km attacker)")
+    lidar_range_km: float = _f(
+        12.0, 0.0, 1e3, lo_open=True, doc="lidar range R (attacker 12, defender 8)"
+    )
     start_x_km: float = _f(2.5, -1e4, 1e4, doc="start x")
     start_y_km: float = _f(2.5, -1e4, 1e4, doc="start y")
     start_heading_rad: float = _f(math.pi / 4, -100.0, 100.0, doc="start heading (wrapped)")
@@ -468,11 +476,44 @@ def config_to_dict(config: Config) -> dict:
     return out
 
 
-def dump_config(config: Config, path: str | Path | None = None) -> str:
-    """Write ``config`` as TOML (atomically when ``path`` is given) and return the text."""
-    import tomli_w
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return (
+            repr(value)
+            if not isinstance(value, float) or math.isfinite(value)
+            else ("inf" if value > 0 else "-inf")
+        )
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {value!r} as TOML")
 
-    text = tomli_w.dumps(config_to_dict(config))
+
+def dump_config(config: Config, path: str | Path | None = None, *, header: str = "") -> str:
+    """Write ``config`` as commented TOML (atomically when ``path`` is given); return the text.
+
+    Every key carries its docstring and allowed range as a comment.
+    """
+    lines = [f"# {line}" if line else "#" for line in header.splitlines()]
+    if lines:
+        lines.append("")
+    for name in _SECTIONS:
+        section = getattr(config, name)
+        doc = (type(section).__doc__ or "").strip().splitlines()[0]
+        lines.append(f"[{name}]  # {doc}")
+        for f in dataclasses.fields(section):
+            value = getattr(section, f.name)
+            note = f.metadata.get("doc", "")
+            if f.metadata and not isinstance(value, (bool, str)):
+                note = f"{note}; allowed {_range_text(f.metadata)}" if note else ""
+            elif f.metadata.get("choices"):
+                note = f"{note}; {_range_text(f.metadata)}"
+            lines.append(f"{f.name} = {_toml_value(value)}" + (f"  # {note}" if note else ""))
+        lines.append("")
+    text = "\n".join(lines)
     if path is not None:
         from uavmj.io import atomic_write_text
 
