@@ -1,0 +1,252 @@
+"""``uavmj sweep`` (Ray and in-process) and ``uavmj report``.
+
+The sweeps run the real kinematic tasks with a few short episodes. The report is checked on a
+synthetic sweep folder whose success sequences are known, against means, t-intervals and
+episodes-to-threshold computed here independently of :mod:`uavmj.report`.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from uavmj.agents.presets import build_config
+from uavmj.agents.training import train
+from uavmj.cli import main
+from uavmj.sweep import SweepError, parse_runs, parse_seeds, plan_sweep, run_sweep
+
+TINY = [
+    "ddpg.learning_starts=64",
+    "ddpg.batch_size=32",
+    "sim.max_steps=40",
+    "ddpg.checkpoint_every=1",
+]
+
+
+def tiny_config(episodes: int):
+    return build_config("paper", None, TINY, episodes=episodes)
+
+
+def rows(path: Path) -> list[dict]:
+    with Path(path).open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+# ----------------------------------------------------------------------------- parsing, plan
+def test_parse_seeds_and_runs():
+    assert parse_seeds("0-9") == list(range(10))
+    assert parse_seeds("0,3,5") == [0, 3, 5]
+    assert parse_seeds("4") == [4]
+    assert parse_seeds("5,0-2,2") == [0, 1, 2, 5]
+    for bad in ("", "a", "3-1", "-2", "1-x"):
+        with pytest.raises(SweepError):
+            parse_seeds(bad)
+    everything = ("stage1", "stage2", "stage3_transfer", "stage3_scratch", "maddpg")
+    assert parse_runs("curriculum") == everything
+    assert parse_runs("stage2, stage1") == ("stage1", "stage2")  # curriculum order
+    with pytest.raises(SweepError, match="stage9"):
+        parse_runs("stage1,stage9")
+
+
+def test_plan_respects_the_curriculum_dependencies(tmp_path):
+    jobs = plan_sweep(tmp_path, tiny_config(2), [0, 7], parse_runs("curriculum"))
+    deps = {j.key: set(j.deps) for j in jobs}
+    for s in (0, 7):
+        p = f"seed_{s}/"
+        assert deps[p + "stage1"] == set() and deps[p + "maddpg"] == set()
+        assert deps[p + "stage2"] == {p + "stage1"}
+        assert deps[p + "stage3_transfer"] == {p + "stage2", p + "stage1"}
+        assert deps[p + "stage3_scratch"] == {p + "stage2"}
+    order = [j.key for j in jobs]
+    for key, need in deps.items():  # listed after what they wait for
+        assert all(order.index(n) < order.index(key) for n in need)
+    j = {x.key: x for x in jobs}
+    assert j["seed_7/stage3_transfer"].spec.init_actor == tmp_path / "seed_7/stage1/policy.pt"
+    assert j["seed_7/stage3_scratch"].spec.init_actor is None
+    assert j["seed_7/stage3_scratch"].spec.opponent == tmp_path / "seed_7/stage2/policy.pt"
+    assert j["seed_7/stage1"].spec.seed == 7 and j["seed_7/stage1"].spec.threads == 1
+    # a dependency outside --runs must have finished already
+    with pytest.raises(SweepError, match="add stage2 to --runs"):
+        plan_sweep(tmp_path, tiny_config(2), [0], ("stage3_scratch",))
+
+
+# ----------------------------------------------------------------------------- running
+def test_interrupted_sweep_resumes_without_repeating_finished_jobs(tmp_path, monkeypatch):
+    """One job finished, one stopped mid-way (checkpoint at episode 2), then the whole sweep:
+    the finished job is not touched, the stopped one continues at episode 2, the rest run.
+    Ray is hidden, so this is also the in-process path."""
+    import uavmj.distributed
+
+    monkeypatch.setattr(uavmj.distributed, "ray_available", lambda: False)
+    out, cfg, runs = tmp_path / "sw", tiny_config(4), ("stage1", "stage2")
+    lines: list[str] = []
+    run_sweep(out, cfg, [0], ("stage1",), log=lines.append)
+    assert any("one after another in this process" in x for x in lines)
+    done = out / "seed_0" / "stage1"
+    before = {p: (done / p).read_bytes() for p in ("episodes.csv", "run.json", "policy.pt")}
+    stopped = next(j for j in plan_sweep(out, cfg, [1], runs) if j.run == "stage1")
+    assert not train(replace(stopped.spec, stop_after=2)).done
+
+    lines.clear()
+    manifest = run_sweep(out, cfg, [0, 1], runs, log=lines.append)
+    assert "1 finished earlier, 3 to run" in lines[0]
+    assert {p: (done / p).read_bytes() for p in before} == before  # not run again
+    for key in ("seed_0/stage1", "seed_0/stage2", "seed_1/stage1", "seed_1/stage2"):
+        run_dir = out / key
+        assert [r["episode"] for r in rows(run_dir / "episodes.csv")] == ["0", "1", "2", "3"]
+        info = json.loads((run_dir / "run.json").read_text())
+        assert info["status"] == "done" and info["episodes_done"] == 4
+        assert manifest["jobs"][key]["status"] == "done"
+    resumed = json.loads((out / "seed_1/stage1/run.json").read_text())
+    assert resumed["last_session"]["episodes"] == [2, 4]
+    assert manifest["jobs"]["seed_1/stage1"]["result"]["session_episodes"] == 2
+    on_disk = json.loads((out / "sweep.json").read_text())
+    assert on_disk["jobs"] == manifest["jobs"] and len(on_disk["sessions"]) == 2
+    assert on_disk["seeds"] == [0, 1] and on_disk["config"]["ddpg"]["batch_size"] == 32
+    # a third call has nothing to do; another config is refused
+    lines.clear()
+    run_sweep(out, cfg, [0, 1], runs, log=lines.append)
+    assert "4 finished earlier, 0 to run" in lines[0]
+    with pytest.raises(SweepError, match="another config"):
+        run_sweep(out, build_config("paper"), [0], runs, log=lines.append)
+
+
+def test_tiny_sweep_on_a_local_two_worker_ray_instance(tmp_path, capsys):
+    """2 seeds x (stage1, stage2), 3 episodes each, as Ray tasks on a new 2-CPU instance."""
+    pytest.importorskip("ray")
+    out = tmp_path / "sw"
+    args = ["sweep", "--seeds", "0-1", "--runs", "stage1,stage2", "--out", str(out)]
+    args += ["--episodes", "3", "--num-cpus", "2", "--eval-episodes", "2"]
+    for s in TINY:
+        args += ["--set", s]
+    assert main(args) == 0
+    text = capsys.readouterr().out
+    assert "Ray" in text and "2 CPUs" in text
+    manifest = json.loads((out / "sweep.json").read_text())
+    assert manifest["sessions"][-1]["mode"] == "ray"
+    for seed in (0, 1):
+        s1, s2 = out / f"seed_{seed}" / "stage1", out / f"seed_{seed}" / "stage2"
+        for run_dir in (s1, s2):
+            assert len(rows(run_dir / "episodes.csv")) == 3
+            assert json.loads((run_dir / "run.json").read_text())["status"] == "done"
+            assert json.loads((run_dir / "eval.json").read_text())["episodes"] == 2
+        # stage 2 started from this seed's finished stage 1 (transfer, frozen opponent)
+        info2 = json.loads((s2 / "run.json").read_text())
+        assert info2["init_actor"] == str(s1 / "policy.pt") and info2["seed"] == seed
+        assert (s1 / "policy.pt").stat().st_mtime <= (s2 / "config.toml").stat().st_mtime
+        assert manifest["jobs"][f"seed_{seed}/stage2"]["deps"] == [f"seed_{seed}/stage1"]
+    assert all(j["status"] == "done" for j in manifest["jobs"].values())
+    # the same command again skips everything
+    assert main(args) == 0
+    assert "4 finished earlier, 0 to run" in capsys.readouterr().out
+
+
+def test_cli_user_errors(tmp_path, capsys):
+    assert main(["sweep", "--out", str(tmp_path), "--seeds", "x"]) == 2
+    assert "uavmj sweep: error" in capsys.readouterr().err
+    assert main(["sweep", "--out", str(tmp_path), "--runs", "stage3_transfer"]) == 2
+    assert "add stage2" in capsys.readouterr().err
+    assert main(["report", str(tmp_path / "nothing")]) == 2
+    assert "no seed_" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- report
+T975 = {1: 12.706204736174705, 2: 4.302652729911275, 3: 3.182446305284263}  # t tables
+
+# stage, per-seed success sequences (40 episodes each)
+SYNTH = {
+    "stage1": ("stage1", {0: [0] * 10 + [1] * 30, 1: [0] * 20 + [1] * 20, 2: [0, 1] * 20}),
+    "stage3_transfer": (
+        "stage3",
+        {0: [0] * 5 + [1] * 35, 1: [0] * 12 + [1] * 28, 2: [0] * 8 + [1, 1, 1, 0] * 8},
+    ),
+    "stage3_scratch": (
+        "stage3",
+        {0: [0] * 15 + [1] * 25, 1: [0] * 25 + [1] * 15, 2: [1, 0, 0] * 13 + [1]},
+    ),
+}
+
+
+def write_synthetic_sweep(root: Path) -> None:
+    for arm, (stage, by_seed) in SYNTH.items():
+        for seed, seq in by_seed.items():
+            d = root / f"seed_{seed}" / arm
+            d.mkdir(parents=True)
+            (d / "run.json").write_text(json.dumps({"stage": stage, "status": "done"}))
+            with (d / "episodes.csv").open("w", newline="") as f:
+                w = csv.writer(f)
+                w.writerow(["episode", "return", "success", "mean100_return", "success100"])
+                for k, s in enumerate(seq):
+                    window = seq[max(0, k - 99) : k + 1]
+                    w.writerow([k, 10 * s, bool(s), 10 * sum(window) / len(window), 0.5])
+    ev = root / "seed_1" / "stage3_transfer" / "eval.json"
+    ev.write_text(json.dumps({"episodes": 50, "attacker_win_rate": 0.8, "defender_win_rate": 0.1}))
+    ev = root / "seed_2" / "stage3_transfer" / "eval.json"
+    ev.write_text(json.dumps({"episodes": 50, "attacker_win_rate": 0.6, "defender_win_rate": 0.3}))
+
+
+def reference_threshold(seq, thr, w):
+    for n in range(w, len(seq) + 1):
+        if sum(seq[n - w : n]) / w >= thr:
+            return n
+    return None
+
+
+def reference_stats(values):
+    n = len(values)
+    mean = sum(values) / n
+    if n == 1:
+        return mean, None
+    s = math.sqrt(sum((v - mean) ** 2 for v in values) / (n - 1))
+    half = T975[n - 1] * s / math.sqrt(n)
+    return mean, (mean - half, mean + half)
+
+
+def test_report_on_a_synthetic_sweep(tmp_path, capsys):
+    root = tmp_path / "sw"
+    write_synthetic_sweep(root)
+    thr, w = 0.8, 10
+    assert main(["report", str(root), "--threshold", str(thr), "--window", str(w)]) == 0
+    printed = capsys.readouterr().out
+    rep = json.loads((root / "report.json").read_text())
+    assert list(rep["arms"]) == ["stage1", "stage3_transfer", "stage3_scratch"]
+    for arm, (_, by_seed) in SYNTH.items():
+        a = rep["arms"][arm]
+        finals = [sum(seq[-w:]) / w for seq in by_seed.values()]
+        mean, (lo, hi) = reference_stats(finals)
+        assert a["final_success"]["mean"] == pytest.approx(mean)
+        assert a["final_success"]["ci95"] == pytest.approx([lo, hi])
+        ett = [reference_threshold(seq, thr, w) for seq in by_seed.values()]
+        reached = [x for x in ett if x is not None]
+        assert a["episodes_to_threshold"]["reached"] == len(reached)
+        assert a["episodes_to_threshold"]["values"] == reached
+        m, ci = reference_stats(reached)
+        assert a["episodes_to_threshold"]["mean"] == pytest.approx(m)
+        assert a["episodes_to_threshold"]["ci95"] == (None if ci is None else pytest.approx(ci))
+    # known by hand: stage1 seed 0 reaches 8/10 at episode 18, seed 2 (alternating) never
+    assert rep["arms"]["stage1"]["per_seed"]["0"]["episodes_to_threshold"] == 18
+    assert rep["arms"]["stage1"]["per_seed"]["2"]["episodes_to_threshold"] is None
+    ev = rep["arms"]["stage3_transfer"]["eval_win_rate"]
+    assert ev["mean"] == pytest.approx(0.7) and ev["ci95"] == pytest.approx(
+        [0.7 - T975[1] * math.sqrt(0.02) / math.sqrt(2), 0.7 + T975[1] * math.sqrt(0.02) / 2**0.5]
+    )
+    assert rep["arms"]["stage1"]["eval_win_rate"] is None
+    # paired transfer contrast
+    c = rep["contrasts"]["stage3_transfer - stage3_scratch"]
+    t, s = SYNTH["stage3_transfer"][1], SYNTH["stage3_scratch"][1]
+    diffs = [sum(t[k][-w:]) / w - sum(s[k][-w:]) / w for k in (0, 1, 2)]
+    mean, ci = reference_stats(diffs)
+    assert c["final_success"]["mean"] == pytest.approx(mean)
+    assert c["final_success"]["ci95"] == pytest.approx(ci)
+    # outputs
+    md = (root / "report.md").read_text()
+    assert "| stage3_transfer | stage3 | 3 |" in md and "Paired by seed" in md
+    assert "| stage3_transfer |" in printed
+    for stage in ("stage1", "stage3"):
+        png = root / f"curves_{stage}.png"
+        assert png.is_file() and png.read_bytes()[:4] == b"\x89PNG"

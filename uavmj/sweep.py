@@ -1,0 +1,681 @@
+"""``uavmj sweep``: the curriculum over many seeds, each (run, seed) a Ray task.
+
+Example::
+
+    uavmj sweep --seeds 0-9 --runs curriculum --out sweeps/paper10 --preset paper
+    uavmj sweep --seeds 0,3,5 --runs stage1,stage2 --out sweeps/s12 --address auto
+
+Layout (one folder per (run, seed) in the agents' layout, see :mod:`uavmj.agents.training`)::
+
+    sweeps/NAME/sweep.json              the manifest: config, seeds, runs, every job's status
+    sweeps/NAME/seed_<s>/<run>/         run.json, episodes.csv, checkpoint.pt, policy.pt, ...
+    sweeps/NAME/seed_<s>/<run>/eval.json  with --eval-episodes N: Monte Carlo evaluation
+
+Scheduling: every job declares one CPU (torch runs one thread) and starts when its
+dependencies of the same seed have finished: ``stage2`` waits for ``stage1``; both stage-3 runs
+wait for ``stage2`` (and ``stage1``, whose actor the transfer run starts from); ``maddpg`` has no
+dependency. Different seeds never wait for each other.
+
+Where it runs: with no ``--address`` a local Ray instance sized to this machine; with
+``--address auto`` or ``ray://HOST:PORT`` an existing cluster, used as it is (every node needs
+uavmj and must see ``--out`` at the same absolute path, e.g. on NFS). Without Ray installed
+(``pip install 'uavmj[ray]'``), or with ``--no-ray``, the same jobs run one after another in
+this process.
+
+Interrupted and started again with the same command, a sweep skips the jobs that finished and
+resumes the others from their checkpoints (:func:`uavmj.agents.training.train`); a sweep folder
+is tied to its config (only ``ddpg.episodes`` may grow), and only one sweep at a time may run in
+a folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import os
+import socket
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from uavmj.io import atomic_write_json
+
+__all__ = [
+    "Job",
+    "SweepError",
+    "add_arguments",
+    "parse_runs",
+    "parse_seeds",
+    "plan_sweep",
+    "run",
+    "run_sweep",
+]
+
+MANIFEST = "sweep.json"
+MANIFEST_FORMAT = "uavmj-sweep"
+EVAL_FILE = "eval.json"
+DEFAULT_EVAL_SEED = 1_000_000
+
+
+class SweepError(ValueError):
+    """A sweep cannot start as asked (the message says why)."""
+
+
+# ----------------------------------------------------------------------------- parsing
+def parse_seeds(text: str) -> list[int]:
+    """``"0-9"``, ``"0,3,5"``, ``"4"`` or mixtures (``"0-2,7"``) -> sorted distinct seeds."""
+    seeds: set[int] = set()
+    for part in str(text).split(","):
+        part = part.strip()
+        if not part:
+            continue
+        try:
+            if "-" in part:
+                lo, hi = (int(x) for x in part.split("-", 1))
+                if lo > hi:
+                    raise SweepError(f"seed range {part!r} runs backwards")
+                seeds.update(range(lo, hi + 1))
+            else:
+                seeds.add(int(part))
+        except ValueError as e:
+            if isinstance(e, SweepError):
+                raise
+            raise SweepError(
+                f"--seeds {text!r}: {part!r} is not a seed or range (examples: 0-9, 0,3,5, 4)"
+            ) from None
+    if not seeds:
+        raise SweepError(f"--seeds {text!r} names no seed")
+    if min(seeds) < 0:
+        raise SweepError(f"--seeds {text!r}: seeds must be non-negative")
+    return sorted(seeds)
+
+
+def parse_runs(text: str) -> tuple[str, ...]:
+    """``"curriculum"`` (all five runs) or a comma list of run names, in curriculum order."""
+    from uavmj.agents.curriculum import RUN_NAMES
+
+    names = [x.strip() for x in str(text).split(",") if x.strip()]
+    if names == ["curriculum"]:
+        return RUN_NAMES
+    unknown = [n for n in names if n not in RUN_NAMES]
+    if unknown or not names:
+        raise SweepError(
+            f"--runs {text!r}: unknown run(s) {', '.join(unknown) or '(none given)'}; use "
+            f"'curriculum' or a comma list of {', '.join(RUN_NAMES)}"
+        )
+    return tuple(n for n in RUN_NAMES if n in names)
+
+
+# ----------------------------------------------------------------------------- planning
+@dataclass
+class Job:
+    """One (seed, run) of a sweep: a training run, then optionally its evaluation."""
+
+    seed: int
+    run: str
+    stage: str
+    spec: Any  # uavmj.agents.training.RunSpec
+    deps: list[str] = field(default_factory=list)  # keys of jobs of this sweep it waits for
+    finished: bool = False  # done before this call (skipped)
+    eval_args: dict | None = None  # uavmj.evaluation.evaluate keywords, or None
+
+    @property
+    def key(self) -> str:
+        return f"seed_{self.seed}/{self.run}"
+
+
+def run_is_finished(spec) -> bool:
+    """Whether the run directory of ``spec`` holds a finished run of ``spec``'s length."""
+    from uavmj.agents.training import STAGES, policy_paths
+
+    info_path = Path(spec.out) / "run.json"
+    try:
+        info = json.loads(info_path.read_text())
+    except (OSError, ValueError):
+        return False
+    if info.get("status") != "done":
+        return False
+    if int(info.get("episodes_done", -1)) < spec.config.ddpg.episodes:
+        return False
+    sides = STAGES[spec.stage][0]
+    return all(p.is_file() for p in policy_paths(Path(spec.out), spec.algo, sides).values())
+
+
+def _eval_args(step, spec, out_seed: Path, episodes: int, seed: int, backend: str) -> dict:
+    """What :func:`uavmj.evaluation.evaluate` gets for the evaluation of one run."""
+    from uavmj.agents.training import policy_paths
+
+    run_dir = Path(spec.out)
+    if step.algo == "maddpg":
+        pol = policy_paths(run_dir, "maddpg", ("attacker", "defender"))
+        attacker, defender = pol["attacker"], pol["defender"]
+    elif step.stage == "stage1":
+        attacker, defender = run_dir / "policy.pt", None
+    elif step.stage == "stage2":
+        attacker, defender = spec.opponent, run_dir / "policy.pt"
+    else:
+        attacker, defender = run_dir / "policy.pt", spec.opponent
+    return dict(
+        stage=step.stage,
+        attacker=str(attacker),
+        defender=None if defender is None else str(defender),
+        episodes=episodes,
+        seed=seed,
+        config=spec.config,
+        backend=backend,
+    )
+
+
+def plan_sweep(
+    out: Path,
+    config,
+    seeds: list[int],
+    runs: tuple[str, ...],
+    *,
+    preset: str | None = None,
+    eval_episodes: int = 0,
+    eval_seed: int = DEFAULT_EVAL_SEED,
+    eval_backend: str = "single",
+) -> list[Job]:
+    """The jobs of a sweep in an order that respects the dependencies (seed-major).
+
+    A dependency outside ``runs`` must already have finished in ``out/seed_<s>/``.
+    """
+    from uavmj.agents.curriculum import CURRICULUM, curriculum_specs
+
+    out = Path(out).resolve()
+    jobs: list[Job] = []
+    for seed in seeds:
+        seed_dir = out / f"seed_{seed}"
+        specs = curriculum_specs(
+            seed_dir, config, seed=seed, threads=1, progress=False, preset=preset
+        )
+        by_name = {step.name: (step, spec) for step, spec in zip(CURRICULUM, specs, strict=True)}
+        for step, spec in zip(CURRICULUM, specs, strict=True):
+            if step.name not in runs:
+                continue
+            spec.name = f"seed_{seed}/{step.name}"
+            deps = []
+            for need in dict.fromkeys(n for n in (step.opponent_from, step.init_from) if n):
+                if need in runs:
+                    deps.append(f"seed_{seed}/{need}")
+                elif not run_is_finished(by_name[need][1]):
+                    raise SweepError(
+                        f"run {step.name} of seed {seed} needs {need}, which is not in --runs and "
+                        f"has not finished in {seed_dir / need}: add {need} to --runs"
+                    )
+            job = Job(seed, step.name, step.stage, spec, deps, finished=run_is_finished(spec))
+            if eval_episodes > 0:
+                job.eval_args = _eval_args(
+                    step, spec, seed_dir, eval_episodes, eval_seed, eval_backend
+                )
+            jobs.append(job)
+    return jobs
+
+
+# ----------------------------------------------------------------------------- the work
+def _clean(x):
+    """JSON-safe: NaN and inf become None, paths strings, nested containers cleaned."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, Path):
+        return str(x)
+    if isinstance(x, dict):
+        return {str(k): _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    return x
+
+
+def eval_is_current(run_dir: Path, eval_args: dict) -> bool:
+    """Whether ``run_dir/eval.json`` evaluated the run's current policy with these settings."""
+    try:
+        ev = json.loads((Path(run_dir) / EVAL_FILE).read_text())
+        info = json.loads((Path(run_dir) / "run.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return (
+        ev.get("episodes") == eval_args["episodes"]
+        and ev.get("seed") == eval_args["seed"]
+        and ev.get("trained_episodes") == info.get("episodes_done")
+    )
+
+
+def train_job(spec, *_deps, eval_args: dict | None = None) -> dict:
+    """Train (resume, or skip when finished) one run, then evaluate it; the worker's task.
+
+    ``_deps`` are the results of the jobs it waits for (Ray passes them once they finish; their
+    values are not used: the policies are read from disk).
+    """
+    from uavmj.agents.training import train
+    from uavmj.distributed import _limit_threads
+
+    _limit_threads(1)
+    t0 = time.time()
+    result = train(spec)
+    summary = {
+        "episodes": result.episodes,
+        "session_episodes": result.session_episodes,
+        "env_steps": result.env_steps,
+        "updates": result.updates,
+        "wall_s": round(result.wall_s, 2),
+        "success100": result.success100,
+        "mean100": result.mean100,
+        "env_steps_per_s": result.env_steps_per_s,
+        "updates_per_s": result.updates_per_s,
+        "done": result.done,
+        "host": socket.gethostname(),
+        "pid": os.getpid(),
+        "job_seconds": round(time.time() - t0, 2),
+    }
+    if eval_args is not None and result.done:
+        summary["eval"] = evaluate_job(Path(spec.out), eval_args)
+    return _clean(summary)
+
+
+def evaluate_job(run_dir: Path, eval_args: dict) -> dict:
+    """Evaluate a finished run into ``run_dir/eval.json`` (skipped when current)."""
+    from uavmj.evaluation import evaluate
+
+    path = Path(run_dir) / EVAL_FILE
+    if eval_is_current(run_dir, eval_args):
+        ev = json.loads(path.read_text())
+    else:
+        info = json.loads((Path(run_dir) / "run.json").read_text())
+        ev = evaluate(**eval_args)
+        ev.pop("episode_outcomes", None)
+        ev["trained_episodes"] = info.get("episodes_done")
+        atomic_write_json(path, _clean(ev))
+    return {k: ev.get(k) for k in ("episodes", "attacker_win_rate", "defender_win_rate")}
+
+
+# ----------------------------------------------------------------------------- the manifest
+def _config_diff(a: dict, b: dict, prefix: str = "") -> list[str]:
+    out = []
+    for k in sorted(set(a) | set(b)):
+        va, vb = a.get(k), b.get(k)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            out += _config_diff(va, vb, f"{prefix}{k}.")
+        elif va != vb:
+            out.append(f"{prefix}{k}: sweep {va!r}, now {vb!r}")
+    return out
+
+
+class Manifest:
+    """``sweep.json``: written atomically by the driver after every change."""
+
+    def __init__(self, out: Path, config_dict: dict, **fields) -> None:
+        self.path = Path(out) / MANIFEST
+        old: dict = {}
+        if self.path.is_file():
+            try:
+                old = json.loads(self.path.read_text())
+            except ValueError:
+                raise SweepError(
+                    f"{self.path} is not valid JSON: repair or delete it (the runs are kept)"
+                ) from None
+            if old.get("format") != MANIFEST_FORMAT:
+                raise SweepError(f"{self.path} is not a uavmj sweep manifest")
+            diff = [
+                d
+                for d in _config_diff(old.get("config", {}), config_dict)
+                if not d.startswith("ddpg.episodes:")
+            ]
+            if diff:
+                raise SweepError(
+                    f"{out} holds a sweep with another config ({'; '.join(diff)}): choose "
+                    "another --out"
+                )
+        self.data = {
+            "format": MANIFEST_FORMAT,
+            "version": 1,
+            "created": old.get("created", time.strftime("%Y-%m-%dT%H:%M:%S%z")),
+            **fields,
+            "config": config_dict,
+            "seeds": sorted(set(old.get("seeds", [])) | set(fields.get("seeds", []))),
+            "jobs": old.get("jobs", {}),
+            "sessions": old.get("sessions", []),
+        }
+
+    def job(self, key: str, **fields) -> None:
+        self.data["jobs"].setdefault(key, {}).update(_clean(fields))
+        self.write()
+
+    def write(self) -> None:
+        self.data["updated"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+        atomic_write_json(self.path, self.data)
+
+
+@contextlib.contextmanager
+def _folder_lock(out: Path) -> Iterator[None]:
+    """One sweep at a time in a folder (an advisory lock on ``out/.sweep.lock``)."""
+    import fcntl
+
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / ".sweep.lock", "a+") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise SweepError(f"another sweep is running in {out}") from None
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+# ----------------------------------------------------------------------------- running
+def _error_line(e: BaseException) -> str:
+    cause = getattr(e, "cause", None)  # ray.exceptions.RayTaskError keeps the original
+    e = cause if isinstance(cause, BaseException) else e
+    text = str(e).strip().splitlines()
+    return f"{type(e).__name__}: {text[-1] if text else ''}"
+
+
+def _run_in_process(jobs, manifest, log) -> None:
+    failed: dict[str, str] = {}
+    for job in jobs:
+        blocked = [d for d in job.deps if d in failed]
+        if blocked:
+            manifest.job(job.key, status="blocked", error=f"needs {blocked[0]}, which failed")
+            failed[job.key] = "blocked"
+            log(f"[{job.key}] not run: needs {blocked[0]}, which failed")
+            continue
+        manifest.job(job.key, status="running", started=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+        try:
+            summary = train_job(job.spec, eval_args=job.eval_args)
+        except Exception as e:  # one job's failure does not stop the other seeds
+            failed[job.key] = _error_line(e)
+            manifest.job(job.key, status="failed", error=failed[job.key])
+            log(f"[{job.key}] failed: {failed[job.key]}")
+            continue
+        _record(job, summary, manifest, log)
+
+
+def _record(job: Job, summary: dict, manifest: Manifest, log) -> None:
+    status = "done" if summary.get("done") else f"stopped at episode {summary.get('episodes')}"
+    manifest.job(
+        job.key, status=status, finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"), result=summary
+    )
+    s = summary.get("success100")
+    line = (
+        f"[{job.key}] {status}: {summary.get('session_episodes')} episodes this session "
+        f"({summary.get('episodes')} in all), {summary.get('job_seconds')} s, "
+        f"success100 {'-' if s is None else f'{s:.0%}'} on {summary.get('host')}"
+    )
+    ev = summary.get("eval")
+    if ev:
+        line += (
+            f"; eval ({ev['episodes']} episodes) attacker {ev['attacker_win_rate']:.1%}, "
+            f"defender {ev['defender_win_rate']:.1%}"
+        )
+    log(line)
+
+
+def _run_on_ray(jobs, manifest, log, *, address, num_cpus) -> dict:
+    from uavmj.distributed import cluster_cpus, ray_session
+
+    with ray_session(address, num_cpus=num_cpus) as ray:
+        cpus = cluster_cpus(ray)
+        where = "a new local instance" if address in (None, "local") else f"the cluster {address}"
+        log(f"Ray {ray.__version__} on {where}: {cpus} CPUs, one CPU per job")
+        # a retry after a lost worker or node resumes from the run's checkpoint
+        task = ray.remote(num_cpus=1, max_retries=2)(train_job)
+        refs: dict[str, Any] = {}
+        owner: dict[Any, Job] = {}
+        for job in jobs:  # dependency order: a job's deps are submitted before it
+            dep_refs = [refs[d] for d in job.deps if d in refs]
+            ref = task.options(name=job.key).remote(job.spec, *dep_refs, eval_args=job.eval_args)
+            refs[job.key] = ref
+            owner[ref] = job
+            manifest.job(job.key, status="queued", deps=job.deps)
+        pending = list(owner)
+        failed: dict[str, str] = {}
+        try:
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1)
+                for ref in done:
+                    job = owner[ref]
+                    try:
+                        summary = ray.get(ref)
+                    except Exception as e:
+                        bad = next((d for d in job.deps if d in failed), None)
+                        if bad is not None:
+                            failed[job.key] = "blocked"
+                            manifest.job(
+                                job.key, status="blocked", error=f"needs {bad}, which failed"
+                            )
+                            log(f"[{job.key}] not run: needs {bad}, which failed")
+                        else:
+                            failed[job.key] = _error_line(e)
+                            manifest.job(job.key, status="failed", error=failed[job.key])
+                            log(f"[{job.key}] failed: {failed[job.key]}")
+                        continue
+                    _record(job, summary, manifest, log)
+        except BaseException:
+            for ref in pending:
+                with contextlib.suppress(Exception):
+                    ray.cancel(ref, force=True)
+            for ref in pending:
+                manifest.job(owner[ref].key, status="interrupted")
+            raise
+        return {"cpus": cpus, "ray": ray.__version__}
+
+
+def run_sweep(
+    out: str | Path,
+    config,
+    seeds: list[int],
+    runs: tuple[str, ...],
+    *,
+    preset: str | None = None,
+    address: str | None = None,
+    use_ray: bool | None = None,
+    num_cpus: int | None = None,
+    eval_episodes: int = 0,
+    eval_seed: int = DEFAULT_EVAL_SEED,
+    eval_backend: str = "single",
+    log: Callable[[str], None] = print,
+) -> dict:
+    """Run a sweep (see the module docstring); returns the manifest's data.
+
+    Args:
+        out: the sweep folder.
+        config: the config of every run (``uavmj.agents.presets.build_config``).
+        seeds, runs: what to run (:func:`parse_seeds`, :func:`parse_runs`).
+        preset: recorded in each run.json and the manifest.
+        address: Ray address (None: a new local instance).
+        use_ray: None: Ray if installed; False: in-process; True: Ray or an error.
+        num_cpus: CPUs of a new local Ray instance (default: this machine's).
+        eval_episodes: after training, evaluate each run on this many episodes (0: no eval).
+        eval_seed: layout seed of the evaluations (the same for every seed and arm).
+        eval_backend: ``single`` or ``batch`` (see :mod:`uavmj.evaluation`).
+        log: where progress lines go.
+    """
+    from uavmj.config import config_to_dict
+    from uavmj.distributed import INSTALL_HINT, ray_available
+
+    out = Path(out).resolve()
+    if use_ray is None:
+        use_ray = ray_available()
+        if not use_ray and address is not None and address != "local":
+            raise SweepError(
+                f"--address {address} needs Ray, which is not installed: {INSTALL_HINT}"
+            )
+    elif use_ray and not ray_available():
+        raise SweepError(f"Ray is not installed: {INSTALL_HINT}")
+    if eval_episodes < 0:
+        raise SweepError(f"eval episodes = {eval_episodes} must be >= 0")
+    jobs = plan_sweep(
+        out,
+        config,
+        seeds,
+        runs,
+        preset=preset,
+        eval_episodes=eval_episodes,
+        eval_seed=eval_seed,
+        eval_backend=eval_backend,
+    )
+    with _folder_lock(out):
+        manifest = Manifest(
+            out,
+            config_to_dict(config),
+            preset=preset,
+            runs=list(dict.fromkeys([*_old_runs(out), *runs])),
+            seeds=seeds,
+            eval={"episodes": eval_episodes, "seed": eval_seed, "backend": eval_backend}
+            if eval_episodes
+            else None,
+        )
+        todo = []
+        for job in jobs:
+            manifest.data["jobs"].setdefault(job.key, {}).update(
+                seed=job.seed, run=job.run, stage=job.stage, dir=str(job.spec.out), deps=job.deps
+            )
+            if job.finished and (
+                job.eval_args is None or eval_is_current(job.spec.out, job.eval_args)
+            ):
+                manifest.data["jobs"][job.key]["status"] = "done"
+            else:
+                todo.append(job)
+        n_done = len(jobs) - len(todo)
+        mode = "ray" if use_ray else "in-process"
+        session = {
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "mode": mode,
+            "address": address,
+            "jobs": len(todo),
+            "command": sys.argv,
+        }
+        manifest.data["sessions"].append(session)
+        manifest.write()
+        log(
+            f"sweep {out}: {len(seeds)} seed(s) x {len(runs)} run(s) = {len(jobs)} jobs; "
+            f"{n_done} finished earlier, {len(todo)} to run"
+        )
+        t0 = time.perf_counter()
+        try:
+            if todo and use_ray:
+                session.update(_run_on_ray(todo, manifest, log, address=address, num_cpus=num_cpus))
+            elif todo:
+                why = "--no-ray" if use_ray is False and ray_available() else "Ray is not installed"
+                log(
+                    f"{why}: running the {len(todo)} jobs one after another in this process "
+                    f"(for parallel jobs: {INSTALL_HINT})"
+                )
+                _run_in_process(todo, manifest, log)
+        finally:
+            session["wall_s"] = round(time.perf_counter() - t0, 1)
+            manifest.write()
+    statuses = [manifest.data["jobs"][j.key].get("status") for j in jobs]
+    log(
+        f"sweep {out}: {statuses.count('done')}/{len(jobs)} jobs done in "
+        f"{session['wall_s']:.0f} s; manifest {manifest.path}"
+    )
+    return manifest.data
+
+
+def _old_runs(out: Path) -> list[str]:
+    try:
+        return list(json.loads((out / MANIFEST).read_text()).get("runs", []))
+    except (OSError, ValueError):
+        return []
+
+
+# ----------------------------------------------------------------------------- CLI
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from uavmj.agents.presets import PRESETS
+
+    parser.add_argument("--out", required=True, type=Path, help="sweep folder, e.g. sweeps/NAME")
+    parser.add_argument(
+        "--seeds", default="0", help="seeds: 0-9, 0,3,5, 4 or a mixture (default 0)"
+    )
+    parser.add_argument(
+        "--runs",
+        default="curriculum",
+        help="'curriculum' (all five runs) or a comma list of stage1, stage2, stage3_transfer, "
+        "stage3_scratch, maddpg (default curriculum)",
+    )
+    r = parser.add_argument_group("where the jobs run")
+    r.add_argument(
+        "--address",
+        help="Ray cluster: auto, ray://HOST:PORT or HOST:PORT (default: a new local instance "
+        "sized to this machine)",
+    )
+    r.add_argument(
+        "--num-cpus", type=int, help="CPUs of the local instance (default: this machine's)"
+    )
+    r.add_argument(
+        "--no-ray", action="store_true", help="run the jobs one after another in this process"
+    )
+    g = parser.add_argument_group("configuration (later wins: preset, --config, --set, flags)")
+    g.add_argument("--preset", choices=sorted(PRESETS), default="paper", help="default: paper")
+    g.add_argument("--config", metavar="FILE.toml", help="TOML file of config sections")
+    g.add_argument(
+        "--set",
+        metavar="KEY=VALUE",
+        action="append",
+        default=[],
+        help="override one key, e.g. --set ddpg.learning_starts=500 (repeatable)",
+    )
+    g.add_argument("--model", choices=("kinematic", "dynamic"), help="UAV model (sim.model)")
+    g.add_argument("--episodes", type=int, metavar="N", help="training episodes (ddpg.episodes)")
+    e = parser.add_argument_group("evaluation of each run after training")
+    e.add_argument(
+        "--eval-episodes",
+        type=int,
+        default=0,
+        metavar="N",
+        help="Monte Carlo episodes per run into its eval.json (default 0: none)",
+    )
+    e.add_argument(
+        "--eval-seed",
+        type=int,
+        default=DEFAULT_EVAL_SEED,
+        help=f"layout seed of every evaluation (default {DEFAULT_EVAL_SEED})",
+    )
+    e.add_argument(
+        "--eval-backend", choices=("single", "batch"), default="single", help="default single"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    from uavmj.agents.commands import USER_ERRORS
+    from uavmj.agents.presets import build_config
+    from uavmj.distributed import RayUnavailableError
+
+    try:
+        seeds = parse_seeds(args.seeds)
+        runs = parse_runs(args.runs)
+        if args.no_ray and args.address:
+            raise SweepError("--no-ray and --address exclude each other")
+        config = build_config(
+            args.preset, args.config, args.set, model=args.model, episodes=args.episodes
+        )
+        manifest = run_sweep(
+            args.out,
+            config,
+            seeds,
+            runs,
+            preset=args.preset,
+            address=args.address,
+            use_ray=False if args.no_ray else None,
+            num_cpus=args.num_cpus,
+            eval_episodes=args.eval_episodes,
+            eval_seed=args.eval_seed,
+            eval_backend=args.eval_backend,
+            log=lambda line: print(line, flush=True),
+        )
+    except (*USER_ERRORS, RayUnavailableError, ConnectionError) as e:
+        print(f"uavmj sweep: error: {e}", file=sys.stderr)
+        return 2
+    bad = {k: j for k, j in manifest["jobs"].items() if j.get("status") != "done"}
+    wanted = {f"seed_{s}/{r}" for s in seeds for r in runs}
+    bad = {k: j for k, j in bad.items() if k in wanted}
+    for key, job in sorted(bad.items()):
+        print(f"  {key}: {job.get('status')} {job.get('error', '')}".rstrip(), file=sys.stderr)
+    return 1 if bad else 0
