@@ -350,8 +350,11 @@ def run_suite(
     results["ddpg_update"] = bench_ddpg(ddpg_seconds)
 
     ref_rate = paths["numpy_reference"]["env_steps_per_s"]
+    ref_cpu = paths["numpy_reference"]["cpu_us_per_env_step"]
     for p in paths.values():
         p["ratio_to_numpy"] = p["env_steps_per_s"] / ref_rate
+        # work ratio: NumPy CPU time per env-step / this path's (all its threads together)
+        p["cpu_work_ratio_to_numpy"] = ref_cpu / p["cpu_us_per_env_step"]
     peak = max(p["peak_rss_mb"] for k, p in paths.items() if k.startswith("batch_"))
     results["targets"] = {
         name: {
@@ -393,14 +396,15 @@ def format_report(results: dict[str, Any]) -> str:
         else f"machine: {m['cpus']} CPUs",
         "",
         f"{'path':<44}{'env-steps':>11}{'seconds':>10}{'env-steps/s':>13}"
-        f"{'vs NumPy':>10}{'CPU us/step':>13}{'peak RSS MB':>13}",
+        f"{'vs NumPy':>10}{'CPU us/step':>13}{'CPU vs NumPy':>14}{'peak RSS MB':>13}",
     ]
     for key, p in results["paths"].items():
         secs = p.get("extrapolated_seconds", p["wall_seconds"])
         lines.append(
             f"{_LABELS.get(key, key):<44}{p['env_steps']:>11,}{secs:>10.2f}"
             f"{p['env_steps_per_s']:>13,.0f}{p['ratio_to_numpy']:>9.2f}x"
-            f"{p['cpu_us_per_env_step']:>13.2f}{p['peak_rss_mb']:>13.0f}"
+            f"{p['cpu_us_per_env_step']:>13.2f}{p['cpu_work_ratio_to_numpy']:>13.2f}x"
+            f"{p['peak_rss_mb']:>13.0f}"
         )
     singles = [p for k, p in results["paths"].items() if k.startswith("single_")]
     if singles:
@@ -408,6 +412,11 @@ def format_report(results: dict[str, Any]) -> str:
             f"* timed on {singles[0]['episodes']} episode(s), seconds extrapolated to all "
             "episodes' env-steps"
         )
+    lines.append(
+        "vs NumPy: env-steps/s over the reference's (wall clock, this run); CPU vs NumPy: the "
+        "reference's CPU time per env-step over the path's, all threads counted (the work ratio, "
+        "robust to other load on the machine)"
+    )
     d = results["ddpg_update"]
     lines += [
         "",

@@ -37,6 +37,7 @@ import copy
 import math
 import os
 import sys
+import threading
 import time
 import xml.etree.ElementTree as ET
 from collections.abc import Callable, Mapping, Sequence
@@ -79,6 +80,10 @@ RAY_BACKENDS = ("sensor", "ray")
 _STAGE_POS = int(mujoco.mjtStage.mjSTAGE_POS)
 #: Geoms farther than range + this from a UAV are skipped by its rays (km; far above rounding).
 _CULL_MARGIN_KM = 1e-6
+#: Worlds a worker of run_episodes should have at least before a second worker is used.
+_MIN_WORKER_BATCH = 1000
+#: UAV bodies per MuJoCo simulation of the packed dynamics model (fastest measured here).
+_UAVS_PER_SIM = 12
 
 
 class BatchStep(NamedTuple):
@@ -275,7 +280,8 @@ class BatchEnv:
         called once per step on the ``(B, 11)`` states of the active worlds.
       nthread: MuJoCo threads (default: the CPUs this process may use).
       rays: ray backend, one of :data:`RAY_BACKENDS`.
-      pack: worlds per MuJoCo simulation of the dynamic model (default 8 / active UAVs).
+      pack: worlds per MuJoCo simulation of the dynamic model (default: 12 UAVs per simulation,
+        the fastest measured here; more make the dense per-actuator work grow).
 
     Actions are ``(B, 2)`` arrays in [-1, 1] (one row per active world, in
     :attr:`active_ids` order; ``(n_worlds, 2)`` is accepted too) for the single learner, or a
@@ -341,6 +347,7 @@ class BatchEnv:
         )
         n_rays = config.lidar.n_rays
         self._offsets = np.array(lidar_offsets_rad(n_rays, config.lidar.fov_deg))
+        self._cos_off, self._sin_off = np.cos(self._offsets), np.sin(self._offsets)
         self._qadr = {}  # qpos address of x (then y, yaw) of the UAVs in the sensing model
         self._sensor_adr = {}
         self._body = {}  # body each UAV's rays exclude (-1: not in the sensing model)
@@ -415,7 +422,7 @@ class BatchEnv:
     # ----------------------------------------------------------------------- dynamic model
     def _setup_dynamics(self, pack: int | None) -> None:
         active = self.active_uavs
-        self.pack = int(pack or max(1, 8 // len(active)))
+        self.pack = int(pack or max(1, _UAVS_PER_SIM // len(active)))
         dm = _packed_dynamics_model(self.config, active, self.pack)
         self.dyn_model = dm
         nsim = -(-self.n_worlds // self.pack)
@@ -557,6 +564,8 @@ class BatchEnv:
         self._mocap = np.zeros((nb, self.sense_model.nmocap, 3))
         self._mocap[:, :, :2] = obstacles[:, :, :2]
         self._sense_mocap[:nb] = self._mocap
+        self._ox = np.ascontiguousarray(self._mocap[:, :, 0])
+        self._oy = np.ascontiguousarray(self._mocap[:, :, 1])
         self._obstacles = self.obstacles[:nb].copy()
         self._steps_c = np.zeros(nb, dtype=np.int64)
         self._ret_c = {u: np.zeros(nb) for u in self.active_uavs}
@@ -604,13 +613,15 @@ class BatchEnv:
             return {u: sd[:, self._sensor_adr[u]] for u in self.active_uavs}
         n_rays = len(self._offsets)
         pnt, vec = self._pnt[:nb], self._vec[:nb]
+        co, so = self._cos_off, self._sin_off
         for i, u in enumerate(self.active_uavs):
             sl = slice(i * n_rays, (i + 1) * n_rays)
             q = self._qpos[u]
-            ang = q[:, 2:3] + self._offsets
             pnt[:, sl, :2] = q[:, None, :2]
-            np.cos(ang, out=vec[:, sl, 0])
-            np.sin(ang, out=vec[:, sl, 1])
+            # direction yaw + offset, by the angle-sum rule (2 trig calls a UAV, not 2 a ray)
+            c, s_ = np.cos(q[:, 2:3]), np.sin(q[:, 2:3])
+            np.subtract(c * co, s_ * so, out=vec[:, sl, 0])
+            np.add(s_ * co, c * so, out=vec[:, sl, 1])
         dist, _ = self._sense.ray(pnt, vec, bodyexclude=self._exclude, ids=call_ids)
         return {u: dist[:, i * n_rays : (i + 1) * n_rays] for i, u in enumerate(self.active_uavs)}
 
@@ -623,8 +634,8 @@ class BatchEnv:
         self._d2 = {}
         for u in self.active_uavs:
             q = self._qpos[u]
-            dx = self._mocap[:, :, 0] - q[:, 0:1]
-            dy = self._mocap[:, :, 1] - q[:, 1:2]
+            dx = self._ox - q[:, 0:1]
+            dy = self._oy - q[:, 1:2]
             d2 = dx * dx + dy * dy
             self._d2[u] = d2
             near |= d2 <= self._reach2[u]
@@ -700,6 +711,10 @@ class BatchEnv:
             out[u] = a
         for u, policy in self.opponents.items():
             out[u] = np.asarray(policy(self._state[u].copy()), dtype=float).reshape(nb, 2)
+        for u, a in out.items():
+            if not np.isfinite(a).all():
+                rows = self._ids[~np.isfinite(a).all(axis=1)]
+                raise ValueError(f"{u} actions are not finite in worlds {rows[:5].tolist()}")
         return out
 
     def step(self, actions: Any) -> BatchStep:
@@ -834,6 +849,7 @@ class BatchEnv:
         self._ids = self._ids[keep]
         self._obstacles = self._obstacles[keep]
         self._mocap = self._mocap[keep]
+        self._ox, self._oy = self._ox[keep], self._oy[keep]
         self._steps_c = self._steps_c[keep]
         for store in (
             self._qpos,
@@ -913,7 +929,8 @@ def run_episodes(
       nthread: CPU threads in all (default: the CPUs this process may use).
       workers: Python threads, each stepping its own :class:`BatchEnv` of ``batch_size /
         workers`` worlds with ``nthread / workers`` MuJoCo threads, so that numpy work and
-        MuJoCo work of different worlds overlap (default ``nthread``, at most 2). With more
+        MuJoCo work of different worlds overlap (default 2 when there are 2 CPUs and at least
+        2000 worlds, else 1). With more
         than one worker the policy is called from several threads: it must be thread-safe
         (numpy functions and torch modules in ``no_grad`` are); pass ``workers=1`` otherwise.
       Other arguments as :class:`BatchEnv`.
@@ -929,8 +946,10 @@ def run_episodes(
     t_start = time.perf_counter()
     nthread = int(nthread or _default_threads())
     size = min(int(batch_size or 10_000), n_episodes)
-    workers = int(workers or min(nthread, 2))
-    workers = max(1, min(workers, size))
+    if workers is None:
+        # a second worker pays when each has enough worlds to amortise its per-step overhead
+        workers = min(nthread, 2) if size >= 2 * _MIN_WORKER_BATCH else 1
+    workers = max(1, min(int(workers), size))
     per_worker = -(-size // workers)
     envs = [
         BatchEnv(
@@ -961,6 +980,8 @@ def run_episodes(
 
         bar = tqdm(total=n_episodes, unit="ep", file=sys.stderr, desc=task_name)
 
+    lock = threading.Lock()
+
     def work(w: int) -> None:
         env = envs[w]
         for eps in chunks[w::workers]:
@@ -971,7 +992,8 @@ def run_episodes(
                 _, code = env._advance({u: p(obs[u]) for u, p in policies.items()})
                 env._finish(code)
                 if bar is not None:
-                    bar.update(before - env.n_active)
+                    with lock:
+                        bar.update(before - env.n_active)
             nb = len(eps)
             codes[eps] = env.outcome[:nb]
             lengths[eps] = env.steps[:nb]
