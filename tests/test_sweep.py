@@ -147,6 +147,11 @@ def test_tiny_sweep_on_a_local_two_worker_ray_instance(tmp_path, capsys):
 
 
 def test_cli_user_errors(tmp_path, capsys):
+    for argv in (["--help"], ["sweep", "--help"], ["report", "--help"]):  # help renders
+        with pytest.raises(SystemExit) as e:
+            main(argv)
+        assert e.value.code == 0
+    assert "uavmj report" in capsys.readouterr().out
     assert main(["sweep", "--out", str(tmp_path), "--seeds", "x"]) == 2
     assert "uavmj sweep: error" in capsys.readouterr().err
     assert main(["sweep", "--out", str(tmp_path), "--runs", "stage3_transfer"]) == 2

@@ -23,7 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("benchmarks.__main__", "run the benchmark suite"),
     "plot": ("uavmj.plots", "plot training curves and win rates"),
     "sweep": ("uavmj.sweep", "the curriculum over many seeds as Ray tasks (or in-process)"),
-    "report": ("uavmj.report", "means and 95% intervals over the seeds of a sweep, curves"),
+    "report": ("uavmj.report", "means and t-intervals over the seeds of a sweep: tables, curves"),
 }
 
 

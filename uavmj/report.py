@@ -250,7 +250,9 @@ def build_report(folder: Path, *, threshold: float = 0.9, window: int = 100) -> 
     return out
 
 
-def _fmt(stat: dict | None, *, pct: bool) -> str:
+def _fmt(stat: dict | None, *, pct: bool, floor: float | None = None) -> str:
+    """``mean [lo, hi]``; rate intervals are shown clipped to [0, 100]% and episode counts to
+    ``floor`` and above (``report.json`` keeps the raw t-interval)."""
     if not stat or stat.get("mean") is None:
         return "-"
 
@@ -263,6 +265,10 @@ def _fmt(stat: dict | None, *, pct: bool) -> str:
     if stat.get("ci95") is None:
         return f"{f(stat['mean'])} (n={stat['n']})"
     lo, hi = stat["ci95"]
+    if pct:
+        lo, hi = max(lo, 0.0), min(hi, 1.0)
+    elif floor is not None:
+        lo = max(lo, floor)
     return f"{f(stat['mean'])} [{g(lo)}, {g(hi)}]"
 
 
@@ -274,6 +280,8 @@ def _fmt_diff(stat: dict | None, *, pct: bool) -> str:
     if stat.get("ci95") is None:
         return f"{m:+.1f}{unit} (n={stat['n']})"
     lo, hi = (scale * x for x in stat["ci95"])
+    if pct:  # a difference of two rates lies in [-100, 100] pp
+        lo, hi = max(lo, -100.0), min(hi, 100.0)
     return f"{m:+.1f}{unit} [{lo:+.1f}, {hi:+.1f}] (n={stat['n']})"
 
 
@@ -283,7 +291,8 @@ def markdown(rep: dict) -> str:
     lines = [
         f"Sweep `{rep['sweep']}`: mean over seeds [95% t-interval]; success is the share in "
         f"the last {w} training episodes; episodes to {thr:.0%} is the first episode at which "
-        f"the last {w} episodes reach {thr:.0%} success (mean over the seeds that reached it).",
+        f"the last {w} episodes reach {thr:.0%} success (mean over the seeds that reached it). "
+        "Intervals of rates are shown clipped to [0, 100]% (report.json keeps them raw).",
         "",
         f"| arm | stage | seeds | episodes | final success (last {w}) | "
         f"episodes to {thr:.0%} | reached | eval win rate |",
@@ -297,7 +306,7 @@ def markdown(rep: dict) -> str:
         eps = "/".join(map(str, a["episodes"]))
         lines.append(
             f"| {arm} | {a['stage']} | {len(a['seeds'])} | {eps} | "
-            f"{_fmt(a['final_success'], pct=True)} | {_fmt(ett, pct=False)} | "
+            f"{_fmt(a['final_success'], pct=True)} | {_fmt(ett, pct=False, floor=w)} | "
             f"{ett['reached']}/{ett['of']} | {ev} |"
         )
     for name, c in rep["contrasts"].items():
@@ -333,7 +342,12 @@ def plot_curves(folder: Path, out_dir: Path) -> list[Path]:
                 length = min(len(s) for s in seqs)
                 y = np.asarray([s[:length] for s in seqs], dtype=float)
                 x = np.arange(1, length + 1)
-                label = arm if key in ("return", "success") else f"{arm} ({key.split('_', 1)[1]})"
+                if key in ("return", "success"):
+                    label = arm
+                    if key == "success" and stage == "duel":
+                        label += " (attacker wins)"
+                else:
+                    label = f"{arm} ({key.split('_', 1)[1]})"
                 ax = ax_s if key == "success" else ax_r
                 m = y.mean(axis=0)
                 (line,) = ax.plot(x, m, label=f"{label}, {len(seqs)} seeds", lw=1.4)

@@ -388,6 +388,9 @@ def _run_in_process(jobs, manifest, log) -> None:
         manifest.job(job.key, status="running", started=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
         try:
             summary = train_job(job.spec, eval_args=job.eval_args)
+        except KeyboardInterrupt:
+            manifest.job(job.key, status="interrupted")
+            raise
         except Exception as e:  # one job's failure does not stop the other seeds
             failed[job.key] = _error_line(e)
             manifest.job(job.key, status="failed", error=failed[job.key])
@@ -414,6 +417,11 @@ def _record(job: Job, summary: dict, manifest: Manifest, log) -> None:
             f"defender {ev['defender_win_rate']:.1%}"
         )
     log(line)
+    if not (Path(job.spec.out) / "run.json").is_file():
+        log(
+            f"  warning: {job.key} ran on {summary.get('host')} and its folder {job.spec.out} is "
+            "not visible here: on a cluster, --out must be on a filesystem all nodes share"
+        )
 
 
 def _run_on_ray(jobs, manifest, log, *, address, num_cpus) -> dict:
