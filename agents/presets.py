@@ -11,10 +11,9 @@
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 
-from uavmj.config import Config, ConfigError, apply_overrides, config_from_dict, replace
+from uavmj.config import Config, ConfigError, config_from_dict, load_config, replace
 
 __all__ = ["PRESETS", "build_config"]
 
@@ -36,18 +35,7 @@ def build_config(
     (``section.key=value``), then the explicit ``model`` and ``episodes``: later wins."""
     if preset not in PRESETS:
         raise ConfigError(f"preset = {preset!r} is not allowed: one of {', '.join(PRESETS)}")
-    config = config_from_dict(PRESETS[preset], Config())
-    if config_file is not None:
-        path = Path(config_file)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"config file {path} does not exist") from None
-        except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"config file {path} is not valid TOML: {e}") from None
-        config = config_from_dict(data, config)
-    if overrides:
-        config = apply_overrides(config, overrides)
+    config = load_config(config_file, overrides, base=config_from_dict(PRESETS[preset], Config()))
     if model is not None:
         config = replace(config, sim={"model": model})
     if episodes is not None:

@@ -521,9 +521,15 @@ def dump_config(config: Config, path: str | Path | None = None, *, header: str =
     return text
 
 
-def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
-    """Read a TOML config (any subset of sections and keys) over the defaults, then overrides."""
-    config = Config()
+def load_config(
+    path: str | Path | None = None,
+    overrides: list[str] | None = None,
+    *,
+    base: Config | None = None,
+) -> Config:
+    """Read a TOML config (any subset of sections and keys) over ``base`` (default: the
+    paper's defaults), then apply ``overrides``."""
+    config = base or Config()
     if path is not None:
         path = Path(path)
         try:
