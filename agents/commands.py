@@ -23,7 +23,13 @@ from uavmj.agents.presets import PRESETS, build_config
 from uavmj.agents.training import STAGES, RunResult, RunSpec, train
 from uavmj.config import Config, ConfigError
 
-__all__ = ["add_arguments", "add_common_arguments", "config_from_args", "run"]
+__all__ = [
+    "add_arguments",
+    "add_common_arguments",
+    "add_config_arguments",
+    "config_from_args",
+    "run",
+]
 
 #: errors reported as one line and exit status 2 instead of a traceback
 USER_ERRORS = (
@@ -37,8 +43,9 @@ USER_ERRORS = (
 )
 
 
-def add_common_arguments(parser: argparse.ArgumentParser, *, resume: bool = True) -> None:
-    """Options shared by ``train`` and ``curriculum`` (which always resumes: no ``--resume``)."""
+def add_config_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--preset --config --set --model --episodes``: shared by train, curriculum and sweep;
+    :func:`config_from_args` turns them into a :class:`~uavmj.config.Config`."""
     g = parser.add_argument_group("configuration (later wins: preset, --config, --set, flags)")
     g.add_argument("--preset", choices=sorted(PRESETS), default="paper", help="default: paper")
     g.add_argument("--config", metavar="FILE.toml", help="TOML file of config sections")
@@ -51,6 +58,11 @@ def add_common_arguments(parser: argparse.ArgumentParser, *, resume: bool = True
     )
     g.add_argument("--model", choices=("kinematic", "dynamic"), help="UAV model (sim.model)")
     g.add_argument("--episodes", type=int, metavar="N", help="training episodes (ddpg.episodes)")
+
+
+def add_common_arguments(parser: argparse.ArgumentParser, *, resume: bool = True) -> None:
+    """Options shared by ``train`` and ``curriculum`` (which always resumes: no ``--resume``)."""
+    add_config_arguments(parser)
     r = parser.add_argument_group("run")
     r.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
     if resume:

@@ -180,7 +180,7 @@ def plan_sweep(
     preset: str | None = None,
     eval_episodes: int = 0,
     eval_seed: int = DEFAULT_EVAL_SEED,
-    eval_backend: str = "single",
+    eval_backend: str = "batch",
 ) -> list[Job]:
     """The jobs of a sweep in an order that respects the dependencies (seed-major).
 
@@ -486,7 +486,7 @@ def run_sweep(
     num_cpus: int | None = None,
     eval_episodes: int = 0,
     eval_seed: int = DEFAULT_EVAL_SEED,
-    eval_backend: str = "single",
+    eval_backend: str = "batch",
     log: Callable[[str], None] = print,
 ) -> dict:
     """Run a sweep (see the module docstring); returns the manifest's data.
@@ -596,7 +596,7 @@ def _old_runs(out: Path) -> list[str]:
 
 # ----------------------------------------------------------------------------- CLI
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from uavmj.agents.presets import PRESETS
+    from uavmj.agents.commands import add_config_arguments
 
     parser.add_argument("--out", required=True, type=Path, help="sweep folder, e.g. sweeps/NAME")
     parser.add_argument(
@@ -620,18 +620,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     r.add_argument(
         "--no-ray", action="store_true", help="run the jobs one after another in this process"
     )
-    g = parser.add_argument_group("configuration (later wins: preset, --config, --set, flags)")
-    g.add_argument("--preset", choices=sorted(PRESETS), default="paper", help="default: paper")
-    g.add_argument("--config", metavar="FILE.toml", help="TOML file of config sections")
-    g.add_argument(
-        "--set",
-        metavar="KEY=VALUE",
-        action="append",
-        default=[],
-        help="override one key, e.g. --set ddpg.learning_starts=500 (repeatable)",
-    )
-    g.add_argument("--model", choices=("kinematic", "dynamic"), help="UAV model (sim.model)")
-    g.add_argument("--episodes", type=int, metavar="N", help="training episodes (ddpg.episodes)")
+    add_config_arguments(parser)
     e = parser.add_argument_group("evaluation of each run after training")
     e.add_argument(
         "--eval-episodes",
@@ -647,7 +636,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"layout seed of every evaluation (default {DEFAULT_EVAL_SEED})",
     )
     e.add_argument(
-        "--eval-backend", choices=("single", "batch"), default="single", help="default single"
+        "--eval-backend", choices=("single", "batch"), default="batch", help="default batch"
     )
 
 
