@@ -34,6 +34,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--ddpg-seconds", type=float, default=None, help="seconds of DDPG updates to time"
     )
+    parser.add_argument(
+        "--repeat",
+        type=int,
+        default=1,
+        help="interleaved runs of the NumPy and batch paths; the fastest of each is reported",
+    )
     parser.add_argument("--workers", type=int, default=None, help="uavmj.batch worker threads")
     parser.add_argument("--nthread", type=int, default=None, help="CPU threads for uavmj.batch")
     parser.add_argument(
@@ -63,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
         nthread=args.nthread,
         rays=args.rays,
         models=models,
+        repeat=max(1, args.repeat),
         log=lambda msg: print(msg, file=sys.stderr, flush=True),
     )
     print(format_report(results))

@@ -300,6 +300,7 @@ def run_suite(
     nthread: int | None = None,
     rays: str = "ray",
     models: tuple[str, ...] = ("kinematic", "dynamic"),
+    repeat: int = 1,
     log=print,
 ) -> dict[str, Any]:
     """Every path on the same ``n`` layouts; returns the JSON-ready results."""
@@ -325,21 +326,35 @@ def run_suite(
             "loadavg_start": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
         },
         "paths": {},
+        "repeat": repeat,
     }
     log(f"sampling {n} layouts ...")
     layouts, t_layouts = make_layouts(config, n, seed)
     results["layout_seconds"] = t_layouts
     paths = results["paths"]
 
-    log("numpy reference ...")
-    paths["numpy_reference"], ref_codes = bench_reference(config, layouts)
-    for model in models:
-        log(f"batch {model} ...")
-        paths[f"batch_{model}"], codes = bench_batch(
-            config, layouts, model, workers=workers, nthread=nthread, rays=rays
-        )
-        if model == "kinematic":
-            results["kinematic_outcome_agreement"] = float(np.mean(codes == ref_codes))
+    # The reference and the batch paths take turns, repeat times; each keeps its fastest run
+    # (the one least disturbed by other processes), as every run computes the same episodes.
+    def keep_fastest(key: str, run: dict) -> None:
+        run["runs_seconds"] = paths.get(key, {}).get("runs_seconds", []) + [run["wall_seconds"]]
+        if key not in paths or run["wall_seconds"] < paths[key]["wall_seconds"]:
+            paths[key] = run
+        else:
+            paths[key]["runs_seconds"] = run["runs_seconds"]
+
+    for r in range(repeat):
+        tag = f" (run {r + 1} of {repeat})" if repeat > 1 else ""
+        log(f"numpy reference{tag} ...")
+        run, ref_codes = bench_reference(config, layouts)
+        keep_fastest("numpy_reference", run)
+        for model in models:
+            log(f"batch {model}{tag} ...")
+            run, codes = bench_batch(
+                config, layouts, model, workers=workers, nthread=nthread, rays=rays
+            )
+            keep_fastest(f"batch_{model}", run)
+            if model == "kinematic":
+                results["kinematic_outcome_agreement"] = float(np.mean(codes == ref_codes))
     for model in models:
         log(f"single env {model} ({single_episodes} episodes) ...")
         single = bench_single_env(config, layouts, model, single_episodes)
@@ -411,6 +426,11 @@ def format_report(results: dict[str, Any]) -> str:
         lines.append(
             f"* timed on {singles[0]['episodes']} episode(s), seconds extrapolated to all "
             "episodes' env-steps"
+        )
+    if results.get("repeat", 1) > 1:
+        lines.append(
+            f"NumPy and batch rows: fastest of {results['repeat']} interleaved runs "
+            "(all runs' seconds in the JSON)"
         )
     lines.append(
         "vs NumPy: env-steps/s over the reference's (wall clock, this run); CPU vs NumPy: the "

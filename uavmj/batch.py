@@ -34,6 +34,7 @@ How the work is split:
 from __future__ import annotations
 
 import copy
+import functools
 import math
 import os
 import sys
@@ -99,9 +100,16 @@ class BatchStep(NamedTuple):
 def episode_scenario(config: Config, seed: int, episode: int) -> Scenario:
     """The sampled layout of episode ``episode`` under ``seed`` (independent of batch size).
 
-    Pass it as ``scenario=`` to :func:`uavmj.tasks.load` to replay that episode alone.
+    The same as :func:`uavmj.evaluation.episode_scenarios`: ``default_rng([seed, episode])``.
+    Pass it as ``scenario=`` to :func:`uavmj.tasks.load` to replay that episode alone. Results
+    are cached (rejection sampling costs about 1 ms a layout; evaluations repeat layouts).
     """
-    return sample_scenario(config, np.random.default_rng([int(seed), int(episode)]))
+    return _episode_scenario(config, int(seed), int(episode))
+
+
+@functools.lru_cache(maxsize=20_000)
+def _episode_scenario(config: Config, seed: int, episode: int) -> Scenario:
+    return sample_scenario(config, np.random.default_rng([seed, episode]))
 
 
 def _scenario_list(scenarios: Any) -> list[Scenario] | None:
