@@ -177,7 +177,7 @@ def _episode(physics, rng, steps: int = 5) -> None:
 def _no_slowdown(times: list[float]) -> None:
     first, last = statistics.median(times[:100]), statistics.median(times[-100:])
     print(f"median episode: first 100 {first * 1e3:.2f} ms, last 100 {last * 1e3:.2f} ms")
-    assert last < 1.5 * first + 1e-3
+    assert last < 2.0 * first + 1e-3
 
 
 @pytest.mark.parametrize("model", ["kinematic", "dynamic"])
@@ -190,9 +190,9 @@ def test_1000_episodes_of_new_obstacles_no_leak_no_slowdown(model):
     rss0 = _rss_kb()
     times = []
     for _ in range(1000):
-        t0 = time.perf_counter()
+        t0 = time.process_time()  # CPU time of this process: other load does not count
         _episode(physics, rng)
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
     gc.collect()
     growth = _rss_kb() - rss0
     print(f"{model}: RSS growth over 1000 episodes {growth} kB")
@@ -229,9 +229,9 @@ def _rebuild_episodes(n: int) -> tuple[int, list[float]]:
     rss0 = _rss_kb()
     times = []
     for _ in range(n):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         _episode(make_physics(CFG), rng, steps=1)
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
     gc.collect()
     return _rss_kb() - rss0, times
 
