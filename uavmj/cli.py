@@ -20,7 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "crossplay": ("uavmj.crossplay", "win-rate matrix of attackers against defenders"),
     "render": ("uavmj.render.commands", "render duels to mp4 / gif / png"),
     "reproduce": ("uavmj.reproduce", "train or reuse policies and rebuild the results table"),
-    "bench": ("benchmarks.__main__", "run the benchmark suite"),
+    "bench": ("uavmj.benchmarks.__main__", "run the benchmark suite"),
     "plot": ("uavmj.plots", "plot training curves and win rates"),
     "sweep": ("uavmj.sweep", "the curriculum over many seeds as Ray tasks (or in-process)"),
     "report": ("uavmj.report", "means and t-intervals over the seeds of a sweep: tables, curves"),
