@@ -60,3 +60,23 @@ def test_chunked_ray_evaluation_equals_the_local_run():
     assert len(set(local["episode_outcomes"])) >= 2  # a meaningful comparison
     for key in ("outcomes", "env_steps", "mean_episode_length", "attacker_win_rate"):
         assert chunked[key] == local[key], key
+
+
+def test_crossplay_on_ray_equals_local():
+    pytest.importorskip("ray")
+    from uavmj.crossplay import crossplay
+
+    cfg = apply_overrides(
+        Config(),
+        [
+            "attacker.start_x_km=60",
+            "attacker.start_y_km=50",
+            "defender.start_x_km=80",
+            "defender.start_y_km=60",
+        ],
+    )
+    kw = dict(episodes=6, backend="single", seed=5, config=cfg, stage="stage3")
+    pair = ([("h", "heuristic")], [("h", "heuristic")])
+    local = crossplay(*pair, **kw)
+    remote = crossplay(*pair, address="local", chunks=2, **kw)
+    assert remote["cells"]["h"]["h"]["outcomes"] == local["cells"]["h"]["h"]["outcomes"]

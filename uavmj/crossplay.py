@@ -51,8 +51,12 @@ def crossplay(
     config=None,
     backend: str = "batch",
     progress: bool = False,
+    address: str | None = None,
+    chunks: int | None = None,
 ) -> dict:
-    """The matrix ``cells[attacker][defender]`` of evaluation summaries (see ``evaluate``)."""
+    """The matrix ``cells[attacker][defender]`` of evaluation summaries (see ``evaluate``).
+
+    With ``address`` each cell's episodes run as Ray tasks (:mod:`uavmj.distributed`)."""
     cells: dict[str, dict[str, dict]] = {}
     for a_label, a_spec in attackers:
         cells[a_label] = {}
@@ -68,6 +72,8 @@ def crossplay(
                 config=config,
                 backend=backend,
                 progress=progress,
+                address=address,
+                chunks=chunks,
             )
             r.pop("episode_outcomes", None)
             cells[a_label][d_label] = r
@@ -115,6 +121,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="TOML config file")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--backend", choices=("batch", "single"), default="batch")
+    p.add_argument(
+        "--address",
+        help="Ray address (local, auto, ray://HOST:PORT): each cell's episodes run as Ray tasks",
+    )
+    p.add_argument("--chunks", type=int, help="Ray tasks per cell")
     p.add_argument("--json", help="write the matrices here")
     p.add_argument("--md", help="write markdown tables here")
     p.add_argument("--png", help="write the matrix figure here (one per model: suffixed)")
@@ -138,6 +149,8 @@ def run(args: argparse.Namespace) -> int:
             config=config,
             backend=args.backend,
             progress=not args.quiet,
+            address=args.address,
+            chunks=args.chunks,
         )
         tables[t["model"]] = t
         print(f"\n{t['stage']} on the {t['model']} model, {args.episodes} episodes per cell")
