@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import tomllib
 
 import pytest
-import tomllib
 
 from uavmj.config import (
     Config,
