@@ -99,48 +99,6 @@ def run_single(
     return {"outcomes": outcomes, "lengths": lengths, "env_steps": int(sum(lengths))}
 
 
-def run_batched(
-    stage: str,
-    policies: dict[str, Policy],
-    scenarios: list[Scenario],
-    *,
-    config: Config,
-    batch_size: int = 10_000,
-    progress: bool = False,
-) -> dict:
-    """All episodes in batched worlds (:func:`uavmj.batch.run_episodes`); same return as
-    :func:`run_single`."""
-    from uavmj.batch import run_episodes as batch_run
-
-    opponent = None
-    if stage == "stage1":
-        policy = policies["attacker"]
-    elif stage == "stage2":
-        policy, opponent = policies["defender"], policies["attacker"]
-    elif stage == "stage3":
-        policy, opponent = policies["attacker"], policies["defender"]
-    else:
-        policy = dict(policies)
-    raw = batch_run(
-        stage,
-        policy,
-        len(scenarios),
-        model=None,
-        config=config,
-        scenarios=scenarios,
-        opponent=opponent,
-        batch_size=batch_size,
-        progress=progress,
-    )
-    from uavmj.outcomes import OUTCOMES
-
-    return {
-        "outcomes": [OUTCOMES[int(c)] for c in raw["outcome_codes"]],
-        "lengths": [int(n) for n in raw["lengths"]],
-        "env_steps": int(raw["env_steps"]),
-    }
-
-
 def _bar(total: int, enabled: bool, unit: str):
     from tqdm import tqdm
 
@@ -174,7 +132,9 @@ def run_episodes(
     if backend == "single":
         return run_single(stage, policies, layouts, config=config, progress=progress)
     if backend == "batch":
-        return run_batched(
+        from uavmj.batch import evaluate_batched
+
+        return evaluate_batched(
             stage, policies, layouts, config=config, batch_size=batch_size, progress=progress
         )
     raise ValueError(f"backend = {backend!r} is not allowed: 'batch' or 'single'")
