@@ -49,7 +49,7 @@ ROWS = (
     ),
     (
         "stage2",
-        "stage 2: defender intercepts the stage-1 attacker",
+        "stage 2: defender wins against the stage-1 attacker",
         "stage2",
         "stage1_attacker",
         "stage2_defender",
