@@ -34,7 +34,6 @@ How the work is split:
 from __future__ import annotations
 
 import copy
-import functools
 import math
 import os
 import sys
@@ -57,9 +56,9 @@ from uavmj.outcomes import CODE, OUTCOMES, RUNNING, classify
 from uavmj.scenarios import (
     Scenario,
     ScenarioError,
+    episode_scenario,
     load_scenarios,
     parse_scenario,
-    sample_scenario,
 )
 from uavmj.tasks import rules
 from uavmj.world import lidar_offsets_rad, world_xml
@@ -97,19 +96,6 @@ class BatchStep(NamedTuple):
 
 
 # ------------------------------------------------------------------------------- scenarios
-def episode_scenario(config: Config, seed: int, episode: int) -> Scenario:
-    """The sampled layout of episode ``episode`` under ``seed`` (independent of batch size).
-
-    The same as :func:`uavmj.evaluation.episode_scenarios`: ``default_rng([seed, episode])``.
-    Pass it as ``scenario=`` to :func:`uavmj.tasks.load` to replay that episode alone. Results
-    are cached (rejection sampling costs about 1 ms a layout; evaluations repeat layouts).
-    """
-    return _episode_scenario(config, int(seed), int(episode))
-
-
-@functools.lru_cache(maxsize=20_000)
-def _episode_scenario(config: Config, seed: int, episode: int) -> Scenario:
-    return sample_scenario(config, np.random.default_rng([seed, episode]))
 
 
 def _scenario_list(scenarios: Any) -> list[Scenario] | None:

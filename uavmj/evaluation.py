@@ -22,7 +22,7 @@ import numpy as np
 
 from uavmj.config import Config, load_config, replace
 from uavmj.io import atomic_write_json
-from uavmj.scenarios import Scenario, load_scenarios, sample_scenario
+from uavmj.scenarios import Scenario, episode_scenario, load_scenarios
 from uavmj.stats import format_summary, summarize
 
 STAGES = ("stage1", "stage2", "stage3", "duel")
@@ -35,10 +35,7 @@ def episode_scenarios(
     """Scenarios of episodes ``start .. start + count - 1`` (see the module docstring)."""
     if scenarios:
         return [scenarios[k % len(scenarios)] for k in range(start, start + count)]
-    return [
-        sample_scenario(config, np.random.default_rng([seed, k]))
-        for k in range(start, start + count)
-    ]
+    return [episode_scenario(config, seed, k) for k in range(start, start + count)]
 
 
 def resolve_spec(spec: str | Policy | None, side: str) -> Policy:

@@ -12,6 +12,7 @@ Units km, rad, km/s. Missing UAV entries take the config's start. Malformed line
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from collections.abc import Iterable, Iterator
@@ -29,6 +30,7 @@ __all__ = [
     "ScenarioError",
     "UavStart",
     "default_start",
+    "episode_scenario",
     "load_scenarios",
     "parse_scenario",
     "sample_obstacles",
@@ -145,6 +147,21 @@ def sample_obstacles(config: Config, rng: np.random.Generator) -> np.ndarray:
 def sample_scenario(config: Config, rng: np.random.Generator) -> Scenario:
     """A random layout with the config's starts."""
     return Scenario(obstacles=sample_obstacles(config, rng))
+
+
+def episode_scenario(config: Config, seed: int, episode: int) -> Scenario:
+    """The sampled layout of episode ``episode`` under ``seed``: ``default_rng([seed, episode])``.
+
+    Independent of batch size and chunking, so every evaluation backend and every policy pair
+    meets the same layouts. Results are cached (rejection sampling costs about 1 ms a layout;
+    evaluations repeat layouts).
+    """
+    return _episode_scenario(config, int(seed), int(episode))
+
+
+@functools.lru_cache(maxsize=20_000)
+def _episode_scenario(config: Config, seed: int, episode: int) -> Scenario:
+    return sample_scenario(config, np.random.default_rng([seed, episode]))
 
 
 def _number(value: Any, where: str) -> float:
