@@ -24,6 +24,7 @@ from dm_env import specs
 
 from uavmj import names
 from uavmj.config import Config
+from uavmj.lidar import optimal_ray
 from uavmj.outcomes import CODE, OUTCOMES, RUNNING, classify
 from uavmj.physics import UavPhysics
 from uavmj.scenarios import Scenario, ScenarioError, load_scenarios, parse_scenario, sample_scenario
@@ -175,7 +176,7 @@ class UavTask(base.Task):
         for uav in self.active_uavs:
             pos, heading, speed = physics.position(uav), physics.heading(uav), physics.speed(uav)
             frac = physics.rays(uav)
-            opt = int(rules.optimal_index(frac, heading, pos, self._goal(physics, uav), offsets))
+            opt = int(optimal_ray(frac, heading, pos, self._goal(physics, uav), offsets))
             v_max = self.config.uav(uav).max_speed_kmps
             state = rules.uav_state(
                 pos, heading, speed, frac, opt, arena.x_max_km, arena.y_max_km, v_max

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from uavmj.config import Config, RewardConfig
-from uavmj.lidar import TWO_PI, mark_optimal, optimal_ray
+from uavmj.lidar import TWO_PI, mark_optimal
 from uavmj.outcomes import CODE
 
 #: Names of the weighted reward parts, in the order they are summed (paper eq. 7-9).
@@ -130,8 +130,3 @@ def distance(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Euclidean distance between ``(..., 2)`` points."""
     d = np.asarray(p, dtype=float) - np.asarray(q, dtype=float)
     return np.hypot(d[..., 0], d[..., 1])
-
-
-def optimal_index(fractions, heading, position, goal, offsets) -> np.ndarray:
-    """Re-export of :func:`uavmj.lidar.optimal_ray` for task code."""
-    return optimal_ray(fractions, heading, position, goal, offsets)

@@ -50,7 +50,7 @@ import numpy as np
 
 from uavmj import names
 from uavmj.config import Config, replace
-from uavmj.lidar import TWO_PI, ray_fractions
+from uavmj.lidar import TWO_PI, optimal_ray, ray_fractions
 from uavmj.models import kinematic_step
 from uavmj.outcomes import CODE, OUTCOMES, RUNNING, classify
 from uavmj.scenarios import (
@@ -663,7 +663,7 @@ class BatchEnv:
             self._speed[u] = np.hypot(qv[:, 0], qv[:, 1])
         for u in self.active_uavs:
             frac = ray_fractions(dist[u], self._limits[u][3])
-            opt = rules.optimal_index(
+            opt = optimal_ray(
                 frac, self._heading[u], self._pos[u], self._goal(u, self._pos), self._offsets
             )
             self._frac[u] = frac
