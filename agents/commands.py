@@ -7,6 +7,8 @@ Examples::
     uavmj train --stage stage3 --defender runs/stage2/policy.pt \\
         --init-actor runs/stage1/policy.pt --out runs/stage3_transfer
     uavmj train --algo maddpg --stage duel --out runs/maddpg
+    uavmj train --stage stage1 --init-agent runs/stage1 --episodes 300 \\
+        --eval-every 25 --out runs/stage1_finetune
 """
 
 from __future__ import annotations
@@ -70,6 +72,21 @@ def add_common_arguments(parser: argparse.ArgumentParser, *, resume: bool = True
     r.add_argument("--threads", type=int, default=1, help="torch threads (default 1: fastest)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--tensorboard", action="store_true", help="also write OUT/tb (if installed)")
+    e = parser.add_argument_group("noise-free evaluation during training")
+    e.add_argument(
+        "--eval-every",
+        type=int,
+        default=0,
+        metavar="N",
+        help="every N episodes, fly the actor without noise into OUT/evals.csv and keep the "
+        "best as OUT/policy_best.pt (default 0: never)",
+    )
+    e.add_argument(
+        "--eval-episodes", type=int, default=1000, metavar="N", help="episodes per evaluation"
+    )
+    e.add_argument(
+        "--eval-seed", type=int, default=1_000_000, help="layout seed of the evaluations"
+    )
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -97,6 +114,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="initialise the learner's actor from this policy (transfer); 'none' for scratch. "
         "Default: stage2 starts from the --attacker policy (paper Table 1), others from scratch",
     )
+    parser.add_argument(
+        "--init-agent",
+        metavar="CHECKPOINT",
+        help="fine-tune: start the networks, optimisers and replay transitions from this "
+        "checkpoint.pt (or run dir) of the same stage; the schedule starts afresh",
+    )
     add_common_arguments(parser)
 
 
@@ -123,7 +146,12 @@ def spec_from_args(args: argparse.Namespace) -> RunSpec:
         if value is not None and not ok:
             raise ValueError(f"{flag} is the frozen opponent of a stage; stage {stage} has none")
     init = args.init_actor
-    if init is None and stage == "stage2" and _is_policy_file(args.attacker):
+    if (
+        init is None
+        and stage == "stage2"
+        and args.init_agent is None
+        and _is_policy_file(args.attacker)
+    ):
         init = args.attacker
     if init is not None and init.lower() == "none":
         init = None
@@ -135,12 +163,16 @@ def spec_from_args(args: argparse.Namespace) -> RunSpec:
         seed=args.seed,
         opponent=opponent,
         init_actor=init,
+        init_agent=args.init_agent,
         resume=args.resume,
         threads=args.threads,
         progress=not args.no_progress,
         tensorboard=args.tensorboard,
         preset=args.preset,
         name=Path(args.out).name,
+        eval_every=args.eval_every,
+        eval_episodes=args.eval_episodes,
+        eval_seed=args.eval_seed,
     )
     spec.validate()
     return spec

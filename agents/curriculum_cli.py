@@ -45,6 +45,9 @@ def run(args: argparse.Namespace) -> int:
             progress=not args.no_progress,
             tensorboard=args.tensorboard,
             preset=args.preset,
+            eval_every=args.eval_every,
+            eval_episodes=args.eval_episodes,
+            eval_seed=args.eval_seed,
         )
     except USER_ERRORS as e:
         print(f"uavmj curriculum: error: {e}", file=sys.stderr)

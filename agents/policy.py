@@ -123,8 +123,10 @@ def export_policy(
     config: dict,
     episodes: int,
     git: str | None = None,
+    extra: dict | None = None,
 ) -> Path:
-    """Write ``actor`` and what is needed to fly it to ``path`` atomically (format above)."""
+    """Write ``actor`` and what is needed to fly it to ``path`` atomically (format above);
+    ``extra`` adds keys of plain values (e.g. ``{"eval": {...}}``)."""
     payload = {
         "format": POLICY_FORMAT,
         "version": POLICY_VERSION,
@@ -139,6 +141,10 @@ def export_policy(
         "config": config,
         "git": git,
     }
+    for key, value in (extra or {}).items():
+        if key in payload:
+            raise ValueError(f"extra key {key!r} would overwrite the policy's own {key!r}")
+        payload[key] = value
     return atomic_write(path, lambda f: torch.save(payload, f))
 
 

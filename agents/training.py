@@ -41,6 +41,7 @@ from uavmj.agents.ddpg import DDPG, NonFiniteError
 from uavmj.agents.exploration import noisy_action, schedule
 from uavmj.agents.logging import EpisodeLog, git_revision, update_run_info
 from uavmj.agents.maddpg import MADDPG, SIDES
+from uavmj.agents.monitor import evaluate_actors, win_side
 from uavmj.agents.policy import export_policy, load_policy
 from uavmj.config import Config, config_to_dict, dump_config
 
@@ -61,6 +62,7 @@ STAGES: dict[str, tuple[tuple[str, ...], str | None]] = {
     "duel": (SIDES, None),
 }
 WINDOW = 100  # the paper's "average reward of the last 100 episodes"
+BEST_POLICY = "policy_best.pt"  # the noise-free best actor of the periodic evaluations
 
 
 def episode_seed(seed: int, episode: int) -> int:
@@ -82,6 +84,9 @@ class RunSpec:
             :func:`~uavmj.agents.policy.load_policy` spec or a callable; None: the task's
             scripted pilot.
         init_actor: a policy spec whose actor initialises the learner's (transfer), or None.
+        init_agent: fine-tuning: a checkpoint (or the run directory holding one) of the same
+            stage and algorithm whose networks, target networks, optimiser states and replay
+            transitions start this run (its counters, schedule and random streams do not).
         resume: continue from ``out/checkpoint.pt`` if it exists.
         threads: torch intra-op threads (1 is fastest for these tiny networks).
         progress: show a tqdm progress bar.
@@ -93,6 +98,11 @@ class RunSpec:
             (for chunked runs and tests; None: run all ``config.ddpg.episodes``).
         make_env: ``make_env(spec, opponent) -> dm_control Environment`` (default
             :func:`uavmj.tasks.load`); tests pass a tiny environment.
+        eval_every: every this many episodes (at a checkpoint), evaluate the actor without
+            noise on ``eval_episodes`` held-out layouts into ``evals.csv`` and keep the best one
+            as ``policy_best.pt`` (:mod:`uavmj.agents.monitor`); 0: never.
+        eval_episodes: episodes per evaluation (batched, so 1,000 take a few seconds).
+        eval_seed: layout seed of the evaluations (default: that of ``uavmj sweep``'s).
     """
 
     stage: str
@@ -111,6 +121,10 @@ class RunSpec:
     name: str = ""
     stop_after: int | None = None
     make_env: Callable | None = None
+    init_agent: Any = None
+    eval_every: int = 0
+    eval_episodes: int = 1000
+    eval_seed: int = 1_000_000
 
     def validate(self) -> None:
         """Raise :class:`ValueError` naming the first inconsistent setting."""
@@ -129,6 +143,17 @@ class RunSpec:
             raise ValueError(f"seed = {self.seed} must be a non-negative integer")
         if self.threads < 1:
             raise ValueError(f"threads = {self.threads} must be at least 1")
+        if self.eval_every < 0:
+            raise ValueError(f"eval_every = {self.eval_every} must be >= 0 (0: no evaluations)")
+        if self.eval_episodes < 1:
+            raise ValueError(f"eval_episodes = {self.eval_episodes} must be at least 1")
+        if self.eval_seed < 0:
+            raise ValueError(f"eval_seed = {self.eval_seed} must be a non-negative integer")
+        if self.init_agent is not None and self.init_actor is not None:
+            raise ValueError(
+                "init_agent (fine-tune a whole agent) and init_actor (transfer an actor) "
+                "exclude each other: give one"
+            )
 
 
 @dataclass
@@ -241,6 +266,7 @@ def train(spec: RunSpec) -> RunResult:
     start_episode, env_steps, wall_s = 0, 0, 0.0
     returns = {s: deque(maxlen=WINDOW) for s in sides}
     successes: deque = deque(maxlen=WINDOW)
+    best: dict[str, Any] = {"episode": None, "win_rate": None}
     tb = out / "tb" if spec.tensorboard else None
     if ckpt_path.exists() and not spec.resume:
         raise CheckpointError(
@@ -265,11 +291,16 @@ def train(spec: RunSpec) -> RunResult:
         for s in sides:
             returns[s].extend(ck["history"]["returns"][s])
         successes.extend(ck["history"]["successes"])
+        best = dict(ck.get("best") or best)
         log = EpisodeLog(out / "episodes.csv", resume_from=start_episode, tensorboard=tb)
+        # an evaluation at the checkpoint's episode ran before the checkpoint was written
+        eval_log = EpisodeLog(out / "evals.csv", resume_from=start_episode + 1)
         print(f"[{spec.name or spec.stage}] resuming {out} at episode {start_episode}", flush=True)
     else:
         if spec.resume and (out / "episodes.csv").exists():
             print(f"[{spec.name or spec.stage}] no checkpoint in {out}: starting over", flush=True)
+        if spec.init_agent is not None:
+            _init_agent(spec, agent, buffer, identity)
         if spec.init_actor is not None:
             source = load_policy(spec.init_actor)
             if not hasattr(source, "actor"):
@@ -280,12 +311,14 @@ def train(spec: RunSpec) -> RunResult:
                 )
         dump_config(cfg, out / "config.toml")
         log = EpisodeLog(out / "episodes.csv", tensorboard=tb)
+        eval_log = EpisodeLog(out / "evals.csv")
         update_run_info(
             out / "run.json",
             **identity,
             preset=spec.preset,
             opponent=_describe(spec.opponent, opp_side),
             init_actor=None if spec.init_actor is None else str(spec.init_actor),
+            init_agent=None if spec.init_agent is None else str(spec.init_agent),
             episodes=d.episodes,
             git=git_revision(),
             command=sys.argv,
@@ -311,6 +344,49 @@ def train(spec: RunSpec) -> RunResult:
                 git=git,
             )
 
+    def evaluate() -> None:
+        actors = {side or sides[0]: a for side, a in agent.exported_actors().items()}
+        r = evaluate_actors(
+            spec.stage,
+            actors,
+            config=cfg,
+            opponent=opponent,
+            episodes=spec.eval_episodes,
+            seed=spec.eval_seed,
+        )
+        improved = single and (best["win_rate"] is None or r["win_rate"] > best["win_rate"])
+        if improved:
+            best.update(episode=episode, win_rate=r["win_rate"])
+            export_policy(
+                out / BEST_POLICY,
+                agent.actor,
+                side=sides[0],
+                stage=spec.stage,
+                algo=spec.algo,
+                config=cfg_dict,
+                episodes=episode,
+                git=git,
+                extra={"eval": {**r, "episodes": spec.eval_episodes, "seed": spec.eval_seed}},
+            )
+        eval_log.write(
+            {
+                "episode": episode,
+                "env_steps": env_steps,
+                "win_rate": r["win_rate"],
+                "ci95_lo": r["ci95_lo"],
+                "ci95_hi": r["ci95_hi"],
+                "mean_length": r["mean_length"],
+                **r["outcomes"],
+                "best": improved,
+            }
+        )
+        if bar is not None:
+            bar.write(
+                f"[{spec.name or spec.stage}] episode {episode}: {win_side(spec.stage)} wins "
+                f"{r['win_rate']:.2%} of {spec.eval_episodes} noise-free episodes"
+                + (" (best so far)" if improved else "")
+            )
+
     def checkpoint() -> None:
         _check_modules_finite(agent, episode)
         save_checkpoint(
@@ -328,6 +404,7 @@ def train(spec: RunSpec) -> RunResult:
                 },
                 "wall_s": wall_s,
                 "config": cfg_dict,
+                "best": best,
             },
         )
         export()
@@ -418,6 +495,8 @@ def train(spec: RunSpec) -> RunResult:
                     + f" win100={np.mean(successes):.0%} steps/s={session_steps / el:.0f}"
                     + (f" upd/s={session_updates / updates_t:.0f}" if updates_t > 0 else "")
                 )
+            if spec.eval_every and (episode % spec.eval_every == 0 or episode == d.episodes):
+                evaluate()  # before the checkpoint, which records the best so far
             if episode % d.checkpoint_every == 0 or episode == end:
                 checkpoint()
     except NonFiniteError as e:
@@ -427,6 +506,7 @@ def train(spec: RunSpec) -> RunResult:
         if bar is not None:
             bar.close()
         log.close()
+        eval_log.close()
 
     if episode == start_episode and start_episode > 0:
         export()  # nothing left to run: make sure the policy files exist
@@ -457,6 +537,7 @@ def train(spec: RunSpec) -> RunResult:
         wall_s=round(wall_s, 2),
         mean100=result.mean100,
         success100=result.success100,
+        best=best if best["episode"] is not None else None,
         last_session={
             "episodes": [start_episode, episode],
             "env_steps_per_s": _round(result.env_steps_per_s),
@@ -464,6 +545,28 @@ def train(spec: RunSpec) -> RunResult:
         },
     )
     return result
+
+
+def _init_agent(spec: RunSpec, agent, buffer: ReplayBuffer, identity: dict) -> None:
+    """Start ``agent`` and ``buffer`` from another run's checkpoint (fine-tuning)."""
+    path = Path(spec.init_agent)
+    if path.is_dir():
+        path = path / "checkpoint.pt"
+    expect = {k: identity[k] for k in ("algo", "stage", "learner", "obs_dim", "act_dim")}
+    ck = load_checkpoint(path, expect=expect)
+    agent.load_state_dict(ck["agent"])
+    agent.updates = 0
+    rng_state = buffer.rng.bit_generator.state  # keep this run's own sampling stream
+    try:
+        buffer.load_state_dict(ck["buffer"])
+    except ValueError as e:
+        raise CheckpointError(f"init_agent {path}: {e} (ddpg.buffer_size must match)") from None
+    buffer.rng.bit_generator.state = rng_state
+    print(
+        f"[{spec.name or spec.stage}] fine-tuning from {path} (episode {ck['episode']}, "
+        f"{len(buffer)} replay transitions)",
+        flush=True,
+    )
 
 
 def _round(x: float) -> float | None:

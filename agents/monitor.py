@@ -1,0 +1,96 @@
+"""Deterministic evaluation during training, and the best policy so far.
+
+With ``RunSpec.eval_every = N`` the training loop stops every ``N`` episodes (at a checkpoint)
+and flies the current actor, without exploration noise, on ``eval_episodes`` held-out layouts
+drawn from ``(eval_seed, k)`` (:func:`uavmj.scenarios.episode_scenario`, the layouts
+``uavmj eval --seed eval_seed`` uses) against the run's frozen opponent, all worlds batched
+(:func:`uavmj.batch.run_episodes`). Each evaluation is a row of ``evals.csv``::
+
+    episode, env_steps, win_rate, ci95_lo, ci95_hi, mean_length, <outcome counts>, best
+
+and the actor with the highest win rate so far is exported as ``policy_best.pt`` (ties keep the
+earlier one). Why: a deterministic DDPG actor's win rate moves by points between checkpoints
+while the noisy training success hardly shows it, so the last actor is not the best one.
+
+The evaluation draws nothing from the run's random streams, so a run with evaluations trains
+exactly as one without, and a resumed run exactly as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import torch
+
+from uavmj.config import Config
+from uavmj.outcomes import ATTACKER_WINS, DEFENDER_WINS, OUTCOMES
+from uavmj.stats import wilson_interval
+
+__all__ = ["actor_policy", "evaluate_actors", "win_side"]
+
+
+def actor_policy(actor: torch.nn.Module):
+    """A batched policy ``(B, obs_dim) -> (B, act_dim)`` float64 of a torch actor (no noise)."""
+
+    def policy(obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
+            return actor(x).numpy().astype(np.float64)
+
+    return policy
+
+
+def win_side(stage: str) -> str:
+    """Whose win rate judges a run of ``stage``: the learner's (the attacker's in the duel)."""
+    return "defender" if stage == "stage2" else "attacker"
+
+
+def evaluate_actors(
+    stage: str,
+    actors: Mapping[str, torch.nn.Module],
+    *,
+    config: Config,
+    opponent: Any,
+    episodes: int,
+    seed: int,
+) -> dict[str, Any]:
+    """Fly ``actors`` (``{side: actor}``, the learning sides of ``stage``) deterministically.
+
+    Args:
+        stage: ``stage1`` ... ``duel``.
+        actors: the learners' actors.
+        config: the run's config (its ``sim.model`` is used).
+        opponent: the frozen opponent policy, or None for the task's scripted pilot.
+        episodes: number of episodes (layouts ``(seed, 0..episodes-1)``).
+        seed: layout seed.
+
+    Returns:
+        ``{"win_rate", "ci95_lo", "ci95_hi", "mean_length", "outcomes": {label: count}}`` where
+        the win rate is :func:`win_side`'s.
+    """
+    from uavmj.batch import run_episodes
+
+    policies = {side: actor_policy(a) for side, a in actors.items()}
+    res = run_episodes(
+        stage,
+        policies,
+        int(episodes),
+        model=None,
+        config=config,
+        seed=int(seed),
+        opponent=opponent,
+        progress=False,
+    )
+    wins_set = DEFENDER_WINS if win_side(stage) == "defender" else ATTACKER_WINS
+    outcomes = res["outcomes"]
+    wins = sum(outcomes[o] for o in OUTCOMES if o in wins_set)
+    lo, hi = wilson_interval(wins, int(episodes))
+    return {
+        "win_rate": wins / int(episodes),
+        "ci95_lo": lo,
+        "ci95_hi": hi,
+        "mean_length": float(np.mean(res["lengths"])),
+        "outcomes": dict(outcomes),
+    }
