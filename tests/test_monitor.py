@@ -1,0 +1,193 @@
+"""Noise-free evaluations during training (evals.csv, policy_best.pt) and fine-tuning
+(init_agent). The training runs use the tiny fake task of test_agents; the evaluations fly the
+actor on the real stage 1, batched."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from tests.test_agents import (
+    _assert_same_nets,
+    _csv_rows,
+    _final_weights,
+    fake_factory,
+    one_torch_thread,  # noqa: F401  (autouse fixture)
+    tiny_config,
+)
+from uavmj.agents.checkpoint import CheckpointError, load_checkpoint
+from uavmj.agents.policy import load_policy, read_policy_file
+from uavmj.agents.training import RunSpec, train
+from uavmj.batch import run_episodes
+
+EVAL_SEED = 77
+EVAL_EPISODES = 40
+
+
+def _spec(out: Path, **kw) -> RunSpec:
+    # the shipped stage-1 actor, retrained on the fake task with fast learning rates: its win
+    # rate on the real stage 1 moves between evaluations
+    cfg = tiny_config(
+        episodes=12,
+        checkpoint_every=4,
+        learning_starts=8,
+        actor_hidden=[128, 64],
+        critic_hidden=[32, 32],
+    )
+    base = dict(
+        stage="stage1",
+        out=out,
+        config=cfg,
+        seed=5,
+        progress=False,
+        make_env=fake_factory(),
+        init_actor="shipped:stage1_attacker",
+    )
+    base.update(kw)
+    return RunSpec(**base)
+
+
+def _rows(path: Path) -> list[dict]:
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
+def test_evaluations_log_and_best_policy(tmp_path):
+    out = tmp_path / "run"
+    train(_spec(out, eval_every=4, eval_episodes=EVAL_EPISODES, eval_seed=EVAL_SEED))
+    rows = _rows(out / "evals.csv")
+    assert [int(r["episode"]) for r in rows] == [4, 8, 12]
+    labels = [
+        "attacker_out_of_bounds",
+        "attacker_hit_obstacle",
+        "intercepted",
+        "target_reached",
+        "timeout",
+    ]
+    rates = []
+    for r in rows:
+        assert sum(int(r[k]) for k in labels) == EVAL_EPISODES
+        # stage 1: the attacker wins only by reaching the target
+        rates.append(int(r["target_reached"]) / EVAL_EPISODES)
+        assert float(r["win_rate"]) == pytest.approx(rates[-1])
+        assert float(r["ci95_lo"]) <= rates[-1] <= float(r["ci95_hi"])
+    # best: the first highest, flagged once per improvement
+    best_i = int(np.argmax(rates))
+    flags = [r["best"] == "1" for r in rows]
+    running = [rates[i] > max(rates[:i], default=-1.0) for i in range(len(rates))]
+    assert flags == running and flags[best_i]
+
+    best = read_policy_file(out / "policy_best.pt")
+    assert best["episodes"] == int(rows[best_i]["episode"])
+    assert best["eval"]["win_rate"] == pytest.approx(rates[best_i])
+    # the kept actor flown again, independently of the trainer, gives the logged win rate
+    res = run_episodes(
+        "stage1", load_policy(out / "policy_best.pt"), EVAL_EPISODES, seed=EVAL_SEED, progress=False
+    )
+    assert res["outcomes"]["target_reached"] / EVAL_EPISODES == pytest.approx(rates[best_i])
+    ck = load_checkpoint(out / "checkpoint.pt")
+    assert ck["best"] == {"episode": best["episodes"], "win_rate": pytest.approx(rates[best_i])}
+    if best_i != len(rows) - 1:  # the last actor is not the kept one
+        assert not torch.equal(
+            load_policy(out / "policy.pt").actor.net[0].weight,
+            load_policy(out / "policy_best.pt").actor.net[0].weight,
+        )
+
+
+def test_evaluations_leave_training_and_resume_unchanged(tmp_path):
+    evals = dict(eval_every=4, eval_episodes=EVAL_EPISODES, eval_seed=EVAL_SEED)
+    train(_spec(tmp_path / "plain"))
+    train(_spec(tmp_path / "full", **evals))
+    _assert_same_nets(_final_weights(tmp_path / "plain"), _final_weights(tmp_path / "full"))
+    assert _csv_rows(tmp_path / "plain" / "episodes.csv") == _csv_rows(
+        tmp_path / "full" / "episodes.csv"
+    )
+    # stopped after the evaluation at episode 8 (checkpoint there), then resumed
+    part = tmp_path / "part"
+    train(_spec(part, stop_after=8, **evals))
+    assert [int(r["episode"]) for r in _rows(part / "evals.csv")] == [4, 8]
+    train(_spec(part, resume=True, **evals))
+    assert _rows(part / "evals.csv") == _rows(tmp_path / "full" / "evals.csv")
+    a, b = (read_policy_file(d / "policy_best.pt") for d in (part, tmp_path / "full"))
+    assert a["episodes"] == b["episodes"]
+    assert all(torch.equal(a["actor"][k], b["actor"][k]) for k in a["actor"])
+    _assert_same_nets(_final_weights(part), _final_weights(tmp_path / "full"))
+
+
+def test_init_agent_starts_from_the_checkpoint(tmp_path):
+    cfg = tiny_config(episodes=6, checkpoint_every=3)
+    src = tmp_path / "src"
+    train(RunSpec(stage="stage1", out=src, config=cfg, progress=False, make_env=fake_factory()))
+    source = load_checkpoint(src / "checkpoint.pt")
+    n = int(source["buffer"]["size"])
+
+    # no updates (learning_starts above what the buffer will hold): the networks stay the source's
+    frozen = tiny_config(episodes=1, checkpoint_every=1, learning_starts=5000)
+    ft = tmp_path / "ft"
+    res = train(
+        RunSpec(
+            stage="stage1",
+            out=ft,
+            config=frozen,
+            progress=False,
+            make_env=fake_factory(),
+            init_agent=src,
+            seed=9,
+        )
+    )
+    assert res.updates == 0
+    _assert_same_nets(source["agent"]["nets"], _final_weights(ft))
+    after = load_checkpoint(ft / "checkpoint.pt")["buffer"]
+    assert int(after["size"]) > n  # the source's transitions, then this run's
+    for k, v in source["buffer"]["data"].items():
+        assert torch.equal(after["data"][k][:n], v), k
+
+    with pytest.raises(CheckpointError, match="stage = 'stage1'"):
+        train(
+            RunSpec(
+                stage="stage3",
+                out=tmp_path / "bad",
+                config=frozen,
+                progress=False,
+                make_env=fake_factory(),
+                init_agent=src / "checkpoint.pt",
+            )
+        )
+    with pytest.raises(ValueError, match="exclude each other"):
+        RunSpec(stage="stage1", out=tmp_path / "x", init_agent=src, init_actor=src).validate()
+    with pytest.raises(ValueError, match="eval_every = -1"):
+        RunSpec(stage="stage1", out=tmp_path / "x", eval_every=-1).validate()
+
+
+def test_cli_passes_fine_tune_and_eval_flags(tmp_path):
+    import argparse
+
+    from uavmj.agents.commands import add_arguments, spec_from_args
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    args = p.parse_args(
+        [
+            "--stage",
+            "stage2",
+            "--attacker",
+            "shipped:stage1_attacker",
+            "--init-agent",
+            str(tmp_path),
+            "--eval-every",
+            "25",
+            "--eval-episodes",
+            "300",
+            "--eval-seed",
+            "4",
+            "--out",
+            str(tmp_path / "o"),
+        ]
+    )
+    spec = spec_from_args(args)
+    assert spec.init_agent == str(tmp_path) and spec.init_actor is None
+    assert (spec.eval_every, spec.eval_episodes, spec.eval_seed) == (25, 300, 4)
