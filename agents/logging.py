@@ -23,7 +23,7 @@ from typing import Any
 
 from uavmj.io import atomic_write_json, atomic_write_text
 
-__all__ = ["EpisodeLog", "git_revision", "update_run_info"]
+__all__ = ["EpisodeLog", "episode_rows", "git_revision", "update_run_info", "write_episode_rows"]
 
 
 def git_revision() -> dict[str, Any]:
@@ -130,6 +130,48 @@ class EpisodeLog:
     def close(self) -> None:
         if self._tb is not None:
             self._tb.close()
+
+
+def episode_rows(run_dir: str | Path) -> list[dict[str, str]]:
+    """The ``episodes.csv`` rows of a run, preceded by those of the run it fine-tuned.
+
+    A run started with ``init_agent`` (``run.json``) continues another run's training, so its
+    curve continues that run's: the source's rows come first (followed back recursively) and
+    this run's episodes are numbered on from the source's last. Columns are this run's.
+    """
+    run_dir = Path(run_dir)
+    path = run_dir / "episodes.csv"
+    if not path.is_file():
+        raise FileNotFoundError(f"no episodes.csv at {path}")
+    with path.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    info_path = run_dir / "run.json"
+    info = json.loads(info_path.read_text()) if info_path.is_file() else {}
+    source = info.get("init_agent")
+    if not source:
+        return rows
+    source = Path(source)
+    if source.suffix == ".pt":
+        source = source.parent
+    if not source.is_absolute() and not source.is_dir():
+        source = run_dir / source
+    before = episode_rows(source)
+    offset = int(before[-1]["episode"]) + 1 if before else 0
+    columns = list(rows[0]) if rows else list(before[0]) if before else []
+    out = [{k: r.get(k, "") for k in columns} for r in before]
+    for r in rows:
+        out.append({**r, "episode": str(int(r["episode"]) + offset)})
+    return out
+
+
+def write_episode_rows(rows: list[dict[str, str]], path: str | Path) -> Path:
+    """Write :func:`episode_rows` as one CSV file, atomically."""
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(rows[0]) if rows else [])
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write_text(path, buf.getvalue())
+    return Path(path)
 
 
 def _fmt(v: Any) -> Any:

@@ -13,7 +13,8 @@ Export format (``policy.pt``, written by :func:`export_policy`, read with
      "config": {...},                      # uavmj.config.config_to_dict of the training config
      "git": "<revision>" | None}
 
-:func:`load_policy` takes a path to such a file, a run directory (its ``policy.pt``),
+:func:`load_policy` takes a path to such a file, a run directory (its ``policy_best.pt`` if it
+kept one, else its ``policy.pt``: :func:`run_policy`),
 ``shipped:NAME`` (``uavmj.assets.path("policies") / "NAME.pt"``), a training
 ``checkpoint.pt`` (its current actor; MADDPG needs ``side``) or ``heuristic:attacker`` /
 ``heuristic:defender`` (the scripted pilots of :mod:`uavmj.tasks.heuristics`), and returns a
@@ -237,8 +238,16 @@ def resolve_policy_path(spec: str | Path) -> Path:
         )
     path = Path(text)
     if path.is_dir():
-        path = path / "policy.pt"
+        path = run_policy(path)
     return path
+
+
+def run_policy(run_dir: str | Path, fname: str = "policy.pt") -> Path:
+    """The policy file a run directory stands for: ``policy_best.pt`` (the best noise-free
+    evaluation during training, :mod:`uavmj.agents.monitor`) if the run kept one and
+    ``fname`` is the single learner's ``policy.pt``, else ``fname``."""
+    best = Path(run_dir) / "policy_best.pt"
+    return best if fname == "policy.pt" and best.is_file() else Path(run_dir) / fname
 
 
 def load_policy(

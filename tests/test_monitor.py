@@ -191,3 +191,47 @@ def test_cli_passes_fine_tune_and_eval_flags(tmp_path):
     spec = spec_from_args(args)
     assert spec.init_agent == str(tmp_path) and spec.init_actor is None
     assert (spec.eval_every, spec.eval_episodes, spec.eval_seed) == (25, 300, 4)
+
+
+def test_fine_tune_log_continues_the_source_curve_and_best_is_the_run_policy(tmp_path):
+    from uavmj.agents.logging import episode_rows
+    from uavmj.agents.policy import resolve_policy_path, run_policy
+    from uavmj.plots import read_curve
+    from uavmj.reproduce import policy_specs
+
+    cfg = tiny_config(episodes=5, checkpoint_every=5)
+    src, ft = tmp_path / "src", tmp_path / "ft"
+    train(RunSpec(stage="stage1", out=src, config=cfg, progress=False, make_env=fake_factory()))
+    train(
+        RunSpec(
+            stage="stage1",
+            out=ft,
+            config=replace_episodes(cfg, 3),
+            progress=False,
+            make_env=fake_factory(),
+            init_agent=src / "checkpoint.pt",
+        )
+    )
+    own = _rows(ft / "episodes.csv")
+    chained = episode_rows(ft)
+    assert chained[:5] == _rows(src / "episodes.csv")
+    assert [int(r["episode"]) for r in chained] == list(range(8))
+    assert [{**r, "episode": "x"} for r in chained[5:]] == [{**r, "episode": "x"} for r in own]
+    curve = read_curve(ft)
+    assert list(curve["episode"]) == list(range(8))
+
+    # a run directory stands for its best policy once it kept one
+    assert run_policy(ft) == ft / "policy.pt" == resolve_policy_path(ft)
+    (ft / "policy_best.pt").write_bytes((src / "policy.pt").read_bytes())
+    assert run_policy(ft) == ft / "policy_best.pt" == resolve_policy_path(ft)
+    assert run_policy(ft, "policy_attacker.pt") == ft / "policy_attacker.pt"
+    (tmp_path / "stage3_transfer").symlink_to(ft)
+    specs = policy_specs(tmp_path)
+    assert specs["stage3_transfer_attacker"] == str(tmp_path / "stage3_transfer/policy_best.pt")
+    assert specs["stage1_attacker"] == str(tmp_path / "stage1/policy.pt")
+
+
+def replace_episodes(cfg, n):
+    from uavmj.config import replace
+
+    return replace(cfg, ddpg={"episodes": n})

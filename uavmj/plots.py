@@ -32,15 +32,21 @@ def read_curve(run_dir: str | Path, column: str = "mean100_return") -> dict[str,
     """Columns of a run's ``episodes.csv`` as float arrays (``episode``, ``column``, ``success``).
 
     Duel runs log one return column per side (``mean100_return_attacker`` ...); ``column``
-    falls back to the first column that starts with it.
+    falls back to the first column that starts with it. A run directory that fine-tuned
+    another run (``init_agent``) continues that run's curve
+    (:func:`uavmj.agents.logging.episode_rows`).
     """
     path = Path(run_dir)
     if path.is_dir():
+        from uavmj.agents.logging import episode_rows
+
+        rows = episode_rows(path)
         path = path / "episodes.csv"
-    if not path.is_file():
-        raise FileNotFoundError(f"no episodes.csv at {path}")
-    with path.open() as f:
-        rows = list(csv.DictReader(f))
+    else:
+        if not path.is_file():
+            raise FileNotFoundError(f"no episodes.csv at {path}")
+        with path.open() as f:
+            rows = list(csv.DictReader(f))
     if not rows:
         raise ValueError(f"{path} has no episodes")
     keys = rows[0].keys()

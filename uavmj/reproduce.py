@@ -15,6 +15,7 @@ import json
 import shutil
 from pathlib import Path
 
+from uavmj.agents.policy import run_policy
 from uavmj.io import atomic_write_json, atomic_write_text
 
 #: shipped name -> (run directory, file in it, side)
@@ -130,27 +131,36 @@ def policies_dir() -> Path:
 
 
 def policy_specs(runs: Path | None) -> dict[str, str]:
-    """Shipped name -> SPEC: files of a curriculum directory, or ``shipped:NAME``."""
+    """Shipped name -> SPEC: files of a curriculum directory
+    (:func:`~uavmj.agents.policy.run_policy`), or ``shipped:NAME``."""
     if runs is None:
         return {name: f"shipped:{name}" for name in SHIPPED}
     specs = {}
     for name, (run, fname, _) in SHIPPED.items():
-        specs[name] = str(Path(runs) / run / fname)
+        specs[name] = str(run_policy(Path(runs) / run, fname))
     return specs
 
 
 def ship(runs: Path, dest: Path | None = None, evaluations: dict | None = None) -> list[Path]:
-    """Copy a finished curriculum's policies (+ config, training log, evaluation) to ``dest``."""
+    """Copy a finished curriculum's policies (:func:`~uavmj.agents.policy.run_policy`), with
+    their config,
+    training log (continuing the log of the run a run fine-tuned), evaluations during training
+    and Monte Carlo evaluation, to ``dest``."""
+    from uavmj.agents.logging import episode_rows, write_episode_rows
+
     dest = Path(dest or policies_dir())
     dest.mkdir(parents=True, exist_ok=True)
     written = []
     for name, (run, fname, _) in SHIPPED.items():
         src = Path(runs) / run
-        if not (src / fname).is_file():
-            raise FileNotFoundError(f"{src / fname} is missing: finish the curriculum first")
-        shutil.copyfile(src / fname, dest / f"{name}.pt")
+        policy = run_policy(src, fname)
+        if not policy.is_file():
+            raise FileNotFoundError(f"{policy} is missing: finish the curriculum first")
+        shutil.copyfile(policy, dest / f"{name}.pt")
         shutil.copyfile(src / "config.toml", dest / f"{name}.toml")
-        shutil.copyfile(src / "episodes.csv", dest / f"{run}_episodes.csv")
+        write_episode_rows(episode_rows(src), dest / f"{run}_episodes.csv")
+        if (src / "evals.csv").is_file():
+            shutil.copyfile(src / "evals.csv", dest / f"{run}_evals.csv")
         written.append(dest / f"{name}.pt")
         if evaluations and name in evaluations:
             atomic_write_json(dest / f"{name}.eval.json", evaluations[name])
