@@ -10,7 +10,11 @@ One update on a minibatch ``(s, a, r, discount, s')``:
 
 - critic (eq. 12-15): ``y = r + gamma * discount * Q'(s', mu'(s'))``, minimise ``(y - Q(s, a))^2``;
   ``discount`` is 0 on a terminal step (no bootstrap) and 1 on a time-limit truncation;
-- actor (eq. 16-17): maximise ``Q(s, mu(s))``;
+- actor (eq. 16-17): maximise ``Q(s, mu(s))``; with ``prior_weight = w > 0`` (not in the paper)
+  minimise ``-Q(s, mu(s)) / mean|Q| + w * |mu(s) - pi_0(s)|^2`` instead, where ``pi_0`` is a
+  scripted pilot (the lidar optimal-ray rule that the heading reward R_c already points to) and
+  the Q term is scaled as in TD3+BC (Fujimoto & Gu 2021) so that ``w`` means the same whatever
+  the size of the returns;
 - targets (eq. 18): ``theta' <- tau theta + (1 - tau) theta'``, every ``target_update_every``
   environment steps (called by the training loop).
 """
@@ -18,6 +22,7 @@ One update on a minibatch ``(s, a, r, discount, s')``:
 from __future__ import annotations
 
 import copy
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -54,8 +59,17 @@ class DDPG:
 
     algo = "ddpg"
 
-    def __init__(self, obs_dim: int, act_dim: int, cfg: DDPGConfig) -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        cfg: DDPGConfig,
+        prior: Callable[[np.ndarray], np.ndarray] | None = None,
+    ) -> None:
         self.cfg = cfg
+        self.prior = prior  # pi_0: (B, obs_dim) -> (B, act_dim), used when cfg.prior_weight > 0
+        if cfg.prior_weight > 0 and prior is None:
+            raise ValueError("ddpg.prior_weight > 0 needs a prior policy (a scripted pilot)")
         self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
         self.actor = Actor(obs_dim, act_dim, cfg.actor_hidden)
         self.critic = Critic(obs_dim, act_dim, cfg.critic_hidden)
@@ -83,7 +97,14 @@ class DDPG:
         critic_loss.backward()
         self.critic_opt.step()
 
-        actor_loss = -self.critic(batch.obs, self.actor(batch.obs)).mean()
+        mu = self.actor(batch.obs)
+        q_mu = self.critic(batch.obs, mu)
+        if cfg.prior_weight > 0:
+            target = torch.as_tensor(self.prior(batch.obs.numpy()), dtype=mu.dtype)
+            scale = q_mu.abs().mean().detach().clamp_min(1e-6)
+            actor_loss = -q_mu.mean() / scale + cfg.prior_weight * F.mse_loss(mu, target)
+        else:
+            actor_loss = -q_mu.mean()
         check_finite(actor_loss, "actor loss", self.updates)
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()

@@ -194,13 +194,17 @@ def _default_env(spec: RunSpec, opponent: Callable | None):
     )
 
 
-def _config_diff(a: dict, b: dict, prefix: str = "") -> list[str]:
+def _config_diff(a: dict, b: dict, prefix: str = "", default: dict | None = None) -> list[str]:
+    """Keys where config dict ``a`` (a checkpoint's) and ``b`` differ; a key that ``a`` lacks
+    (written before the key existed) counts as its ``default`` value."""
+    if default is None:
+        default = config_to_dict(Config())
     keys = sorted(set(a) | set(b))
     out = []
     for k in keys:
-        va, vb = a.get(k), b.get(k)
+        va, vb = a.get(k, default.get(k)), b.get(k)
         if isinstance(va, dict) and isinstance(vb, dict):
-            out += _config_diff(va, vb, f"{prefix}{k}.")
+            out += _config_diff(va, vb, f"{prefix}{k}.", default.get(k) or {})
         elif va != vb:
             out.append(f"{prefix}{k}: checkpoint {va!r}, now {vb!r}")
     return out
@@ -242,7 +246,19 @@ def train(spec: RunSpec) -> RunResult:
 
     # ---- agent and replay buffer (seeded)
     torch.manual_seed(spec.seed)
-    agent: DDPG | MADDPG = (DDPG if single else MADDPG)(obs_dim, act_dim, d)
+    if single:
+        prior = None
+        if d.prior_weight > 0:
+            from uavmj.tasks.heuristics import HEURISTICS
+
+            prior = HEURISTICS[sides[0]](cfg)
+        agent: DDPG | MADDPG = DDPG(obs_dim, act_dim, d, prior=prior)
+    elif d.prior_weight > 0:
+        raise ValueError(
+            f"ddpg.prior_weight = {d.prior_weight} applies to DDPG only; MADDPG needs 0"
+        )
+    else:
+        agent = MADDPG(obs_dim, act_dim, d)
     n = len(sides)
     buffer = ReplayBuffer(
         d.buffer_size,

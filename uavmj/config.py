@@ -362,6 +362,13 @@ class DDPGConfig(_Validated):
         100_000, 0, 10**8, doc="transitions stored before updates begin (paper: buffer full)"
     )
     updates_per_step: int = _f(1, 0, 100, doc="gradient updates per env step")
+    prior_weight: float = _f(
+        0.0,
+        0.0,
+        1e3,
+        doc="DDPG only: weight of a squared-error pull of the actor toward the scripted "
+        "optimal-ray pilot's action (0: the paper's DDPG)",
+    )
     episodes: int = _f(1500, 1, 10**7, doc="training episodes")
     actor_hidden: tuple[int, ...] = _f((128, 64), 1, 4096, doc="actor hidden layer widths")
     critic_hidden: tuple[int, ...] = _f((128, 64), 1, 4096, doc="critic hidden layer widths")
