@@ -235,3 +235,45 @@ def replace_episodes(cfg, n):
     from uavmj.config import replace
 
     return replace(cfg, ddpg={"episodes": n})
+
+
+def test_prior_weight_pulls_the_actor_to_the_pilot():
+    from tests.test_agents import random_batch
+    from uavmj.agents.ddpg import DDPG
+    from uavmj.config import replace
+    from uavmj.tasks.heuristics import optimal_heading_attacker
+
+    pilot = optimal_heading_attacker()
+    batch = random_batch(n=256, seed=1)
+    # observations with a marked optimal ray, as the tasks give them
+    obs = batch.obs.numpy().copy()
+    obs[:, 4:] = np.abs(obs[:, 4:]) % 1.0
+    obs[np.arange(len(obs)), 4 + np.arange(len(obs)) % 7] = 2.0
+    batch = batch._replace(obs=torch.from_numpy(obs))
+    target = pilot(obs)
+
+    def gap(weight: float) -> float:
+        torch.manual_seed(0)
+        cfg = replace(tiny_config(actor_lr=3e-3, prior_weight=weight), ddpg={}).ddpg
+        agent = DDPG(11, 2, cfg, prior=pilot if weight > 0 else None)
+        for _ in range(300):
+            agent.update(batch)
+        with torch.no_grad():
+            mu = agent.actor(batch.obs).numpy()
+        return float(np.mean((mu - target) ** 2))
+
+    pulled, free = gap(5.0), gap(0.0)
+    assert pulled < 0.1 and pulled < 0.2 * free, (pulled, free)
+    with pytest.raises(ValueError, match="needs a prior"):
+        DDPG(11, 2, tiny_config(prior_weight=1.0).ddpg)
+    with pytest.raises(ValueError, match="MADDPG needs 0"):
+        train(
+            RunSpec(
+                stage="duel",
+                algo="maddpg",
+                out=Path("/nonexistent/never-written"),
+                config=tiny_config(prior_weight=1.0),
+                progress=False,
+                make_env=fake_factory(),
+            )
+        )
