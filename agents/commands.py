@@ -76,17 +76,23 @@ def add_common_arguments(parser: argparse.ArgumentParser, *, resume: bool = True
     e.add_argument(
         "--eval-every",
         type=int,
-        default=0,
         metavar="N",
         help="every N episodes, fly the actor without noise into OUT/evals.csv and keep the "
-        "best as OUT/policy_best.pt (default 0: never)",
+        "best as OUT/policy_best.pt (default: never; curriculum fine-tuning runs: 20)",
     )
     e.add_argument(
-        "--eval-episodes", type=int, default=1000, metavar="N", help="episodes per evaluation"
+        "--eval-episodes",
+        type=int,
+        metavar="N",
+        help="episodes per evaluation (default 1000; curriculum fine-tuning runs: 2000)",
     )
-    e.add_argument(
-        "--eval-seed", type=int, default=1_000_000, help="layout seed of the evaluations"
-    )
+    e.add_argument("--eval-seed", type=int, help="layout seed of the evaluations (default 1e6)")
+
+
+def eval_options(args: argparse.Namespace) -> dict:
+    """The ``--eval-*`` flags that were given, as :class:`RunSpec` fields."""
+    names = ("eval_every", "eval_episodes", "eval_seed")
+    return {k: getattr(args, k) for k in names if getattr(args, k, None) is not None}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -170,9 +176,7 @@ def spec_from_args(args: argparse.Namespace) -> RunSpec:
         tensorboard=args.tensorboard,
         preset=args.preset,
         name=Path(args.out).name,
-        eval_every=args.eval_every,
-        eval_episodes=args.eval_episodes,
-        eval_seed=args.eval_seed,
+        **eval_options(args),
     )
     spec.validate()
     return spec

@@ -12,6 +12,26 @@ maddpg             duel     none (both sides learn)      scratch
 
 Every run uses the same seed, so the two stage-3 runs see the same layouts. Each run resumes
 from its checkpoint if one exists and is skipped if it has finished.
+
+With ``finetune=True`` (``uavmj curriculum --finetune``; ``uavmj reproduce`` trains this way)
+three fine-tuning runs follow, each continuing a finished run's agent and replay buffer
+(``init_agent``) with little exploration and a noise-free evaluation every 20 episodes on 2,000
+held-out layouts, keeping the best actor (:mod:`uavmj.agents.monitor`):
+
+=========================  =======  ==================  =====================================
+run                        stage    continues           settings (:data:`FINETUNE_SETTINGS`)
+=========================  =======  ==================  =====================================
+stage1_finetune            stage1   stage1              4/15 of the episodes (400 of 1500),
+                                                        ``ddpg.prior_weight`` 0.5 (a pull
+                                                        toward the optimal-ray pilot)
+stage3_transfer_finetune   stage3   stage3_transfer     1/3 of the episodes (500 of 1500)
+stage3_scratch_finetune    stage3   stage3_scratch      the same budget
+=========================  =======  ==================  =====================================
+
+Why: the deterministic stage-1 actor of the paper's recipe loops around obstacles in about 3%
+of layouts (timeouts) although it learned the optimal-ray heading the reward R_c points to, and
+the last actor of a run is rarely its best; the fine-tuning removes the loops and selects the
+actor on held-out layouts. Stage 2 and MADDPG are not fine-tuned.
 """
 
 from __future__ import annotations
@@ -19,22 +39,36 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 from uavmj.agents.training import RunResult, RunSpec, policy_paths, train
-from uavmj.config import Config
+from uavmj.config import Config, apply_overrides
 
-__all__ = ["CURRICULUM", "CurriculumStep", "curriculum_specs", "run_curriculum"]
+__all__ = [
+    "ALL_RUNS",
+    "CURRICULUM",
+    "FINETUNE",
+    "FINETUNE_SETTINGS",
+    "CurriculumStep",
+    "curriculum_specs",
+    "run_curriculum",
+]
 
 
 @dataclass(frozen=True)
 class CurriculumStep:
-    """One run of the curriculum; ``opponent_from`` / ``init_from`` name earlier runs."""
+    """One run of the curriculum; ``opponent_from`` / ``init_from`` (actor transfer) /
+    ``agent_from`` (fine-tuning: the whole agent) name earlier runs; ``settings`` are config
+    overrides (``section.key=value``) on top of the curriculum's config."""
 
     name: str
     stage: str
     algo: str = "ddpg"
     opponent_from: str | None = None
     init_from: str | None = None
+    agent_from: str | None = None
+    settings: tuple[str, ...] = ()
+    episodes_fraction: float | None = None  # of the curriculum's ddpg.episodes (fine-tuning)
 
 
 CURRICULUM = (
@@ -44,32 +78,80 @@ CURRICULUM = (
     CurriculumStep("stage3_scratch", "stage3", opponent_from="stage2"),
     CurriculumStep("maddpg", "duel", algo="maddpg"),
 )
+#: the fine-tuning runs' shared settings (besides their episodes and prior weight)
+FINETUNE_SETTINGS: tuple[str, ...] = (
+    "ddpg.learning_starts=0",  # the continued replay buffer is full already
+    "ddpg.noise_sigma_start=1.0",  # m/s^2, down to 0 (the first runs start at 3)
+    "ddpg.epsilon_start=0.02",
+)
+#: noise-free evaluations of the fine-tuning runs (RunSpec fields)
+FINETUNE_EVAL: dict[str, Any] = {"eval_every": 20, "eval_episodes": 2000}
+FINETUNE = (
+    CurriculumStep(
+        "stage1_finetune",
+        "stage1",
+        agent_from="stage1",
+        settings=(*FINETUNE_SETTINGS, "ddpg.prior_weight=0.5"),
+        episodes_fraction=4 / 15,  # 400 of 1500
+    ),
+    CurriculumStep(
+        "stage3_transfer_finetune",
+        "stage3",
+        opponent_from="stage2",
+        agent_from="stage3_transfer",
+        settings=FINETUNE_SETTINGS,
+        episodes_fraction=1 / 3,  # 500 of 1500
+    ),
+    CurriculumStep(
+        "stage3_scratch_finetune",
+        "stage3",
+        opponent_from="stage2",
+        agent_from="stage3_scratch",
+        settings=FINETUNE_SETTINGS,
+        episodes_fraction=1 / 3,  # 500 of 1500
+    ),
+)
+ALL_RUNS = CURRICULUM + FINETUNE
 RUN_NAMES = tuple(s.name for s in CURRICULUM)
+ALL_RUN_NAMES = tuple(s.name for s in ALL_RUNS)
 
 
-def curriculum_specs(out: Path, config: Config, *, seed: int = 0, **run_options) -> list[RunSpec]:
-    """The :class:`RunSpec` of each curriculum run (policies of earlier runs as file paths)."""
+def curriculum_specs(
+    out: Path, config: Config, *, seed: int = 0, finetune: bool = False, **run_options
+) -> list[RunSpec]:
+    """The :class:`RunSpec` of each curriculum run (policies of earlier runs as file paths):
+    :data:`CURRICULUM`, then :data:`FINETUNE` if ``finetune``."""
     out = Path(out)
     specs = []
-    for step in CURRICULUM:
+    for step in ALL_RUNS if finetune else CURRICULUM:
 
         def policy_of(name: str | None) -> Path | None:
             if name is None:
                 return None
             return policy_paths(out / name, "ddpg", ("attacker",))["attacker"]
 
+        options = dict(run_options)
+        step_config = config
+        if step.agent_from is not None:
+            options = {**FINETUNE_EVAL, **run_options}
+        if step.settings:
+            step_config = apply_overrides(step_config, list(step.settings))
+        if step.episodes_fraction is not None:
+            n = max(1, round(config.ddpg.episodes * step.episodes_fraction))
+            step_config = apply_overrides(step_config, [f"ddpg.episodes={n}"])
         specs.append(
             RunSpec(
                 stage=step.stage,
                 out=out / step.name,
-                config=config,
+                config=step_config,
                 algo=step.algo,
                 seed=seed,
                 opponent=policy_of(step.opponent_from),
                 init_actor=policy_of(step.init_from),
+                init_agent=None if step.agent_from is None else out / step.agent_from,
                 resume=True,
                 name=step.name,
-                **run_options,
+                **options,
             )
         )
     return specs
@@ -82,6 +164,7 @@ def run_curriculum(
     seed: int = 0,
     only: tuple[str, ...] | None = None,
     on_result: Callable[[str, RunResult], None] | None = None,
+    finetune: bool = False,
     **run_options,
 ) -> dict[str, RunResult]:
     """Run (or resume, or skip when finished) each curriculum run in order.
@@ -90,22 +173,30 @@ def run_curriculum(
         out: parent directory; run ``name`` goes to ``out/name``.
         config: the config of every run.
         seed: the seed of every run.
-        only: run just these names (their inputs must already exist), default all five.
+        only: run just these names (their inputs must already exist), default all five (all
+            eight with ``finetune``).
         on_result: called after each run with its name and result.
+        finetune: also run :data:`FINETUNE` after the five.
         run_options: further :class:`RunSpec` fields (threads, progress, make_env, ...).
     """
     if only is not None:
-        unknown = [n for n in only if n not in RUN_NAMES]
+        names = ALL_RUN_NAMES if finetune else RUN_NAMES
+        unknown = [n for n in only if n not in names]
         if unknown:
             raise ValueError(
-                f"unknown curriculum run(s) {', '.join(unknown)}: one of {', '.join(RUN_NAMES)}"
+                f"unknown curriculum run(s) {', '.join(unknown)}: one of {', '.join(names)}"
+                + ("" if finetune else " (the *_finetune runs need finetune)")
             )
     results = {}
-    specs = curriculum_specs(out, config, seed=seed, **run_options)
-    for step, spec in zip(CURRICULUM, specs, strict=True):
+    specs = curriculum_specs(out, config, seed=seed, finetune=finetune, **run_options)
+    steps = ALL_RUNS if finetune else CURRICULUM
+    for step, spec in zip(steps, specs, strict=True):
         if only is not None and step.name not in only:
             continue
-        for need in (spec.opponent, spec.init_actor):
+        needs = [spec.opponent, spec.init_actor]
+        if spec.init_agent is not None:
+            needs.append(Path(spec.init_agent) / "checkpoint.pt")
+        for need in needs:
             if need is not None and not Path(need).is_file():
                 raise FileNotFoundError(
                     f"curriculum run {step.name} needs {need}: run "

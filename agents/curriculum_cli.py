@@ -15,8 +15,14 @@ import argparse
 import sys
 from pathlib import Path
 
-from uavmj.agents.commands import USER_ERRORS, add_common_arguments, config_from_args, report
-from uavmj.agents.curriculum import RUN_NAMES, run_curriculum
+from uavmj.agents.commands import (
+    USER_ERRORS,
+    add_common_arguments,
+    config_from_args,
+    eval_options,
+    report,
+)
+from uavmj.agents.curriculum import ALL_RUN_NAMES, run_curriculum
 
 __all__ = ["add_arguments", "run"]
 
@@ -26,7 +32,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--only",
         metavar="NAMES",
-        help="comma-separated subset of " + ", ".join(RUN_NAMES) + " (their inputs must exist)",
+        help="comma-separated subset of " + ", ".join(ALL_RUN_NAMES) + " (their inputs must exist)",
+    )
+    parser.add_argument(
+        "--finetune",
+        action="store_true",
+        help="after the five runs, fine-tune stage1 and both stage3 runs (how the shipped "
+        "policies were made; see uavmj.agents.curriculum)",
     )
     add_common_arguments(parser, resume=False)
 
@@ -40,14 +52,13 @@ def run(args: argparse.Namespace) -> int:
             config,
             seed=args.seed,
             only=only,
+            finetune=args.finetune,
             on_result=lambda name, result: print(f"[{name}] " + report(result), flush=True),
             threads=args.threads,
             progress=not args.no_progress,
             tensorboard=args.tensorboard,
             preset=args.preset,
-            eval_every=args.eval_every,
-            eval_episodes=args.eval_episodes,
-            eval_seed=args.eval_seed,
+            **eval_options(args),
         )
     except USER_ERRORS as e:
         print(f"uavmj curriculum: error: {e}", file=sys.stderr)

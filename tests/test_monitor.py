@@ -277,3 +277,43 @@ def test_prior_weight_pulls_the_actor_to_the_pilot():
                 make_env=fake_factory(),
             )
         )
+
+
+def test_curriculum_finetune_runs_continue_and_are_what_reproduce_ships(tmp_path):
+    from tests.test_agents import _real_overrides
+    from uavmj.agents.logging import episode_rows
+    from uavmj.cli import main
+    from uavmj.config import load_config
+    from uavmj.reproduce import policy_specs
+
+    args = [*_real_overrides(9), "--finetune", "--eval-episodes", "20"]
+    assert main(["curriculum", "--out", str(tmp_path), *args]) == 0
+    for name, source in (
+        ("stage1_finetune", "stage1"),
+        ("stage3_transfer_finetune", "stage3_transfer"),
+        ("stage3_scratch_finetune", "stage3_scratch"),
+    ):
+        run = tmp_path / name
+        cfg = load_config(run / "config.toml")
+        assert cfg.ddpg.learning_starts == 0 and cfg.ddpg.epsilon_start == 0.02
+        n = 2 if name == "stage1_finetune" else 3  # 9 x 4/15 and 9 / 3, rounded
+        assert cfg.ddpg.episodes == n
+        assert cfg.ddpg.prior_weight == (0.5 if name == "stage1_finetune" else 0.0)
+        assert len(_rows(run / "evals.csv")) == 1  # the end-of-run evaluation
+        assert int(_rows(run / "evals.csv")[0]["episode"]) == n
+        assert (run / "policy_best.pt").is_file()
+        assert len(episode_rows(run)) == 9 + n  # continues the source's curve
+        assert Path(load_policy_meta(run)["init_agent"]) == tmp_path / source
+    specs = policy_specs(tmp_path)
+    assert specs["stage1_attacker"] == str(tmp_path / "stage1_finetune" / "policy_best.pt")
+    assert specs["stage2_defender"] == str(tmp_path / "stage2" / "policy.pt")
+    assert specs["stage3_scratch_attacker"] == str(
+        tmp_path / "stage3_scratch_finetune" / "policy_best.pt"
+    )
+    assert specs["maddpg_attacker"] == str(tmp_path / "maddpg" / "policy_attacker.pt")
+
+
+def load_policy_meta(run: Path) -> dict:
+    import json
+
+    return json.loads((run / "run.json").read_text())

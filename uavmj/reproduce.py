@@ -130,6 +130,12 @@ def policies_dir() -> Path:
     return path("policies")
 
 
+def run_dir(runs: Path, run: str) -> Path:
+    """``runs/<run>_finetune`` if the curriculum fine-tuned ``run``, else ``runs/<run>``."""
+    ft = Path(runs) / f"{run}_finetune"
+    return ft if (ft / "episodes.csv").is_file() else Path(runs) / run
+
+
 def policy_specs(runs: Path | None) -> dict[str, str]:
     """Shipped name -> SPEC: files of a curriculum directory
     (:func:`~uavmj.agents.policy.run_policy`), or ``shipped:NAME``."""
@@ -137,7 +143,7 @@ def policy_specs(runs: Path | None) -> dict[str, str]:
         return {name: f"shipped:{name}" for name in SHIPPED}
     specs = {}
     for name, (run, fname, _) in SHIPPED.items():
-        specs[name] = str(run_policy(Path(runs) / run, fname))
+        specs[name] = str(run_policy(run_dir(runs, run), fname))
     return specs
 
 
@@ -152,7 +158,7 @@ def ship(runs: Path, dest: Path | None = None, evaluations: dict | None = None) 
     dest.mkdir(parents=True, exist_ok=True)
     written = []
     for name, (run, fname, _) in SHIPPED.items():
-        src = Path(runs) / run
+        src = run_dir(runs, run)
         policy = run_policy(src, fname)
         if not policy.is_file():
             raise FileNotFoundError(f"{policy} is missing: finish the curriculum first")
@@ -199,6 +205,7 @@ def reproduce(
     preset: str = "paper",
     train_episodes: int | None = None,
     train: bool = True,
+    finetune: bool = True,
     progress: bool = True,
 ) -> dict:
     """Train (unless ``shipped`` or not ``train``), evaluate every row of :data:`ROWS`, write
@@ -211,7 +218,7 @@ def reproduce(
         from uavmj.agents.presets import build_config
 
         config = build_config(preset, episodes=train_episodes)
-        run_curriculum(Path(runs), config, seed=seed)
+        run_curriculum(Path(runs), config, seed=seed, finetune=finetune)
     specs = policy_specs(None if shipped else Path(runs))
     specs["heuristic"] = "heuristic"
     rows, evals = [], {}
@@ -267,7 +274,7 @@ def _figures(out: Path, rows: list[dict], runs: Path | None) -> None:
     )
     logs = {}
     for run in ("stage1", "stage2", "stage3_transfer", "stage3_scratch"):
-        path = (runs / run) if runs else policies_dir() / f"{run}_episodes.csv"
+        path = run_dir(runs, run) if runs else policies_dir() / f"{run}_episodes.csv"
         if path.exists():
             logs[run] = path
     for run, fig in (("stage1", "curve_stage1.png"), ("stage2", "curve_stage2.png")):
@@ -300,6 +307,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="copy the trained policies of --runs into the package's assets/policies",
     )
+    p.add_argument(
+        "--no-finetune",
+        action="store_true",
+        help="train the five curriculum runs only (the shipped policies were fine-tuned after "
+        "them: uavmj curriculum --finetune)",
+    )
     p.add_argument("--quiet", action="store_true")
 
 
@@ -314,6 +327,7 @@ def run(args: argparse.Namespace) -> int:
         preset=args.preset,
         train_episodes=args.train_episodes,
         train=not args.no_train,
+        finetune=not args.no_finetune,
         progress=not args.quiet,
     )
     if args.ship and not args.shipped:
