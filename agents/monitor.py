@@ -25,8 +25,7 @@ import numpy as np
 import torch
 
 from uavmj.config import Config
-from uavmj.outcomes import ATTACKER_WINS, DEFENDER_WINS, OUTCOMES
-from uavmj.stats import wilson_interval
+from uavmj.stats import summarize
 
 __all__ = ["actor_policy", "evaluate_actors", "win_side"]
 
@@ -83,14 +82,18 @@ def evaluate_actors(
         opponent=opponent,
         progress=False,
     )
-    wins_set = DEFENDER_WINS if win_side(stage) == "defender" else ATTACKER_WINS
-    outcomes = res["outcomes"]
-    wins = sum(outcomes[o] for o in OUTCOMES if o in wins_set)
-    lo, hi = wilson_interval(wins, int(episodes))
+    summary = summarize(
+        res["outcomes"],
+        mean_episode_length=float(np.mean(res["lengths"])),
+        wall_seconds=res["wall_seconds"],
+        env_steps=res["env_steps"],
+    )
+    side = win_side(stage)
+    lo, hi = summary[f"{side}_win_ci95"]
     return {
-        "win_rate": wins / int(episodes),
+        "win_rate": summary[f"{side}_win_rate"],
         "ci95_lo": lo,
         "ci95_hi": hi,
-        "mean_length": float(np.mean(res["lengths"])),
-        "outcomes": dict(outcomes),
+        "mean_length": summary["mean_episode_length"],
+        "outcomes": summary["outcomes"],
     }
