@@ -137,7 +137,9 @@ def episode_rows(run_dir: str | Path) -> list[dict[str, str]]:
 
     A run started with ``init_agent`` (``run.json``) continues another run's training, so its
     curve continues that run's: the source's rows come first (followed back recursively) and
-    this run's episodes are numbered on from the source's last. Columns are this run's.
+    this run's episodes are numbered on from the source's last. Columns are this run's, plus
+    ``segment`` (0 for the first run of the chain, 1 for its fine-tuning, ...) when there is a
+    chain.
     """
     run_dir = Path(run_dir)
     path = run_dir / "episodes.csv"
@@ -157,10 +159,11 @@ def episode_rows(run_dir: str | Path) -> list[dict[str, str]]:
         source = run_dir / source
     before = episode_rows(source)
     offset = int(before[-1]["episode"]) + 1 if before else 0
-    columns = list(rows[0]) if rows else list(before[0]) if before else []
-    out = [{k: r.get(k, "") for k in columns} for r in before]
+    segment = int(before[-1].get("segment", 0)) + 1 if before else 0
+    columns = list(rows[0]) if rows else [k for k in before[0] if k != "segment"] if before else []
+    out = [{**{k: r.get(k, "") for k in columns}, "segment": r.get("segment", "0")} for r in before]
     for r in rows:
-        out.append({**r, "episode": str(int(r["episode"]) + offset)})
+        out.append({**r, "episode": str(int(r["episode"]) + offset), "segment": str(segment)})
     return out
 
 

@@ -214,11 +214,16 @@ def test_fine_tune_log_continues_the_source_curve_and_best_is_the_run_policy(tmp
     )
     own = _rows(ft / "episodes.csv")
     chained = episode_rows(ft)
-    assert chained[:5] == _rows(src / "episodes.csv")
+    assert [{**r, "segment": "0"} for r in _rows(src / "episodes.csv")] == chained[:5]
     assert [int(r["episode"]) for r in chained] == list(range(8))
-    assert [{**r, "episode": "x"} for r in chained[5:]] == [{**r, "episode": "x"} for r in own]
+    assert [r["segment"] for r in chained] == ["0"] * 5 + ["1"] * 3
+    strip = ("episode", "segment")
+    assert [{k: v for k, v in r.items() if k not in strip} for r in chained[5:]] == [
+        {k: v for k, v in r.items() if k not in strip} for r in own
+    ]
     curve = read_curve(ft)
-    assert list(curve["episode"]) == list(range(8))
+    assert list(curve["episode"]) == list(range(8)) and curve["starts"] == [5.0]
+    assert read_curve(src)["starts"] == []
 
     # a run directory stands for its best policy once it kept one
     assert run_policy(ft) == ft / "policy.pt" == resolve_policy_path(ft)

@@ -60,6 +60,9 @@ def read_curve(run_dir: str | Path, column: str = "mean100_return") -> dict[str,
     if "success" in keys:
         out["success"] = np.array([float(r["success"]) for r in rows])
     out["column"] = col
+    # episodes where a fine-tuning run takes over (a chained log, see episode_rows)
+    seg = [r.get("segment", "0") for r in rows]
+    out["starts"] = [float(rows[i]["episode"]) for i in range(1, len(rows)) if seg[i] != seg[i - 1]]
     return out
 
 
@@ -76,7 +79,18 @@ def plot_curves(
     fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
     for label, run in runs:
         c = read_curve(run, column)
-        ax.plot(c["episode"], c["value"], label=label, lw=1.6)
+        (line,) = ax.plot(c["episode"], c["value"], label=label, lw=1.6)
+        for x in c["starts"]:
+            ax.axvline(x, color=line.get_color(), ls=":", lw=1.2)
+            ax.annotate(
+                "fine-tuning",
+                (x, 0.02),
+                xycoords=("data", "axes fraction"),
+                xytext=(3, 0),
+                textcoords="offset points",
+                fontsize=8,
+                color=line.get_color(),
+            )
     ax.set_xlabel("episode")
     ax.set_ylabel("mean return of the last 100 episodes")
     ax.grid(alpha=0.3)
