@@ -94,21 +94,17 @@ FINETUNE = (
         settings=(*FINETUNE_SETTINGS, "ddpg.prior_weight=0.5"),
         episodes_fraction=4 / 15,  # 400 of 1500
     ),
-    CurriculumStep(
-        "stage3_transfer_finetune",
-        "stage3",
-        opponent_from="stage2",
-        agent_from="stage3_transfer",
-        settings=FINETUNE_SETTINGS,
-        episodes_fraction=1 / 3,  # 500 of 1500
-    ),
-    CurriculumStep(
-        "stage3_scratch_finetune",
-        "stage3",
-        opponent_from="stage2",
-        agent_from="stage3_scratch",
-        settings=FINETUNE_SETTINGS,
-        episodes_fraction=1 / 3,  # 500 of 1500
+    # both stage-3 arms get the same budget
+    *(
+        CurriculumStep(
+            f"{arm}_finetune",
+            "stage3",
+            opponent_from="stage2",
+            agent_from=arm,
+            settings=FINETUNE_SETTINGS,
+            episodes_fraction=1 / 3,  # 500 of 1500
+        )
+        for arm in ("stage3_transfer", "stage3_scratch")
     ),
 )
 ALL_RUNS = CURRICULUM + FINETUNE
