@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from uavmj.agents.files import read_versioned
 from uavmj.io import atomic_write
 
 __all__ = [
@@ -100,30 +101,15 @@ def load_checkpoint(path: str | Path, *, expect: dict[str, Any] | None = None) -
         CheckpointError: missing, truncated or not a torch file, not a uavmj checkpoint, another
             version, or a mismatch with ``expect`` (each named with both values).
     """
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"checkpoint {path} does not exist")
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # truncated zip, foreign pickle, random bytes
-        raise CheckpointError(
-            f"checkpoint {path} is truncated or not a uavmj checkpoint ({type(e).__name__}: "
-            f"{str(e).splitlines()[0] if str(e) else ''}); delete it or the run directory to "
-            "start over"
-        ) from None
-    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
-        found = data.get("format") if isinstance(data, dict) else type(data).__name__
-        raise CheckpointError(
-            f"{path} is not a uavmj checkpoint (format {found!r}, expected {CHECKPOINT_FORMAT!r})"
-        )
-    if data.get("version") != CHECKPOINT_VERSION:
-        raise CheckpointError(
-            f"checkpoint {path} has version {data.get('version')!r}; this uavmj reads "
-            f"version {CHECKPOINT_VERSION}"
-        )
-    missing = [k for k in _REQUIRED if k not in data]
-    if missing:
-        raise CheckpointError(f"checkpoint {path} lacks {', '.join(missing)}")
+    data = read_versioned(
+        path,
+        what="checkpoint",
+        fmt=CHECKPOINT_FORMAT,
+        version=CHECKPOINT_VERSION,
+        required=_REQUIRED,
+        error=CheckpointError,
+        unreadable_hint="; delete it or the run directory to start over",
+    )
     for key, want in (expect or {}).items():
         if data.get(key) != want:
             raise CheckpointError(

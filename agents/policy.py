@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from uavmj.agents.files import read_versioned
 from uavmj.agents.networks import Actor, ShapeMismatchError, load_matching, param_hash
 from uavmj.io import atomic_write
 
@@ -151,29 +152,17 @@ def export_policy(
 
 def read_policy_file(path: str | Path) -> dict:
     """The exported dict of a policy file, checked for format and keys (:class:`PolicyError`)."""
-    path = Path(path)
-    if not path.is_file():
-        raise PolicyError(f"policy file {path} does not exist")
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # truncated zip, pickle of foreign objects, not a torch file
-        raise PolicyError(f"policy file {path} is unreadable or truncated: {e}") from None
-    if not isinstance(data, dict) or data.get("format") != POLICY_FORMAT:
-        found = data.get("format") if isinstance(data, dict) else type(data).__name__
-        hint = " (a training checkpoint? export one with its run's policy.pt)"
-        raise PolicyError(
-            f"{path} is not a uavmj policy (format {found!r}, expected {POLICY_FORMAT!r})"
-            + (hint if found == "uavmj-checkpoint" else "")
-        )
-    if data.get("version") != POLICY_VERSION:
-        raise PolicyError(
-            f"policy file {path} has version {data.get('version')!r}; this uavmj reads "
-            f"version {POLICY_VERSION}"
-        )
-    missing = [k for k in _REQUIRED if k not in data]
-    if missing:
-        raise PolicyError(f"policy file {path} lacks {', '.join(missing)}")
-    return data
+    return read_versioned(
+        path,
+        what="policy file",
+        fmt=POLICY_FORMAT,
+        version=POLICY_VERSION,
+        required=_REQUIRED,
+        error=PolicyError,
+        format_hints={
+            "uavmj-checkpoint": " (a training checkpoint? export one with its run's policy.pt)"
+        },
+    )
 
 
 def _heuristic(name: str, config=None) -> Callable[[np.ndarray], np.ndarray]:
