@@ -346,18 +346,20 @@ def train(spec: RunSpec) -> RunResult:
     git = git_revision().get("commit")
     paths = policy_paths(out, spec.algo, sides)
 
-    def export() -> None:
+    def export(targets: dict[str, Path] | None = None, extra: dict | None = None) -> None:
+        """Export each learner's actor to ``targets[side]`` (default: the run's policy files)."""
         for side, actor in agent.exported_actors().items():
-            path = paths[side or sides[0]]
+            side = side or sides[0]
             export_policy(
-                path,
+                (targets or paths)[side],
                 actor,
-                side=side or sides[0],
+                side=side,
                 stage=spec.stage,
                 algo=spec.algo,
                 config=cfg_dict,
                 episodes=episode,
                 git=git,
+                extra=extra,
             )
 
     def evaluate() -> None:
@@ -373,15 +375,8 @@ def train(spec: RunSpec) -> RunResult:
         improved = single and (best["win_rate"] is None or r["win_rate"] > best["win_rate"])
         if improved:
             best.update(episode=episode, win_rate=r["win_rate"])
-            export_policy(
-                out / BEST_POLICY,
-                agent.actor,
-                side=sides[0],
-                stage=spec.stage,
-                algo=spec.algo,
-                config=cfg_dict,
-                episodes=episode,
-                git=git,
+            export(
+                {sides[0]: out / BEST_POLICY},
                 extra={"eval": {**r, "episodes": spec.eval_episodes, "seed": spec.eval_seed}},
             )
         eval_log.write(
