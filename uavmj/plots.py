@@ -16,16 +16,34 @@ import numpy as np
 
 from uavmj.outcomes import OUTCOMES
 
-__all__ = ["plot_crossplay", "plot_curves", "plot_outcomes", "read_curve"]
+__all__ = [
+    "plot_crossplay",
+    "plot_curves",
+    "plot_outcomes",
+    "pyplot",
+    "read_curve",
+    "save_figure",
+]
 
 
-def _plt():
+def pyplot():
+    """``matplotlib.pyplot`` on the file-only Agg backend (no display needed)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def save_figure(fig, out: str | Path, **savefig_kwargs) -> Path:
+    """Lay out ``fig``, write it to ``out`` (folders made), close it; returns the path."""
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, **savefig_kwargs)
+    pyplot().close(fig)
+    return out
 
 
 def read_curve(run_dir: str | Path, column: str = "mean100_return") -> dict[str, np.ndarray]:
@@ -75,7 +93,7 @@ def plot_curves(
 ) -> Path:
     """Mean of the last 100 episode returns against episode for each ``(label, run_dir)``,
     on one axes (e.g. transfer vs non-transfer, paper Fig. 8)."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
     for label, run in runs:
         c = read_curve(run, column)
@@ -97,19 +115,14 @@ def plot_curves(
     ax.legend()
     if title:
         ax.set_title(title)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out)
 
 
 def plot_outcomes(
     results: Sequence[tuple[str, dict]], out: str | Path, *, title: str | None = None
 ) -> Path:
     """Stacked outcome shares per evaluation (paper Fig. 12); ``results`` as ``(label, json)``."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 0.9 + 0.6 * len(results)), dpi=120)
     colors = plt.get_cmap("tab10").colors
     labels = [label for label, _ in results]
@@ -137,17 +150,12 @@ def plot_outcomes(
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.25), ncol=4, fontsize=7)
     if title:
         ax.set_title(title)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, bbox_inches="tight")
-    plt.close(fig)
-    return out
+    return save_figure(fig, out, bbox_inches="tight")
 
 
 def plot_crossplay(table: dict, out: str | Path, *, title: str | None = None) -> Path:
     """Attacker win-rate matrix (rows attackers, columns defenders) with 95% intervals."""
-    plt = _plt()
+    plt = pyplot()
     atts, defs = table["attackers"], table["defenders"]
     rate = np.array([[table["cells"][a][d]["attacker_win_rate"] for d in defs] for a in atts])
     fig, ax = plt.subplots(figsize=(1.8 + 1.6 * len(defs), 1.2 + 0.8 * len(atts)), dpi=120)
@@ -170,12 +178,7 @@ def plot_crossplay(table: dict, out: str | Path, *, title: str | None = None) ->
     ax.set_ylabel("attacker")
     fig.colorbar(im, ax=ax, label="attacker win rate (%)")
     ax.set_title(title or f"attacker win rate, {table.get('episodes', '?')} episodes per cell")
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out)
 
 
 # ---------------------------------------------------------------------- CLI

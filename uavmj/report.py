@@ -322,10 +322,9 @@ def markdown(rep: dict) -> str:
 
 def plot_curves(folder: Path, out_dir: Path) -> list[Path]:
     """One PNG per stage: mean over seeds of each arm's curves with a 95% t-band."""
-    import matplotlib
+    from uavmj.plots import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     arms = read_sweep(folder)
     by_stage: dict[str, list[str]] = {}
@@ -366,12 +365,7 @@ def plot_curves(folder: Path, out_dir: Path) -> list[Path]:
         for ax in (ax_r, ax_s):
             ax.grid(alpha=0.3)
             ax.legend(fontsize=8, loc="best")
-        fig.tight_layout()
-        path = Path(out_dir) / f"curves_{stage}.png"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        written.append(path)
+        written.append(save_figure(fig, Path(out_dir) / f"curves_{stage}.png", dpi=110))
     return written
 
 
