@@ -206,36 +206,26 @@ class SceneRenderer:
         self._ctx.make_current()
         self._closed = False
         vis = model.vis
-        saved = (
-            vis.global_.offwidth,
-            vis.global_.offheight,
-            vis.quality.offsamples,
-            vis.quality.numslices,
-            vis.quality.numstacks,
-            vis.quality.numquads,
-            vis.quality.shadowsize,
-        )
         o = self.options
-        try:  # the render context reads these once; the model itself is left as it was
-            vis.global_.offwidth = max(self.width, vis.global_.offwidth)
-            vis.global_.offheight = max(self.height, vis.global_.offheight)
-            vis.quality.offsamples = o.antialias
-            vis.quality.numslices = o.slices
-            vis.quality.numstacks = o.stacks
-            vis.quality.numquads = o.quads
-            vis.quality.shadowsize = o.shadow_size
+        # the render context reads these once; the model itself is left as it was
+        settings = {
+            ("global_", "offwidth"): max(self.width, vis.global_.offwidth),
+            ("global_", "offheight"): max(self.height, vis.global_.offheight),
+            ("quality", "offsamples"): o.antialias,
+            ("quality", "numslices"): o.slices,
+            ("quality", "numstacks"): o.stacks,
+            ("quality", "numquads"): o.quads,
+            ("quality", "shadowsize"): o.shadow_size,
+        }
+        saved = {(g, name): getattr(getattr(vis, g), name) for g, name in settings}
+        try:
+            for (g, name), value in settings.items():
+                setattr(getattr(vis, g), name, value)
             font = o.font_scale or (150 if self.height >= 900 else 100)
             self._con = mujoco.MjrContext(model, _FONT_SCALES[font].value)
         finally:
-            (
-                vis.global_.offwidth,
-                vis.global_.offheight,
-                vis.quality.offsamples,
-                vis.quality.numslices,
-                vis.quality.numstacks,
-                vis.quality.numquads,
-                vis.quality.shadowsize,
-            ) = saved
+            for (g, name), value in saved.items():
+                setattr(getattr(vis, g), name, value)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._con)
         self.max_trail = int(max_trail)
         # Model geoms + per trail point and side a marker and a line segment + rings and rays.
