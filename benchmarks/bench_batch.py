@@ -181,6 +181,10 @@ def bench_batch(
     )
     out = _rates(res, timing)
     out.update(workers=res["workers"], batch_size=res["batch_size"], rays=rays)
+    # where the workers' time went: MuJoCo's C calls (physics substeps, lidar) and the rest
+    thread_seconds = res["workers"] * res["wall_seconds"]
+    out["mujoco_seconds"] = res["mujoco_seconds"]
+    out["mujoco_share"] = {k: v / thread_seconds for k, v in res["mujoco_seconds"].items()}
     return out, res["outcome_codes"]
 
 
@@ -342,17 +346,22 @@ def run_suite(
         else:
             paths[key]["runs_seconds"] = run["runs_seconds"]
 
+    # Each round's batch runs over the reference run just before them: a paired ratio, less
+    # exposed to the machine's speed drifting between rounds than the fastest runs' ratio.
+    round_ratios: dict[str, list[float]] = {f"batch_{m}": [] for m in models}
     for r in range(repeat):
         tag = f" (run {r + 1} of {repeat})" if repeat > 1 else ""
         log(f"numpy reference{tag} ...")
         run, ref_codes = bench_reference(config, layouts)
         keep_fastest("numpy_reference", run)
+        ref_round = run["env_steps_per_s"]
         for model in models:
             log(f"batch {model}{tag} ...")
             run, codes = bench_batch(
                 config, layouts, model, workers=workers, nthread=nthread, rays=rays
             )
             keep_fastest(f"batch_{model}", run)
+            round_ratios[f"batch_{model}"].append(run["env_steps_per_s"] / ref_round)
             if model == "kinematic":
                 results["kinematic_outcome_agreement"] = float(np.mean(codes == ref_codes))
     for model in models:
@@ -371,10 +380,12 @@ def run_suite(
         # work ratio: NumPy CPU time per env-step / this path's (all its threads together)
         p["cpu_work_ratio_to_numpy"] = ref_cpu / p["cpu_us_per_env_step"]
     peak = max(p["peak_rss_mb"] for k, p in paths.items() if k.startswith("batch_"))
+    results["round_ratios"] = round_ratios
     results["targets"] = {
         name: {
             "target_ratio": TARGETS[name],
             "ratio": paths[name]["ratio_to_numpy"],
+            "median_round_ratio": float(np.median(round_ratios[name])),
             "met": paths[name]["ratio_to_numpy"] >= TARGETS[name],
         }
         for name in ("batch_kinematic", "batch_dynamic")
@@ -437,6 +448,22 @@ def format_report(results: dict[str, Any]) -> str:
         "reference's CPU time per env-step over the path's, all threads counted (the work ratio, "
         "robust to other load on the machine)"
     )
+    for key, p in results["paths"].items():
+        if "mujoco_share" in p:
+            sh = p["mujoco_share"]
+            rest = max(0.0, 1.0 - sh["physics"] - sh["rays"])
+            lines.append(
+                f"{_LABELS.get(key, key)}: of the worker threads' time, {100 * sh['physics']:.0f}% "
+                f"in MuJoCo physics, {100 * sh['rays']:.0f}% in MuJoCo rays, {100 * rest:.0f}% "
+                "the rest (numpy, policy, Python)"
+            )
+    if results.get("repeat", 1) > 1:
+        for key, rr in results.get("round_ratios", {}).items():
+            lines.append(
+                f"{key} vs the NumPy run of the same round: "
+                + ", ".join(f"{x:.2f}x" for x in rr)
+                + f" (median {np.median(rr):.2f}x)"
+            )
     d = results["ddpg_update"]
     lines += [
         "",
@@ -457,8 +484,13 @@ def format_report(results: dict[str, Any]) -> str:
                 f" -> {'met' if t['met'] else 'NOT met'}"
             )
         else:
+            rounds = (
+                f" (per-round median {t['median_round_ratio']:.2f}x)"
+                if results.get("repeat", 1) > 1
+                else ""
+            )
             lines.append(
-                f"  {name} >= {t['target_ratio']:.2f}x NumPy: {t['ratio']:.2f}x"
+                f"  {name} >= {t['target_ratio']:.2f}x NumPy: {t['ratio']:.2f}x{rounds}"
                 f" -> {'met' if t['met'] else 'NOT met'}"
             )
     return "\n".join(lines)

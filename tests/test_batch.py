@@ -183,10 +183,33 @@ def test_benchmark_entry_point_runs_small(tmp_path, capsys):
 
     out = tmp_path / "bench.json"
     argv = ["--n", "24", "--quick", "--ddpg-seconds", "0.05", "--single-episodes", "1"]
-    assert main([*argv, "--json", str(out)]) == 0
+    assert main([*argv, "--repeat", "2", "--json", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "NumPy reference" in printed and "DDPG update" in printed
     data = json.loads(out.read_text())
-    assert set(data["paths"]) >= {"numpy_reference", "batch_kinematic", "batch_dynamic"}
+    paths = data["paths"]
+    assert set(paths) >= {"numpy_reference", "batch_kinematic", "batch_dynamic"}
     assert data["kinematic_outcome_agreement"] > 0.9
     assert data["ddpg_update"]["updates_per_s"] > 0
+    # each round's ratio is that round's batch rate over the same round's reference rate
+    ref = paths["numpy_reference"]
+    for key in ("batch_kinematic", "batch_dynamic"):
+        p = paths[key]
+        expect = [
+            (p["env_steps"] / b) / (ref["env_steps"] / r)
+            for b, r in zip(p["runs_seconds"], ref["runs_seconds"], strict=True)
+        ]
+        np.testing.assert_allclose(data["round_ratios"][key], expect, rtol=1e-9)
+        assert data["targets"][key]["median_round_ratio"] == pytest.approx(np.median(expect))
+    assert "median" in printed
+
+
+def test_time_inside_mujoco_is_accounted_per_model():
+    pilot = optimal_heading_attacker()
+    kin = run_episodes("stage1", pilot, 40, seed=1, progress=False, workers=1)
+    dyn = run_episodes("stage1", pilot, 40, seed=1, model="dynamic", progress=False, workers=1)
+    assert kin["mujoco_seconds"]["physics"] == 0.0  # eq. 3 is numpy: no MuJoCo substeps
+    for res in (kin, dyn):
+        assert 0.0 < res["mujoco_seconds"]["rays"] < res["wall_seconds"]
+    inside = dyn["mujoco_seconds"]["physics"] + dyn["mujoco_seconds"]["rays"]
+    assert 0.0 < dyn["mujoco_seconds"]["physics"] and inside < dyn["wall_seconds"]

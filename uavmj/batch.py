@@ -412,6 +412,9 @@ class BatchEnv:
         self.episode = np.full(n, -1, dtype=np.int64)
         self._ids = np.zeros(0, dtype=np.int32)
         self.obstacles = np.zeros((n, m.nmocap, 3))
+        #: wall seconds this env has spent inside MuJoCo's C calls since it was made:
+        #: ``physics`` (the dynamic model's substeps) and ``rays`` (the lidar casts)
+        self.mujoco_seconds = {"physics": 0.0, "rays": 0.0}
 
     # ----------------------------------------------------------------------- dynamic model
     def _setup_dynamics(self, pack: int | None) -> None:
@@ -493,7 +496,9 @@ class BatchEnv:
         v["qacc_warmstart"][:nsim] = warm.reshape(nsim, -1)
         v["ctrl"][:nsim] = ctrl.reshape(nsim, -1)
         ids = None if nsim == self._dyn.nsim else np.arange(nsim, dtype=np.int32)
+        t0 = time.perf_counter()
         self._dyn.step(ids, nstep=self._nstep)
+        self.mujoco_seconds["physics"] += time.perf_counter() - t0
         qpos = v["qpos"][:nsim].reshape(rows, nu_, 3)
         qvel = v["qvel"][:nsim].reshape(rows, nu_, 3)
         act = v["act"][:nsim].reshape(rows, nu_)
@@ -602,7 +607,9 @@ class BatchEnv:
             self._sense_qpos[:nb, a : a + 3] = self._qpos[u]
         self._cull()
         if self.rays == "sensor":
+            t0 = time.perf_counter()
             self._sense.forward(call_ids, stage=_STAGE_POS)
+            self.mujoco_seconds["rays"] += time.perf_counter() - t0
             sd = self._sensordata[:nb]
             return {u: sd[:, self._sensor_adr[u]] for u in self.active_uavs}
         n_rays = len(self._offsets)
@@ -616,7 +623,9 @@ class BatchEnv:
             c, s_ = np.cos(q[:, 2:3]), np.sin(q[:, 2:3])
             np.subtract(c * co, s_ * so, out=vec[:, sl, 0])
             np.add(s_ * co, c * so, out=vec[:, sl, 1])
+        t0 = time.perf_counter()
         dist, _ = self._sense.ray(pnt, vec, bodyexclude=self._exclude, ids=call_ids)
+        self.mujoco_seconds["rays"] += time.perf_counter() - t0
         return {u: dist[:, i * n_rays : (i + 1) * n_rays] for i, u in enumerate(self.active_uavs)}
 
     def _cull(self) -> None:
@@ -933,7 +942,9 @@ def run_episodes(
       dict with ``task``, ``model``, ``n_episodes``, ``outcomes`` (label -> count, every label of
       :data:`uavmj.outcomes.OUTCOMES`), ``outcome_codes`` ``(n,)``, ``lengths`` ``(n,)``,
       ``returns`` (uav -> ``(n,)``), ``env_steps`` (sum of lengths), ``wall_seconds``,
-      ``env_steps_per_s``, ``batch_size`` and ``workers``.
+      ``env_steps_per_s``, ``batch_size``, ``workers`` and ``mujoco_seconds`` (``physics`` and
+      ``rays``: wall seconds inside MuJoCo's C calls, summed over the workers, whose threads
+      ran ``workers * wall_seconds`` in all).
     """
     if n_episodes < 1:
         raise ValueError(f"n_episodes = {n_episodes} must be >= 1")
@@ -1019,6 +1030,9 @@ def run_episodes(
         "env_steps_per_s": env_steps / wall if wall > 0 else math.inf,
         "batch_size": size,
         "workers": workers,
+        "mujoco_seconds": {
+            k: float(sum(env.mujoco_seconds[k] for env in envs)) for k in ("physics", "rays")
+        },
     }
 
 
