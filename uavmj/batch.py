@@ -33,6 +33,7 @@ How the work is split:
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import math
 import os
@@ -40,7 +41,7 @@ import sys
 import threading
 import time
 import xml.etree.ElementTree as ET
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -416,6 +417,15 @@ class BatchEnv:
         #: ``physics`` (the dynamic model's substeps) and ``rays`` (the lidar casts)
         self.mujoco_seconds = {"physics": 0.0, "rays": 0.0}
 
+    @contextlib.contextmanager
+    def _in_mujoco(self, part: str) -> Iterator[None]:
+        """Add the wall time of the enclosed MuJoCo call to ``mujoco_seconds[part]``."""
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.mujoco_seconds[part] += time.perf_counter() - t0
+
     # ----------------------------------------------------------------------- dynamic model
     def _setup_dynamics(self, pack: int | None) -> None:
         active = self.active_uavs
@@ -496,9 +506,8 @@ class BatchEnv:
         v["qacc_warmstart"][:nsim] = warm.reshape(nsim, -1)
         v["ctrl"][:nsim] = ctrl.reshape(nsim, -1)
         ids = None if nsim == self._dyn.nsim else np.arange(nsim, dtype=np.int32)
-        t0 = time.perf_counter()
-        self._dyn.step(ids, nstep=self._nstep)
-        self.mujoco_seconds["physics"] += time.perf_counter() - t0
+        with self._in_mujoco("physics"):
+            self._dyn.step(ids, nstep=self._nstep)
         qpos = v["qpos"][:nsim].reshape(rows, nu_, 3)
         qvel = v["qvel"][:nsim].reshape(rows, nu_, 3)
         act = v["act"][:nsim].reshape(rows, nu_)
@@ -607,9 +616,8 @@ class BatchEnv:
             self._sense_qpos[:nb, a : a + 3] = self._qpos[u]
         self._cull()
         if self.rays == "sensor":
-            t0 = time.perf_counter()
-            self._sense.forward(call_ids, stage=_STAGE_POS)
-            self.mujoco_seconds["rays"] += time.perf_counter() - t0
+            with self._in_mujoco("rays"):
+                self._sense.forward(call_ids, stage=_STAGE_POS)
             sd = self._sensordata[:nb]
             return {u: sd[:, self._sensor_adr[u]] for u in self.active_uavs}
         n_rays = len(self._offsets)
@@ -623,9 +631,8 @@ class BatchEnv:
             c, s_ = np.cos(q[:, 2:3]), np.sin(q[:, 2:3])
             np.subtract(c * co, s_ * so, out=vec[:, sl, 0])
             np.add(s_ * co, c * so, out=vec[:, sl, 1])
-        t0 = time.perf_counter()
-        dist, _ = self._sense.ray(pnt, vec, bodyexclude=self._exclude, ids=call_ids)
-        self.mujoco_seconds["rays"] += time.perf_counter() - t0
+        with self._in_mujoco("rays"):
+            dist, _ = self._sense.ray(pnt, vec, bodyexclude=self._exclude, ids=call_ids)
         return {u: dist[:, i * n_rays : (i + 1) * n_rays] for i, u in enumerate(self.active_uavs)}
 
     def _cull(self) -> None:
@@ -1031,7 +1038,7 @@ def run_episodes(
         "batch_size": size,
         "workers": workers,
         "mujoco_seconds": {
-            k: float(sum(env.mujoco_seconds[k] for env in envs)) for k in ("physics", "rays")
+            k: float(sum(env.mujoco_seconds[k] for env in envs)) for k in envs[0].mujoco_seconds
         },
     }
 
