@@ -462,7 +462,7 @@ def format_report(results: dict[str, Any]) -> str:
             lines.append(
                 f"{key} vs the NumPy run of the same round: "
                 + ", ".join(f"{x:.2f}x" for x in rr)
-                + f" (median {np.median(rr):.2f}x)"
+                + f" (median {results['targets'][key]['median_round_ratio']:.2f}x)"
             )
     d = results["ddpg_update"]
     lines += [
