@@ -13,8 +13,9 @@ A checkpoint (``checkpoint.pt``) is a ``torch.save`` dict readable with ``weight
      "history": {...},                    # last-100 windows for the progress bar and the log
      "wall_s": float}                     # training time so far
 
-It is written with :func:`uavmj.io.atomic_write`, so a ``kill -9`` leaves either the previous
-or the new file, never half of one; a truncated or foreign file raises :class:`CheckpointError`.
+It is written with :func:`uavmj.sim.atomic.atomic_write`, so a ``kill -9`` leaves either the
+previous or the new file, never half of one; a truncated or foreign file raises
+:class:`CheckpointError`.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ import numpy as np
 import torch
 
 from uavmj.agents.files import read_versioned
-from uavmj.io import atomic_write
+from uavmj.sim.atomic import atomic_write
 
 __all__ = [
     "CHECKPOINT_FORMAT",

@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from uavmj.agents.training import RunResult, RunSpec, policy_paths, train
-from uavmj.config import Config, apply_overrides
+from uavmj.sim.config import Config, apply_overrides
 
 __all__ = [
     "ALL_RUNS",

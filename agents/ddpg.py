@@ -2,7 +2,7 @@
 
 Read side by side with ``maddpg.py``: the two files differ only in the critic, which here sees
 the learner's own observation and action and there sees both sides'. Hyperparameters come from
-:class:`uavmj.config.DDPGConfig` (Table 5 by default); the episode loop, exploration schedule,
+:class:`uavmj.sim.config.DDPGConfig` (Table 5 by default); the episode loop, exploration schedule,
 replay buffer and checkpoints live in ``training.py``, ``exploration.py``, ``buffer.py`` and
 ``checkpoint.py``.
 
@@ -30,7 +30,7 @@ import torch.nn.functional as F
 
 from uavmj.agents.buffer import Batch
 from uavmj.agents.networks import Actor, Critic, load_matching, make_adam, soft_update
-from uavmj.config import DDPGConfig
+from uavmj.sim.config import DDPGConfig
 
 __all__ = ["DDPG", "NonFiniteError"]
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from uavmj.config import DDPGConfig, UavConfig
+from uavmj.sim.config import DDPGConfig, UavConfig
 
 __all__ = ["linear_decay", "noise_scale", "noisy_action", "schedule"]
 

@@ -25,7 +25,7 @@ import torch.nn.functional as F
 from uavmj.agents.buffer import Batch
 from uavmj.agents.ddpg import check_finite
 from uavmj.agents.networks import Actor, Critic, load_matching, make_adam, soft_update
-from uavmj.config import DDPGConfig
+from uavmj.sim.config import DDPGConfig
 
 __all__ = ["MADDPG", "SIDES"]
 

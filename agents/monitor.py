@@ -2,7 +2,7 @@
 
 With ``RunSpec.eval_every = N`` the training loop stops every ``N`` episodes (at a checkpoint)
 and flies the current actor, without exploration noise, on ``eval_episodes`` held-out layouts
-drawn from ``(eval_seed, k)`` (:func:`uavmj.scenarios.episode_scenario`, the layouts
+drawn from ``(eval_seed, k)`` (:func:`uavmj.sim.scenarios.episode_scenario`, the layouts
 ``uavmj eval --seed eval_seed`` uses) against the run's frozen opponent, all worlds batched
 (:func:`uavmj.batch.run_episodes`). Each evaluation is a row of ``evals.csv``::
 
@@ -24,8 +24,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from uavmj.config import Config
-from uavmj.stats import summarize
+from uavmj.sim.config import Config
+from uavmj.sim.stats import summarize
+from uavmj.tasks.stages import stage_spec
 
 __all__ = ["actor_policy", "evaluate_actors", "win_side"]
 
@@ -42,8 +43,8 @@ def actor_policy(actor: torch.nn.Module):
 
 
 def win_side(stage: str) -> str:
-    """Whose win rate judges a run of ``stage``: the learner's (the attacker's in the duel)."""
-    return "defender" if stage == "stage2" else "attacker"
+    """Whose win rate judges a run of ``stage``: the stage table's judged side."""
+    return stage_spec(stage).judged_side
 
 
 def evaluate_actors(

@@ -10,7 +10,7 @@ Export format (``policy.pt``, written by :func:`export_policy`, read with
      "obs_dim": 11, "act_dim": 2, "hidden": [128, 64],
      "actor": {"net.0.weight": Tensor, ...},   # state_dict of uavmj.agents.networks.Actor
      "episodes": int,                      # episodes trained
-     "config": {...},                      # uavmj.config.config_to_dict of the training config
+     "config": {...},                      # uavmj.sim.config.config_to_dict of the training config
      "git": "<revision>" | None}
 
 :func:`load_policy` takes a path to such a file, a run directory (its ``policy_best.pt`` if it
@@ -33,7 +33,7 @@ import torch
 
 from uavmj.agents.files import read_versioned
 from uavmj.agents.networks import Actor, ShapeMismatchError, load_matching, param_hash
-from uavmj.io import atomic_write
+from uavmj.sim.atomic import atomic_write
 
 __all__ = [
     "POLICY_FORMAT",
@@ -78,7 +78,8 @@ class Policy:
 
     @property
     def config(self) -> dict:
-        """The training config as nested dicts (``uavmj.config.config_from_dict`` rebuilds it)."""
+        """The training config as nested dicts (``uavmj.sim.config.config_from_dict`` rebuilds
+        it)."""
         return self.meta.get("config", {})
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
@@ -249,7 +250,7 @@ def load_policy(
             a training ``checkpoint.pt`` (its current actor), or an already loaded policy /
             callable.
         side: if given, the policy must fly this UAV (``"attacker"`` or ``"defender"``).
-        config: the :class:`~uavmj.config.Config` a ``heuristic:`` pilot is built for.
+        config: the :class:`~uavmj.sim.config.Config` a ``heuristic:`` pilot is built for.
 
     Raises:
         PolicyError: unknown spec, missing, truncated or foreign file, wrong side, or weights

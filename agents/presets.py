@@ -1,6 +1,7 @@
-"""Hyperparameter presets: overlays on :class:`uavmj.config.Config`, then file, overrides, flags.
+"""Hyperparameter presets: overlays on :class:`uavmj.sim.config.Config`, then file, overrides,
+flags.
 
-- ``paper``: Table 5 exactly (the :class:`~uavmj.config.DDPGConfig` defaults): updates begin
+- ``paper``: Table 5 exactly (the :class:`~uavmj.sim.config.DDPGConfig` defaults): updates begin
   when the 1e5-transition replay buffer is full.
 - ``tuned``: the paper's recipe with updates from 5e3 stored transitions. DESIGN.md 7: on the
   kinematic stage 1 this reached 90% last-100 success by about episode 150-190 instead of 300,
@@ -13,7 +14,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from uavmj.config import Config, ConfigError, config_from_dict, load_config, replace
+from uavmj.sim.config import Config, ConfigError, config_from_dict, load_config, replace
 
 __all__ = ["PRESETS", "build_config"]
 

@@ -4,7 +4,7 @@
 
     out/config.toml      the full config of the run (preset, file and overrides applied)
     out/run.json         stage, algo, seed, opponent, transfer source, git revision, status, speed
-    out/episodes.csv     one row per episode (see :mod:`uavmj.agents.logging`)
+    out/episodes.csv     one row per episode (see :mod:`uavmj.agents.runlog`)
     out/checkpoint.pt    everything needed to continue exactly (:mod:`uavmj.agents.checkpoint`)
     out/policy.pt        the learner's actor (``policy_attacker.pt`` / ``policy_defender.pt``
                          for MADDPG), see :mod:`uavmj.agents.policy`
@@ -39,14 +39,14 @@ from uavmj.agents.checkpoint import (
 )
 from uavmj.agents.ddpg import DDPG, NonFiniteError
 from uavmj.agents.exploration import noisy_action, schedule
-from uavmj.agents.logging import EpisodeLog, git_revision, update_run_info
-from uavmj.agents.maddpg import MADDPG, SIDES
+from uavmj.agents.maddpg import MADDPG
 from uavmj.agents.monitor import evaluate_actors, win_side
 from uavmj.agents.policy import export_policy, load_policy
-from uavmj.config import Config, config_to_dict, dump_config
+from uavmj.agents.runlog import EpisodeLog, git_revision, update_run_info
+from uavmj.sim.config import Config, config_to_dict, dump_config
+from uavmj.tasks.stages import stage_spec
 
 __all__ = [
-    "STAGES",
     "RunResult",
     "RunSpec",
     "episode_seed",
@@ -54,13 +54,6 @@ __all__ = [
     "train",
 ]
 
-#: stage -> (learning sides, frozen opponent's side or None)
-STAGES: dict[str, tuple[tuple[str, ...], str | None]] = {
-    "stage1": (("attacker",), None),
-    "stage2": (("defender",), "attacker"),
-    "stage3": (("attacker",), "defender"),
-    "duel": (SIDES, None),
-}
 WINDOW = 100  # the paper's "average reward of the last 100 episodes"
 BEST_POLICY = "policy_best.pt"  # the noise-free best actor of the periodic evaluations
 
@@ -128,16 +121,15 @@ class RunSpec:
 
     def validate(self) -> None:
         """Raise :class:`ValueError` naming the first inconsistent setting."""
-        if self.stage not in STAGES:
-            raise ValueError(f"stage = {self.stage!r} is not allowed: one of {', '.join(STAGES)}")
+        stage_spec(self.stage)  # a StageError names the allowed stages
         if self.algo not in ("ddpg", "maddpg"):
             raise ValueError(f"algo = {self.algo!r} is not allowed: one of 'ddpg', 'maddpg'")
-        if (self.algo == "maddpg") != (self.stage == "duel"):
+        if self.algo != stage_spec(self.stage).algo:
             raise ValueError(
                 f"algo = {self.algo!r} does not fit stage = {self.stage!r}: maddpg trains the "
                 "duel (both sides), ddpg trains stage1, stage2 or stage3"
             )
-        if self.opponent is not None and STAGES[self.stage][1] is None:
+        if self.opponent is not None and stage_spec(self.stage).opponent is None:
             raise ValueError(f"stage {self.stage} has no frozen opponent, but one was given")
         if self.seed < 0:
             raise ValueError(f"seed = {self.seed} must be a non-negative integer")
@@ -227,7 +219,8 @@ def train(spec: RunSpec) -> RunResult:
     cfg, d = spec.config, spec.config.ddpg
     out = Path(spec.out)
     out.mkdir(parents=True, exist_ok=True)
-    sides, opp_side = STAGES[spec.stage]
+    stage = stage_spec(spec.stage)
+    sides, opp_side = stage.learners, stage.opponent
     single = spec.algo == "ddpg"
     ckpt_path = out / "checkpoint.pt"
     cfg_dict = config_to_dict(cfg)
@@ -629,7 +622,7 @@ def _row(
     env_steps: int,
     wall_s: float,
 ) -> dict[str, Any]:
-    """One ``episodes.csv`` row (columns in :mod:`uavmj.agents.logging`)."""
+    """One ``episodes.csv`` row (columns in :mod:`uavmj.agents.runlog`)."""
     single = len(sides) == 1
 
     def col(name: str, side: str) -> str:

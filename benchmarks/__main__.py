@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
     )
     print(format_report(results))
     if args.json is not None:
-        from uavmj.io import atomic_write_text
+        from uavmj.sim.atomic import atomic_write_text
 
         atomic_write_text(args.json, json.dumps(results, indent=2) + "\n")
         print(f"wrote {args.json}", file=sys.stderr)

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from uavmj.config import Config
+from uavmj.sim.config import Config
 
 __all__ = [
     "PeakRSS",

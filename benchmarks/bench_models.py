@@ -4,7 +4,7 @@
 
 Prints side by side, in one run on one machine:
 
-* microseconds per 1-s control step through :class:`~uavmj.physics.UavPhysics`
+* microseconds per 1-s control step through :class:`~uavmj.sim.physics.UavPhysics`
   (``set_action`` for each flying UAV + ``physics.step(n_substeps)``, which includes the
   rangefinders), with one and with two UAVs flying, and the dynamic / kinematic ratio;
 * for reference, the raw pieces: ``kinematic_step`` on scalars (one UAV), ``mj_step`` with
@@ -34,9 +34,9 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from uavmj.config import Config
-from uavmj.models import kinematic_step
-from uavmj.physics import UavPhysics, make_physics
+from uavmj.sim.config import Config
+from uavmj.sim.models import kinematic_step
+from uavmj.sim.physics import UavPhysics, make_physics
 
 UAVS = ("attacker", "defender")
 START = (50.0, 40.0)
@@ -281,7 +281,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     print("  (dyn-ODE / kin-ODE: largest distance of each model from the continuous unicycle)")
     if args.json:
-        from uavmj.io import atomic_write_json
+        from uavmj.sim.atomic import atomic_write_json
 
         atomic_write_json(
             args.json,

@@ -32,14 +32,15 @@ import numpy as np
 
 import uavmj  # noqa: F401  (MUJOCO_GL=egl)
 from uavmj import tasks
-from uavmj.config import Config
-from uavmj.physics import make_physics
-from uavmj.render import commands
+from uavmj.cli import render as commands
+from uavmj.render import episodes
 from uavmj.render.backend import backend_name
 from uavmj.render.renderer import RenderOptions, get_renderer
 from uavmj.render.trails import TrailRecorder
 from uavmj.render.video import VideoWriter
-from uavmj.scenarios import sample_obstacles
+from uavmj.sim.config import Config
+from uavmj.sim.physics import make_physics
+from uavmj.sim.scenarios import sample_obstacles
 
 STEPS = 500
 
@@ -94,14 +95,14 @@ def bench_duel(
     options: RenderOptions, size: tuple[int, int], label: str, mp4: bool, stride: int = 1
 ) -> dict:
     """A stage-3 episode of the scripted pilots, replayed from its states as ``uavmj render``
-    does (stride 1: :func:`uavmj.render.commands.render_record` itself)."""
+    does (stride 1: :func:`uavmj.cli.render.render_record` itself)."""
     config = Config()
     policies = {
         u: commands.resolve_policy("heuristic", u, config) for u in ("attacker", "defender")
     }
     env = tasks.load("stage3", seed=0, config=config, opponent=policies["defender"])
     t0 = time.perf_counter()
-    rec = commands.play_episode(env, "stage3", policies)
+    rec = episodes.play_episode(env, "stage3", policies)
     t_play = time.perf_counter() - t0
     times: list[float] = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -117,7 +118,7 @@ def bench_duel(
                 times.append(now - last[0])
                 last[0] = now
 
-            commands.render_record(
+            episodes.render_record(
                 env.physics,
                 rec,
                 width=size[0],

@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 TWO_PI = 2.0 * np.pi
-#: labels, in uavmj.outcomes order (the reference only produces the stage-1 ones)
+#: labels, in uavmj.sim.outcomes order (the reference only produces the stage-1 ones)
 LABELS = (
     "attacker_out_of_bounds",
     "attacker_hit_obstacle",

@@ -13,21 +13,23 @@ from pathlib import Path
 
 from dm_control.rl import control
 
-from uavmj.config import Config, replace
-from uavmj.physics import make_physics
-from uavmj.tasks.duel import STATE_SIZE, ScenarioLike, ScenarioSource, UavTask, make_environment
+from uavmj.sim.config import Config, replace
+from uavmj.sim.physics import make_physics
 from uavmj.tasks.heuristics import HEURISTICS, OptimalRayPilot
+from uavmj.tasks.stages import ALL_TASKS, STAGES, StageError, StageSpec, stage_spec
+from uavmj.tasks.task import STATE_SIZE, ScenarioLike, ScenarioSource, UavTask, make_environment
 
-__all__ = ["ALL_TASKS", "STATE_SIZE", "UavTask", "load", "make_task"]
-
-#: name -> (learners, opponent side or None, attacker sees defender, early end)
-_TASKS: dict[str, tuple[tuple[str, ...], str | None, bool | None, bool]] = {
-    "stage1": (("attacker",), None, False, False),
-    "stage2": (("defender",), "attacker", False, True),
-    "stage3": (("attacker",), "defender", True, True),
-    "duel": (("attacker", "defender"), None, None, True),
-}
-ALL_TASKS = tuple(_TASKS)
+__all__ = [
+    "ALL_TASKS",
+    "STAGES",
+    "STATE_SIZE",
+    "StageError",
+    "StageSpec",
+    "UavTask",
+    "load",
+    "make_task",
+    "stage_spec",
+]
 
 
 def make_task(
@@ -39,22 +41,18 @@ def make_task(
     opponent: Callable | None = None,
 ) -> UavTask:
     """The :class:`UavTask` of ``name`` (see :func:`load`)."""
-    if name not in _TASKS:
-        raise ValueError(f"task = {name!r} is not allowed: one of {', '.join(ALL_TASKS)}")
-    learners, opp_side, sees, early = _TASKS[name]
+    spec = stage_spec(name)
     opponents = {}
-    if opp_side is not None:
-        opponents[opp_side] = opponent if opponent is not None else HEURISTICS[opp_side](config)
+    if spec.opponent is not None:
+        opponents[spec.opponent] = (
+            opponent if opponent is not None else HEURISTICS[spec.opponent](config)
+        )
     elif opponent is not None:
         raise ValueError(f"task {name!r} takes no opponent: every UAV in it learns or is absent")
-    if sees is None:
-        sees = config.lidar.defender_visible_in_duel
     return UavTask(
         config=config,
-        learners=learners,
+        stage=spec,
         opponents=opponents,
-        attacker_sees_defender=sees,
-        early_end=early,
         scenarios=ScenarioSource(scenario),
         random=seed,
     )

@@ -18,7 +18,7 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from uavmj.config import Config
+from uavmj.sim.config import Config
 
 OBS_LOW, OBS_HIGH = -1.0, 2.0  # positions may leave [0, 1] by a step on the way out
 

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from uavmj.config import Config
-from uavmj.lidar import OPTIMAL_MARK
-from uavmj.world import lidar_offsets_rad
+from uavmj.sim.config import Config
+from uavmj.sim.lidar import OPTIMAL_MARK
+from uavmj.sim.world import lidar_offsets_rad
 
 
 class OptimalRayPilot:

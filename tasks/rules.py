@@ -10,9 +10,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from uavmj.config import Config, RewardConfig
-from uavmj.lidar import TWO_PI, mark_optimal
-from uavmj.outcomes import CODE
+from uavmj.sim.config import Config, RewardConfig
+from uavmj.sim.lidar import TWO_PI, mark_optimal
+from uavmj.sim.outcomes import CODE
 
 #: Names of the weighted reward parts, in the order they are summed (paper eq. 7-9).
 REWARD_TERMS = ("distance", "lidar", "speed", "heading", "sparse")

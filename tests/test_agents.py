@@ -32,7 +32,7 @@ from uavmj.agents.maddpg import MADDPG
 from uavmj.agents.networks import Actor, ShapeMismatchError, param_hash, soft_update
 from uavmj.agents.policy import PolicyError, export_policy, load_policy
 from uavmj.agents.training import RunSpec, episode_seed, train
-from uavmj.config import Config, replace
+from uavmj.sim.config import Config, replace
 
 OBS = 11
 ACT = 2
@@ -724,7 +724,7 @@ def _parse(argv):
 
 
 def test_cli_specs_and_presets(tmp_path):
-    from uavmj.agents.commands import spec_from_args
+    from uavmj.cli.train import spec_from_args
 
     s = spec_from_args(_parse(["train", "--stage", "stage2", "--attacker", "a.pt", "--out", "x"]))
     assert (s.stage, s.algo, s.opponent, s.init_actor) == ("stage2", "ddpg", "a.pt", "a.pt")

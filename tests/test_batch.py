@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from uavmj.batch import BatchEnv, episode_scenario, evaluate_batched, run_episodes
-from uavmj.config import Config, replace
-from uavmj.outcomes import OUTCOMES, RUNNING
+from uavmj.sim.config import Config, replace
+from uavmj.sim.outcomes import OUTCOMES, RUNNING
 from uavmj.tasks import load
 from uavmj.tasks.heuristics import OptimalRayPilot, optimal_heading_attacker
 
@@ -169,7 +169,7 @@ def test_thousand_worlds_finish():
 
 
 def test_evaluate_batched_matches_the_eval_single_backend():
-    from uavmj.evaluation import run_single
+    from uavmj.experiments.evaluation import run_single
 
     layouts = [episode_scenario(CONFIG, 2, k) for k in range(4)]
     policies = {u: OptimalRayPilot(u, CONFIG) for u in ("attacker", "defender")}

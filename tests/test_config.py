@@ -8,7 +8,7 @@ import tomllib
 
 import pytest
 
-from uavmj.config import (
+from uavmj.sim.config import (
     Config,
     ConfigError,
     apply_overrides,
@@ -160,7 +160,7 @@ def test_bad_files(tmp_path):
 
 
 def test_direct_construction_validates():
-    from uavmj.config import SimConfig, UavConfig
+    from uavmj.sim.config import SimConfig, UavConfig
 
     with pytest.raises(ConfigError, match=r"max_speed_kmps .* \(0, 10\]"):
         UavConfig(max_speed_kmps=-1.0)

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from uavmj.cli import main
-from uavmj.crossplay import crossplay, markdown_table, parse_entries
-from uavmj.evaluation import evaluate
-from uavmj.plots import plot_curves, plot_outcomes, read_curve
+from uavmj.experiments.crossplay import crossplay, markdown_table, parse_entries
+from uavmj.experiments.evaluation import evaluate
+from uavmj.experiments.plots import plot_curves, plot_outcomes, read_curve
 
 
 def still(obs):

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from uavmj.config import Config, apply_overrides
-from uavmj.distributed import _absolute_spec, chunk_bounds, map_ray
-from uavmj.evaluation import evaluate
+from uavmj.experiments.distributed import _absolute_spec, chunk_bounds, map_ray
+from uavmj.experiments.evaluation import evaluate
+from uavmj.sim.config import Config, apply_overrides
 
 
 @pytest.mark.parametrize("episodes,chunks", [(12, 3), (10, 3), (5, 8), (1, 1), (7, 7)])
@@ -64,7 +64,7 @@ def test_chunked_ray_evaluation_equals_the_local_run():
 
 def test_crossplay_on_ray_equals_local():
     pytest.importorskip("ray")
-    from uavmj.crossplay import crossplay
+    from uavmj.experiments.crossplay import crossplay
 
     cfg = apply_overrides(
         Config(),

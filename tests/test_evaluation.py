@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from uavmj.cli import main
-from uavmj.evaluation import episode_scenarios, evaluate
-from uavmj.outcomes import OUTCOMES
-from uavmj.scenarios import Scenario, save_scenarios
-from uavmj.stats import summarize, wilson_interval
+from uavmj.experiments.evaluation import episode_scenarios, evaluate
+from uavmj.sim.outcomes import OUTCOMES
+from uavmj.sim.scenarios import Scenario, save_scenarios
+from uavmj.sim.stats import summarize, wilson_interval
 
 
 def score_test_interval(k: int, n: int, z: float = 1.959963984540054):
@@ -50,7 +50,7 @@ def test_summary_counts_and_rates():
 
 
 def test_episode_layouts_do_not_depend_on_chunking():
-    from uavmj.config import Config
+    from uavmj.sim.config import Config
 
     cfg = Config()
     whole = episode_scenarios(cfg, 7, 0, 6)
@@ -70,7 +70,7 @@ def test_single_backend_counts_sum_to_episodes(stage):
 
 
 def test_scenario_file_replays_the_same_layouts(tmp_path):
-    from uavmj.config import Config
+    from uavmj.sim.config import Config
 
     layouts = episode_scenarios(Config(), 3, 0, 3)
     path = save_scenarios(tmp_path / "s.jsonl", layouts)

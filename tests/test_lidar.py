@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from uavmj.config import Config
-from uavmj.lidar import mark_optimal, optimal_ray, ray_fractions
-from uavmj.physics import make_physics
-from uavmj.scenarios import sample_obstacles
+from uavmj.sim.config import Config
+from uavmj.sim.lidar import mark_optimal, optimal_ray, ray_fractions
+from uavmj.sim.physics import make_physics
+from uavmj.sim.scenarios import sample_obstacles
 
 CFG = Config()
 UAVS = ("attacker", "defender")

@@ -10,9 +10,9 @@ import math
 import numpy as np
 import pytest
 
-from uavmj.config import Config
-from uavmj.models import kinematic_step
-from uavmj.physics import make_physics
+from uavmj.sim.config import Config
+from uavmj.sim.models import kinematic_step
+from uavmj.sim.physics import make_physics
 
 CFG = Config()
 TWO_PI = 2.0 * math.pi

@@ -166,7 +166,7 @@ def test_init_agent_starts_from_the_checkpoint(tmp_path):
 def test_cli_passes_fine_tune_and_eval_flags(tmp_path):
     import argparse
 
-    from uavmj.agents.commands import add_arguments, spec_from_args
+    from uavmj.cli.train import add_arguments, spec_from_args
 
     p = argparse.ArgumentParser()
     add_arguments(p)
@@ -194,10 +194,10 @@ def test_cli_passes_fine_tune_and_eval_flags(tmp_path):
 
 
 def test_fine_tune_log_continues_the_source_curve_and_best_is_the_run_policy(tmp_path):
-    from uavmj.agents.logging import episode_rows
     from uavmj.agents.policy import resolve_policy_path, run_policy
-    from uavmj.plots import read_curve
-    from uavmj.reproduce import policy_specs
+    from uavmj.agents.runlog import episode_rows
+    from uavmj.experiments.plots import read_curve
+    from uavmj.experiments.reproduce import policy_specs
 
     cfg = tiny_config(episodes=5, checkpoint_every=5)
     src, ft = tmp_path / "src", tmp_path / "ft"
@@ -237,7 +237,7 @@ def test_fine_tune_log_continues_the_source_curve_and_best_is_the_run_policy(tmp
 
 
 def replace_episodes(cfg, n):
-    from uavmj.config import replace
+    from uavmj.sim.config import replace
 
     return replace(cfg, ddpg={"episodes": n})
 
@@ -245,7 +245,7 @@ def replace_episodes(cfg, n):
 def test_prior_weight_pulls_the_actor_to_the_pilot():
     from tests.test_agents import random_batch
     from uavmj.agents.ddpg import DDPG
-    from uavmj.config import replace
+    from uavmj.sim.config import replace
     from uavmj.tasks.heuristics import optimal_heading_attacker
 
     pilot = optimal_heading_attacker()
@@ -286,10 +286,10 @@ def test_prior_weight_pulls_the_actor_to_the_pilot():
 
 def test_curriculum_finetune_runs_continue_and_are_what_reproduce_ships(tmp_path):
     from tests.test_agents import _real_overrides
-    from uavmj.agents.logging import episode_rows
+    from uavmj.agents.runlog import episode_rows
     from uavmj.cli import main
-    from uavmj.config import load_config
-    from uavmj.reproduce import policy_specs
+    from uavmj.experiments.reproduce import policy_specs
+    from uavmj.sim.config import load_config
 
     args = [*_real_overrides(9), "--finetune", "--eval-episodes", "20"]
     assert main(["curriculum", "--out", str(tmp_path), *args]) == 0

@@ -32,7 +32,7 @@ def test_assets_resolve():
 def test_shipped_configs_equal_the_presets():
     from uavmj.agents.presets import build_config
     from uavmj.assets import path
-    from uavmj.config import load_config
+    from uavmj.sim.config import load_config
 
     for name in ("paper", "tuned"):
         assert load_config(path(f"configs/{name}.toml")) == build_config(name), name

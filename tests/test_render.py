@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 
 import uavmj  # noqa: F401  (sets MUJOCO_GL=egl)
-from uavmj.config import Config, replace
-from uavmj.physics import make_physics
+from uavmj.sim.config import Config, replace
+from uavmj.sim.physics import make_physics
 
 render = pytest.importorskip("uavmj.render.renderer")
-from uavmj.render import commands  # noqa: E402
+from uavmj.cli import render as commands  # noqa: E402
 from uavmj.render.trails import TrailRecorder  # noqa: E402
 from uavmj.render.video import VideoWriter, video_format, write_still  # noqa: E402
 

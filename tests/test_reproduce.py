@@ -9,9 +9,9 @@ import torch
 
 from uavmj.agents.networks import Actor
 from uavmj.agents.policy import export_policy, load_policy
-from uavmj.config import Config, config_to_dict, dump_config
-from uavmj.evaluation import evaluate
-from uavmj.reproduce import ROWS, SHIPPED, reproduce, ship
+from uavmj.experiments.evaluation import evaluate
+from uavmj.experiments.reproduce import ROWS, SHIPPED, reproduce, ship
+from uavmj.sim.config import Config, config_to_dict, dump_config
 
 
 @pytest.fixture()

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from uavmj.config import Config, apply_overrides
-from uavmj.scenarios import (
+from uavmj.sim.config import Config, apply_overrides
+from uavmj.sim.scenarios import (
     Scenario,
     ScenarioError,
     UavStart,

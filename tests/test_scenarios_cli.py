@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from uavmj.cli import main
-from uavmj.config import Config, apply_overrides
-from uavmj.scenarios import load_scenarios, sample_scenario
+from uavmj.sim.config import Config, apply_overrides
+from uavmj.sim.scenarios import load_scenarios, sample_scenario
 
 
 def test_writes_sampled_layouts(tmp_path, capsys):

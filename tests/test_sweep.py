@@ -2,7 +2,7 @@
 
 The sweeps run the real kinematic tasks with a few short episodes. The report is checked on a
 synthetic sweep folder whose success sequences are known, against means, t-intervals and
-episodes-to-threshold computed here independently of :mod:`uavmj.report`.
+episodes-to-threshold computed here independently of :mod:`uavmj.experiments.report`.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import pytest
 from uavmj.agents.presets import build_config
 from uavmj.agents.training import train
 from uavmj.cli import main
-from uavmj.sweep import SweepError, parse_runs, parse_seeds, plan_sweep, run_sweep
+from uavmj.experiments.sweep import SweepError, parse_runs, parse_seeds, plan_sweep, run_sweep
 
 TINY = [
     "ddpg.learning_starts=64",
@@ -80,9 +80,9 @@ def test_interrupted_sweep_resumes_without_repeating_finished_jobs(tmp_path, mon
     """One job finished, one stopped mid-way (checkpoint at episode 2), then the whole sweep:
     the finished job is not touched, the stopped one continues at episode 2, the rest run.
     Ray is hidden, so this is also the in-process path."""
-    import uavmj.distributed
+    import uavmj.experiments.distributed
 
-    monkeypatch.setattr(uavmj.distributed, "ray_available", lambda: False)
+    monkeypatch.setattr(uavmj.experiments.distributed, "ray_available", lambda: False)
     out, cfg, runs = tmp_path / "sw", tiny_config(4), ("stage1", "stage2")
     lines: list[str] = []
     run_sweep(out, cfg, [0], ("stage1",), log=lines.append)

@@ -10,8 +10,8 @@ import pytest
 from dm_env import test_utils
 
 from uavmj import tasks
-from uavmj.config import Config, replace
-from uavmj.outcomes import OUTCOMES
+from uavmj.sim.config import Config, replace
+from uavmj.sim.outcomes import OUTCOMES
 from uavmj.tasks.heuristics import optimal_heading_attacker, pure_pursuit_defender
 
 MODELS = ("kinematic", "dynamic")
@@ -476,7 +476,7 @@ def test_frozen_opponent_unchanged_and_noise_free():
 
 
 def test_scenario_file_lines_cycle(tmp_path):
-    from uavmj.scenarios import Scenario, save_scenarios
+    from uavmj.sim.scenarios import Scenario, save_scenarios
 
     rows = [np.array([[30.0 + k, 40.0, 4.0]]) for k in range(3)]
     path = save_scenarios(tmp_path / "s.jsonl", [Scenario(r) for r in rows])

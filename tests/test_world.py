@@ -14,11 +14,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from uavmj import physics as physics_module
-from uavmj import world
-from uavmj.config import Config, apply_overrides
-from uavmj.physics import make_physics
-from uavmj.scenarios import sample_scenario
+from uavmj.sim import physics as physics_module
+from uavmj.sim import world
+from uavmj.sim.config import Config, apply_overrides
+from uavmj.sim.physics import make_physics
+from uavmj.sim.scenarios import sample_scenario
 
 CFG = Config()
 
@@ -252,7 +252,7 @@ def test_rebuilding_physics_1000_episodes():
 
 
 def test_scenario_with_other_radii_gets_its_own_model(tmp_path):
-    from uavmj.scenarios import load_scenarios
+    from uavmj.sim.scenarios import load_scenarios
 
     path = tmp_path / "s.jsonl"
     path.write_text('{"obstacles": [[60, 30, 7.5], [30, 40, 3], [50, 50, 3]]}\n')

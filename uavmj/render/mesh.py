@@ -4,7 +4,7 @@ Units are km, +x is the nose (the heading), +z is up, the origin is the UAV body
 aircraft is drawn far larger than life (``LENGTH_KM`` nose to tail) so that its heading reads at
 arena scale; it is a visual geom only, above the ray plane, and never seen by a lidar.
 
-Regenerate ``assets/uav_wing.obj`` (read by :mod:`uavmj.world`) with::
+Regenerate ``assets/uav_wing.obj`` (read by :mod:`uavmj.sim.world`) with::
 
     python -m uavmj.render.mesh
 """

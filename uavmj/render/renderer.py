@@ -1,4 +1,4 @@
-"""Off-screen frames of a :class:`~uavmj.physics.UavPhysics`: arena, UAVs, trails, rays, HUD.
+"""Off-screen frames of a :class:`~uavmj.sim.physics.UavPhysics`: arena, UAVs, trails, rays, HUD.
 
 :func:`render_frame` is the one entry point (the CLI, the Gymnasium adapters' ``render()`` and
 the tests all use it); it keeps one :class:`SceneRenderer` per physics and frame size, so repeated
@@ -22,9 +22,9 @@ from dataclasses import dataclass, fields, replace
 import mujoco
 import numpy as np
 
-from uavmj import names
 from uavmj.render.backend import gl_context
 from uavmj.render.trails import TrailRecorder
+from uavmj.sim import names
 
 __all__ = [
     "COLORS",

@@ -12,7 +12,7 @@ import itertools
 
 import numpy as np
 
-from uavmj import names
+from uavmj.sim import names
 
 __all__ = ["TrailRecorder"]
 
@@ -87,7 +87,7 @@ class TrailRecorder:
 
     @property
     def uavs(self) -> tuple[str, ...]:
-        """The UAVs with a trail, in :data:`uavmj.names.UAVS` order."""
+        """The UAVs with a trail, in :data:`uavmj.sim.names.UAVS` order."""
         return tuple(u for u in names.UAVS if u in self._tracks)
 
     @property

@@ -20,12 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
-from uavmj.config import Config, load_config, replace
-from uavmj.io import atomic_write_json
-from uavmj.scenarios import Scenario, episode_scenario, load_scenarios
-from uavmj.stats import format_summary, summarize
+from uavmj.sim.atomic import atomic_write_json
+from uavmj.sim.config import Config, load_config, replace
+from uavmj.sim.scenarios import Scenario, episode_scenario, load_scenarios
+from uavmj.sim.stats import format_summary, summarize
+from uavmj.tasks.stages import ALL_TASKS, stage_spec
 
-STAGES = ("stage1", "stage2", "stage3", "duel")
 Policy = Callable[[np.ndarray], np.ndarray]
 
 
@@ -51,10 +51,8 @@ def resolve_spec(spec: str | Policy | None, side: str) -> Policy:
 
 
 def _policies(stage: str, attacker, defender) -> dict[str, Policy]:
-    pol = {"attacker": resolve_spec(attacker, "attacker")}
-    if stage != "stage1":
-        pol["defender"] = resolve_spec(defender, "defender")
-    return pol
+    specs = {"attacker": attacker, "defender": defender}
+    return {u: resolve_spec(specs[u], u) for u in stage_spec(stage).flying}
 
 
 def run_single(
@@ -71,12 +69,8 @@ def run_single(
     """
     from uavmj import tasks
 
-    # stage2/3 differ only in who sees whom; both UAVs act from their policies in eval.
-    opponent = None
-    if stage == "stage2":
-        opponent = policies["attacker"]
-    elif stage == "stage3":
-        opponent = policies["defender"]
+    side = stage_spec(stage).opponent
+    opponent = policies[side] if side is not None else None
     env = tasks.load(stage, model=None, config=config, scenario=scenarios, opponent=opponent)
     learners = env.task.learners
     outcomes, lengths = [], []
@@ -162,7 +156,7 @@ def evaluate(
     address: str | None = None,
     chunks: int | None = None,
 ) -> dict:
-    """Evaluate a policy pair on ``stage``; returns the summary of :func:`uavmj.stats.summarize`.
+    """Evaluate a policy pair on ``stage``; returns :func:`uavmj.sim.stats.summarize`'s summary.
 
     Args:
       stage: ``stage1`` (attacker alone), ``stage2`` / ``stage3`` (the attacker's lidar does not
@@ -174,11 +168,10 @@ def evaluate(
       scenarios: a JSON-lines scenario file; episode k uses line k, cycling.
       backend: ``batch`` or ``single``.
       address: a Ray address (``auto``, ``ray://host:port``, or ``local`` for a new local
-        instance): the episodes run as ``chunks`` Ray tasks (:mod:`uavmj.distributed`) and merge
-        into the same result as a local run.
+        instance): the episodes run as ``chunks`` Ray tasks
+        (:mod:`uavmj.experiments.distributed`) and merge into the same result as a local run.
     """
-    if stage not in STAGES:
-        raise ValueError(f"stage = {stage!r} is not allowed: one of {', '.join(STAGES)}")
+    spec = stage_spec(stage)
     if episodes < 1:
         raise ValueError(f"episodes = {episodes} must be >= 1")
     config = config or Config()
@@ -195,7 +188,7 @@ def evaluate(
         batch_size=batch_size,
     )
     if address:
-        from uavmj.distributed import run_chunked
+        from uavmj.experiments.distributed import run_chunked
 
         raw = run_chunked(
             stage,
@@ -223,14 +216,14 @@ def evaluate(
         scenarios=str(scenarios) if scenarios else None,
         backend=backend,
         attacker=str(attacker or "heuristic"),
-        defender=None if stage == "stage1" else str(defender or "heuristic"),
+        defender=str(defender or "heuristic") if "defender" in spec.flying else None,
         episode_outcomes=list(raw["outcomes"]) if len(raw["outcomes"]) <= 100_000 else None,
     )
 
 
 # ---------------------------------------------------------------------- CLI
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--stage", choices=STAGES, default="stage1")
+    p.add_argument("--stage", choices=ALL_TASKS, default="stage1")
     p.add_argument(
         "--attacker",
         default="heuristic",

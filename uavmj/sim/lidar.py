@@ -1,6 +1,6 @@
 """Lidar post-processing: range fractions and the optimal-heading rule of paper Fig. 4.
 
-The rays themselves come from MuJoCo rangefinder sensors (see :mod:`uavmj.world`); these
+The rays themselves come from MuJoCo rangefinder sensors (see :mod:`uavmj.sim.world`); these
 functions turn distances into the observation entries. All accept leading batch dimensions:
 ``distances`` of shape ``(..., n_rays)``.
 """

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from uavmj.outcomes import OUTCOMES
+from uavmj.sim.outcomes import OUTCOMES
 
 __all__ = [
     "plot_crossplay",
@@ -52,11 +52,11 @@ def read_curve(run_dir: str | Path, column: str = "mean100_return") -> dict[str,
     Duel runs log one return column per side (``mean100_return_attacker`` ...); ``column``
     falls back to the first column that starts with it. A run directory that fine-tuned
     another run (``init_agent``) continues that run's curve
-    (:func:`uavmj.agents.logging.episode_rows`).
+    (:func:`uavmj.agents.runlog.episode_rows`).
     """
     path = Path(run_dir)
     if path.is_dir():
-        from uavmj.agents.logging import episode_rows
+        from uavmj.agents.runlog import episode_rows
 
         rows = episode_rows(path)
         path = path / "episodes.csv"

@@ -3,10 +3,10 @@
 * :class:`KinematicModel`: paper eq. 3 exactly, written into ``qpos``/``qvel``; MuJoCo is used
   only for kinematics and ray casting.
 * :class:`DynamicModel`: MuJoCo integrates the motion from the thrust, drag, side-slip and
-  yaw-rate actuators built by :mod:`uavmj.world`, over ``sim.n_substeps`` substeps per step.
+  yaw-rate actuators built by :mod:`uavmj.sim.world`, over ``sim.n_substeps`` substeps per step.
 
 Both read the commanded acceleration and turn rate from the actuator controls, which
-:meth:`uavmj.physics.UavPhysics.set_command` writes and clips.
+:meth:`uavmj.sim.physics.UavPhysics.set_command` writes and clips.
 """
 
 from __future__ import annotations
@@ -16,10 +16,10 @@ from typing import TYPE_CHECKING, Protocol
 import mujoco
 import numpy as np
 
-from uavmj.lidar import TWO_PI
+from uavmj.sim.lidar import TWO_PI
 
 if TYPE_CHECKING:
-    from uavmj.physics import UavPhysics
+    from uavmj.sim.physics import UavPhysics
 
 _SENSOR_OFF = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
 
@@ -48,7 +48,7 @@ def kinematic_step(x, y, heading, speed, accel, turn_rate, dt, max_speed, max_ac
 
 
 class UavModel(Protocol):
-    """Advances the active UAVs of a :class:`~uavmj.physics.UavPhysics` by one control step."""
+    """Advances the active UAVs of a :class:`~uavmj.sim.physics.UavPhysics` by one control step."""
 
     name: str
 

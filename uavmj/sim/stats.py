@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
-from uavmj.outcomes import ATTACKER_WINS, DEFENDER_WINS, OUTCOMES
+from uavmj.sim.outcomes import ATTACKER_WINS, DEFENDER_WINS, OUTCOMES
 
 Z95 = 1.959963984540054  # two-sided 95% normal quantile
 
@@ -38,8 +38,8 @@ def summarize(
 ) -> dict:
     """The evaluation JSON: counts of every label, win rates with Wilson 95% intervals.
 
-    ``attacker_win_rate`` counts :data:`~uavmj.outcomes.ATTACKER_WINS`, ``defender_win_rate``
-    :data:`~uavmj.outcomes.DEFENDER_WINS`; in stage 1 (no defender) the attacker's win is
+    ``attacker_win_rate`` counts :data:`~uavmj.sim.outcomes.ATTACKER_WINS`, ``defender_win_rate``
+    :data:`~uavmj.sim.outcomes.DEFENDER_WINS`; in stage 1 (no defender) the attacker's win is
     ``target_reached`` and the defender's rate is that of the attacker's crashes.
     """
     unknown = set(outcomes) - set(OUTCOMES)

@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from uavmj.config import ConfigError, load_config
-from uavmj.io import atomic_write
-from uavmj.scenarios import ScenarioError, sample_scenario
+from uavmj.sim.atomic import atomic_write
+from uavmj.sim.config import ConfigError, load_config
+from uavmj.sim.scenarios import ScenarioError, sample_scenario
 
 __all__ = ["add_arguments", "run", "write_scenarios"]
 

@@ -22,13 +22,20 @@ from dm_control.rl import control
 from dm_control.suite import base
 from dm_env import specs
 
-from uavmj import names
-from uavmj.config import Config
-from uavmj.lidar import optimal_ray
-from uavmj.outcomes import CODE, OUTCOMES, RUNNING, classify
-from uavmj.physics import UavPhysics
-from uavmj.scenarios import Scenario, ScenarioError, load_scenarios, parse_scenario, sample_scenario
+from uavmj.sim import names
+from uavmj.sim.config import Config
+from uavmj.sim.lidar import optimal_ray
+from uavmj.sim.outcomes import CODE, OUTCOMES, RUNNING, classify
+from uavmj.sim.physics import UavPhysics
+from uavmj.sim.scenarios import (
+    Scenario,
+    ScenarioError,
+    load_scenarios,
+    parse_scenario,
+    sample_scenario,
+)
 from uavmj.tasks import rules
+from uavmj.tasks.stages import StageSpec
 
 Policy = Callable[[np.ndarray], np.ndarray]
 ScenarioLike = Scenario | Mapping | str | Path | Sequence[Scenario] | None
@@ -75,15 +82,12 @@ class ScenarioSource:
 
 
 class UavTask(base.Task):
-    """One uavmj task: which UAVs fly, which learn, who sees whom, the early end.
+    """One uavmj task: a row of the stage table (:mod:`uavmj.tasks.stages`) played in one world.
 
     Args:
       config: world and reward settings.
-      learners: UAVs whose actions come from the agent (``("attacker",)``, ``("defender",)``,
-        or both for the duel).
-      opponents: frozen policies of the other active UAVs, keyed by UAV name.
-      attacker_sees_defender: the attacker's lidar sees the defender's hull.
-      early_end: end the episode when the attacker is closer to the target than the defender.
+      stage: the stage's row: who learns, who is frozen, who sees whom, the early end.
+      opponents: frozen policies of the stage's opponent, keyed by UAV name.
       scenarios: where layouts come from.
       random: seed or ``RandomState`` (dm_control convention).
     """
@@ -92,20 +96,19 @@ class UavTask(base.Task):
         self,
         *,
         config: Config,
-        learners: tuple[str, ...],
+        stage: StageSpec,
         opponents: Mapping[str, Policy] | None = None,
-        attacker_sees_defender: bool = False,
-        early_end: bool = False,
         scenarios: ScenarioSource | None = None,
         random=None,
     ) -> None:
         super().__init__(random=random)
         self.config = config
-        self.learners = tuple(u for u in names.UAVS if u in learners)
+        self.stage = stage
+        self.learners = stage.learners
         self.opponents = dict(opponents or {})
-        self.active_uavs = tuple(u for u in names.UAVS if u in self.learners or u in self.opponents)
-        self.attacker_sees_defender = attacker_sees_defender
-        self.early_end = early_end
+        self.active_uavs = stage.flying
+        self.attacker_sees_defender = stage.sees_defender(config.lidar.defender_visible_in_duel)
+        self.early_end = stage.early_end
         self.scenarios = scenarios or ScenarioSource(None)
         self.scenario: Scenario | None = None
         self.steps = 0
@@ -266,17 +269,8 @@ class UavTask(base.Task):
         return 1.0 if self.outcome == "timeout" else 0.0
 
     def success(self, outcome: str | None = None) -> bool:
-        """Whether ``outcome`` (default: this episode's) is a win for the single learner."""
-        from uavmj.outcomes import is_attacker_win, is_defender_win
-
-        outcome = self.outcome if outcome is None else outcome
-        if outcome is None:
-            return False
-        if self.learner == "defender":
-            return is_defender_win(outcome)
-        if self.active_uavs == ("attacker",):
-            return outcome == "target_reached"
-        return is_attacker_win(outcome)
+        """Whether ``outcome`` (default: this episode's) is a win for the stage's judged side."""
+        return self.stage.is_win(self.outcome if outcome is None else outcome)
 
 
 class UavEnvironment(control.Environment):

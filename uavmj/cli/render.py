@@ -17,33 +17,19 @@ import argparse
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from uavmj.render.episodes import make_env, play_episode, render_record
+from uavmj.tasks.stages import ALL_TASKS, stage_spec
+
 __all__ = [
-    "EpisodeRecord",
     "add_arguments",
-    "learners_of",
-    "make_env",
     "parse_size",
-    "play_episode",
-    "render_record",
     "resolve_policy",
     "run",
 ]
-
-STAGES = ("stage1", "stage2", "stage3", "duel")
-#: The UAVs that fly in each stage; the policy of the first learner is fed ``obs["state"]``.
-LEARNERS = {
-    "stage1": ("attacker",),
-    "stage2": ("defender",),
-    "stage3": ("attacker",),
-    "duel": ("attacker", "defender"),
-}
-#: The frozen opponent of each single-learner stage (passed to ``uavmj.tasks.load``).
-OPPONENT = {"stage2": "attacker", "stage3": "defender"}
 
 
 class RenderCommandError(ValueError):
@@ -79,118 +65,6 @@ def resolve_policy(spec: str, side: str, config=None) -> Callable[[np.ndarray], 
         raise RenderCommandError(f"--{side} {spec}: {e}") from None
 
 
-# ---------------------------------------------------------------------- episodes
-@dataclass
-class EpisodeRecord:
-    """One played episode: the physics state at every control step (initial state first)."""
-
-    index: int
-    states: list[np.ndarray] = field(default_factory=list)
-    times: list[float] = field(default_factory=list)
-    outcome: str | None = None
-
-    @property
-    def steps(self) -> int:
-        return len(self.states) - 1
-
-
-def learners_of(stage: str) -> tuple[str, ...]:
-    return LEARNERS[stage]
-
-
-def make_env(
-    stage: str,
-    *,
-    policies: dict[str, Callable],
-    model: str | None = None,
-    seed: int | None = 0,
-    scenario=None,
-    config=None,
-):
-    """The dm_control environment of ``stage`` with the frozen opponent's policy plugged in."""
-    from uavmj import tasks
-
-    if stage not in STAGES:
-        raise RenderCommandError(f"--stage {stage!r} is not allowed: one of {', '.join(STAGES)}")
-    opponent = policies.get(OPPONENT[stage]) if stage in OPPONENT else None
-    return tasks.load(
-        stage, model=model, seed=seed, scenario=scenario, config=config, opponent=opponent
-    )
-
-
-def play_episode(env, stage: str, policies: dict[str, Callable], index: int = 0) -> EpisodeRecord:
-    """Play one episode headless, recording the physics state after reset and every step."""
-    physics = env.physics
-    ts = env.reset()
-    rec = EpisodeRecord(index)
-    rec.states.append(physics.get_state().copy())
-    rec.times.append(float(physics.data.time))
-    learners = LEARNERS[stage]
-    while not ts.last():
-        if len(learners) == 1:
-            action = policies[learners[0]](ts.observation["state"])
-        else:
-            action = {u: policies[u](ts.observation[f"{u}_state"]) for u in learners}
-        ts = env.step(action)
-        rec.states.append(physics.get_state().copy())
-        rec.times.append(float(physics.data.time))
-    rec.outcome = env.task.outcome
-    return rec
-
-
-def render_record(
-    physics,
-    record: EpisodeRecord,
-    *,
-    width: int,
-    height: int,
-    camera: str = "top",
-    hud: bool = True,
-    options=None,
-    frames: bool = True,
-    on_frame: Callable[[np.ndarray], None] | None = None,
-    progress=None,
-) -> np.ndarray:
-    """Replay ``record`` on ``physics`` (which still holds that episode's layout) and render.
-
-    Calls ``on_frame(frame)`` for every step (initial state first) if ``frames``; returns the
-    final frame with the full trails and the outcome in the HUD. Leaves ``physics`` in the
-    episode's final state.
-    """
-    from uavmj.render.renderer import render_frame
-    from uavmj.render.trails import TrailRecorder
-
-    trails = TrailRecorder()
-    last = None
-    n = len(record.states)
-    for k, (state, t) in enumerate(zip(record.states, record.times, strict=True)):
-        physics.set_state(state)
-        physics.data.time = t
-        physics.update_sensors()
-        if k == 0:
-            trails.reset(physics)
-        else:
-            trails.record(physics)
-        final = k == n - 1
-        if final:
-            trails.finish(record.outcome)
-        if frames or final:
-            last = render_frame(
-                physics,
-                trails,
-                width=width,
-                height=height,
-                camera=camera,
-                hud=hud,
-                options=options,
-            )
-            if frames and on_frame is not None:
-                on_frame(last)
-        if progress is not None:
-            progress.update(1)
-    return last
-
-
 # ---------------------------------------------------------------------- command line
 def parse_size(text: str) -> tuple[int, int]:
     """``"640x480"`` -> (640, 480)."""
@@ -209,13 +83,13 @@ def _numbered(path: Path, k: int, many: bool) -> Path:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``uavmj render``."""
-    from uavmj.outcomes import OUTCOMES
+    from uavmj.sim.outcomes import OUTCOMES
 
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.epilog = __doc__.split("Examples::", 1)[1]
     g = parser.add_argument_group("episodes")
     g.add_argument(
-        "--stage", choices=STAGES, default="stage3", help="task to play (default stage3)"
+        "--stage", choices=ALL_TASKS, default="stage3", help="task to play (default stage3)"
     )
     g.add_argument(
         "--attacker",
@@ -275,7 +149,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _config(args):
-    from uavmj.config import ConfigError, load_config
+    from uavmj.sim.config import ConfigError, load_config
 
     try:
         return load_config(args.config, args.set or None)
@@ -288,7 +162,7 @@ def _scenario(args):
         if args.index is not None:
             raise RenderCommandError("--index needs --scenarios FILE")
         return None
-    from uavmj.scenarios import ScenarioError, load_scenarios
+    from uavmj.sim.scenarios import ScenarioError, load_scenarios
 
     try:
         scenarios = load_scenarios(args.scenarios)
@@ -324,9 +198,8 @@ def _run(args: argparse.Namespace) -> int:
     if args.fps <= 0:
         raise RenderCommandError(f"--fps {args.fps} must be > 0")
     kind, chased = parse_camera(args.camera)
-    if kind == "chase" and chased not in LEARNERS[args.stage] + (
-        (OPPONENT[args.stage],) if args.stage in OPPONENT else ()
-    ):
+    flying = stage_spec(args.stage).flying
+    if kind == "chase" and chased not in flying:
         raise RenderCommandError(f"--camera {args.camera}: no {chased} flies in {args.stage}")
     out = Path(args.out) if args.out else None
     if out is None and args.still is None:
@@ -337,7 +210,6 @@ def _run(args: argparse.Namespace) -> int:
         except ValueError as e:
             raise RenderCommandError(f"--out: {e}") from None
     config = _config(args)
-    flying = LEARNERS[args.stage] + ((OPPONENT[args.stage],) if args.stage in OPPONENT else ())
     specs = {"attacker": args.attacker, "defender": args.defender}
     policies = {u: resolve_policy(specs[u], u, config) for u in flying}
     env = make_env(

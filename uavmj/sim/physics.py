@@ -3,7 +3,7 @@
 Readouts take ``uav`` = ``"attacker"`` or ``"defender"``: :meth:`UavPhysics.position` (km),
 :meth:`~UavPhysics.heading` (rad in [0, 2 pi)), :meth:`~UavPhysics.speed` (km/s),
 :meth:`~UavPhysics.rays` (fractions of the lidar range). ``physics.step()`` advances the active
-UAVs with the configured :class:`~uavmj.models.UavModel`.
+UAVs with the configured :class:`~uavmj.sim.models.UavModel`.
 """
 
 from __future__ import annotations
@@ -16,11 +16,11 @@ import mujoco
 import numpy as np
 from dm_control import mujoco as dm_mujoco
 
-from uavmj import names
-from uavmj.config import Config
-from uavmj.lidar import TWO_PI, ray_fractions
-from uavmj.models import UavModel, make_model
-from uavmj.world import lidar_offsets_rad, world_xml
+from uavmj.sim import names
+from uavmj.sim.config import Config
+from uavmj.sim.lidar import TWO_PI, ray_fractions
+from uavmj.sim.models import UavModel, make_model
+from uavmj.sim.world import lidar_offsets_rad, world_xml
 
 __all__ = ["UavPhysics", "make_physics"]
 

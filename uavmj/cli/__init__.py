@@ -13,17 +13,26 @@ import sys
 
 #: subcommand -> (module, one-line help). Modules that do not exist yet are left out of --help.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "scenarios": ("uavmj.scenarios_cli", "sample obstacle layouts into a scenario file"),
-    "train": ("uavmj.agents.commands", "train DDPG or MADDPG on one stage"),
-    "curriculum": ("uavmj.agents.curriculum_cli", "run the whole transfer curriculum"),
-    "eval": ("uavmj.evaluation", "Monte Carlo evaluation of a policy pair"),
-    "crossplay": ("uavmj.crossplay", "win-rate matrix of attackers against defenders"),
-    "render": ("uavmj.render.commands", "render duels to mp4 / gif / png"),
-    "reproduce": ("uavmj.reproduce", "train or reuse policies and rebuild the results table"),
+    "scenarios": ("uavmj.cli.scenarios", "sample obstacle layouts into a scenario file"),
+    "train": ("uavmj.cli.train", "train DDPG or MADDPG on one stage"),
+    "curriculum": ("uavmj.cli.curriculum", "run the whole transfer curriculum"),
+    "eval": ("uavmj.experiments.evaluation", "Monte Carlo evaluation of a policy pair"),
+    "crossplay": ("uavmj.experiments.crossplay", "win-rate matrix of attackers against defenders"),
+    "render": ("uavmj.cli.render", "render duels to mp4 / gif / png"),
+    "reproduce": (
+        "uavmj.experiments.reproduce",
+        "train or reuse policies and rebuild the results table",
+    ),
     "bench": ("uavmj.benchmarks.__main__", "run the benchmark suite"),
-    "plot": ("uavmj.plots", "plot training curves and win rates"),
-    "sweep": ("uavmj.sweep", "the curriculum over many seeds as Ray tasks (or in-process)"),
-    "report": ("uavmj.report", "means and t-intervals over the seeds of a sweep: tables, curves"),
+    "plot": ("uavmj.experiments.plots", "plot training curves and win rates"),
+    "sweep": (
+        "uavmj.experiments.sweep",
+        "the curriculum over many seeds as Ray tasks (or in-process)",
+    ),
+    "report": (
+        "uavmj.experiments.report",
+        "means and t-intervals over the seeds of a sweep: tables, curves",
+    ),
 }
 
 

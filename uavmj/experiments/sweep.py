@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from uavmj.io import atomic_write_json
+from uavmj.sim.atomic import atomic_write_json
 
 __all__ = [
     "Job",
@@ -122,7 +122,7 @@ class Job:
     spec: Any  # uavmj.agents.training.RunSpec
     deps: list[str] = field(default_factory=list)  # keys of jobs of this sweep it waits for
     finished: bool = False  # done before this call (skipped)
-    eval_args: dict | None = None  # uavmj.evaluation.evaluate keywords, or None
+    eval_args: dict | None = None  # uavmj.experiments.evaluation.evaluate keywords, or None
 
     @property
     def key(self) -> str:
@@ -131,7 +131,8 @@ class Job:
 
 def run_is_finished(spec) -> bool:
     """Whether the run directory of ``spec`` holds a finished run of ``spec``'s length."""
-    from uavmj.agents.training import STAGES, policy_paths
+    from uavmj.agents.training import policy_paths
+    from uavmj.tasks.stages import stage_spec
 
     info_path = Path(spec.out) / "run.json"
     try:
@@ -142,12 +143,12 @@ def run_is_finished(spec) -> bool:
         return False
     if int(info.get("episodes_done", -1)) < spec.config.ddpg.episodes:
         return False
-    sides = STAGES[spec.stage][0]
+    sides = stage_spec(spec.stage).learners
     return all(p.is_file() for p in policy_paths(Path(spec.out), spec.algo, sides).values())
 
 
 def _eval_args(step, spec, out_seed: Path, episodes: int, seed: int, backend: str) -> dict:
-    """What :func:`uavmj.evaluation.evaluate` gets for the evaluation of one run."""
+    """What :func:`uavmj.experiments.evaluation.evaluate` gets for the evaluation of one run."""
     from uavmj.agents.training import policy_paths
 
     run_dir = Path(spec.out)
@@ -253,7 +254,7 @@ def train_job(spec, *_deps, eval_args: dict | None = None) -> dict:
     values are not used: the policies are read from disk).
     """
     from uavmj.agents.training import train
-    from uavmj.distributed import _limit_threads
+    from uavmj.experiments.distributed import _limit_threads
 
     _limit_threads(1)
     t0 = time.time()
@@ -280,7 +281,7 @@ def train_job(spec, *_deps, eval_args: dict | None = None) -> dict:
 
 def evaluate_job(run_dir: Path, eval_args: dict) -> dict:
     """Evaluate a finished run into ``run_dir/eval.json`` (skipped when current)."""
-    from uavmj.evaluation import evaluate
+    from uavmj.experiments.evaluation import evaluate
 
     path = Path(run_dir) / EVAL_FILE
     if eval_is_current(run_dir, eval_args):
@@ -425,7 +426,7 @@ def _record(job: Job, summary: dict, manifest: Manifest, log) -> None:
 
 
 def _run_on_ray(jobs, manifest, log, *, address, num_cpus) -> dict:
-    from uavmj.distributed import cluster_cpus, ray_session
+    from uavmj.experiments.distributed import cluster_cpus, ray_session
 
     with ray_session(address, num_cpus=num_cpus) as ray:
         cpus = cluster_cpus(ray)
@@ -501,11 +502,11 @@ def run_sweep(
         num_cpus: CPUs of a new local Ray instance (default: this machine's).
         eval_episodes: after training, evaluate each run on this many episodes (0: no eval).
         eval_seed: layout seed of the evaluations (the same for every seed and arm).
-        eval_backend: ``single`` or ``batch`` (see :mod:`uavmj.evaluation`).
+        eval_backend: ``single`` or ``batch`` (see :mod:`uavmj.experiments.evaluation`).
         log: where progress lines go.
     """
-    from uavmj.config import config_to_dict
-    from uavmj.distributed import INSTALL_HINT, ray_available
+    from uavmj.experiments.distributed import INSTALL_HINT, ray_available
+    from uavmj.sim.config import config_to_dict
 
     out = Path(out).resolve()
     if use_ray is None:
@@ -596,7 +597,7 @@ def _old_runs(out: Path) -> list[str]:
 
 # ----------------------------------------------------------------------------- CLI
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from uavmj.agents.commands import add_config_arguments
+    from uavmj.cli.train import add_config_arguments
 
     parser.add_argument("--out", required=True, type=Path, help="sweep folder, e.g. sweeps/NAME")
     parser.add_argument(
@@ -641,9 +642,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from uavmj.agents.commands import USER_ERRORS
     from uavmj.agents.presets import build_config
-    from uavmj.distributed import RayUnavailableError
+    from uavmj.cli.train import USER_ERRORS
+    from uavmj.experiments.distributed import RayUnavailableError
 
     try:
         seeds = parse_seeds(args.seeds)

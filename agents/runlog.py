@@ -21,7 +21,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from uavmj.io import atomic_write_json, atomic_write_text
+from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 
 __all__ = ["EpisodeLog", "episode_rows", "git_revision", "update_run_info", "write_episode_rows"]
 

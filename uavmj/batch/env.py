@@ -4,8 +4,8 @@
 at once: batched observations out, batched actions in, a termination mask and an outcome code
 per world. Finished worlds drop out of every later computation (the active set is compacted).
 The rules are those of the single-environment task (:class:`uavmj.tasks.UavTask`): the same
-:func:`uavmj.models.kinematic_step`, the same MuJoCo ray casting, and :mod:`uavmj.tasks.rules`
-and :func:`uavmj.outcomes.classify` applied to arrays. World ``k`` reproduces the single-env
+:func:`uavmj.sim.models.kinematic_step`, the same MuJoCo ray casting, and :mod:`uavmj.tasks.rules`
+and :func:`uavmj.sim.outcomes.classify` applied to arrays. World ``k`` reproduces the single-env
 episode with the same scenario and actions (``tests/test_batch.py``).
 :func:`run_episodes` drives whole evaluations (one policy call per step on a batch).
 
@@ -14,7 +14,7 @@ How the work is split:
 * the kinematic model (paper eq. 3) is numpy on all active worlds at once;
 * the dynamic model runs MuJoCo's physics in C, ``sim.n_substeps`` substeps per control step,
   with :class:`mujoco.batch.Batch` on a thread pool. Its model holds only the UAV bodies, joints
-  and actuators of the world MJCF (:func:`uavmj.world.world_xml`), ``pack`` worlds side by side
+  and actuators of the world MJCF (:func:`uavmj.sim.world.world_xml`), ``pack`` worlds side by side
   in each MuJoCo simulation so that per-call overheads are shared; the UAVs are independent
   kinematic trees, so each world's trajectory is bit-identical to the full single-env model;
 * the lidar is MuJoCo's ray casting on one compiled sensing model of the world geometry (obstacles
@@ -49,20 +49,21 @@ import mujoco
 import mujoco.batch
 import numpy as np
 
-from uavmj import names
-from uavmj.config import Config, replace
-from uavmj.lidar import TWO_PI, optimal_ray, ray_fractions
-from uavmj.models import kinematic_step
-from uavmj.outcomes import CODE, OUTCOMES, RUNNING, classify
-from uavmj.scenarios import (
+from uavmj.sim import names
+from uavmj.sim.config import Config, replace
+from uavmj.sim.lidar import TWO_PI, optimal_ray, ray_fractions
+from uavmj.sim.models import kinematic_step
+from uavmj.sim.outcomes import CODE, OUTCOMES, RUNNING, classify
+from uavmj.sim.scenarios import (
     Scenario,
     ScenarioError,
     episode_scenario,
     load_scenarios,
     parse_scenario,
 )
+from uavmj.sim.world import lidar_offsets_rad, world_xml
 from uavmj.tasks import rules
-from uavmj.world import lidar_offsets_rad, world_xml
+from uavmj.tasks.stages import stage_spec
 
 __all__ = [
     "BatchEnv",
@@ -93,7 +94,7 @@ class BatchStep(NamedTuple):
     obs: dict[str, np.ndarray]  # uav -> (N, 11): state after the step (final state once done)
     reward: np.ndarray | dict[str, np.ndarray]  # (N,) learner's, or uav -> (N,) in the duel
     done: np.ndarray  # (N,) bool: the episode has ended (now or earlier)
-    outcome: np.ndarray  # (N,) int: code of uavmj.outcomes.OUTCOMES, RUNNING (-1) while running
+    outcome: np.ndarray  # (N,) int: code of uavmj.sim.outcomes.OUTCOMES, RUNNING (-1) while running
 
 
 # ------------------------------------------------------------------------------- scenarios
@@ -269,7 +270,7 @@ class BatchEnv:
       config: settings (default: the paper's).
       seed: layouts are sampled from ``(seed, episode)`` (:func:`episode_scenario`) unless
         ``scenarios`` is given.
-      scenarios: a scenario file path, a list of :class:`~uavmj.scenarios.Scenario` or dicts,
+      scenarios: a scenario file path, a list of :class:`~uavmj.sim.scenarios.Scenario` or dicts,
         or one scenario: episode ``e`` plays scenario ``e % len(scenarios)``.
       opponent: frozen policy of the other UAV in stage2 / stage3 (default the scripted pilot),
         called once per step on the ``(B, 11)`` states of the active worlds.
@@ -947,7 +948,7 @@ def run_episodes(
 
     Returns:
       dict with ``task``, ``model``, ``n_episodes``, ``outcomes`` (label -> count, every label of
-      :data:`uavmj.outcomes.OUTCOMES`), ``outcome_codes`` ``(n,)``, ``lengths`` ``(n,)``,
+      :data:`uavmj.sim.outcomes.OUTCOMES`), ``outcome_codes`` ``(n,)``, ``lengths`` ``(n,)``,
       ``returns`` (uav -> ``(n,)``), ``env_steps`` (sum of lengths), ``wall_seconds``,
       ``env_steps_per_s``, ``batch_size``, ``workers`` and ``mujoco_seconds`` (``physics`` and
       ``rays``: wall seconds inside MuJoCo's C calls, summed over the workers, whose threads
@@ -1054,18 +1055,16 @@ def evaluate_batched(
     workers: int | None = None,
     nthread: int | None = None,
 ) -> dict[str, Any]:
-    """The batch backend of :func:`uavmj.evaluation.run_episodes`: episode ``k`` flies
+    """The batch backend of :func:`uavmj.experiments.evaluation.run_episodes`: episode ``k`` flies
     ``layouts[k]``; ``policies`` has a policy per UAV of the stage (in stage 2 the attacker's and
     in stage 3 the defender's is the frozen opponent). The model is ``config.sim.model``.
 
     Returns ``{"outcomes": [label, ...], "lengths": [steps, ...], "env_steps": int}`` in
     episode order.
     """
-    opponent_side = {"stage2": "attacker", "stage3": "defender"}.get(stage)
-    opponent = policies[opponent_side] if opponent_side else None
-    learners = {u: p for u, p in policies.items() if u != opponent_side}
-    if stage == "stage1":
-        learners = {"attacker": policies["attacker"]}
+    spec = stage_spec(stage)
+    opponent = policies[spec.opponent] if spec.opponent else None
+    learners = {u: policies[u] for u in spec.learners}
     res = run_episodes(
         stage,
         learners,

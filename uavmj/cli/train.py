@@ -22,8 +22,9 @@ from uavmj.agents.ddpg import NonFiniteError
 from uavmj.agents.networks import ShapeMismatchError
 from uavmj.agents.policy import PolicyError
 from uavmj.agents.presets import PRESETS, build_config
-from uavmj.agents.training import STAGES, RunResult, RunSpec, train
-from uavmj.config import Config, ConfigError
+from uavmj.agents.training import RunResult, RunSpec, train
+from uavmj.sim.config import Config, ConfigError
+from uavmj.tasks.stages import ALL_TASKS, STAGES
 
 __all__ = [
     "add_arguments",
@@ -47,7 +48,7 @@ USER_ERRORS = (
 
 def add_config_arguments(parser: argparse.ArgumentParser) -> None:
     """``--preset --config --set --model --episodes``: shared by train, curriculum and sweep;
-    :func:`config_from_args` turns them into a :class:`~uavmj.config.Config`."""
+    :func:`config_from_args` turns them into a :class:`~uavmj.sim.config.Config`."""
     g = parser.add_argument_group("configuration (later wins: preset, --config, --set, flags)")
     g.add_argument("--preset", choices=sorted(PRESETS), default="paper", help="default: paper")
     g.add_argument("--config", metavar="FILE.toml", help="TOML file of config sections")
@@ -97,7 +98,7 @@ def eval_options(args: argparse.Namespace) -> dict:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--stage", choices=tuple(STAGES), help="stage1 | stage2 | stage3 | duel (default stage1)"
+        "--stage", choices=ALL_TASKS, help="stage1 | stage2 | stage3 | duel (default stage1)"
     )
     parser.add_argument(
         "--algo", choices=("ddpg", "maddpg"), help="default: maddpg for the duel, else ddpg"
@@ -142,19 +143,21 @@ def _is_policy_file(spec: str | None) -> bool:
 
 
 def spec_from_args(args: argparse.Namespace) -> RunSpec:
-    stage = args.stage or ("duel" if args.algo == "maddpg" else "stage1")
-    algo = args.algo or ("maddpg" if stage == "duel" else "ddpg")
-    opponent = {"stage2": args.attacker, "stage3": args.defender}.get(stage)
+    stage = args.stage or next(s.name for s in STAGES.values() if s.algo == (args.algo or "ddpg"))
+    algo = args.algo or STAGES[stage].algo
+    frozen = STAGES[stage].opponent
+    given = {"attacker": args.attacker, "defender": args.defender}
+    opponent = given.get(frozen)
     for flag, value, ok in (
-        ("--attacker", args.attacker, stage == "stage2"),
-        ("--defender", args.defender, stage == "stage3"),
+        ("--attacker", args.attacker, frozen == "attacker"),
+        ("--defender", args.defender, frozen == "defender"),
     ):
         if value is not None and not ok:
             raise ValueError(f"{flag} is the frozen opponent of a stage; stage {stage} has none")
     init = args.init_actor
     if (
         init is None
-        and stage == "stage2"
+        and STAGES[stage].init_from_opponent
         and args.init_agent is None
         and _is_policy_file(args.attacker)
     ):

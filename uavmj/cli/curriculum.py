@@ -15,14 +15,14 @@ import argparse
 import sys
 from pathlib import Path
 
-from uavmj.agents.commands import (
+from uavmj.agents.curriculum import ALL_RUN_NAMES, run_curriculum
+from uavmj.cli.train import (
     USER_ERRORS,
     add_common_arguments,
     config_from_args,
     eval_options,
     report,
 )
-from uavmj.agents.curriculum import ALL_RUN_NAMES, run_curriculum
 
 __all__ = ["add_arguments", "run"]
 

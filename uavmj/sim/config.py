@@ -522,7 +522,7 @@ def dump_config(config: Config, path: str | Path | None = None, *, header: str =
         lines.append("")
     text = "\n".join(lines)
     if path is not None:
-        from uavmj.io import atomic_write_text
+        from uavmj.sim.atomic import atomic_write_text
 
         atomic_write_text(Path(path), text)
     return text

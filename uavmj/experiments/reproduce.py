@@ -16,7 +16,7 @@ import shutil
 from pathlib import Path
 
 from uavmj.agents.policy import run_policy
-from uavmj.io import atomic_write_json, atomic_write_text
+from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 
 #: shipped name -> (run directory, file in it, side)
 SHIPPED = {
@@ -152,7 +152,7 @@ def ship(runs: Path, dest: Path | None = None, evaluations: dict | None = None) 
     their config,
     training log (continuing the log of the run a run fine-tuned), evaluations during training
     and Monte Carlo evaluation, to ``dest``."""
-    from uavmj.agents.logging import episode_rows, write_episode_rows
+    from uavmj.agents.runlog import episode_rows, write_episode_rows
 
     dest = Path(dest or policies_dir())
     dest.mkdir(parents=True, exist_ok=True)
@@ -210,7 +210,7 @@ def reproduce(
 ) -> dict:
     """Train (unless ``shipped`` or not ``train``), evaluate every row of :data:`ROWS`, write
     ``out``. With ``train=False`` the curriculum already in ``runs`` is evaluated as it is."""
-    from uavmj.evaluation import evaluate
+    from uavmj.experiments.evaluation import evaluate
 
     out = Path(out)
     if not shipped and train:
@@ -265,7 +265,7 @@ def reproduce(
 
 
 def _figures(out: Path, rows: list[dict], runs: Path | None) -> None:
-    from uavmj.plots import plot_curves, plot_outcomes
+    from uavmj.experiments.plots import plot_curves, plot_outcomes
 
     plot_outcomes(
         [(r["id"], r["evaluation"]) for r in rows],

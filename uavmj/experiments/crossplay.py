@@ -14,9 +14,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from uavmj.config import load_config
-from uavmj.evaluation import evaluate
-from uavmj.io import atomic_write_json, atomic_write_text
+from uavmj.experiments.evaluation import evaluate
+from uavmj.sim.atomic import atomic_write_json, atomic_write_text
+from uavmj.sim.config import load_config
 
 __all__ = ["crossplay", "markdown_table", "parse_entries"]
 
@@ -56,7 +56,8 @@ def crossplay(
 ) -> dict:
     """The matrix ``cells[attacker][defender]`` of evaluation summaries (see ``evaluate``).
 
-    With ``address`` each cell's episodes run as Ray tasks (:mod:`uavmj.distributed`)."""
+    With ``address`` each cell's episodes run as Ray tasks
+    (:mod:`uavmj.experiments.distributed`)."""
     cells: dict[str, dict[str, dict]] = {}
     for a_label, a_spec in attackers:
         cells[a_label] = {}
@@ -161,7 +162,7 @@ def run(args: argparse.Namespace) -> int:
         text = "\n\n".join(f"### {m} model\n\n{markdown_table(t)}" for m, t in tables.items())
         atomic_write_text(args.md, text + "\n")
     if args.png:
-        from uavmj.plots import plot_crossplay
+        from uavmj.experiments.plots import plot_crossplay
 
         for m, t in tables.items():
             path = Path(args.png)

@@ -22,8 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from uavmj.config import Config
-from uavmj.io import atomic_write_text
+from uavmj.sim.atomic import atomic_write_text
+from uavmj.sim.config import Config
 
 __all__ = [
     "Scenario",

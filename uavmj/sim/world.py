@@ -1,4 +1,4 @@
-"""Builds the MJCF of a uavmj world from a :class:`~uavmj.config.Config`.
+"""Builds the MJCF of a uavmj world from a :class:`~uavmj.sim.config.Config`.
 
 The only module that knows the MJCF layout. One compiled model serves every episode that has the
 same obstacle radii: each obstacle is a mocap body, so a new layout is new ``mocap_pos`` in
@@ -18,9 +18,9 @@ import functools
 import math
 import xml.etree.ElementTree as ET
 
-from uavmj import names
 from uavmj.assets import path as asset_path
-from uavmj.config import Config
+from uavmj.sim import names
+from uavmj.sim.config import Config
 
 __all__ = ["lidar_offsets_rad", "world_xml", "visual_height_km"]
 

@@ -37,7 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
-from uavmj.io import atomic_write_json, atomic_write_text
+from uavmj.sim.atomic import atomic_write_json, atomic_write_text
+from uavmj.tasks.stages import STAGES
 
 __all__ = [
     "add_arguments",
@@ -181,8 +182,9 @@ def _stage_of(arm: str, runs: dict[int, dict]) -> str:
 def _eval_rate(stage: str, ev: dict | None) -> float | None:
     if not ev:
         return None
-    key = "defender_win_rate" if stage == "stage2" else "attacker_win_rate"
-    return ev.get(key)
+    if stage not in STAGES:
+        return None
+    return ev.get(f"{STAGES[stage].judged_side}_win_rate")
 
 
 # ----------------------------------------------------------------------------- the report
@@ -229,7 +231,7 @@ def build_report(folder: Path, *, threshold: float = 0.9, window: int = 100) -> 
                 "of": len(ett),
             },
             "eval_win_rate": mean_ci(evals) if evals else None,
-            "eval_side": "defender" if stage == "stage2" else "attacker",
+            "eval_side": STAGES[stage].judged_side if stage in STAGES else None,
             "eval_episodes": sorted(
                 {v["eval_episodes"] for v in rows.values() if v["eval_episodes"]}
             ),
@@ -322,7 +324,7 @@ def markdown(rep: dict) -> str:
 
 def plot_curves(folder: Path, out_dir: Path) -> list[Path]:
     """One PNG per stage: mean over seeds of each arm's curves with a 95% t-band."""
-    from uavmj.plots import pyplot, save_figure
+    from uavmj.experiments.plots import pyplot, save_figure
 
     plt = pyplot()
 
@@ -343,7 +345,7 @@ def plot_curves(folder: Path, out_dir: Path) -> list[Path]:
                 x = np.arange(1, length + 1)
                 if key in ("return", "success"):
                     label = arm
-                    if key == "success" and stage == "duel":
+                    if key == "success" and stage in STAGES and STAGES[stage].learner is None:
                         label += " (attacker wins)"
                 else:
                     label = f"{arm} ({key.split('_', 1)[1]})"

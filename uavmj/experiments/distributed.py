@@ -20,8 +20,8 @@ here before they are shipped.
 
 Work that crossplay (or any other caller) fans out uses :func:`map_ray`::
 
-    from uavmj.distributed import chunk_bounds, map_ray
-    from uavmj.evaluation import run_episodes, merge_raw
+    from uavmj.experiments.distributed import chunk_bounds, map_ray
+    from uavmj.experiments.evaluation import run_episodes, merge_raw
 
     jobs = [dict(stage="duel", attacker=a, defender=d, start=s, count=c)
             for a, d in pairs for s, c in chunk_bounds(episodes, 8)]
@@ -232,15 +232,16 @@ def run_chunked(
     num_cpus: int | None = None,
     **run_kwargs,
 ) -> dict:
-    """:func:`uavmj.evaluation.run_episodes` over ``episodes`` split into Ray tasks, merged.
+    """:func:`uavmj.experiments.evaluation.run_episodes` over ``episodes`` split into Ray tasks,
+    merged.
 
     The merged ``{"outcomes", "lengths", "env_steps"}`` equals one local
     ``run_episodes(stage, attacker, defender, 0, episodes, ...)``: episode ``k``'s outcome depends
-    only on ``k`` (see :mod:`uavmj.evaluation`), whatever the chunking.
+    only on ``k`` (see :mod:`uavmj.experiments.evaluation`), whatever the chunking.
 
     Args:
-        stage, attacker, defender: as :func:`~uavmj.evaluation.run_episodes` (SPEC strings are
-            resolved inside each worker).
+        stage, attacker, defender: as :func:`~uavmj.experiments.evaluation.run_episodes` (SPEC
+            strings are resolved inside each worker).
         episodes: number of episodes.
         address: see the module docstring (``"local"`` starts a local instance).
         chunks: number of tasks (default 4 per CPU of the cluster, at most ``episodes``).
@@ -248,7 +249,7 @@ def run_chunked(
         num_cpus: CPUs of a new local instance.
         run_kwargs: ``config``, ``seed``, ``scenarios``, ``backend``, ``batch_size``.
     """
-    from uavmj.evaluation import merge_raw, run_episodes
+    from uavmj.experiments.evaluation import merge_raw, run_episodes
 
     attacker, defender = _absolute_spec(attacker), _absolute_spec(defender)
     run_kwargs.pop("progress", None)

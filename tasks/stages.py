@@ -1,0 +1,143 @@
+"""The stage table: every task of the curriculum (paper Table 1) and the duel, defined once.
+
+Each consumer (the dm_control task, the batch, the trainer, evaluation, rendering, reports)
+reads who learns, who is frozen, who sees whom, the early end and who wins from here; nothing
+else spells out a stage.
+
+>>> STAGES["stage2"].learners, STAGES["stage2"].opponent
+(('defender',), 'attacker')
+>>> stage_spec("stage3").flying
+('attacker', 'defender')
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from uavmj.sim import names
+from uavmj.sim.outcomes import ATTACKER_WINS, DEFENDER_WINS
+
+
+@dataclass(frozen=True)
+class StageSpec:
+    """One task of the curriculum.
+
+    Attributes:
+        name: the task's name (``stage1`` ... ``duel``).
+        learners: the UAVs whose actions come from the agent being trained, in
+            :data:`uavmj.sim.names.UAVS` order.
+        opponent: the frozen UAV (flown by a fixed policy), or None.
+        attacker_sees_defender: the attacker's lidar sees the defender's hull; None: the
+            setting ``lidar.defender_visible_in_duel`` decides (docs/design.md §3.7).
+        early_end: the episode ends when the attacker is closer to the target than the
+            defender (docs/design.md §3.5).
+        judged_side: whose win rate judges a run of this stage (the learner's; the
+            attacker's in the duel).
+        wins: the outcomes that count as a win for ``judged_side``.
+        algo: the algorithm that trains it (``ddpg`` or ``maddpg``).
+        init_from_opponent: by default the learner's actor starts from the frozen opponent's
+            policy (paper Table 1: the stage-2 defender transfers from the stage-1 attacker).
+        description: one line for tables and ``--help``.
+    """
+
+    name: str
+    learners: tuple[str, ...]
+    opponent: str | None
+    attacker_sees_defender: bool | None
+    early_end: bool
+    judged_side: str
+    wins: frozenset[str]
+    algo: str
+    init_from_opponent: bool
+    description: str
+
+    @property
+    def flying(self) -> tuple[str, ...]:
+        """Every UAV that flies in this stage (learners and the opponent), in UAVS order."""
+        return tuple(u for u in names.UAVS if u in self.learners or u == self.opponent)
+
+    @property
+    def learner(self) -> str | None:
+        """The single learning UAV, or None when several learn (the duel)."""
+        return self.learners[0] if len(self.learners) == 1 else None
+
+    def sees_defender(self, defender_visible_in_duel: bool) -> bool:
+        """Whether the attacker's lidar sees the defender, given the duel's setting."""
+        if self.attacker_sees_defender is None:
+            return bool(defender_visible_in_duel) and "defender" in self.flying
+        return self.attacker_sees_defender and "defender" in self.flying
+
+    def is_win(self, outcome: str | None) -> bool:
+        """Whether ``outcome`` is a win for :attr:`judged_side` (a timeout or None is not)."""
+        return outcome is not None and outcome in self.wins
+
+
+STAGES: dict[str, StageSpec] = {
+    s.name: s
+    for s in (
+        StageSpec(
+            name="stage1",
+            learners=("attacker",),
+            opponent=None,
+            attacker_sees_defender=False,
+            early_end=False,
+            judged_side="attacker",
+            wins=frozenset({"target_reached"}),
+            algo="ddpg",
+            init_from_opponent=False,
+            description="the attacker alone reaches the target among obstacles",
+        ),
+        StageSpec(
+            name="stage2",
+            learners=("defender",),
+            opponent="attacker",
+            attacker_sees_defender=False,
+            early_end=True,
+            judged_side="defender",
+            wins=DEFENDER_WINS,
+            algo="ddpg",
+            init_from_opponent=True,
+            description="the defender learns against a frozen attacker",
+        ),
+        StageSpec(
+            name="stage3",
+            learners=("attacker",),
+            opponent="defender",
+            attacker_sees_defender=True,
+            early_end=True,
+            judged_side="attacker",
+            wins=ATTACKER_WINS,
+            algo="ddpg",
+            init_from_opponent=False,
+            description="the attacker learns against a frozen defender its lidar sees",
+        ),
+        StageSpec(
+            name="duel",
+            learners=("attacker", "defender"),
+            opponent=None,
+            attacker_sees_defender=None,
+            early_end=True,
+            judged_side="attacker",
+            wins=ATTACKER_WINS,
+            algo="maddpg",
+            init_from_opponent=False,
+            description="both UAVs act (MADDPG, cross-play)",
+        ),
+    )
+}
+#: Task names in table order.
+ALL_TASKS: tuple[str, ...] = tuple(STAGES)
+
+
+class StageError(ValueError):
+    """An unknown stage name; the message lists the allowed ones."""
+
+
+def stage_spec(name: str) -> StageSpec:
+    """The :class:`StageSpec` of ``name``; a :class:`StageError` names the allowed ones."""
+    try:
+        return STAGES[name]
+    except (KeyError, TypeError):
+        raise StageError(
+            f"stage = {name!r} is not allowed: one of {', '.join(ALL_TASKS)}"
+        ) from None

@@ -1,0 +1,1 @@
+"""Experiment tooling: evaluation, cross-play, sweeps, reports, the results table and plots."""
