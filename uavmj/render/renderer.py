@@ -52,6 +52,22 @@ COLORS = {
     "hud_outcome": (1.0, 0.85, 0.2),
 }
 
+
+@dataclass(frozen=True)
+class TrailStyle:
+    """How trail steps are drawn in one camera's frame (sizes in km of the scene).
+
+    Frozen and hashable: it is part of the key that decides whether the persistent trail geoms
+    can be extended or must be drawn again.
+    """
+
+    width_km: float  # width of the bar from one step's position to the next (and of the ring)
+    tick_km: float  # size of the larger mark drawn every ``every`` steps
+    dot_km: float  # size of the dot at every other step; 0: no dots
+    every: int  # steps between larger marks; 0: none
+    z_km: float  # height of the trail above the ground
+
+
 _FONT_SCALES = {
     50: mujoco.mjtFontScale.mjFONTSCALE_50,
     100: mujoco.mjtFontScale.mjFONTSCALE_100,
@@ -390,10 +406,11 @@ class SceneRenderer:
         for k in range(n):
             self._segment(xs[k], ys[k], xs[k + 1], ys[k + 1], z, width_km, rgba, width_km / 2)
 
-    def _trail_steps(self, trails: TrailRecorder, start: int, style: tuple) -> int:
+    def _trail_steps(self, trails: TrailRecorder, start: int, style: TrailStyle) -> int:
         """Add the geoms of trail steps ``start..`` (each step's bar from the previous
-        position, its dot and every ``every`` steps a larger mark); returns the next step."""
-        width, tick, dot, every, z = style
+        position, its dot and every ``style.every`` steps a larger mark); returns the next step."""
+        width, tick, dot = style.width_km, style.tick_km, style.dot_km
+        every, z = style.every, style.z_km
         tracks = [(self._rgba[u], trails.positions(u)) for u in trails.uavs]
         n = max((len(xy) for _, xy in tracks), default=0)
         for i in range(start, n):
@@ -428,7 +445,7 @@ class SceneRenderer:
         out.steps, out.ctrl_dt_s, out.outcome = len(idx) - 1, trails.ctrl_dt_s, trails.outcome
         return out
 
-    def _draw_persistent(self, physics, trails, kind: str, style: tuple, n_model: int) -> None:
+    def _draw_persistent(self, physics, trails, kind: str, style: TrailStyle, n_model: int) -> None:
         """Target ring and trails: kept in the scene, extended by the new steps only."""
         o = self.options
         thin = trails is not None and o.trails and len(trails) > self.max_trail
@@ -445,7 +462,12 @@ class SceneRenderer:
             if o.target_ring:
                 tg = physics.config.target
                 self._ring(
-                    (tg.x_km, tg.y_km), tg.radius_km, 0.05, style[0], self._rgba["target_ring"], 48
+                    (tg.x_km, tg.y_km),
+                    tg.radius_km,
+                    0.05,
+                    style.width_km,
+                    self._rgba["target_ring"],
+                    48,
                 )
             self._persist_key, self._persist_steps = key, 0
         else:
@@ -538,12 +560,12 @@ class SceneRenderer:
             # every step only where steps are >= 4 px apart (closer, the bars show every step).
             step_px = cfg.attacker.max_speed_kmps * cfg.sim.ctrl_dt_s * view.scale_px_per_km
             every = o.tick_every * max(1, math.ceil(9.0 / max(step_px * o.tick_every, 1e-9)))
-            style = (
-                (1.5 if view.scale_px_per_km < 4 else 2.0) * px,
-                max(0.3, 2.2 * px),
-                1.2 * px if step_px >= 4 else 0.0,
-                every if o.tick_every else 0,
-                h_ray,
+            style = TrailStyle(
+                width_km=(1.5 if view.scale_px_per_km < 4 else 2.0) * px,
+                tick_km=max(0.3, 2.2 * px),
+                dot_km=1.2 * px if step_px >= 4 else 0.0,
+                every=every if o.tick_every else 0,
+                z_km=h_ray,
             )
             z_ray, z_ring, ray_w, ring_w = (
                 h_ray + 0.03,
@@ -553,7 +575,9 @@ class SceneRenderer:
             )
         else:
             self.top_view = None
-            style = (0.15, 0.3, 0.12, o.tick_every, h_ray)
+            style = TrailStyle(
+                width_km=0.15, tick_km=0.3, dot_km=0.12, every=o.tick_every, z_km=h_ray
+            )
             z_ray, z_ring, ray_w, ring_w = h_ray, h_ray, 0.1, 0.12
         self._draw_persistent(physics, trails, kind, style, n_model)
         if o.rays:

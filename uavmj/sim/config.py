@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from uavmj.sim.atomic import atomic_write_text
+
 __all__ = [
     "ArenaConfig",
     "ConfigError",
@@ -483,7 +485,12 @@ def config_to_dict(config: Config) -> dict:
     return out
 
 
+# The writer is hand-made on purpose: tomli-w writes no comments and puts every array on
+# several lines, while dump_config writes each key on one line with its doc and allowed range as
+# a comment (assets/configs/*.toml). A config holds only booleans, integers, finite floats,
+# strings and lists of numbers; repr() of a float and json.dumps() of a string are valid TOML.
 def _toml_value(value: Any) -> str:
+    """One TOML value (inline) for the types a :class:`Config` holds."""
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, (int, float)):
@@ -493,7 +500,9 @@ def _toml_value(value: Any) -> str:
             else ("inf" if value > 0 else "-inf")
         )
     if isinstance(value, str):
-        return json.dumps(value)
+        # ensure_ascii=False: json's surrogate-pair escapes are not valid TOML; json leaves
+        # DEL unescaped, which TOML forbids in a basic string.
+        return json.dumps(value, ensure_ascii=False).replace("\x7f", "\\u007f")
     if isinstance(value, (list, tuple)):
         return "[" + ", ".join(_toml_value(v) for v in value) + "]"
     raise TypeError(f"cannot write {value!r} as TOML")
@@ -522,8 +531,6 @@ def dump_config(config: Config, path: str | Path | None = None, *, header: str =
         lines.append("")
     text = "\n".join(lines)
     if path is not None:
-        from uavmj.sim.atomic import atomic_write_text
-
         atomic_write_text(Path(path), text)
     return text
 
