@@ -230,7 +230,11 @@ def comment_lines(module: str) -> frozenset[int]:
 # ------------------------------------------------------------------------------- the checks
 def layer_violations() -> list[str]:
     out = []
+    seen = set()
     for imp in all_imports():
+        if (imp.module, imp.line, imp.target) in seen:
+            continue
+        seen.add((imp.module, imp.line, imp.target))
         if imp.written.split(".")[0] in SOURCE_ROOTS and imp.written.split(".")[0] != "uavmj":
             out.append(
                 f"{imp.where()}: imports {imp.written!r}, a source-tree name that is not "
