@@ -11,11 +11,14 @@ A checkpoint (``checkpoint.pt``) is a ``torch.save`` dict readable with ``weight
      "buffer": {...},                     # replay contents, write position, sampling RNG
      "rng": {...},                        # python, numpy, torch and the task's RandomState
      "history": {...},                    # last-100 windows for the progress bar and the log
-     "wall_s": float}                     # training time so far
+     "wall_s": float,                     # training time so far, s
+     "config": {...},                     # the run's config (a resume must match it)
+     "best": {"episode", "win_rate"},     # the best noise-free evaluation so far
+     "scenario_index": int | None}        # the next line of a scenario file (None: sampled)
 
 It is written with :func:`uavmj.sim.atomic.atomic_write`, so a ``kill -9`` leaves either the
-previous or the new file, never half of one; a truncated or foreign file raises
-:class:`CheckpointError`.
+previous or the new file, never half of one. A truncated, random or foreign file, or one of
+another run, raises :class:`CheckpointError` naming the file, what it is and what was expected.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ __all__ = [
     "CHECKPOINT_FORMAT",
     "CheckpointError",
     "capture_rng",
+    "describe_run",
     "load_checkpoint",
     "restore_rng",
     "save_checkpoint",
@@ -100,8 +104,10 @@ def load_checkpoint(path: str | Path, *, expect: dict[str, Any] | None = None) -
 
     Raises:
         CheckpointError: missing, truncated or not a torch file, not a uavmj checkpoint, another
-            version, or a mismatch with ``expect`` (each named with both values).
+            version, or a mismatch with ``expect``; the message says what the file is and what
+            was expected.
     """
+    wanted = f"; expected {describe_run(expect)}" if expect else ""
     data = read_versioned(
         path,
         what="checkpoint",
@@ -109,12 +115,25 @@ def load_checkpoint(path: str | Path, *, expect: dict[str, Any] | None = None) -
         version=CHECKPOINT_VERSION,
         required=_REQUIRED,
         error=CheckpointError,
-        unreadable_hint="; delete it or the run directory to start over",
+        unreadable_hint=f"{wanted}; delete it or the run directory to start over",
+        format_hints={
+            "uavmj-policy": " (a policy export: start a new run from it with --init-actor, "
+            "or resume from the run's checkpoint.pt)"
+        },
     )
     for key, want in (expect or {}).items():
         if data.get(key) != want:
             raise CheckpointError(
                 f"checkpoint {path} belongs to another run: {key} = {data.get(key)!r}, "
-                f"this run has {key} = {want!r}"
+                f"this run has {key} = {want!r} (the file is {describe_run(data)}{wanted})"
             )
     return data
+
+
+def describe_run(d: dict[str, Any]) -> str:
+    """``"a ddpg stage1 checkpoint (attacker, seed 0, episode 12)"`` from a checkpoint's keys
+    (or the keys a run expects)."""
+    what = " ".join(str(d[k]) for k in ("algo", "stage") if d.get(k) is not None)
+    details = [str(d["learner"])] if d.get("learner") else []
+    details += [f"{k} {d[k]}" for k in ("seed", "episode") if d.get(k) is not None]
+    return f"a {what or 'uavmj'} checkpoint" + (f" ({', '.join(details)})" if details else "")

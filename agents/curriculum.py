@@ -173,7 +173,8 @@ def run_curriculum(
             eight with ``finetune``).
         on_result: called after each run with its name and result.
         finetune: also run :data:`FINETUNE` after the five.
-        run_options: further :class:`RunSpec` fields (threads, progress, make_env, ...).
+        run_options: further :class:`RunSpec` fields (threads, progress, make_env, ...;
+            ``extend=True`` lets the runs resume with a changed ``ddpg.episodes``).
     """
     if only is not None:
         names = ALL_RUN_NAMES if finetune else RUN_NAMES

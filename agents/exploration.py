@@ -13,7 +13,7 @@ import numpy as np
 
 from uavmj.sim.config import DDPGConfig, UavConfig
 
-__all__ = ["linear_decay", "noise_scale", "noisy_action", "schedule"]
+__all__ = ["linear_decay", "noise_scale", "noisy_action", "schedule", "schedule_summary"]
 
 
 def linear_decay(start: float, end: float, episode: int, episodes: int) -> float:
@@ -34,6 +34,28 @@ def schedule(cfg: DDPGConfig, episode: int, uav: UavConfig) -> tuple[float, floa
     eps = linear_decay(cfg.epsilon_start, cfg.epsilon_end, episode, cfg.episodes)
     sigma_mps2 = linear_decay(cfg.noise_sigma_start, cfg.noise_sigma_end, episode, cfg.episodes)
     return eps, sigma_mps2 * noise_scale(uav)
+
+
+def schedule_summary(cfg: DDPGConfig, at: int | None = None) -> str:
+    """One line on the schedule of ``cfg``: start and end of epsilon and of sigma (m/s^2), the
+    episode where they reach their end values (0 in the paper), and their values at ``at``."""
+    last = max(cfg.episodes - 1, 0)
+    text = (
+        f"epsilon {cfg.epsilon_start:g} -> {cfg.epsilon_end:g} and sigma "
+        f"{cfg.noise_sigma_start:g} -> {cfg.noise_sigma_end:g} m/s^2 over {cfg.episodes} "
+        f"episodes, reaching {_end_words(cfg)} at episode {last}"
+    )
+    if at is not None:
+        eps = linear_decay(cfg.epsilon_start, cfg.epsilon_end, at, cfg.episodes)
+        sigma = linear_decay(cfg.noise_sigma_start, cfg.noise_sigma_end, at, cfg.episodes)
+        text += f"; at episode {at}: epsilon {eps:.4g}, sigma {sigma:.4g} m/s^2"
+    return text
+
+
+def _end_words(cfg: DDPGConfig) -> str:
+    if cfg.epsilon_end == 0 and cfg.noise_sigma_end == 0:
+        return "0"
+    return "their end values"
 
 
 def noisy_action(

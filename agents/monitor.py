@@ -1,9 +1,10 @@
 """Deterministic evaluation during training, and the best policy so far.
 
-With ``RunSpec.eval_every = N`` the training loop stops every ``N`` episodes (at a checkpoint)
-and flies the current actor, without exploration noise, on ``eval_episodes`` held-out layouts
-drawn from ``(eval_seed, k)`` (:func:`uavmj.sim.scenarios.episode_scenario`, the layouts
-``uavmj eval --seed eval_seed`` uses) against the run's frozen opponent, all worlds batched
+With ``RunSpec.eval_every = N`` the trainer (:meth:`uavmj.agents.trainer.Trainer.evaluate`)
+stops every ``N`` episodes (at a checkpoint) and flies the current actor, without exploration
+noise, on ``eval_episodes`` held-out layouts drawn from ``(eval_seed, k)``
+(:func:`uavmj.sim.scenarios.episode_scenario`, the layouts ``uavmj eval --seed eval_seed``
+uses) against the run's frozen opponent, all worlds batched
 (:func:`uavmj.batch.run_episodes`). Each evaluation is a row of ``evals.csv``::
 
     episode, env_steps, win_rate, ci95_lo, ci95_hi, mean_length, <outcome counts>, best
@@ -24,6 +25,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from uavmj.batch import run_episodes
 from uavmj.sim.config import Config
 from uavmj.sim.stats import summarize
 from uavmj.tasks.stages import stage_spec
@@ -70,8 +72,6 @@ def evaluate_actors(
         ``{"win_rate", "ci95_lo", "ci95_hi", "mean_length", "outcomes": {label: count}}`` where
         the win rate is :func:`win_side`'s.
     """
-    from uavmj.batch import run_episodes
-
     policies = {side: actor_policy(a) for side, a in actors.items()}
     res = run_episodes(
         stage,

@@ -16,11 +16,13 @@ from __future__ import annotations
 import csv
 import io
 import json
+import os
 import subprocess
 import warnings
 from pathlib import Path
 from typing import Any
 
+import uavmj
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 
 __all__ = ["EpisodeLog", "episode_rows", "git_revision", "update_run_info", "write_episode_rows"]
@@ -28,8 +30,6 @@ __all__ = ["EpisodeLog", "episode_rows", "git_revision", "update_run_info", "wri
 
 def git_revision() -> dict[str, Any]:
     """``{"commit": sha or None, "dirty": bool or None}`` of the source tree uavmj runs from."""
-    import uavmj
-
     cwd = Path(uavmj.__file__).resolve().parent
     try:
         sha = subprocess.run(
@@ -84,7 +84,7 @@ class EpisodeLog:
             self.path.unlink()
         self._tb = None
         if tensorboard is not None:
-            try:
+            try:  # optional, and it loads torch and tensorboard: only when asked for
                 from torch.utils.tensorboard import SummaryWriter
 
                 self._tb = SummaryWriter(str(tensorboard))
@@ -126,6 +126,13 @@ class EpisodeLog:
             for k, v in row.items():
                 if isinstance(v, (int, float)) and not isinstance(v, bool) and k != "episode":
                     self._tb.add_scalar(k, v, step)
+
+    def sync(self) -> None:
+        """Flush the rows written so far to disk (before a checkpoint that counts them)."""
+        if not self.path.is_file():
+            return
+        with self.path.open("rb") as f:
+            os.fsync(f.fileno())
 
     def close(self) -> None:
         if self._tb is not None:

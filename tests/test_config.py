@@ -240,3 +240,28 @@ def test_replace_and_from_dict():
         replace(Config(), target={"radius": 3})
     with pytest.raises(ConfigError, match="table of sections"):
         config_from_dict([1, 2])  # type: ignore[arg-type]
+
+
+def test_config_diff_counts_a_missing_key_as_its_default():
+    """The rule both resume checks (training checkpoints, sweep manifests) use."""
+    import copy
+
+    from uavmj.sim.config import config_diff
+
+    defaults = config_to_dict(Config())
+    new = config_to_dict(Config())
+    old = copy.deepcopy(new)
+    del old["ddpg"]["prior_weight"]  # a file written before the key existed
+    del old["dynamics"]  # ... or before the whole section did
+    assert config_diff(old, new, defaults=defaults) == []
+    # without defaults a missing key differs from any value
+    assert "ddpg.prior_weight: old <absent>, now 0.0" in config_diff(old, new)
+    # a missing key is its default, so a new value other than the default is a change
+    changed = config_to_dict(replace(Config(), ddpg={"prior_weight": 0.5, "batch_size": 16}))
+    assert config_diff(old, changed, defaults=defaults, label="checkpoint") == [
+        "ddpg.batch_size: checkpoint 64, now 16",
+        "ddpg.prior_weight: checkpoint 0.0, now 0.5",
+    ]
+    # a key the current config no longer has (and no default knows) is reported too
+    old["ddpg"]["retired"] = 1
+    assert config_diff(old, new, defaults=defaults) == ["ddpg.retired: old 1, now <absent>"]

@@ -1,4 +1,9 @@
-"""Atomic file writes: a reader or a crash never sees half a file."""
+"""Atomic file writes: a reader or a crash never sees half a file.
+
+The data is written to a temporary file beside the target, fsynced, renamed over the target,
+and then the directory is fsynced, so that after a power loss the new name (not the old file,
+nor an empty one) is what the directory holds.
+"""
 
 from __future__ import annotations
 
@@ -9,9 +14,27 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
 
+__all__ = ["atomic_write", "atomic_write_json", "atomic_write_text", "fsync_dir"]
+
+
+def fsync_dir(path: str | Path) -> None:
+    """Flush the entries of directory ``path`` (a rename in it) to disk; a no-op where a
+    directory cannot be opened or fsynced (Windows, some network filesystems)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
 
 def atomic_write(path: str | Path, write: Callable[[IO[bytes]], Any]) -> Path:
-    """Call ``write(f)`` on a temporary file beside ``path``, fsync it, rename it over ``path``."""
+    """Call ``write(f)`` on a temporary file beside ``path``, fsync it, rename it over ``path``,
+    fsync the directory."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -30,6 +53,7 @@ def atomic_write(path: str | Path, write: Callable[[IO[bytes]], Any]) -> Path:
         except FileNotFoundError:
             pass
         raise
+    fsync_dir(path.parent)
     return path
 
 

@@ -31,6 +31,7 @@ __all__ = [
     "TargetConfig",
     "UavConfig",
     "apply_overrides",
+    "config_diff",
     "config_from_dict",
     "config_to_dict",
     "dump_config",
@@ -587,3 +588,32 @@ def replace(config: Config, **sections: dict) -> Config:
 def field_docs(section: type) -> dict[str, str]:
     """The docstring of each field of a config section, for CLI help and generated docs."""
     return {f.name: f.metadata.get("doc", "") for f in dataclasses.fields(section)}
+
+
+_ABSENT = object()  # a key one side of config_diff lacks
+
+
+def config_diff(
+    old: dict, new: dict, *, defaults: dict | None = None, label: str = "old"
+) -> list[str]:
+    """``"section.key: <label> old_value, now new_value"`` for each key where the nested config
+    dicts ``old`` (a saved run's) and ``new`` (:func:`config_to_dict`) differ, sorted by key.
+
+    A key that one side lacks (written before the key existed, or after it was removed) counts
+    as its value in ``defaults`` (e.g. ``config_to_dict(Config())``) when that has it; otherwise
+    it differs from any value and shows as ``<absent>``.
+    """
+    return _diff(old, new, defaults or {}, label, "")
+
+
+def _diff(old: dict, new: dict, defaults: dict, label: str, prefix: str) -> list[str]:
+    out = []
+    for k in sorted(set(old) | set(new)):
+        va, vb = old.get(k, defaults.get(k, _ABSENT)), new.get(k, defaults.get(k, _ABSENT))
+        if isinstance(va, dict) and isinstance(vb, dict):
+            sub = defaults.get(k)
+            out += _diff(va, vb, sub if isinstance(sub, dict) else {}, label, f"{prefix}{k}.")
+        elif va is _ABSENT or vb is _ABSENT or va != vb:
+            shown = ["<absent>" if v is _ABSENT else repr(v) for v in (va, vb)]
+            out.append(f"{prefix}{k}: {label} {shown[0]}, now {shown[1]}")
+    return out
