@@ -70,6 +70,12 @@ def add_common_arguments(parser: argparse.ArgumentParser, *, resume: bool = True
     r.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
     if resume:
         r.add_argument("--resume", action="store_true", help="continue from OUT's checkpoint.pt")
+        r.add_argument(
+            "--extend",
+            action="store_true",
+            help="with --resume, accept a changed ddpg.episodes (--episodes): epsilon and sigma "
+            "then decay over the new length (the new schedule is printed)",
+        )
     r.add_argument("--threads", type=int, default=1, help="torch threads (default 1: fastest)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--tensorboard", action="store_true", help="also write OUT/tb (if installed)")
@@ -174,6 +180,7 @@ def spec_from_args(args: argparse.Namespace) -> RunSpec:
         init_actor=init,
         init_agent=args.init_agent,
         resume=args.resume,
+        extend=args.extend,
         threads=args.threads,
         progress=not args.no_progress,
         tensorboard=args.tensorboard,

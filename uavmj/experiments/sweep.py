@@ -44,6 +44,7 @@ from pathlib import Path
 from typing import Any
 
 from uavmj.sim.atomic import atomic_write_json
+from uavmj.sim.config import Config, config_diff, config_to_dict
 
 __all__ = [
     "Job",
@@ -296,17 +297,6 @@ def evaluate_job(run_dir: Path, eval_args: dict) -> dict:
 
 
 # ----------------------------------------------------------------------------- the manifest
-def _config_diff(a: dict, b: dict, prefix: str = "") -> list[str]:
-    out = []
-    for k in sorted(set(a) | set(b)):
-        va, vb = a.get(k), b.get(k)
-        if isinstance(va, dict) and isinstance(vb, dict):
-            out += _config_diff(va, vb, f"{prefix}{k}.")
-        elif va != vb:
-            out.append(f"{prefix}{k}: sweep {va!r}, now {vb!r}")
-    return out
-
-
 class Manifest:
     """``sweep.json``: written atomically by the driver after every change."""
 
@@ -322,9 +312,15 @@ class Manifest:
                 ) from None
             if old.get("format") != MANIFEST_FORMAT:
                 raise SweepError(f"{self.path} is not a uavmj sweep manifest")
+            # a key the manifest lacks (written before the key existed) counts as its default
             diff = [
                 d
-                for d in _config_diff(old.get("config", {}), config_dict)
+                for d in config_diff(
+                    old.get("config", {}),
+                    config_dict,
+                    defaults=config_to_dict(Config()),
+                    label="sweep",
+                )
                 if not d.startswith("ddpg.episodes:")
             ]
             if diff:
