@@ -1,18 +1,58 @@
-"""The rules of the game as array functions: observation, reward terms, sparse rewards, events.
+"""The rules of the game as array functions over worlds: one implementation of each rule.
 
-Shared by the single-environment dm_control tasks and the batched worlds, so that there is one
-implementation of each rule. Every function accepts leading batch dimensions.
+:class:`uavmj.tasks.UavTask` (one world: scalars, or batch shape ``(1,)``) and
+:class:`uavmj.batch.BatchEnv` (``B`` worlds: leading batch dimensions) apply the game through
+these functions only:
+
+* :func:`scale_action`: normalised action -> (acceleration, turn rate), clipped;
+* :func:`wrap_heading`: heading to [0, 2 pi);
+* :func:`observe`: readings (positions, headings, speeds, free fractions) -> goal lookup,
+  optimal ray, the 11-number states (paper eq. 4) and the goal distances;
+* :func:`event_code`: the outcome code per world in the fixed order of
+  :data:`uavmj.sim.outcomes.OUTCOMES` (crashes, interception, target, early end), then the
+  timeout; :func:`terminal_discount` for a finished episode;
+* :func:`reward`: the guided terms (paper eq. 7-8), the sparse reward (eq. 9) and their weighted
+  sum in :data:`REWARD_TERMS` order.
+
+The plane geometry (distances, boundary, obstacle circles, heading wrap) and the action scaling
+live in :mod:`uavmj.sim` (``geometry`` and ``models``), which the physics reads out too; they
+are re-exported here.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from uavmj.sim.config import Config, RewardConfig
-from uavmj.sim.lidar import TWO_PI, mark_optimal
-from uavmj.sim.outcomes import CODE
+from uavmj.sim.geometry import distance, hit_obstacle, out_of_bounds, wrap_heading
+from uavmj.sim.lidar import TWO_PI, mark_optimal, optimal_ray, wrap_angle
+from uavmj.sim.models import scale_action
+from uavmj.sim.outcomes import CODE, RUNNING, classify
+
+__all__ = [
+    "REWARD_TERMS",
+    "Observed",
+    "Reward",
+    "RewardParts",
+    "distance",
+    "event_code",
+    "goal_position",
+    "guided_terms",
+    "hit_obstacle",
+    "observe",
+    "out_of_bounds",
+    "reward",
+    "scale_action",
+    "sparse_rewards",
+    "target_position",
+    "terminal_discount",
+    "uav_state",
+    "wrap_heading",
+]
 
 #: Names of the weighted reward parts, in the order they are summed (paper eq. 7-9).
 REWARD_TERMS = ("distance", "lidar", "speed", "heading", "sparse")
@@ -84,7 +124,7 @@ def guided_terms(
         distance=np.asarray(prev_goal_distance_km, dtype=float) - goal_distance_km,
         lidar=np.sum(np.asarray(fractions, dtype=float) - 1.0, axis=-1),
         speed=np.asarray(speed_kmps, dtype=float) / max_speed_kmps,
-        heading=-np.abs((np.asarray(optimal_offset_rad) + np.pi) % TWO_PI - np.pi) / np.pi,
+        heading=-np.abs(wrap_angle(optimal_offset_rad)) / np.pi,
     )
 
 
@@ -110,23 +150,150 @@ def sparse_rewards(outcome_code: np.ndarray, w: RewardConfig) -> tuple[np.ndarra
     return att, dfd
 
 
-def out_of_bounds(position_km: np.ndarray, config: Config) -> np.ndarray:
-    """Paper eq. 9 R_1: on or beyond the boundary. ``(..., 2)`` -> ``(...)``."""
-    a = config.arena
-    x, y = position_km[..., 0], position_km[..., 1]
-    return (x <= a.x_min_km) | (x >= a.x_max_km) | (y <= a.y_min_km) | (y >= a.y_max_km)
+class Reward(NamedTuple):
+    """One side's reward after a step; arrays of the batch shape."""
+
+    raw: RewardParts  # the unweighted guided terms
+    parts: dict[str, np.ndarray]  # REWARD_TERMS -> weighted part
+    total: np.ndarray  # the parts summed in REWARD_TERMS order
 
 
-def hit_obstacle(position_km: np.ndarray, obstacles_km: np.ndarray) -> np.ndarray:
-    """Paper eq. 9 R_2: distance to some centre <= its radius.
+def reward(
+    prev_goal_distance_km: np.ndarray,
+    goal_distance_km: np.ndarray,
+    fractions: np.ndarray,
+    speed_kmps: np.ndarray,
+    max_speed_kmps: float,
+    optimal_offset_rad: np.ndarray,
+    sparse: np.ndarray,
+    weights: RewardConfig,
+) -> Reward:
+    """The reward of one side (paper eq. 7-9): named weighted parts and their sum.
 
-    ``position_km`` ``(..., 2)``, ``obstacles_km`` ``(..., n, 3)`` -> ``(...)``.
+    Shapes: ``(...)`` except ``fractions`` ``(..., n_rays)`` (free fractions before marking).
+    ``sparse`` is the side's entry of :func:`sparse_rewards`.
     """
-    rel = obstacles_km[..., :2] - np.asarray(position_km)[..., None, :]
-    return np.any(np.hypot(rel[..., 0], rel[..., 1]) <= obstacles_km[..., 2], axis=-1)
+    raw = guided_terms(
+        prev_goal_distance_km,
+        goal_distance_km,
+        fractions,
+        speed_kmps,
+        max_speed_kmps,
+        optimal_offset_rad,
+    )
+    parts = raw.weighted(weights, sparse)
+    total = 0.0
+    for k in REWARD_TERMS:
+        total = total + parts[k]
+    return Reward(raw, parts, total)
 
 
-def distance(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Euclidean distance between ``(..., 2)`` points."""
-    d = np.asarray(p, dtype=float) - np.asarray(q, dtype=float)
-    return np.hypot(d[..., 0], d[..., 1])
+def target_position(config: Config) -> np.ndarray:
+    """``(2,)`` centre of the target zone, km."""
+    return np.array([config.target.x_km, config.target.y_km])
+
+
+def goal_position(uav: str, positions_km: Mapping[str, np.ndarray], target_km: np.ndarray):
+    """A UAV's goal: the attacker's is the target, the defender's the attacker's position."""
+    if uav == "attacker":
+        return target_km
+    return positions_km["attacker"]
+
+
+class Observed(NamedTuple):
+    """What one UAV's readings give after :func:`observe`; arrays of the batch shape."""
+
+    state: np.ndarray  # (..., 4 + n_rays) paper eq. 4, the optimal ray's entry marked 2
+    optimal_offset: np.ndarray  # (...) the optimal ray's angle relative to the heading, rad
+    goal_distance: np.ndarray  # (...) distance to the goal, km
+
+
+def observe(
+    positions_km: Mapping[str, np.ndarray],
+    headings_rad: Mapping[str, np.ndarray],
+    speeds_kmps: Mapping[str, np.ndarray],
+    fractions: Mapping[str, np.ndarray],
+    offsets_rad: np.ndarray,
+    config: Config,
+) -> dict[str, Observed]:
+    """The state refresh of every flying UAV (the keys of ``positions_km``).
+
+    Readings per UAV: position ``(..., 2)``, heading ``(...)`` in [0, 2 pi) (see
+    :func:`wrap_heading`), speed ``(...)``, free fractions ``(..., n_rays)``; ``offsets_rad``
+    ``(n_rays,)`` the ray angles relative to the heading.
+    """
+    arena = config.arena
+    target = target_position(config)
+    out = {}
+    for uav, pos in positions_km.items():
+        goal = goal_position(uav, positions_km, target)
+        frac = fractions[uav]
+        opt = optimal_ray(frac, headings_rad[uav], pos, goal, offsets_rad)
+        state = uav_state(
+            pos,
+            headings_rad[uav],
+            speeds_kmps[uav],
+            frac,
+            opt,
+            arena.x_max_km,
+            arena.y_max_km,
+            config.uav(uav).max_speed_kmps,
+        )
+        out[uav] = Observed(state, offsets_rad[opt], distance(pos, goal))
+    return out
+
+
+def event_code(
+    positions_km: Mapping[str, np.ndarray],
+    obstacles_km: np.ndarray,
+    config: Config,
+    early_end: bool,
+    steps: np.ndarray | int,
+    maybe_hit: Mapping[str, np.ndarray] | None = None,
+) -> np.ndarray:
+    """Outcome code per world after a step: the first event in OUTCOMES order, else timeout.
+
+    Args:
+      positions_km: ``{uav: (..., 2)}`` the flying UAVs (absent UAVs fire no event).
+      obstacles_km: ``(..., n, 3)`` obstacle rows (x, y, r).
+      config: arena, target and ``sim.max_steps``.
+      early_end: the stage ends when the attacker is closer to the target than the defender.
+      steps: ``(...)`` control steps taken so far; at ``sim.max_steps`` a running world times
+        out.
+      maybe_hit: optional ``{uav: (B,) bool}`` broadphase: the rows where an obstacle hit is
+        possible at all (a superset of the hits; see :func:`hit_obstacle`).
+
+    Returns:
+      ``(...)`` int codes of :data:`uavmj.sim.outcomes.OUTCOMES`, RUNNING (-1) where none.
+    """
+    a = positions_km.get("attacker")
+    d = positions_km.get("defender")
+    shape = np.shape(next(iter(positions_km.values())))[:-1]
+    false = np.zeros(shape, dtype=bool)
+    maybe = maybe_hit or {}
+    target = target_position(config)
+    tc = config.target
+
+    def crashed(uav: str, p: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        if p is None:
+            return false, false
+        return out_of_bounds(p, config.arena), hit_obstacle(p, obstacles_km, maybe.get(uav))
+
+    a_out, a_hit = crashed("attacker", a)
+    d_out, d_hit = crashed("defender", d)
+    intercepted = reached = passed = false
+    if a is not None:
+        a_target = distance(a, target)
+        reached = a_target <= tc.radius_km
+    if a is not None and d is not None:
+        intercepted = distance(a, d) <= tc.kill_radius_km
+        if early_end:
+            passed = a_target < distance(d, target)
+    code = classify(a_out, a_hit, d_out, d_hit, intercepted, reached, passed)
+    timeout = (code == RUNNING) & (np.asarray(steps) >= config.sim.max_steps)
+    return np.where(timeout, CODE["timeout"], code)
+
+
+def terminal_discount(code: np.ndarray | int) -> np.ndarray:
+    """Discount of a finished episode: 1 for a timeout (truncation), 0 for an event."""
+    return np.where(np.asarray(code) == CODE["timeout"], 1.0, 0.0)

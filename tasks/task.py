@@ -24,16 +24,9 @@ from dm_env import specs
 
 from uavmj.sim import names
 from uavmj.sim.config import Config
-from uavmj.sim.lidar import optimal_ray
-from uavmj.sim.outcomes import CODE, OUTCOMES, RUNNING, classify
+from uavmj.sim.outcomes import OUTCOMES, RUNNING
 from uavmj.sim.physics import UavPhysics
-from uavmj.sim.scenarios import (
-    Scenario,
-    ScenarioError,
-    load_scenarios,
-    parse_scenario,
-    sample_scenario,
-)
+from uavmj.sim.scenarios import Scenario, sample_scenario, scenario_list
 from uavmj.tasks import rules
 from uavmj.tasks.stages import StageSpec
 
@@ -43,28 +36,13 @@ STATE_SIZE = 11
 
 
 class ScenarioSource:
-    """Where each episode's layout comes from: sampled, fixed, or a file's lines in turn."""
+    """Where each episode's layout comes from: sampled, fixed, or a file's lines in turn.
+
+    ``scenario`` takes every form of :func:`uavmj.sim.scenarios.scenario_list`.
+    """
 
     def __init__(self, scenario: ScenarioLike) -> None:
-        self._fixed: list[Scenario] | None
-        if scenario is None:
-            self._fixed = None
-        elif isinstance(scenario, Scenario):
-            self._fixed = [scenario]
-        elif isinstance(scenario, Mapping):
-            self._fixed = [parse_scenario(dict(scenario))]
-        elif isinstance(scenario, (str, Path)):
-            self._fixed = load_scenarios(scenario)
-        else:
-            self._fixed = list(scenario)
-        if self._fixed:
-            first = self._fixed[0].radii_km
-            for k, sc in enumerate(self._fixed):
-                if sc.radii_km != first:
-                    raise ScenarioError(
-                        f"scenario {k + 1} has obstacle radii {list(sc.radii_km)} but scenario 1 "
-                        f"has {list(first)}: one environment needs one set of radii"
-                    )
+        self._fixed: list[Scenario] | None = scenario_list(scenario)
         self.index = 0
 
     def radii_km(self, config: Config) -> tuple[float, ...]:
@@ -145,10 +123,8 @@ class UavTask(base.Task):
         return collections.OrderedDict((k, specs.Array(shape, np.float64, name=k)) for k in keys)
 
     # -------------------------------------------------------------- episodes
-    def _goal(self, physics: UavPhysics, uav: str) -> np.ndarray:
-        if uav == "attacker":
-            return physics.target_km()
-        return physics.position("attacker")
+    def _positions(self, physics: UavPhysics) -> dict[str, np.ndarray]:
+        return {u: physics.position(u) for u in self.active_uavs}
 
     def initialize_episode(self, physics: UavPhysics) -> None:
         sc = self.scenarios.next(self.config, self.random)
@@ -165,88 +141,81 @@ class UavTask(base.Task):
         self.steps = 0
         self.outcome = None
         self.reward_terms, self.raw_terms, self.rewards = {}, {}, {}
+        pos = self._positions(physics)
+        target = rules.target_position(self.config)
         self._goal_distance = {
-            u: float(rules.distance(physics.position(u), self._goal(physics, u)))
+            u: float(rules.distance(pos[u], rules.goal_position(u, pos, target)))
             for u in self.active_uavs
         }
         self._fresh = False  # sensors are computed by after_reset, after this method
 
-    def _refresh(self, physics: UavPhysics) -> dict[str, dict[str, Any]]:
-        """Read every active UAV and compute its state; returns the readings per UAV."""
-        arena = self.config.arena
-        offsets = physics.ray_offsets()
-        readings = {}
-        for uav in self.active_uavs:
-            pos, heading, speed = physics.position(uav), physics.heading(uav), physics.speed(uav)
-            frac = physics.rays(uav)
-            opt = int(optimal_ray(frac, heading, pos, self._goal(physics, uav), offsets))
-            v_max = self.config.uav(uav).max_speed_kmps
-            state = rules.uav_state(
-                pos, heading, speed, frac, opt, arena.x_max_km, arena.y_max_km, v_max
-            )
-            self._states[uav] = state
-            readings[uav] = dict(pos=pos, speed=speed, frac=frac, offset=offsets[opt])
+    def _refresh(self, physics: UavPhysics) -> tuple[dict[str, Any], dict[str, rules.Observed]]:
+        """Read every active UAV and compute its state: ``(readings, rules.observe(...))``."""
+        au = self.active_uavs
+        readings = {
+            "pos": self._positions(physics),
+            "heading": {u: physics.heading(u) for u in au},
+            "speed": {u: physics.speed(u) for u in au},
+            "frac": {u: physics.rays(u) for u in au},
+        }
+        observed = rules.observe(
+            readings["pos"],
+            readings["heading"],
+            readings["speed"],
+            readings["frac"],
+            physics.ray_offsets(),
+            self.config,
+        )
+        self._states = {u: o.state for u, o in observed.items()}
         self._fresh = True
-        return readings
+        return readings, observed
+
+    def _command(self, physics: UavPhysics, uav: str, action) -> None:
+        cfg = self.config.uav(uav)
+        u = np.asarray(action, dtype=float).reshape(2)
+        accel, turn = rules.scale_action(u, cfg.max_accel_kmps2, cfg.max_turn_rate_radps)
+        physics.set_command(uav, accel, turn)
 
     def before_step(self, action, physics: UavPhysics) -> None:
         if not self._fresh:
             self._refresh(physics)
         if self.learner:
-            physics.set_action(self.learner, np.asarray(action, dtype=float))
+            self._command(physics, self.learner, action)
         else:
             for uav in self.learners:
-                physics.set_action(uav, np.asarray(action[uav], dtype=float))
+                self._command(physics, uav, action[uav])
         for uav, policy in self.opponents.items():
-            physics.set_action(uav, np.asarray(policy(self._states[uav].copy()), dtype=float))
-
-    def _event_code(self, physics: UavPhysics) -> int:
-        cfg = self.config
-        both = "defender" in self.active_uavs and "attacker" in self.active_uavs
-        a_in = "attacker" in self.active_uavs
-        d_in = "defender" in self.active_uavs
-        d_uavs = physics.distance_between_uavs() if both else np.inf
-        a_target = physics.distance_to_target("attacker") if a_in else np.inf
-        d_target = physics.distance_to_target("defender") if d_in else np.inf
-        code = classify(
-            a_in and physics.out_of_bounds("attacker"),
-            a_in and physics.hit_obstacle("attacker"),
-            d_in and physics.out_of_bounds("defender"),
-            d_in and physics.hit_obstacle("defender"),
-            both and d_uavs <= cfg.target.kill_radius_km,
-            a_in and a_target <= cfg.target.radius_km,
-            both and self.early_end and a_target < d_target,
-        )
-        return int(code)
+            self._command(physics, uav, policy(self._states[uav].copy()))
 
     def after_step(self, physics: UavPhysics) -> None:
         self.steps += 1
-        readings = self._refresh(physics)
-        code = self._event_code(physics)
-        if code == RUNNING and self.steps >= self.config.sim.max_steps:
-            code = CODE["timeout"]
-        self.outcome = OUTCOMES[code] if code != RUNNING else None
-        sparse = dict(
-            zip(names.UAVS, rules.sparse_rewards(np.array(code), self.config.reward), strict=True)
-        )
-        for uav in self.active_uavs:
-            r = readings[uav]
-            d_now = float(rules.distance(r["pos"], self._goal(physics, uav)))
-            parts = rules.guided_terms(
-                self._goal_distance[uav],
-                d_now,
-                r["frac"],
-                r["speed"],
-                self.config.uav(uav).max_speed_kmps,
-                r["offset"],
+        readings, observed = self._refresh(physics)
+        code = int(
+            rules.event_code(
+                readings["pos"], physics.obstacles(), self.config, self.early_end, self.steps
             )
-            self._goal_distance[uav] = d_now
-            weighted = parts.weighted(self.config.reward, sparse[uav])
-            self.reward_terms[uav] = {k: float(v) for k, v in weighted.items()}
+        )
+        self.outcome = OUTCOMES[code] if code != RUNNING else None
+        w = self.config.reward
+        sparse = dict(zip(names.UAVS, rules.sparse_rewards(np.array(code), w), strict=True))
+        for uav in self.active_uavs:
+            o = observed[uav]
+            r = rules.reward(
+                self._goal_distance[uav],
+                o.goal_distance,
+                readings["frac"][uav],
+                readings["speed"][uav],
+                self.config.uav(uav).max_speed_kmps,
+                o.optimal_offset,
+                sparse[uav],
+                w,
+            )
+            self._goal_distance[uav] = float(o.goal_distance)
+            self.reward_terms[uav] = {k: float(v) for k, v in r.parts.items()}
             self.raw_terms[uav] = {
-                k: float(getattr(parts, k)) for k in ("distance", "lidar", "speed", "heading")
+                k: float(getattr(r.raw, k)) for k in ("distance", "lidar", "speed", "heading")
             }
-            self.rewards[uav] = float(sum(self.reward_terms[uav][k] for k in rules.REWARD_TERMS))
+            self.rewards[uav] = float(r.total)
 
     def get_observation(self, physics: UavPhysics) -> collections.OrderedDict:
         if not self._fresh:
@@ -266,7 +235,7 @@ class UavTask(base.Task):
     def get_termination(self, physics: UavPhysics) -> float | None:
         if self.outcome is None:
             return None
-        return 1.0 if self.outcome == "timeout" else 0.0
+        return float(rules.terminal_discount(OUTCOMES.index(self.outcome)))
 
     def success(self, outcome: str | None = None) -> bool:
         """Whether ``outcome`` (default: this episode's) is a win for the stage's judged side."""

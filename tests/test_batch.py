@@ -213,3 +213,27 @@ def test_time_inside_mujoco_is_accounted_per_model():
         assert 0.0 < res["mujoco_seconds"]["rays"] < res["wall_seconds"]
     inside = dyn["mujoco_seconds"]["physics"] + dyn["mujoco_seconds"]["rays"]
     assert 0.0 < dyn["mujoco_seconds"]["physics"] and inside < dyn["wall_seconds"]
+
+
+def test_step_compact_matches_step_and_states_are_read_only():
+    pilot = optimal_heading_attacker(CONFIG)
+    full = BatchEnv("stage1", 6, config=CONFIG, seed=3)
+    compact = BatchEnv("stage1", 6, config=CONFIG, seed=3)
+    full.reset()
+    compact.reset()
+    while full.n_active:
+        ids = full.active_ids
+        s = compact.states()["attacker"]
+        with pytest.raises(ValueError):
+            s[0, 0] = 1.0
+        np.testing.assert_array_equal(s, full.active_obs()["attacker"])
+        a = pilot(s)
+        step = full.step(a)
+        cs = compact.step_compact(a)
+        np.testing.assert_array_equal(cs.ids, ids)
+        np.testing.assert_array_equal(cs.reward["attacker"], step.reward[ids])
+        np.testing.assert_array_equal(cs.outcome, step.outcome[ids])
+    assert compact.n_active == 0
+    np.testing.assert_array_equal(compact.outcome, full.outcome)
+    np.testing.assert_array_equal(compact.steps, full.steps)
+    np.testing.assert_array_equal(compact.returns["attacker"], full.returns["attacker"])

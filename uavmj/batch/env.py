@@ -4,10 +4,12 @@
 at once: batched observations out, batched actions in, a termination mask and an outcome code
 per world. Finished worlds drop out of every later computation (the active set is compacted).
 The rules are those of the single-environment task (:class:`uavmj.tasks.UavTask`): the same
-:func:`uavmj.sim.models.kinematic_step`, the same MuJoCo ray casting, and :mod:`uavmj.tasks.rules`
-and :func:`uavmj.sim.outcomes.classify` applied to arrays. World ``k`` reproduces the single-env
-episode with the same scenario and actions (``tests/test_batch.py``).
-:func:`run_episodes` drives whole evaluations (one policy call per step on a batch).
+:func:`uavmj.sim.models.kinematic_step`, the same MuJoCo ray casting, and the same functions of
+:mod:`uavmj.tasks.rules` (action scaling, state refresh, events, rewards) applied to arrays.
+World ``k`` reproduces the single-env episode with the same scenario and actions
+(``tests/test_batch.py``).
+:func:`uavmj.batch.driver.run_episodes` drives whole evaluations (one policy call per step on a
+batch); the models are cut by :mod:`uavmj.batch.models`.
 
 How the work is split:
 
@@ -23,56 +25,34 @@ How the work is split:
   (kinematics only), ``rays="sensor"`` evaluates the world's rangefinder sensors (bit-identical to
   the single env, slower). Geoms beyond every UAV's lidar range are switched off per world first
   (a broadphase that changes no reading below the range, hence no free fraction).
-
->>> from uavmj.batch import run_episodes
->>> from uavmj.tasks.heuristics import optimal_heading_attacker
->>> res = run_episodes("stage1", optimal_heading_attacker(), 100, seed=0, progress=False)
->>> sum(res["outcomes"].values())
-100
 """
 
 from __future__ import annotations
 
 import contextlib
-import copy
-import math
 import os
-import sys
-import threading
 import time
-import xml.etree.ElementTree as ET
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from pathlib import Path
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import mujoco
 import mujoco.batch
 import numpy as np
 
+from uavmj.batch.models import packed_dynamics_model, sensing_model
 from uavmj.sim import names
 from uavmj.sim.config import Config, replace
-from uavmj.sim.lidar import TWO_PI, optimal_ray, ray_fractions
+from uavmj.sim.lidar import ray_fractions
 from uavmj.sim.models import kinematic_step
-from uavmj.sim.outcomes import CODE, OUTCOMES, RUNNING, classify
-from uavmj.sim.scenarios import (
-    Scenario,
-    ScenarioError,
-    episode_scenario,
-    load_scenarios,
-    parse_scenario,
-)
-from uavmj.sim.world import lidar_offsets_rad, world_xml
+from uavmj.sim.outcomes import RUNNING
+from uavmj.sim.scenarios import Scenario, episode_scenario, scenario_list
+from uavmj.sim.world import lidar_offsets_rad
 from uavmj.tasks import rules
-from uavmj.tasks.stages import stage_spec
 
-__all__ = [
-    "BatchEnv",
-    "BatchStep",
-    "RAY_BACKENDS",
-    "episode_scenario",
-    "evaluate_batched",
-    "run_episodes",
-]
+if TYPE_CHECKING:
+    from uavmj.tasks.task import UavTask
+
+__all__ = ["RAY_BACKENDS", "BatchEnv", "BatchStep", "CompactStep", "UavLimits"]
 
 Policy = Callable[[np.ndarray], np.ndarray]
 #: ``"sensor"``: the world's rangefinder sensors (bit-identical to the single env);
@@ -82,8 +62,6 @@ RAY_BACKENDS = ("sensor", "ray")
 _STAGE_POS = int(mujoco.mjtStage.mjSTAGE_POS)
 #: Geoms farther than range + this from a UAV are skipped by its rays (km; far above rounding).
 _CULL_MARGIN_KM = 1e-6
-#: Worlds a worker of run_episodes should have at least before a second worker is used.
-_MIN_WORKER_BATCH = 1000
 #: UAV bodies per MuJoCo simulation of the packed dynamics model (fastest measured here).
 _UAVS_PER_SIM = 12
 
@@ -97,166 +75,41 @@ class BatchStep(NamedTuple):
     outcome: np.ndarray  # (N,) int: code of uavmj.sim.outcomes.OUTCOMES, RUNNING (-1) while running
 
 
-# ------------------------------------------------------------------------------- scenarios
+class CompactStep(NamedTuple):
+    """What :meth:`BatchEnv.step_compact` returns: rows of the worlds active before the step."""
+
+    ids: np.ndarray  # (B,) world ids of the rows
+    reward: dict[str, np.ndarray]  # uav -> (B,) rewards of every flying UAV
+    outcome: np.ndarray  # (B,) int: outcome code, RUNNING (-1) where the world goes on
 
 
-def _scenario_list(scenarios: Any) -> list[Scenario] | None:
-    if scenarios is None:
-        return None
-    if isinstance(scenarios, Scenario):
-        out = [scenarios]
-    elif isinstance(scenarios, Mapping):
-        out = [parse_scenario(dict(scenarios))]
-    elif isinstance(scenarios, (str, Path)):
-        out = load_scenarios(scenarios)
-    else:
-        out = [s if isinstance(s, Scenario) else parse_scenario(dict(s)) for s in scenarios]
-    if not out:
-        raise ScenarioError("scenarios is empty")
-    first = out[0].radii_km
-    for k, sc in enumerate(out):
-        if sc.radii_km != first:
-            raise ScenarioError(
-                f"scenario {k + 1} has obstacle radii {list(sc.radii_km)} but scenario 1 has "
-                f"{list(first)}: one batch needs one set of radii"
-            )
-    return out
+class UavLimits(NamedTuple):
+    """One UAV's limits, from :class:`uavmj.sim.config.UavConfig`."""
+
+    accel_max: float  # km/s^2
+    turn_max: float  # rad/s
+    speed_max: float  # km/s
+    lidar_range: float  # km
+
+    @classmethod
+    def of(cls, config: Config, uav: str) -> UavLimits:
+        c = config.uav(uav)
+        return cls(c.max_accel_kmps2, c.max_turn_rate_radps, c.max_speed_kmps, c.lidar_range_km)
 
 
-# ---------------------------------------------------------------------------------- models
-def _sensing_model(
-    config: Config,
-    radii: tuple[float, ...],
-    active: tuple[str, ...],
-    defender_visible: bool,
-    rays: str,
-) -> mujoco.MjModel:
-    """The world MJCF with only what the rays can see (and, for ``"sensor"``, the rangefinders).
-
-    Removed: inactive UAVs (parked and invisible in the single env), actuators, cameras,
-    lights, the ground plane (parallel to the rays), the UAV visuals (above the ray plane) and
-    the attacker's hull (never visible, DESIGN 3.7); with ``rays="ray"`` also every UAV body
-    but a visible defender's hull, and all sites and sensors (rays are cast from the poses).
-    Rays never hit any of these, so readings are those of the full model.
-    """
-    spec = mujoco.MjSpec.from_string(world_xml(config, radii))
-    keep = set(active)
-    if rays == "ray":
-        keep = {"defender"} if defender_visible and "defender" in active else set()
-    for body in list(spec.worldbody.bodies):
-        if body.name in names.UAVS and body.name not in keep:
-            spec.delete(body)
-    for actuator in list(spec.actuators):
-        spec.delete(actuator)
-    for el in list(spec.worldbody.cameras) + list(spec.worldbody.lights):
-        spec.delete(el)
-    spec.delete(spec.geom(names.GROUND))
-    if rays == "ray":
-        for site in list(spec.sites):
-            spec.delete(site)
-        for sensor in list(spec.sensors):
-            spec.delete(sensor)
-    for uav in keep:
-        spec.delete(spec.geom(names.visual_geom(uav)))
-        if rays != "ray":
-            spec.delete(spec.site(names.thrust_site(uav)))
-        if uav == "attacker":
-            spec.delete(spec.geom(names.hull_geom(uav)))
-        else:
-            spec.geom(names.hull_geom(uav)).rgba[3] = 1.0 if defender_visible else 0.0
-    # Rays read a geom's alpha from its material when it has one: drop the materials so that
-    # per-world geom_rgba can switch far geoms off (BatchEnv._cull).
-    for geom in spec.geoms:
-        geom.material = ""
-    return spec.compile()
-
-
-def _is_dead_actuator(a: ET.Element) -> bool:
-    """A ``general`` actuator without dynamics whose gain and bias are all zero: force 0."""
-
-    def zeros(key: str) -> bool:
-        return all(float(v) == 0.0 for v in a.get(key, "0").split())
-
-    return (
-        a.tag == "general"
-        and a.get("dyntype", "none") == "none"
-        and a.get("gaintype", "fixed") == "fixed"
-        and a.get("biastype", "none") in ("none", "affine")
-        and zeros("gainprm")
-        and zeros("biasprm")
-    )
-
-
-#: Pipeline stages the packed dynamics model has nothing for (no constraints, sensors, springs,
-#: joint dampers, collisions): skipping them changes no number.
-_DYN_DISABLE = (
-    mujoco.mjtDisableBit.mjDSBL_CONSTRAINT,
-    mujoco.mjtDisableBit.mjDSBL_SENSOR,
-    mujoco.mjtDisableBit.mjDSBL_SPRING,
-    mujoco.mjtDisableBit.mjDSBL_DAMPER,
-    mujoco.mjtDisableBit.mjDSBL_WARMSTART,
-    mujoco.mjtDisableBit.mjDSBL_MIDPHASE,
-)
-
-
-def _packed_dynamics_model(config: Config, active: tuple[str, ...], pack: int) -> mujoco.MjModel:
-    """``pack`` copies of the active UAVs' bodies, joints and actuators, named ``w<k>_<name>``.
-
-    Each copy is an independent kinematic tree (no contacts, no gravity), so MuJoCo computes each
-    one with the same arithmetic as in the full world model: trajectories are bit-identical
-    (``tests/test_batch.py``). Actuators that can only produce zero force (the drag servo when
-    ``dynamics.drag_per_s = 0``) and pipeline stages the model has nothing for are left out.
-    """
-    root = ET.fromstring(world_xml(config))
-    world = root.find("worldbody")
-    bodies = {b.get("name"): b for b in world.findall("body")}
-    for child in list(world):
-        world.remove(child)
-    root.remove(root.find("sensor"))
-    actuators = root.find("actuator")
-    templates = list(actuators)
-    for a in templates:
-        actuators.remove(a)
-    templates = [a for a in templates if not _is_dead_actuator(a)]
-    for k in range(pack):
-        for uav in active:
-            body = copy.deepcopy(bodies[uav])
-            for el in list(body):
-                if el.tag == "geom" or (
-                    el.tag == "site" and el.get("name") != names.thrust_site(uav)
-                ):
-                    body.remove(el)
-            for el in body.iter():
-                if "name" in el.attrib:
-                    el.set("name", f"w{k}_{el.get('name')}")
-            world.append(body)
-            for a in templates:
-                ref = a.get("site") or a.get("joint")
-                if ref in (names.thrust_site(uav), names.joint_yaw(uav)):
-                    a2 = copy.deepcopy(a)
-                    for key in ("name", "site", "joint"):
-                        if key in a2.attrib:
-                            a2.set(key, f"w{k}_{a2.get(key)}")
-                    actuators.append(a2)
-    model = mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode"))
-    model.opt.jacobian = int(mujoco.mjtJacobian.mjJAC_SPARSE)
-    for flag in _DYN_DISABLE:
-        model.opt.disableflags |= int(flag)
-    return model
-
-
-def _default_threads() -> int:
+def default_threads() -> int:
+    """The CPUs this process may use."""
     try:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # pragma: no cover - not Linux
         return max(1, os.cpu_count() or 1)
 
 
-def _task_settings(task_name: str, config: Config, opponent: Callable | None):
+def _task_settings(task_name: str, config: Config, opponent: Callable | None) -> UavTask:
+    """The single-env task of these settings: who learns, flies, sees whom, the opponents."""
     from uavmj.tasks import make_task
 
-    task = make_task(task_name, config=config, seed=0, opponent=opponent)
-    return task
+    return make_task(task_name, config=config, seed=0, opponent=opponent)
 
 
 # ---------------------------------------------------------------------------- the batch env
@@ -318,8 +171,8 @@ class BatchEnv:
         self.early_end: bool = task.early_end
         self.attacker_sees_defender = task.attacker_sees_defender
         self.learner: str | None = task.learner
-        self.nthread = int(nthread or _default_threads())
-        self._scenarios = _scenario_list(scenarios)
+        self.nthread = int(nthread or default_threads())
+        self._scenarios = scenario_list(scenarios, "batch")
         radii = (
             self._scenarios[0].radii_km
             if self._scenarios
@@ -329,7 +182,7 @@ class BatchEnv:
 
         # The sensing model: obstacles as mocap bodies, one row of mocap_pos per world.
         defender_visible = self.attacker_sees_defender and "defender" in self.active_uavs
-        self.sense_model = _sensing_model(
+        self.sense_model = sensing_model(
             config, self._radii_key, self.active_uavs, defender_visible, rays
         )
         m = self.sense_model
@@ -365,16 +218,7 @@ class BatchEnv:
         self._ray_height = h
         self._nstep = config.sim.n_substeps
         self._dt = self._nstep * m.opt.timestep
-        self._limits = {
-            u: (
-                config.uav(u).max_accel_kmps2,
-                config.uav(u).max_turn_rate_radps,
-                config.uav(u).max_speed_kmps,
-                config.uav(u).lidar_range_km,
-            )
-            for u in self.active_uavs
-        }
-        self._target = np.array([config.target.x_km, config.target.y_km])
+        self._limits = {u: UavLimits.of(config, u) for u in self.active_uavs}
         self._arange = np.arange(self.n_worlds, dtype=np.int32)
         # Broadphase: a geom that no ray of a world can reach within the lidar range is switched
         # off for that world (alpha 0, which rays skip). Every reading it could give is at or
@@ -392,7 +236,7 @@ class BatchEnv:
         margin = _CULL_MARGIN_KM
         self._hit2 = (self._radii + margin) ** 2
         self._reach2 = {
-            u: (self._limits[u][3] + self._radii + margin) ** 2 for u in self.active_uavs
+            u: (self._limits[u].lidar_range + self._radii + margin) ** 2 for u in self.active_uavs
         }
         nr = len(self.active_uavs) * n_rays
         self._pnt = np.zeros((self.n_worlds, nr, 3))
@@ -431,7 +275,7 @@ class BatchEnv:
     def _setup_dynamics(self, pack: int | None) -> None:
         active = self.active_uavs
         self.pack = int(pack or max(1, _UAVS_PER_SIM // len(active)))
-        dm = _packed_dynamics_model(self.config, active, self.pack)
+        dm = packed_dynamics_model(self.config, active, self.pack)
         self.dyn_model = dm
         nsim = -(-self.n_worlds // self.pack)
         self._dyn = mujoco.batch.Batch(dm, nsim, nthread=self.nthread)
@@ -590,22 +434,13 @@ class BatchEnv:
                 lo, hi = self._actrange[u]
                 self._act[u] = np.minimum(np.maximum(v, lo), hi)
                 self._warm[u] = np.zeros((nb, 3))
-        # The goal distance at the start (UavTask.initialize_episode).
-        self._goal_distance = {}
-        pos = {u: self._qpos[u][:, :2] for u in self.active_uavs}
-        for u in self.active_uavs:
-            self._goal_distance[u] = rules.distance(pos[u], self._goal(u, pos))
         self._refresh()
+        self._goal_distance = {u: o.goal_distance for u, o in self._observed.items()}
         for u in self.active_uavs:
             self._obs_full[u][:nb] = self._state[u]
         return self.observation()
 
     # ------------------------------------------------------------------------------ step
-    def _goal(self, uav: str, pos: dict[str, np.ndarray]) -> np.ndarray:
-        if uav == "attacker":
-            return self._target
-        return pos["attacker"]
-
     def _cast(self) -> dict[str, np.ndarray]:
         """Rangefinder distances ``{uav: (B, n_rays)}`` at the current poses (km; -1: miss).
 
@@ -650,7 +485,7 @@ class BatchEnv:
             d2 = dx * dx + dy * dy
             self._d2[u] = d2
             near |= d2 <= self._reach2[u]
-            reach = self._limits[u][3] + _CULL_MARGIN_KM
+            reach = self._limits[u].lidar_range + _CULL_MARGIN_KM
             walls[:, 0] |= q[:, 0] - a.x_min_km <= reach
             walls[:, 1] |= a.x_max_km - q[:, 0] <= reach
             walls[:, 2] |= q[:, 1] - a.y_min_km <= reach
@@ -660,41 +495,24 @@ class BatchEnv:
         alpha[:, self._wall_geoms] = walls
         if self._hull is not None:
             g, r = self._hull
-            reach = self._limits["attacker"][3] + r + _CULL_MARGIN_KM
+            reach = self._limits["attacker"].lidar_range + r + _CULL_MARGIN_KM
             d = self._qpos["attacker"][:, :2] - self._qpos["defender"][:, :2]
             alpha[:, g] = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] <= reach * reach
 
     def _refresh(self) -> None:
-        """Rays, readouts and 11-number states of the active worlds (UavTask._refresh)."""
+        """Rays, readouts and 11-number states of the active worlds (:func:`rules.observe`)."""
         dist = self._cast()
-        arena = self.config.arena
-        self._pos, self._heading, self._speed, self._frac, self._opt_offset = {}, {}, {}, {}, {}
-        self._state = {}
+        self._pos, self._heading, self._speed, self._frac = {}, {}, {}, {}
         for u in self.active_uavs:
             q, qv = self._qpos[u], self._qvel[u]
             self._pos[u] = q[:, :2]
-            # as UavPhysics.heading and .speed
-            heading = np.mod(q[:, 2], TWO_PI)
-            heading[heading >= TWO_PI] = 0.0
-            self._heading[u] = heading
+            self._heading[u] = rules.wrap_heading(q[:, 2])
             self._speed[u] = np.hypot(qv[:, 0], qv[:, 1])
-        for u in self.active_uavs:
-            frac = ray_fractions(dist[u], self._limits[u][3])
-            opt = optimal_ray(
-                frac, self._heading[u], self._pos[u], self._goal(u, self._pos), self._offsets
-            )
-            self._frac[u] = frac
-            self._opt_offset[u] = self._offsets[opt]
-            self._state[u] = rules.uav_state(
-                self._pos[u],
-                self._heading[u],
-                self._speed[u],
-                frac,
-                opt,
-                arena.x_max_km,
-                arena.y_max_km,
-                self._limits[u][2],
-            )
+            self._frac[u] = ray_fractions(dist[u], self._limits[u].lidar_range)
+        self._observed = rules.observe(
+            self._pos, self._heading, self._speed, self._frac, self._offsets, self.config
+        )
+        self._state = {u: o.state for u, o in self._observed.items()}
 
     def _actions(self, actions: Any) -> dict[str, np.ndarray]:
         nb = len(self._ids)
@@ -748,6 +566,27 @@ class BatchEnv:
         reward = reward_full[self.learner] if self.learner else reward_full
         return BatchStep(self.observation(), reward, self.done.copy(), self.outcome.copy())
 
+    def step_compact(self, actions: Any) -> CompactStep:
+        """One control step of the active worlds, without :meth:`step`'s full-width arrays.
+
+        For drivers that read :meth:`states` and the final :attr:`outcome`, :attr:`steps` and
+        :attr:`returns`: the worlds that end are recorded and dropped as in :meth:`step`.
+        ``actions`` as :meth:`step`. Returns the rows of the worlds active before the step.
+        """
+        ids = self._ids
+        rewards, code = self._advance(actions)
+        self._finish(code)
+        return CompactStep(ids, rewards, code)
+
+    def states(self) -> dict[str, np.ndarray]:
+        """``{uav: (B, 11)}`` read-only views of the active worlds' states (no copy)."""
+        out = {}
+        for u, s in self._state.items():
+            v = s.view()
+            v.flags.writeable = False
+            out[u] = v
+        return out
+
     def _advance(self, actions: Any) -> tuple[dict[str, np.ndarray], np.ndarray]:
         """Step the active worlds; returns their rewards and outcome codes (compact rows)."""
         if len(self._ids) == 0:
@@ -755,16 +594,13 @@ class BatchEnv:
         acts = self._actions(actions)
         accel, turn = {}, {}
         for u in self.active_uavs:
-            a_max, w_max, _, _ = self._limits[u]
-            # as UavPhysics.set_action / set_command
-            uu = np.clip(acts[u], -1.0, 1.0)
-            accel[u] = np.clip(uu[:, 0] * a_max, -a_max, a_max)
-            turn[u] = np.clip(uu[:, 1] * w_max, -w_max, w_max)
+            lim = self._limits[u]
+            accel[u], turn[u] = rules.scale_action(acts[u], lim.accel_max, lim.turn_max)
         if self.model_name == "dynamic":
             self._dyn_advance(accel, turn)
         else:
             for u in self.active_uavs:
-                a_max, w_max, v_max, _ = self._limits[u]
+                lim = self._limits[u]
                 # as KinematicModel.advance and UavPhysics.write_state
                 x, y, hd, v = kinematic_step(
                     self._qpos[u][:, 0],
@@ -774,9 +610,9 @@ class BatchEnv:
                     accel[u],
                     turn[u],
                     self._dt,
-                    v_max,
-                    a_max,
-                    w_max,
+                    lim.speed_max,
+                    lim.accel_max,
+                    lim.turn_max,
                 )
                 q = np.empty((len(x), 3))
                 q[:, 0], q[:, 1], q[:, 2] = x, y, hd
@@ -786,63 +622,30 @@ class BatchEnv:
                 self._qpos[u], self._qvel[u] = q, qv
         self._steps_c += 1
         self._refresh()
-        code = self._event_code()
-        code[(code == RUNNING) & (self._steps_c >= self.config.sim.max_steps)] = CODE["timeout"]
-        sparse = dict(zip(names.UAVS, rules.sparse_rewards(code, self.config.reward), strict=True))
+        # broadphase of the obstacle test: the rows with a centre within radius + margin
+        maybe_hit = {u: np.any(self._d2[u] <= self._hit2, axis=1) for u in self.active_uavs}
+        code = rules.event_code(
+            self._pos, self._obstacles, self.config, self.early_end, self._steps_c, maybe_hit
+        )
         w = self.config.reward
+        sparse = dict(zip(names.UAVS, rules.sparse_rewards(code, w), strict=True))
         rewards = {}
         for u in self.active_uavs:
-            d_now = rules.distance(self._pos[u], self._goal(u, self._pos))
-            parts = rules.guided_terms(
+            o = self._observed[u]
+            r = rules.reward(
                 self._goal_distance[u],
-                d_now,
+                o.goal_distance,
                 self._frac[u],
                 self._speed[u],
-                self._limits[u][2],
-                self._opt_offset[u],
-            )
-            self._goal_distance[u] = d_now
-            weighted = parts.weighted(w, sparse[u])
-            r = 0.0  # summed in UavTask.after_step's order
-            for k in rules.REWARD_TERMS:
-                r = r + weighted[k]
+                self._limits[u].speed_max,
+                o.optimal_offset,
+                sparse[u],
+                w,
+            ).total
+            self._goal_distance[u] = o.goal_distance
             rewards[u] = r
             self._ret_c[u] += r
         return rewards, code
-
-    def _event_code(self) -> np.ndarray:
-        """UavTask._event_code on arrays: the first event in OUTCOMES order, or RUNNING."""
-        cfg = self.config
-        nb = len(self._ids)
-        a_in = "attacker" in self.active_uavs
-        d_in = "defender" in self.active_uavs
-        false = np.zeros(nb, dtype=bool)
-        pos = self._pos
-        a_target = d_target = None
-        a_out = a_hit = reached = d_out = d_hit = intercepted = passed = false
-        if a_in:
-            a_target = rules.distance(pos["attacker"], self._target)
-            a_out = rules.out_of_bounds(pos["attacker"], cfg)
-            a_hit = self._hit_obstacle("attacker")
-            reached = a_target <= cfg.target.radius_km
-        if d_in:
-            d_target = rules.distance(pos["defender"], self._target)
-            d_out = rules.out_of_bounds(pos["defender"], cfg)
-            d_hit = self._hit_obstacle("defender")
-        if a_in and d_in:
-            d_uavs = rules.distance(pos["attacker"], pos["defender"])
-            intercepted = d_uavs <= cfg.target.kill_radius_km
-            if self.early_end:
-                passed = a_target < d_target
-        return classify(a_out, a_hit, d_out, d_hit, intercepted, reached, passed)
-
-    def _hit_obstacle(self, uav: str) -> np.ndarray:
-        """rules.hit_obstacle, evaluated only where a centre is within radius + margin."""
-        maybe = np.any(self._d2[uav] <= self._hit2, axis=1)
-        hit = np.zeros(len(maybe), dtype=bool)
-        if maybe.any():
-            hit[maybe] = rules.hit_obstacle(self._pos[uav][maybe], self._obstacles[maybe])
-        return hit
 
     def _finish(self, code: np.ndarray) -> None:
         """Record the worlds that ended in the full arrays and drop them from the compact ones."""
@@ -862,17 +665,16 @@ class BatchEnv:
         self._mocap = self._mocap[keep]
         self._ox, self._oy = self._ox[keep], self._oy[keep]
         self._steps_c = self._steps_c[keep]
+        # the other readouts of _refresh are recomputed before their next use; heading and
+        # speed are inputs of the kinematic step
         for store in (
             self._qpos,
             self._qvel,
             self._act,
             self._warm,
             self._goal_distance,
-            self._pos,
             self._heading,
             self._speed,
-            self._frac,
-            self._opt_offset,
             self._state,
             self._ret_c,
         ):
@@ -892,194 +694,3 @@ def _as_slice(ids: np.ndarray) -> slice | np.ndarray:
 def _start_tuple(sc: Scenario, uav: str, config: Config) -> tuple[float, float, float, float]:
     s = sc.start(uav, config)
     return (s.x, s.y, s.heading, s.speed)
-
-
-# ------------------------------------------------------------------------------- the driver
-def _policies(env: BatchEnv, policy: Any) -> dict[str, Policy]:
-    if isinstance(policy, Mapping):
-        missing = [u for u in env.learners if u not in policy]
-        if missing:
-            raise ValueError(
-                f"policies lack {missing}: task {env.task_name!r} needs {list(env.learners)}"
-            )
-        return {u: policy[u] for u in env.learners}
-    if env.learner is None:
-        raise ValueError(
-            f"task {env.task_name!r} has learners {list(env.learners)}: pass a dict of policies"
-        )
-    return {env.learner: policy}
-
-
-def run_episodes(
-    task_name: str,
-    policy: Policy | Mapping[str, Policy],
-    n_episodes: int,
-    *,
-    model: str | None = "kinematic",
-    config: Config | None = None,
-    seed: int = 0,
-    scenarios: Any = None,
-    opponent: Callable | None = None,
-    batch_size: int | None = None,
-    progress: bool = True,
-    nthread: int | None = None,
-    workers: int | None = None,
-    rays: str = "ray",
-    pack: int | None = None,
-) -> dict[str, Any]:
-    """Run ``n_episodes`` episodes of ``task_name`` in batches and count the outcomes.
-
-    Episode ``e`` plays scenario ``e % len(scenarios)`` or the layout sampled from
-    ``(seed, e)``, whatever the batch size and worker count, so every policy pair meets the same
-    layouts.
-
-    Args:
-      policy: a callable ``(B, 11) -> (B, 2)`` for the learner, called once per step on the
-        active worlds of a worker's batch, or ``{uav: callable}`` (required in the duel).
-      batch_size: worlds stepped together, over all workers (default ``min(n_episodes, 10000)``).
-      nthread: CPU threads in all (default: the CPUs this process may use).
-      workers: Python threads, each stepping its own :class:`BatchEnv` of ``batch_size /
-        workers`` worlds with ``nthread / workers`` MuJoCo threads, so that numpy work and
-        MuJoCo work of different worlds overlap (default 2 when there are 2 CPUs and at least
-        2000 worlds, else 1). With more
-        than one worker the policy is called from several threads: it must be thread-safe
-        (numpy functions and torch modules in ``no_grad`` are); pass ``workers=1`` otherwise.
-      Other arguments as :class:`BatchEnv`.
-
-    Returns:
-      dict with ``task``, ``model``, ``n_episodes``, ``outcomes`` (label -> count, every label of
-      :data:`uavmj.sim.outcomes.OUTCOMES`), ``outcome_codes`` ``(n,)``, ``lengths`` ``(n,)``,
-      ``returns`` (uav -> ``(n,)``), ``env_steps`` (sum of lengths), ``wall_seconds``,
-      ``env_steps_per_s``, ``batch_size``, ``workers`` and ``mujoco_seconds`` (``physics`` and
-      ``rays``: wall seconds inside MuJoCo's C calls, summed over the workers, whose threads
-      ran ``workers * wall_seconds`` in all).
-    """
-    if n_episodes < 1:
-        raise ValueError(f"n_episodes = {n_episodes} must be >= 1")
-    t_start = time.perf_counter()
-    nthread = int(nthread or _default_threads())
-    size = min(int(batch_size or 10_000), n_episodes)
-    if workers is None:
-        # a second worker pays when each has enough worlds to amortise its per-step overhead
-        workers = min(nthread, 2) if size >= 2 * _MIN_WORKER_BATCH else 1
-    workers = max(1, min(int(workers), size))
-    per_worker = -(-size // workers)
-    envs = [
-        BatchEnv(
-            task_name,
-            per_worker,
-            model=model,
-            config=config,
-            seed=seed,
-            scenarios=scenarios,
-            opponent=opponent,
-            nthread=max(1, nthread // workers),
-            rays=rays,
-            pack=pack,
-        )
-        for _ in range(workers)
-    ]
-    policies = _policies(envs[0], policy)
-    codes = np.full(n_episodes, RUNNING, dtype=np.int64)
-    lengths = np.zeros(n_episodes, dtype=np.int64)
-    returns = {u: np.zeros(n_episodes) for u in envs[0].active_uavs}
-    chunks = [
-        np.arange(start, min(start + per_worker, n_episodes))
-        for start in range(0, n_episodes, per_worker)
-    ]
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=n_episodes, unit="ep", file=sys.stderr, desc=task_name)
-
-    lock = threading.Lock()
-
-    def work(w: int) -> None:
-        env = envs[w]
-        for eps in chunks[w::workers]:
-            env.reset(eps)
-            while env.n_active:
-                before = env.n_active
-                obs = env._state  # compact states of the active worlds; read-only for policies
-                _, code = env._advance({u: p(obs[u]) for u, p in policies.items()})
-                env._finish(code)
-                if bar is not None:
-                    with lock:
-                        bar.update(before - env.n_active)
-            nb = len(eps)
-            codes[eps] = env.outcome[:nb]
-            lengths[eps] = env.steps[:nb]
-            for u in env.active_uavs:
-                returns[u][eps] = env.returns[u][:nb]
-
-    if workers == 1:
-        work(0)
-    else:
-        from concurrent.futures import ThreadPoolExecutor
-
-        with ThreadPoolExecutor(workers) as pool:
-            for f in [pool.submit(work, w) for w in range(workers)]:
-                f.result()
-    if bar is not None:
-        bar.close()
-    wall = time.perf_counter() - t_start
-    env_steps = int(lengths.sum())
-    return {
-        "task": task_name,
-        "model": envs[0].model_name,
-        "n_episodes": int(n_episodes),
-        "outcomes": {name: int(np.sum(codes == i)) for i, name in enumerate(OUTCOMES)},
-        "outcome_codes": codes,
-        "lengths": lengths,
-        "returns": returns,
-        "env_steps": env_steps,
-        "wall_seconds": wall,
-        "env_steps_per_s": env_steps / wall if wall > 0 else math.inf,
-        "batch_size": size,
-        "workers": workers,
-        "mujoco_seconds": {
-            k: float(sum(env.mujoco_seconds[k] for env in envs)) for k in envs[0].mujoco_seconds
-        },
-    }
-
-
-def evaluate_batched(
-    stage: str,
-    policies: Mapping[str, Policy],
-    layouts: Sequence[Scenario],
-    *,
-    config: Config,
-    batch_size: int = 10_000,
-    progress: bool = False,
-    workers: int | None = None,
-    nthread: int | None = None,
-) -> dict[str, Any]:
-    """The batch backend of :func:`uavmj.experiments.evaluation.run_episodes`: episode ``k`` flies
-    ``layouts[k]``; ``policies`` has a policy per UAV of the stage (in stage 2 the attacker's and
-    in stage 3 the defender's is the frozen opponent). The model is ``config.sim.model``.
-
-    Returns ``{"outcomes": [label, ...], "lengths": [steps, ...], "env_steps": int}`` in
-    episode order.
-    """
-    spec = stage_spec(stage)
-    opponent = policies[spec.opponent] if spec.opponent else None
-    learners = {u: policies[u] for u in spec.learners}
-    res = run_episodes(
-        stage,
-        learners,
-        len(layouts),
-        model=None,
-        config=config,
-        scenarios=list(layouts),
-        opponent=opponent,
-        batch_size=batch_size,
-        progress=progress,
-        workers=workers,
-        nthread=nthread,
-    )
-    return {
-        "outcomes": [OUTCOMES[c] for c in res["outcome_codes"]],
-        "lengths": [int(n) for n in res["lengths"]],
-        "env_steps": int(res["env_steps"]),
-    }

@@ -16,14 +16,35 @@ from typing import TYPE_CHECKING, Protocol
 import mujoco
 import numpy as np
 
-from uavmj.sim.lidar import TWO_PI
+from uavmj.sim.geometry import wrap_heading
 
 if TYPE_CHECKING:
     from uavmj.sim.physics import UavPhysics
 
 _SENSOR_OFF = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
 
-__all__ = ["DynamicModel", "KinematicModel", "UavModel", "kinematic_step", "make_model"]
+__all__ = [
+    "DynamicModel",
+    "KinematicModel",
+    "UavModel",
+    "kinematic_step",
+    "make_model",
+    "scale_action",
+]
+
+
+def scale_action(
+    action: np.ndarray, max_accel: float, max_turn_rate: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Normalised action ``(..., 2)`` -> commanded (acceleration km/s^2, turn rate rad/s).
+
+    The action is clipped to [-1, 1]; then a = u0 a_max and omega = u1 omega_max, each clipped
+    to its limit. Returns two ``(...)`` arrays.
+    """
+    u = np.clip(action, -1.0, 1.0)
+    accel = np.clip(u[..., 0] * max_accel, -max_accel, max_accel)
+    turn = np.clip(u[..., 1] * max_turn_rate, -max_turn_rate, max_turn_rate)
+    return accel, turn
 
 
 def kinematic_step(x, y, heading, speed, accel, turn_rate, dt, max_speed, max_accel, max_turn_rate):
@@ -42,9 +63,7 @@ def kinematic_step(x, y, heading, speed, accel, turn_rate, dt, max_speed, max_ac
     new_x = x + speed * dt * np.cos(new_heading)
     new_y = y + speed * dt * np.sin(new_heading)
     new_speed = np.clip(speed + a * dt, 0.0, max_speed)
-    wrapped = np.mod(new_heading, TWO_PI)
-    wrapped = np.where(wrapped >= TWO_PI, wrapped - TWO_PI, wrapped)
-    return new_x, new_y, wrapped, new_speed
+    return new_x, new_y, wrap_heading(new_heading), new_speed
 
 
 class UavModel(Protocol):

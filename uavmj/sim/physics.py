@@ -16,10 +16,10 @@ import mujoco
 import numpy as np
 from dm_control import mujoco as dm_mujoco
 
-from uavmj.sim import names
+from uavmj.sim import geometry, names
 from uavmj.sim.config import Config
-from uavmj.sim.lidar import TWO_PI, ray_fractions
-from uavmj.sim.models import UavModel, make_model
+from uavmj.sim.lidar import ray_fractions
+from uavmj.sim.models import UavModel, make_model, scale_action
 from uavmj.sim.world import lidar_offsets_rad, world_xml
 
 __all__ = ["UavPhysics", "make_physics"]
@@ -84,8 +84,7 @@ class UavPhysics(dm_mujoco.Physics):
 
     def heading(self, uav: str) -> float:
         """Heading in rad, wrapped to [0, 2 pi)."""
-        psi = float(self.data.qpos[self._uav_index[uav].qpos[2]]) % TWO_PI
-        return 0.0 if psi >= TWO_PI else psi
+        return float(geometry.wrap_heading(float(self.data.qpos[self._uav_index[uav].qpos[2]])))
 
     def speed(self, uav: str) -> float:
         """Ground speed in km/s."""
@@ -126,25 +125,22 @@ class UavPhysics(dm_mujoco.Physics):
         """``(2,)`` centre of the target zone."""
         return np.array([self.config.target.x_km, self.config.target.y_km])
 
+    # Thin readouts of the rule geometry (uavmj.sim.geometry), for one UAV of this world.
     def distance_to_target(self, uav: str) -> float:
         """Distance from the UAV to the target centre, km."""
-        return float(np.hypot(*(self.position(uav) - self.target_km())))
+        return float(geometry.distance(self.position(uav), self.target_km()))
 
     def distance_between_uavs(self) -> float:
         """Distance between attacker and defender, km."""
-        return float(np.hypot(*(self.position("attacker") - self.position("defender"))))
+        return float(geometry.distance(self.position("attacker"), self.position("defender")))
 
     def out_of_bounds(self, uav: str) -> bool:
         """Paper eq. 9, R_1: on or beyond the arena boundary."""
-        x, y = self.position(uav)
-        a = self.config.arena
-        return bool(x <= a.x_min_km or x >= a.x_max_km or y <= a.y_min_km or y >= a.y_max_km)
+        return bool(geometry.out_of_bounds(self.position(uav), self.config.arena))
 
     def hit_obstacle(self, uav: str) -> bool:
         """Paper eq. 9, R_2: within some obstacle circle (distance to centre <= radius)."""
-        obs = self.obstacles()
-        d = np.hypot(*(obs[:, :2] - self.position(uav)).T)
-        return bool(np.any(d <= obs[:, 2]))
+        return bool(geometry.hit_obstacle(self.position(uav), self.obstacles()))
 
     # ----------------------------------------------------------------- writers
     def set_obstacles(self, obstacles_km: np.ndarray) -> None:
@@ -188,8 +184,8 @@ class UavPhysics(dm_mujoco.Physics):
     def set_action(self, uav: str, action: np.ndarray) -> None:
         """Agent action ``(2,)`` in [-1, 1]: a = u0 a_max, omega = u1 omega_max (clipped)."""
         cfg = self.config.uav(uav)
-        u = np.clip(np.asarray(action, dtype=float).reshape(2), -1.0, 1.0)
-        self.set_command(uav, u[0] * cfg.max_accel_kmps2, u[1] * cfg.max_turn_rate_radps)
+        u = np.asarray(action, dtype=float).reshape(2)
+        self.set_command(uav, *scale_action(u, cfg.max_accel_kmps2, cfg.max_turn_rate_radps))
 
     def set_lidar_visible(self, uav: str, visible: bool) -> None:
         """Whether the other UAV's lidar sees this UAV's hull (rays skip alpha-0 geoms)."""

@@ -250,3 +250,35 @@ def save_scenarios(path: str | Path, scenarios: Iterable[Scenario]) -> Path:
     """Write scenarios as JSON lines, atomically."""
     text = "".join(json.dumps(s.to_dict()) + "\n" for s in scenarios)
     return atomic_write_text(path, text)
+
+
+def scenario_list(scenarios: Any, what: str = "environment") -> list[Scenario] | None:
+    """Fixed layouts of an environment or batch from any accepted form, or None to sample.
+
+    Accepted: None (sample), a :class:`Scenario`, a scenario dict, a JSON-lines file path, or a
+    sequence of scenarios and dicts. An empty sequence and layouts with different obstacle radii
+    (one compiled model holds one set of radii) raise :class:`ScenarioError`; ``what`` names the
+    consumer in that message.
+    """
+    from collections.abc import Mapping
+
+    if scenarios is None:
+        return None
+    if isinstance(scenarios, Scenario):
+        out = [scenarios]
+    elif isinstance(scenarios, Mapping):
+        out = [parse_scenario(dict(scenarios))]
+    elif isinstance(scenarios, (str, Path)):
+        out = load_scenarios(scenarios)
+    else:
+        out = [s if isinstance(s, Scenario) else parse_scenario(dict(s)) for s in scenarios]
+    if not out:
+        raise ScenarioError("scenarios is empty")
+    first = out[0].radii_km
+    for k, sc in enumerate(out):
+        if sc.radii_km != first:
+            raise ScenarioError(
+                f"scenario {k + 1} has obstacle radii {list(sc.radii_km)} but scenario 1 has "
+                f"{list(first)}: one {what} needs one set of radii"
+            )
+    return out

@@ -1,0 +1,131 @@
+"""The MJCF surgery of the batch: its sensing model and its packed dynamics model, by MjSpec.
+
+Both start from the world MJCF (:func:`uavmj.sim.world.world_xml`) and remove what their job
+never touches, so that every number they compute is the one the full world model computes.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from uavmj.sim import names
+from uavmj.sim.config import Config
+from uavmj.sim.world import world_xml
+
+__all__ = ["DYN_DISABLE", "packed_dynamics_model", "sensing_model"]
+
+#: Pipeline stages the packed dynamics model has nothing for (no constraints, sensors, springs,
+#: joint dampers, collisions): skipping them changes no number.
+DYN_DISABLE = (
+    mujoco.mjtDisableBit.mjDSBL_CONSTRAINT,
+    mujoco.mjtDisableBit.mjDSBL_SENSOR,
+    mujoco.mjtDisableBit.mjDSBL_SPRING,
+    mujoco.mjtDisableBit.mjDSBL_DAMPER,
+    mujoco.mjtDisableBit.mjDSBL_WARMSTART,
+    mujoco.mjtDisableBit.mjDSBL_MIDPHASE,
+)
+
+
+def sensing_model(
+    config: Config,
+    radii: tuple[float, ...],
+    active: tuple[str, ...],
+    defender_visible: bool,
+    rays: str,
+) -> mujoco.MjModel:
+    """The world MJCF with only what the rays can see (and, for ``"sensor"``, the rangefinders).
+
+    Removed: inactive UAVs (parked and invisible in the single env), actuators, cameras,
+    lights, the ground plane (parallel to the rays), the UAV visuals (above the ray plane) and
+    the attacker's hull (never visible, DESIGN 3.7); with ``rays="ray"`` also every UAV body
+    but a visible defender's hull, and all sites and sensors (rays are cast from the poses).
+    Rays never hit any of these, so readings are those of the full model.
+    """
+    spec = mujoco.MjSpec.from_string(world_xml(config, radii))
+    keep = set(active)
+    if rays == "ray":
+        keep = {"defender"} if defender_visible and "defender" in active else set()
+    for body in list(spec.worldbody.bodies):
+        if body.name in names.UAVS and body.name not in keep:
+            spec.delete(body)
+    for actuator in list(spec.actuators):
+        spec.delete(actuator)
+    for el in list(spec.worldbody.cameras) + list(spec.worldbody.lights):
+        spec.delete(el)
+    spec.delete(spec.geom(names.GROUND))
+    if rays == "ray":
+        for site in list(spec.sites):
+            spec.delete(site)
+        for sensor in list(spec.sensors):
+            spec.delete(sensor)
+    for uav in keep:
+        spec.delete(spec.geom(names.visual_geom(uav)))
+        if rays != "ray":
+            spec.delete(spec.site(names.thrust_site(uav)))
+        if uav == "attacker":
+            spec.delete(spec.geom(names.hull_geom(uav)))
+        else:
+            spec.geom(names.hull_geom(uav)).rgba[3] = 1.0 if defender_visible else 0.0
+    # Rays read a geom's alpha from its material when it has one: drop the materials so that
+    # per-world geom_rgba can switch far geoms off (BatchEnv._cull).
+    for geom in spec.geoms:
+        geom.material = ""
+    return spec.compile()
+
+
+def _is_dead_actuator(a: mujoco.MjsActuator) -> bool:
+    """An actuator without dynamics whose gain and bias are all zero: it produces force 0."""
+    return (
+        a.dyntype == mujoco.mjtDyn.mjDYN_NONE
+        and a.gaintype == mujoco.mjtGain.mjGAIN_FIXED
+        and a.biastype in (mujoco.mjtBias.mjBIAS_NONE, mujoco.mjtBias.mjBIAS_AFFINE)
+        and not np.any(a.gainprm)
+        and not np.any(a.biasprm)
+    )
+
+
+def packed_dynamics_model(config: Config, active: tuple[str, ...], pack: int) -> mujoco.MjModel:
+    """``pack`` copies of the active UAVs' bodies, joints and actuators, named ``w<k>_<name>``.
+
+    One world's part (the active UAV bodies without geoms, their thrust sites, joints and live
+    actuators) is cut from the world MJCF and attached ``pack`` times. Each copy is an
+    independent kinematic tree (no contacts, no gravity), so MuJoCo computes each one with the
+    same arithmetic as in the full world model: trajectories are bit-identical
+    (``tests/test_batch.py``). Actuators that can only produce zero force (the drag servo when
+    ``dynamics.drag_per_s = 0``) and pipeline stages the model has nothing for are left out.
+    Layout: world slot ``k`` holds the active UAVs in order, each UAV's actuators together.
+    """
+    part = mujoco.MjSpec.from_string(world_xml(config))
+    thrust_sites = {names.thrust_site(u) for u in active}
+    for body in list(part.worldbody.bodies):
+        if body.name not in active:
+            part.delete(body)
+    for el in list(part.worldbody.cameras) + list(part.worldbody.lights):
+        part.delete(el)
+    for sensor in list(part.sensors):
+        part.delete(sensor)
+    for geom in list(part.geoms):
+        part.delete(geom)
+    for site in list(part.sites):
+        if site.name not in thrust_sites:
+            part.delete(site)
+    for actuator in list(part.actuators):
+        if _is_dead_actuator(actuator):
+            part.delete(actuator)
+    for asset in list(part.materials) + list(part.textures) + list(part.meshes):
+        part.delete(asset)
+    part.copy_during_attach = True  # attach a deep copy each time
+    root = part.copy()
+    # (list the actuators only after deleting the bodies: that can delete actuators too)
+    for body in list(root.worldbody.bodies):
+        root.delete(body)
+    for actuator in list(root.actuators):
+        root.delete(actuator)
+    for k in range(pack):
+        root.attach(part, prefix=f"w{k}_", frame=root.worldbody.add_frame())
+    model = root.compile()
+    model.opt.jacobian = int(mujoco.mjtJacobian.mjJAC_SPARSE)
+    for flag in DYN_DISABLE:
+        model.opt.disableflags |= int(flag)
+    return model
