@@ -1,0 +1,618 @@
+"""K independent DDPG / MADDPG learners as one set of stacked weights, for K-seed training.
+
+Every network, optimiser state and replay buffer of ``K`` seeds lives in one tensor with a leading
+*member* axis: ``M = K`` members for DDPG (one learner per seed) and ``M = 2 K`` for MADDPG (one
+learner per seed and side, member ``m = 2 k + i`` for side ``i`` of seed ``k``). A linear layer
+is ``torch.baddbmm(b, x, W)`` with ``W (M, in, out)``, ``b (M, 1, out)``, ``x (M, B, in)``, so
+one update of all members costs a handful of batched matrix products instead of ``K`` Python
+updates (``benchmarks/bench_train.py`` measures it against :class:`uavmj.agents.ddpg.DDPG`).
+
+The members never mix:
+
+- initialisation: seed ``k``'s networks are those of the eager :class:`DDPG` / :class:`MADDPG`
+  built right after ``torch.manual_seed(k)`` (as ``training.py`` builds them), copied in, so a
+  seed's start does not depend on which other seeds share the stack;
+- losses are per member, ``(M,)``, and their *sum* is differentiated: member ``m``'s gradient is
+  exactly its own loss's gradient;
+- :class:`SeedAdam` keeps Adam's moments per element (as any Adam) and its step count per member,
+  so a seed whose buffer fills later starts with a fresh bias correction, exactly as an eager
+  learner would; a member that has not started gets a zero gradient and, with zero moments,
+  Adam moves it by exactly 0;
+- :class:`StackedReplay` draws seed ``k``'s minibatch indices from a counter-based generator keyed
+  by ``SeedSequence([k, 2])`` and by how many indices seed ``k`` itself has drawn.
+
+:class:`StackedDDPG` and :class:`StackedMADDPG` share everything in :class:`_StackedLearner` and
+differ only in ``_critic_loss`` / ``_actor_loss`` (own obs and action vs. both sides'), as
+``ddpg.py`` and ``maddpg.py`` do. Hyperparameters come from :class:`DDPGConfig`.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from uavmj.agents.buffer import Batch
+from uavmj.agents.ddpg import DDPG
+from uavmj.agents.maddpg import MADDPG, SIDES
+from uavmj.agents.networks import Actor, Critic
+from uavmj.sim.config import DDPGConfig
+
+__all__ = [
+    "OPTIMIZERS",
+    "SeedAdam",
+    "StackedActor",
+    "StackedCritic",
+    "StackedDDPG",
+    "StackedMADDPG",
+    "StackedMLP",
+    "StackedReplay",
+]
+
+#: :class:`SeedAdam` implementations: torch's fused CPU kernel, or ``torch._foreach_*`` ops
+OPTIMIZERS = ("fused", "foreach")
+
+
+# ------------------------------------------------------------------------------------ networks
+class StackedMLP(nn.Module):
+    """``n`` independent MLPs ``sizes[0] -> ... -> sizes[-1]`` (ReLU between layers).
+
+    Weights are ``(n, in, out)``, biases ``(n, 1, out)``;
+    ``forward``: ``(n, B, in) -> (n, B, out)``.
+    """
+
+    def __init__(self, n: int, sizes: Sequence[int]) -> None:
+        super().__init__()
+        self.n, self.sizes = int(n), tuple(int(s) for s in sizes)
+        pairs = list(zip(self.sizes[:-1], self.sizes[1:], strict=True))
+        self.weights = nn.ParameterList(nn.Parameter(torch.zeros(n, i, o)) for i, o in pairs)
+        self.biases = nn.ParameterList(nn.Parameter(torch.zeros(n, 1, o)) for _, o in pairs)
+        self._layers = tuple(zip(self.weights, self.biases, strict=True))  # no module lookups
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        last = len(self._layers) - 1
+        for i, (w, b) in enumerate(self._layers):
+            x = torch.baddbmm(b, x, w)
+            if i < last:
+                x = torch.relu(x)
+        return x
+
+    @torch.no_grad()
+    def load_member(self, m: int, net: nn.Sequential) -> None:
+        """Copy the eager ``net`` (``mlp(sizes)``: ``nn.Linear`` layers) into member ``m``."""
+        linears = [layer for layer in net if isinstance(layer, nn.Linear)]
+        for (w, b), lin in zip(self._layers, linears, strict=True):
+            w[m].copy_(lin.weight.T)
+            b[m, 0].copy_(lin.bias)
+
+    @torch.no_grad()
+    def store_member(self, m: int, net: nn.Sequential) -> None:
+        """Copy member ``m`` into the eager ``net`` (the inverse of :meth:`load_member`)."""
+        linears = [layer for layer in net if isinstance(layer, nn.Linear)]
+        for (w, b), lin in zip(self._layers, linears, strict=True):
+            lin.weight.copy_(w[m].T)
+            lin.bias.copy_(b[m, 0])
+
+
+class StackedActor(StackedMLP):
+    """``n`` actors ``mu(s)``: ``(n, B, obs_dim) -> (n, B, act_dim)`` in [-1, 1] (tanh)."""
+
+    def __init__(self, n: int, obs_dim: int, act_dim: int, hidden: Sequence[int]) -> None:
+        super().__init__(n, [obs_dim, *hidden, act_dim])
+        self.obs_dim, self.act_dim, self.hidden = int(obs_dim), int(act_dim), tuple(hidden)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(super().forward(obs))
+
+
+class StackedCritic(StackedMLP):
+    """``n`` critics ``Q(s, a)``: ``(n, B, obs_dim), (n, B, act_dim) -> (n, B)``."""
+
+    def __init__(self, n: int, obs_dim: int, act_dim: int, hidden: Sequence[int]) -> None:
+        super().__init__(n, [obs_dim + act_dim, *hidden, 1])
+        self.obs_dim, self.act_dim, self.hidden = int(obs_dim), int(act_dim), tuple(hidden)
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return super().forward(torch.cat([obs, action], dim=-1)).squeeze(-1)
+
+
+# ----------------------------------------------------------------------------------- optimiser
+class SeedAdam:
+    """Adam (no weight decay) over stacked parameters ``(M, ...)`` with one step count per member.
+
+    ``step(grads, active)`` moves only the ``active`` members, each with the bias corrections of
+    its *own* step count ``t`` (``bc_i = 1 - b_i^t``): a seed that starts learning later starts
+    like a fresh eager Adam. The step counts live on the host (``(M,)`` NumPy), so nothing syncs.
+
+    - ``fused=True``: torch's fused CPU Adam kernel (``torch._fused_adam_``, what
+      ``torch.optim.Adam(fused=True)`` calls), on runs of consecutive active members with equal
+      step counts. In lockstep training that is one run (the whole tensors, no slicing); while
+      seeds are staggered it is a few ``[lo:hi]`` views per tensor.
+    - ``fused=False``: the same arithmetic in ``torch._foreach_*`` ops with ``(M, 1, 1)`` factors:
+      ``m <- lerp(m, g, a (1 - b1))``, ``v <- (1 - a (1 - b2)) v + (1 - b2) g^2``,
+      ``p <- p - a (lr / bc1) m / (sqrt(v) / sqrt(bc2) + eps)`` with ``a`` the 0/1 mask (an
+      inactive member's gradient is 0 here, as the learners mask its loss).
+    """
+
+    def __init__(
+        self,
+        params: Sequence[torch.Tensor],
+        lr: float,
+        members: int,
+        *,
+        fused: bool = True,
+        betas: tuple[float, float] = (0.9, 0.999),
+        eps: float = 1e-8,
+    ) -> None:
+        self.params = list(params)
+        if any(p.shape[0] != members for p in self.params):
+            raise ValueError(f"every parameter needs a leading member axis of {members}")
+        self.lr, self.betas, self.eps, self.members = float(lr), betas, float(eps), int(members)
+        self.fused = bool(fused)
+        self.exp_avg = [torch.zeros_like(p) for p in self.params]
+        self.exp_avg_sq = [torch.zeros_like(p) for p in self.params]
+        self.steps = np.zeros(members, np.int64)  # Adam steps taken, per member
+        self._shape = (members,) + (1,) * (self.params[0].dim() - 1)
+
+    def _runs(self, active: np.ndarray) -> list[tuple[int, int]]:
+        """``[lo, hi)`` runs of consecutive active members sharing one step count."""
+        key = np.where(active, self.steps, -1)
+        cuts = np.flatnonzero(np.diff(key)) + 1
+        bounds = [0, *cuts.tolist(), self.members]
+        return [(lo, hi) for lo, hi in zip(bounds[:-1], bounds[1:], strict=True) if key[lo] >= 0]
+
+    @torch.no_grad()
+    def step(self, grads: Sequence[torch.Tensor], active: np.ndarray) -> None:
+        """One Adam step of the ``active (M,)`` (bool) members; ``grads`` match ``params``."""
+        active = np.asarray(active, bool)
+        self.steps += active
+        if self.fused:
+            self._fused_step(grads, active)
+        else:
+            self._foreach_step(grads, active)
+
+    def _fused_step(self, grads: Sequence[torch.Tensor], active: np.ndarray) -> None:
+        b1, b2 = self.betas
+        grads = [g if g.is_contiguous() else g.contiguous() for g in grads]  # the kernel needs it
+        tensors = (self.params, grads, self.exp_avg, self.exp_avg_sq)
+        runs = self._runs(active)
+        if runs == [(0, self.members)]:
+            lists, steps = tensors, [torch.tensor(float(self.steps[0]))] * len(self.params)
+        else:
+            lists = tuple([x[lo:hi] for lo, hi in runs for x in xs] for xs in tensors)
+            steps = [torch.tensor(float(self.steps[lo])) for lo, _ in runs for _ in self.params]
+        if not steps:
+            return
+        torch._fused_adam_(
+            *lists,
+            [],
+            steps,
+            lr=self.lr,
+            beta1=b1,
+            beta2=b2,
+            weight_decay=0.0,
+            eps=self.eps,
+            amsgrad=False,
+            maximize=False,
+        )
+
+    def _foreach_step(self, grads: Sequence[torch.Tensor], active: np.ndarray) -> None:
+        b1, b2 = self.betas
+        a = active.astype(np.float64)
+        t = np.maximum(self.steps, 1)  # a member that never stepped has m = v = 0 anyway
+
+        def factor(x: np.ndarray) -> list[torch.Tensor]:
+            f = torch.from_numpy(x.astype(np.float32)).view(self._shape)
+            return [f] * len(self.params)
+
+        torch._foreach_lerp_(self.exp_avg, grads, factor(a * (1.0 - b1)))
+        torch._foreach_mul_(self.exp_avg_sq, factor(1.0 - a * (1.0 - b2)))
+        torch._foreach_addcmul_(self.exp_avg_sq, grads, grads, 1.0 - b2)
+        denom = torch._foreach_sqrt(self.exp_avg_sq)
+        torch._foreach_div_(denom, factor(np.sqrt(1.0 - b2**t)))
+        torch._foreach_add_(denom, self.eps)
+        delta = torch._foreach_mul(self.exp_avg, factor(a * self.lr / (1.0 - b1**t)))
+        torch._foreach_div_(delta, denom)
+        torch._foreach_sub_(self.params, delta)
+
+    def state_dict(self) -> dict:
+        return {
+            "exp_avg": self.exp_avg,
+            "exp_avg_sq": self.exp_avg_sq,
+            "steps": torch.from_numpy(self.steps.copy()),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        saved = state["exp_avg"] + state["exp_avg_sq"]
+        with torch.no_grad():
+            for dst, src in zip(self.exp_avg + self.exp_avg_sq, saved, strict=True):
+                dst.copy_(src)
+        self.steps = state["steps"].numpy().copy()
+
+
+# -------------------------------------------------------------------------------------- replay
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_MIX1, _MIX2 = np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB)
+
+
+def splitmix64(key: np.ndarray, counter: np.ndarray) -> np.ndarray:
+    """Output ``counter + 1`` of SplitMix64 started at state ``key`` (uint64, broadcast)."""
+    z = key + (counter + np.uint64(1)) * _GOLDEN
+    z = (z ^ (z >> np.uint64(30))) * _MIX1
+    z = (z ^ (z >> np.uint64(27))) * _MIX2
+    return z ^ (z >> np.uint64(31))
+
+
+class StackedReplay:
+    """``K`` ring buffers of ``capacity`` transitions in one ``(K, capacity, F)`` float32 tensor.
+
+    Each row packs ``obs, action, reward, discount, next_obs`` (flattened, in that order), so one
+    ``index_select`` gathers a whole ``(K, B)`` minibatch. Sizes and insert positions are per seed
+    (``(K,)`` NumPy arrays); seed ``k``'s indices are SplitMix64 outputs keyed by
+    ``SeedSequence([seeds[k], 2])`` at seed ``k``'s own draw counter, which advances only when
+    seed ``k`` is active, so its samples never depend on the other seeds.
+
+    Args:
+        seeds: one per buffer.
+        capacity: transitions kept per seed (``cfg.buffer_size``).
+        obs_shape, action_shape, reward_shape: one transition's shapes, as in
+            :class:`uavmj.agents.buffer.ReplayBuffer` (MADDPG: ``(2, obs_dim)``, ``(2, act_dim)``,
+            ``(2,)``).
+        learning_starts: a seed is :attr:`ready` once it holds this many transitions (clamped to
+            ``[1, capacity]``, as in ``training.py``: the paper's "buffer full" by default).
+    """
+
+    def __init__(
+        self,
+        seeds: Sequence[int],
+        capacity: int,
+        obs_shape: tuple[int, ...],
+        action_shape: tuple[int, ...],
+        *,
+        reward_shape: tuple[int, ...] = (),
+        learning_starts: int | None = None,
+    ) -> None:
+        if capacity < 1:
+            raise ValueError(f"capacity = {capacity} must be at least 1")
+        self.seeds = tuple(int(s) for s in seeds)
+        self.k, self.capacity = len(self.seeds), int(capacity)
+        self.shapes = {
+            "obs": tuple(obs_shape),
+            "action": tuple(action_shape),
+            "reward": tuple(reward_shape),
+            "discount": (),
+            "next_obs": tuple(obs_shape),
+        }
+        widths = [int(np.prod(s, dtype=np.int64)) for s in self.shapes.values()]
+        self._slices = dict(zip(self.shapes, np.cumsum([0, *widths]).tolist(), strict=False))
+        self.width = sum(widths)
+        self._width = dict(zip(self.shapes, widths, strict=True))
+        self._data = torch.zeros(self.k, self.capacity, self.width)
+        self._next = np.zeros(self.k, np.int64)
+        self._size = np.zeros(self.k, np.int64)
+        starts = self.capacity if learning_starts is None else learning_starts
+        self.learning_starts = max(min(int(starts), self.capacity), 1)
+        self._key = np.array(
+            [np.random.SeedSequence([s, 2]).generate_state(1, np.uint64)[0] for s in self.seeds],
+            dtype=np.uint64,
+        )
+        self._drawn = np.zeros(self.k, np.uint64)  # indices drawn so far, per seed
+        self._row_base = torch.arange(self.k).unsqueeze(1) * self.capacity  # (K, 1)
+
+    @property
+    def sizes(self) -> np.ndarray:
+        """``(K,)`` transitions stored per seed."""
+        return self._size.copy()
+
+    @property
+    def ready(self) -> np.ndarray:
+        """``(K,)`` bool: seeds holding at least ``learning_starts`` transitions (learning)."""
+        return self._size >= self.learning_starts
+
+    def add(self, obs, action, reward, discount, next_obs, mask: np.ndarray | None = None) -> None:
+        """Store one transition per seed: arrays ``(K, *shape)``; ``mask (K,)`` picks seeds."""
+        k = self.k
+        row = np.concatenate(
+            [np.reshape(np.asarray(x, np.float32), (k, -1)) for x in (obs, action, reward)]
+            + [np.reshape(np.asarray(discount, np.float32), (k, 1))]
+            + [np.reshape(np.asarray(next_obs, np.float32), (k, -1))],
+            axis=1,
+        )
+        if row.shape[1] != self.width:
+            raise ValueError(f"a transition has {row.shape[1]} numbers, this buffer {self.width}")
+        ks = np.arange(k) if mask is None else np.flatnonzero(mask)
+        pos = self._next[ks]
+        self._data[torch.from_numpy(ks), torch.from_numpy(pos)] = torch.from_numpy(row[ks])
+        self._next[ks] = (pos + 1) % self.capacity
+        self._size[ks] = np.minimum(self._size[ks] + 1, self.capacity)
+
+    def indices(self, batch_size: int, active: np.ndarray | None = None) -> np.ndarray:
+        """``(K, batch_size)`` int64 row indices, uniform over each seed's stored transitions.
+
+        Only ``active`` seeds (default: :attr:`ready`) advance their draw counter; inactive
+        seeds get indices too (into whatever they hold), for a loss that is masked anyway.
+        """
+        active = self.ready if active is None else np.asarray(active, bool)
+        counter = self._drawn[:, None] + np.arange(batch_size, dtype=np.uint64)
+        z = splitmix64(self._key[:, None], counter)
+        idx = z % np.maximum(self._size, 1).astype(np.uint64)[:, None]
+        self._drawn += active.astype(np.uint64) * np.uint64(batch_size)
+        return idx.astype(np.int64)
+
+    def gather(self, idx: np.ndarray | torch.Tensor) -> Batch:
+        """The transitions at ``idx (K, B)`` as a :class:`Batch` of ``(K, B, *shape)`` tensors."""
+        idx = torch.as_tensor(idx, dtype=torch.int64)
+        k, b = idx.shape
+        rows = self._data.view(-1, self.width).index_select(0, (idx + self._row_base).view(-1))
+        rows = rows.view(k, b, self.width)
+        out = {}
+        for name, shape in self.shapes.items():
+            lo = self._slices[name]
+            out[name] = rows[..., lo : lo + self._width[name]].reshape(k, b, *shape)
+        return Batch(**out)
+
+    def sample(self, batch_size: int, active: np.ndarray | None = None) -> Batch:
+        """``batch_size`` transitions per seed, ``(K, batch_size, *shape)``; see :meth:`indices`."""
+        return self.gather(self.indices(batch_size, active))
+
+
+# ------------------------------------------------------------------------------------ learners
+class _StackedLearner:
+    """What :class:`StackedDDPG` and :class:`StackedMADDPG` share: all but the two losses.
+
+    ``sides`` learners per seed (1 for DDPG, 2 for MADDPG) make ``M = K * sides`` members.
+    """
+
+    algo = ""
+    sides: tuple[str, ...] = ("",)
+
+    def __init__(
+        self,
+        seeds: Sequence[int],
+        eager: list,
+        actor_nets: Callable[[object], list[Actor]],
+        critic_nets: Callable[[object], list[Critic]],
+        cfg: DDPGConfig,
+        optimizer: str,
+    ) -> None:
+        self.cfg = cfg
+        self.seeds = tuple(int(s) for s in seeds)
+        self.k = len(self.seeds)
+        self.members = self.k * len(self.sides)
+        a0, c0 = actor_nets(eager[0])[0], critic_nets(eager[0])[0]
+        self.obs_dim, self.act_dim = a0.obs_dim, a0.act_dim
+        self.actor = StackedActor(self.members, a0.obs_dim, a0.act_dim, a0.hidden)
+        self.critic = StackedCritic(self.members, c0.obs_dim, c0.act_dim, c0.hidden)
+        for k, agent in enumerate(eager):
+            for i, (a, c) in enumerate(zip(actor_nets(agent), critic_nets(agent), strict=True)):
+                self.actor.load_member(k * len(self.sides) + i, a.net)
+                self.critic.load_member(k * len(self.sides) + i, c.net)
+        self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.actor_params = list(self.actor.parameters())
+        self.critic_params = list(self.critic.parameters())
+        self._online = self.actor_params + self.critic_params
+        self._targets = list(self.actor_target.parameters()) + list(self.critic_target.parameters())
+        if optimizer not in OPTIMIZERS:
+            raise ValueError(f"optimizer = {optimizer!r}: one of {OPTIMIZERS}")
+        fused = optimizer == "fused"
+        self.optimizer = optimizer
+        self.actor_opt = SeedAdam(self.actor_params, cfg.actor_lr, self.members, fused=fused)
+        self.critic_opt = SeedAdam(self.critic_params, cfg.critic_lr, self.members, fused=fused)
+        self.updates = np.zeros(self.k, np.int64)  # (K,) updates each seed has taken
+
+    # the two methods each algorithm defines: per-member losses (M,) on a (K, B, ...) batch
+    def _critic_loss(self, batch: Batch) -> torch.Tensor:
+        raise NotImplementedError
+
+    def _actor_loss(self, batch: Batch) -> torch.Tensor:
+        raise NotImplementedError
+
+    def _member_mask(self, ready: np.ndarray | None) -> np.ndarray:
+        """``(K,)`` bool per seed -> ``(M,)`` bool per member (all ``True`` for ``None``)."""
+        if ready is None:
+            return np.ones(self.members, bool)
+        ready = np.asarray(ready, bool)
+        if ready.shape != (self.k,):
+            raise ValueError(f"ready mask of shape {ready.shape}, need ({self.k},)")
+        return np.repeat(ready, len(self.sides))
+
+    def update(self, batch: Batch, ready: np.ndarray | None = None) -> dict[str, torch.Tensor]:
+        """One critic and one actor step for every ready seed (default: all) on ``batch``.
+
+        Seeds not ``ready`` contribute nothing and stay exactly as they are. Returns the
+        per-seed losses, ``(K,)`` for DDPG and ``(K, 2)`` for MADDPG, as tensors (no sync: check
+        them with ``torch.isfinite`` when logging).
+        """
+        active = self._member_mask(ready)
+        weight = torch.from_numpy(active.astype(np.float32))  # (M,) 0/1 on each member's loss
+        critic_loss = self._critic_loss(batch)
+        grads = torch.autograd.grad((critic_loss * weight).sum(), self.critic_params)
+        self.critic_opt.step(grads, active)
+
+        actor_loss = self._actor_loss(batch)
+        grads = torch.autograd.grad((actor_loss * weight).sum(), self.actor_params)
+        self.actor_opt.step(grads, active)
+
+        self.updates += 1 if ready is None else np.asarray(ready, np.int64)
+        shape = (self.k,) if len(self.sides) == 1 else (self.k, len(self.sides))
+        return {
+            "critic_loss": critic_loss.detach().view(shape),
+            "actor_loss": actor_loss.detach().view(shape),
+        }
+
+    @torch.no_grad()
+    def update_targets(self, ready: np.ndarray | None = None) -> None:
+        """Soft update (eq. 18) with ``cfg.tau`` of the ``ready`` seeds' targets (default: all).
+
+        A seed that has not started learning has ``target == online``, which a soft update
+        leaves bit for bit, so the mask only matters when seeds count env steps differently.
+        """
+        tau = self.cfg.tau
+        if ready is None:
+            torch._foreach_lerp_(self._targets, self._online, tau)
+        else:
+            w = torch.from_numpy(self._member_mask(ready) * np.float32(tau)).view(-1, 1, 1)
+            torch._foreach_lerp_(self._targets, self._online, [w] * len(self._online))
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Every seed's deterministic action: ``(K, *obs_shape) -> (K, *act_shape)`` float32."""
+        x = torch.as_tensor(obs, dtype=torch.float32).reshape(self.members, 1, self.obs_dim)
+        mu = self.actor(x)
+        return mu.reshape(self.k, *([len(self.sides)] if len(self.sides) > 1 else []), -1).numpy()
+
+    def export_actor(self, k: int, side: str = "") -> Actor:
+        """An eager :class:`Actor` holding seed index ``k``'s (and ``side``'s) actor weights."""
+        m = k * len(self.sides) + self.sides.index(side)
+        actor = Actor(self.obs_dim, self.act_dim, self.actor.hidden)
+        self.actor.store_member(m, actor.net)
+        return actor
+
+    def exported_actors(self, k: int) -> dict[str, Actor]:
+        """Seed index ``k``'s actor(s) keyed by side, as ``DDPG.exported_actors`` gives them."""
+        return {s: self.export_actor(k, s) for s in self.sides}
+
+    def modules(self) -> dict[str, nn.Module]:
+        return {
+            "actor": self.actor,
+            "critic": self.critic,
+            "actor_target": self.actor_target,
+            "critic_target": self.critic_target,
+        }
+
+    def state_dict(self) -> dict:
+        """Networks, optimisers and the per-seed update counters."""
+        return {
+            "seeds": list(self.seeds),
+            "nets": {k: m.state_dict() for k, m in self.modules().items()},
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "updates": torch.from_numpy(self.updates.copy()),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        if list(state["seeds"]) != list(self.seeds):
+            raise ValueError(f"checkpoint seeds {state['seeds']}, this stack {list(self.seeds)}")
+        for k, m in self.modules().items():
+            m.load_state_dict(state["nets"][k])
+        self.actor_opt.load_state_dict(state["actor_opt"])
+        self.critic_opt.load_state_dict(state["critic_opt"])
+        self.updates = state["updates"].numpy().copy()
+
+
+def _eager(seed: int, build: Callable[[], object]) -> object:
+    """``build()`` right after ``torch.manual_seed(seed)``, leaving the global RNG untouched."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        return build()
+
+
+class StackedDDPG(_StackedLearner):
+    """``K`` :class:`DDPG` learners, one per seed; batches ``(K, B, ...)`` from
+    :class:`StackedReplay` with ``obs_shape = (obs_dim,)``.
+
+    Args:
+        seeds: seed ``k`` starts from ``DDPG`` built after ``torch.manual_seed(seeds[k])``.
+        obs_dim, act_dim, cfg, prior: as for :class:`DDPG` (``prior``: ``(n, obs_dim) ->
+            (n, act_dim)``, used when ``cfg.prior_weight > 0``).
+        optimizer: one of :data:`OPTIMIZERS`.
+    """
+
+    algo = "ddpg"
+    sides = ("",)
+
+    def __init__(
+        self,
+        seeds: Sequence[int],
+        obs_dim: int,
+        act_dim: int,
+        cfg: DDPGConfig,
+        prior: Callable[[np.ndarray], np.ndarray] | None = None,
+        *,
+        optimizer: str = "fused",
+    ) -> None:
+        eager = [_eager(s, lambda: DDPG(obs_dim, act_dim, cfg, prior=prior)) for s in seeds]
+        super().__init__(seeds, eager, lambda a: [a.actor], lambda a: [a.critic], cfg, optimizer)
+        self.prior = prior
+
+    def _critic_loss(self, batch: Batch) -> torch.Tensor:
+        """``(K,)``: ``mean_B (y - Q(s, a))^2`` with ``y = r + gamma d Q'(s', mu'(s'))``."""
+        with torch.no_grad():
+            next_q = self.critic_target(batch.next_obs, self.actor_target(batch.next_obs))
+            y = batch.reward + self.cfg.gamma * batch.discount * next_q
+        q = self.critic(batch.obs, batch.action)
+        return (q - y).square().mean(1)
+
+    def _actor_loss(self, batch: Batch) -> torch.Tensor:
+        """``(K,)``: ``-mean_B Q(s, mu(s))``, or the TD3+BC form with ``prior_weight > 0``."""
+        mu = self.actor(batch.obs)
+        q_mu = self.critic(batch.obs, mu)
+        w = self.cfg.prior_weight
+        if w <= 0:
+            return -q_mu.mean(1)
+        obs = batch.obs.reshape(-1, self.obs_dim).numpy()
+        target = torch.as_tensor(self.prior(obs), dtype=mu.dtype).reshape(mu.shape)
+        scale = q_mu.abs().mean(1).detach().clamp_min(1e-6)
+        return -q_mu.mean(1) / scale + w * (mu - target).square().mean((1, 2))
+
+
+class StackedMADDPG(_StackedLearner):
+    """``K`` :class:`MADDPG` pairs, one per seed: ``M = 2 K`` members, ``m = 2 k + side``.
+
+    Batches come from :class:`StackedReplay` with ``obs_shape = (2, obs_dim)``,
+    ``action_shape = (2, act_dim)``, ``reward_shape = (2,)``. Each member's critic sees both
+    sides' observations and actions (``[2 obs + 2 act, 128, 64, 1]``).
+    """
+
+    algo = "maddpg"
+    sides = SIDES
+
+    def __init__(
+        self,
+        seeds: Sequence[int],
+        obs_dim: int,
+        act_dim: int,
+        cfg: DDPGConfig,
+        *,
+        optimizer: str = "fused",
+    ) -> None:
+        eager = [_eager(s, lambda: MADDPG(obs_dim, act_dim, cfg)) for s in seeds]
+        super().__init__(seeds, eager, lambda a: a.actors, lambda a: a.critics, cfg, optimizer)
+        n = len(SIDES)
+        # (1, n, 1, n, 1): side i's actor action replaces slot i of the joint action
+        self._own = torch.eye(n, dtype=torch.bool).view(1, n, 1, n, 1)
+
+    def _per_side(self, x: torch.Tensor) -> torch.Tensor:
+        """``(K, B, 2, d) -> (2K, B, d)``: each member's own slice (member ``2k + i``)."""
+        k, b, n, d = x.shape
+        return x.transpose(1, 2).reshape(k * n, b, d)
+
+    def _joint(self, x: torch.Tensor) -> torch.Tensor:
+        """``(K, B, 2, d) -> (2K, B, 2d)``: both sides' slices, the same for both members."""
+        k, b, n, d = x.shape
+        return x.reshape(k, 1, b, n * d).expand(k, n, b, n * d).reshape(k * n, b, n * d)
+
+    def _critic_loss(self, batch: Batch) -> torch.Tensor:
+        """``(2K,)``: ``mean_B (y_i - Q_i(s, a))^2``, ``y_i = r_i + gamma d Q_i'(s', mu'(s'))``."""
+        k, b, n, _ = batch.obs.shape
+        with torch.no_grad():
+            next_act = self.actor_target(self._per_side(batch.next_obs))  # (2K, B, act)
+            next_act = next_act.view(k, n, b, -1).transpose(1, 2)  # (K, B, 2, act)
+            next_q = self.critic_target(self._joint(batch.next_obs), self._joint(next_act))
+            reward = batch.reward.transpose(1, 2).reshape(k * n, b)
+            discount = batch.discount.repeat_interleave(n, dim=0)
+            y = reward + self.cfg.gamma * discount * next_q
+        q = self.critic(self._joint(batch.obs), self._joint(batch.action))
+        return (q - y).square().mean(1)
+
+    def _actor_loss(self, batch: Batch) -> torch.Tensor:
+        """``(2K,)``: ``-mean_B Q_i(s, a with a_i replaced by mu_i(s_i))``."""
+        k, b, n, _ = batch.obs.shape
+        mu = self.actor(self._per_side(batch.obs)).view(k, n, b, 1, -1)  # side i's own action
+        stored = batch.action.unsqueeze(1)  # (K, 1, B, 2, act)
+        joint = torch.where(self._own, mu, stored).reshape(k * n, b, -1)  # (2K, B, 2 act)
+        return -self.critic(self._joint(batch.obs), joint).mean(1)
