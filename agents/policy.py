@@ -20,6 +20,10 @@ kept one, else its ``policy.pt``: :func:`run_policy`),
 ``heuristic:defender`` (the scripted pilots of :mod:`uavmj.tasks.heuristics`), and returns a
 :class:`Policy`: a frozen callable ``(11,) or (n, 11) -> (2,) or (n, 2)`` in [-1, 1]
 (heuristics come back as the pilot object, also such a callable).
+
+:func:`resolve_policy` is the one resolver of a command-line policy SPEC for a side and a run's
+config: it adds ``heuristic`` / ``scripted`` (this side's scripted pilot, built from the run's
+config) and checks that a trained policy flies this side and takes this run's observations.
 """
 
 from __future__ import annotations
@@ -33,7 +37,10 @@ import torch
 
 from uavmj.agents.files import read_versioned
 from uavmj.agents.networks import Actor, ShapeMismatchError, load_matching, param_hash
+from uavmj.assets import path as asset_path
 from uavmj.sim.atomic import atomic_write
+from uavmj.sim.config import Config
+from uavmj.tasks.heuristics import HEURISTICS
 
 __all__ = [
     "POLICY_FORMAT",
@@ -42,6 +49,7 @@ __all__ = [
     "export_policy",
     "load_policy",
     "read_policy_file",
+    "resolve_policy",
 ]
 
 POLICY_FORMAT = "uavmj-policy"
@@ -160,15 +168,93 @@ def read_policy_file(path: str | Path) -> dict:
         version=POLICY_VERSION,
         required=_REQUIRED,
         error=PolicyError,
+        unreadable_hint="; expected a policy.pt written by uavmj train (export_policy)",
         format_hints={
             "uavmj-checkpoint": " (a training checkpoint? export one with its run's policy.pt)"
         },
     )
 
 
-def _heuristic(name: str, config=None) -> Callable[[np.ndarray], np.ndarray]:
-    from uavmj.tasks.heuristics import HEURISTICS
+#: SPEC words that name the scripted pilot (``heuristic:SIDE`` names one side's)
+HEURISTIC_WORDS = ("heuristic", "scripted")
 
+
+def is_heuristic_spec(spec: Any) -> bool:
+    """Whether ``spec`` names a scripted pilot (``heuristic``, ``scripted``, ``heuristic:SIDE``)."""
+    if not isinstance(spec, str):
+        return False
+    word = spec.strip().partition(":")[0]
+    return word in HEURISTIC_WORDS
+
+
+def _obs_size(config) -> int:
+    return 4 + int(config.lidar.n_rays)
+
+
+def resolve_policy(
+    spec: str | Path | Policy | Callable | None,
+    side: str,
+    config=None,
+    *,
+    flag: str | None = None,
+) -> Policy | Callable[[np.ndarray], np.ndarray]:
+    """A frozen policy for ``side`` from a SPEC, for a run with ``config``.
+
+    Args:
+        spec: ``heuristic`` / ``scripted`` / None (this side's scripted pilot),
+            ``heuristic:SIDE``, a ``policy.pt`` or ``checkpoint.pt`` path, a run directory,
+            ``shipped:NAME``, or an already loaded policy / callable (passed through).
+        side: ``"attacker"`` or ``"defender"``: the UAV it must fly.
+        config: the run's :class:`~uavmj.sim.config.Config` (default: the paper's). Scripted
+            pilots are built from it (its lidar fan, turn rates, control step); a trained
+            policy must take its observation size (``4 + lidar.n_rays``).
+        flag: how messages name the option (default ``--<side>``).
+
+    Raises:
+        PolicyError: naming the option, the file and what was expected.
+    """
+    config = config if config is not None else Config()
+    flag = flag or f"--{side}"
+    if spec is None:
+        spec = "heuristic"
+    if callable(spec) and not isinstance(spec, (str, Path)):
+        return spec
+    text = str(spec).strip()
+    if is_heuristic_spec(text):
+        word, _, name = text.partition(":")
+        name = name or side
+        if name not in HEURISTICS:
+            known = ", ".join(f"{word}:{k}" for k in HEURISTICS)
+            raise PolicyError(f"{flag} {text}: no such scripted pilot; one of {word}, {known}")
+        if name != side:
+            raise PolicyError(
+                f"{flag} {text}: that pilot flies the {name}, but a policy for the {side} is "
+                f"needed here (use {word} or {word}:{side})"
+            )
+        return HEURISTICS[side](config)
+    if not text:
+        raise PolicyError(
+            f"{flag}: empty policy SPEC (a policy.pt, run dir, shipped:NAME or heuristic)"
+        )
+    try:
+        policy = load_policy(text, side=side, config=config)
+    except PolicyError as e:
+        raise PolicyError(f"{flag}: {e}" if text in str(e) else f"{flag} {text}: {e}") from None
+    want = _obs_size(config)
+    obs_dim = getattr(policy, "obs_dim", want)
+    if obs_dim != want:
+        trained = (
+            policy.config.get("lidar", {}).get("n_rays") if hasattr(policy, "config") else None
+        )
+        how = f" (trained with lidar.n_rays = {trained})" if trained is not None else ""
+        raise PolicyError(
+            f"{flag} {text}: the policy takes observations of length {obs_dim}{how}, but this "
+            f"run's are of length {want} (lidar.n_rays = {config.lidar.n_rays})"
+        )
+    return policy
+
+
+def _heuristic(name: str, config=None) -> Callable[[np.ndarray], np.ndarray]:
     if name not in HEURISTICS:
         known = ", ".join(f"heuristic:{k}" for k in HEURISTICS)
         raise PolicyError(f"heuristic:{name} is unknown: one of {known}")
@@ -189,7 +275,7 @@ def _from_checkpoint(path: Path, data: dict, side: str | None) -> Policy:
         if side is not None and sides[0] != side:
             raise PolicyError(
                 f"checkpoint {path} trained the {sides[0]} ({data.get('stage')}), "
-                f"but a {side} policy is needed here"
+                f"but a policy for the {side} is needed here"
             )
         key, side = "actor", sides[0]
     hidden = tuple(data.get("config", {}).get("ddpg", {}).get("actor_hidden", (128, 64)))
@@ -213,8 +299,6 @@ def resolve_policy_path(spec: str | Path) -> Path:
     """The file a path, run directory or ``shipped:NAME`` spec points at."""
     text = str(spec)
     if text.startswith("shipped:"):
-        from uavmj.assets import path as asset_path
-
         name = text[len("shipped:") :]
         root = asset_path("policies")
         candidates = [root / name, root / f"{name}.pt", root / name / "policy.pt"]
@@ -262,10 +346,13 @@ def load_policy(
     if text.startswith("heuristic:"):
         name = text[len("heuristic:") :]
         if side is not None and name != side:
-            raise PolicyError(f"{text} flies the {name}, but a {side} policy is needed here")
+            raise PolicyError(
+                f"{text} flies the {name}, but a policy for the {side} is needed here"
+            )
         return _heuristic(name, config)
     path = resolve_policy_path(spec)
     if path.name == "checkpoint.pt" and path.is_file():
+        # uavmj.agents.checkpoint imports this module (a cycle at the top)
         from uavmj.agents.checkpoint import CheckpointError, load_checkpoint
 
         try:
@@ -276,7 +363,7 @@ def load_policy(
     if side is not None and data["side"] != side:
         raise PolicyError(
             f"policy {path} flies the {data['side']} (trained in {data['stage']}), "
-            f"but a {side} policy is needed here"
+            f"but a policy for the {side} is needed here"
         )
     actor = Actor(int(data["obs_dim"]), int(data["act_dim"]), tuple(data["hidden"]))
     try:

@@ -31,11 +31,19 @@ class OptimalRayPilot:
         self.uav = uav
         self.throttle = float(throttle)
         self._offsets = np.array(lidar_offsets_rad(config.lidar.n_rays, config.lidar.fov_deg))
+        #: the observation length it flies with: 4 + lidar.n_rays of its config
+        self.obs_dim = 4 + config.lidar.n_rays
         self._max_turn = config.uav(uav).max_turn_rate_radps * config.sim.ctrl_dt_s
 
     def __call__(self, state: np.ndarray) -> np.ndarray:
-        """``state`` ``(..., 11)`` -> action ``(..., 2)`` in [-1, 1]."""
+        """``state`` ``(..., 4 + n_rays)`` -> action ``(..., 2)`` in [-1, 1]."""
         state = np.asarray(state, dtype=float)
+        if state.shape[-1] != self.obs_dim:
+            raise ValueError(
+                f"the scripted {self.uav} pilot was built for observations of length "
+                f"{self.obs_dim} (lidar.n_rays = {self.obs_dim - 4}), got shape {state.shape}: "
+                "build it from the run's config"
+            )
         rays = state[..., 4:]
         c = np.argmax(rays >= OPTIMAL_MARK - 1e-9, axis=-1)
         turn = np.clip(self._offsets[c] / self._max_turn, -1.0, 1.0)
@@ -43,7 +51,7 @@ class OptimalRayPilot:
 
 
 def optimal_heading_attacker(config: Config | None = None) -> OptimalRayPilot:
-    """The lidar optimal-heading attacker (DESIGN.md 7: about 99.7% in stage 1)."""
+    """The lidar optimal-heading attacker (docs/design.md §7: about 99.7% in stage 1)."""
     return OptimalRayPilot("attacker", config)
 
 

@@ -145,3 +145,53 @@ def test_heuristic_pair_200_episodes_batched():
     assert r["episodes"] == 200 and sum(r["outcomes"].values()) == 200
     lo, hi = r["attacker_win_ci95"]
     assert lo <= r["attacker_win_rate"] <= hi
+
+
+# ----------------------------------------------------------------------------- the run's config
+NINE_RAYS = ["--set", "lidar.n_rays=9", "--set", "attacker.max_speed_kmps=0.4"]
+
+
+@pytest.mark.parametrize("backend", ["batch", "single"])
+def test_scripted_pilots_use_the_run_config(tmp_path, capsys, backend):
+    """``--set lidar.n_rays=9`` crashed with an IndexError: the pilots came from the default
+    config. Now both sides fly with the run's rays and speeds."""
+    out = tmp_path / "r.json"
+    argv = ["eval", "--stage", "stage3", "--episodes", "3", "--quiet", "--backend", backend]
+    assert main([*argv, *NINE_RAYS, "--json", str(out)]) == 0, capsys.readouterr().err
+    assert json.loads(out.read_text())["episodes"] == 3
+    from uavmj.experiments.evaluation import resolve_spec
+    from uavmj.sim.config import load_config
+
+    cfg = load_config(None, ["lidar.n_rays=9"])
+    for spec in ("heuristic", "heuristic:defender", "scripted", None):
+        pilot = resolve_spec(spec, "defender", cfg)
+        assert pilot.obs_dim == 13 and pilot(np.zeros(13)).shape == (2,)
+
+
+def test_crossplay_and_scenarios_use_the_run_config(tmp_path, capsys):
+    out = tmp_path / "cp.json"
+    argv = ["crossplay", "--attackers", "heuristic", "--defenders", "h=scripted", "--episodes"]
+    argv += ["2", "--quiet", "--json", str(out), *NINE_RAYS]
+    assert main(argv) == 0, capsys.readouterr().err
+    assert json.loads(out.read_text())["tables"]["kinematic"]["cells"]["heuristic"]["h"]
+    # a start speed of 0.38 km/s is valid only with the faster attacker
+    path = tmp_path / "fast.jsonl"
+    start = {"x": 2.5, "y": 2.5, "heading": 0.8, "speed": 0.38}
+    path.write_text(json.dumps({"obstacles": [[50, 40, 4]], "attacker": start}) + "\n")
+    argv = ["eval", "--episodes", "1", "--quiet", "--scenarios", str(path)]
+    assert main(argv) == 2
+    assert "'attacker'.speed = 0.38" in capsys.readouterr().err
+    assert main([*argv, *NINE_RAYS]) == 0
+
+
+def test_evaluate_checks_scenario_objects_against_the_config():
+    from uavmj.sim.scenarios import ScenarioError
+
+    clash = Scenario(np.array([[50.0, 40.0, 5.0], [52.0, 40.0, 5.0]]))
+    with pytest.raises(ScenarioError, match="scenario 0: field 'obstacles\\[1\\]' overlaps"):
+        evaluate("stage1", episodes=1, scenarios=[clash], backend="single")
+    from uavmj.sim.config import load_config
+
+    cfg = load_config(None, ["obstacles.allow_overlap=true"])
+    r = evaluate("stage1", episodes=1, scenarios=[clash], backend="single", config=cfg)
+    assert r["episodes"] == 1

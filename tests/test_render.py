@@ -14,8 +14,9 @@ import numpy as np
 import pytest
 
 import uavmj  # noqa: F401  (sets MUJOCO_GL=egl)
-from uavmj.sim.config import Config, replace
+from uavmj.sim.config import Config, load_config, replace
 from uavmj.sim.physics import make_physics
+from uavmj.sim.scenarios import load_scenarios
 
 render = pytest.importorskip("uavmj.render.renderer")
 from uavmj.cli import render as commands  # noqa: E402
@@ -263,11 +264,47 @@ def test_cli_only_outcome_and_split(tmp_path):
     assert not (tmp_path / "none.mp4").exists()  # no empty video left behind
 
 
-def test_cli_rejects_bad_values(tmp_path):
-    assert commands.run(_cli_args(size="640by480", quiet=True)) == 2
-    assert commands.run(_cli_args(out=tmp_path / "x.avi", quiet=True)) == 2
-    assert commands.run(_cli_args(stage="stage1", camera="chase:defender", quiet=True)) == 2
-    assert commands.run(_cli_args(attacker="shipped:does_not_exist", quiet=True)) == 2
+def test_cli_rejects_bad_values(tmp_path, capsys):
+    from uavmj.cli import main
+
+    (tmp_path / "dir.mp4").mkdir()
+    for argv, fragment in (
+        (["--size", "640by480"], "--size"),
+        (["--out", str(tmp_path / "x.avi")], "--out"),
+        (["--stage", "stage1", "--camera", "chase:defender"], "--camera"),
+        (["--attacker", "shipped:does_not_exist"], "does_not_exist"),
+        (["--stage", "stage1", "--defender", "heuristic"], "--defender"),
+        (["--out", str(tmp_path / "dir.mp4")], "is a directory"),
+    ):
+        assert main(["render", "--quiet", *argv]) == 2, argv
+        err = capsys.readouterr().err
+        assert err.startswith("uavmj render: error: ") and fragment in err, err
+        assert err.count("\n") == 1 and "Traceback" not in err
+    with pytest.raises(commands.RenderCommandError, match="--size"):
+        commands.run(_cli_args(size="640by480", quiet=True))
+
+
+def test_render_uses_the_run_config_for_scripted_pilots_and_scenarios(tmp_path, capsys):
+    from uavmj.cli import main
+
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text('{"obstacles": [[150, 40, 4]]}\n')
+    argv = ["render", "--quiet", "--stage", "stage1", "--scenarios", str(bad)]
+    assert main(argv) == 2
+    assert "bad.jsonl:1: field 'obstacles[0]'" in capsys.readouterr().err
+    # a wider arena makes the same line valid: the check reads the run's config
+    sets = ["--set", "arena.x_max_km=200", "--set", "obstacles.region_x_km=[15, 185]"]
+    cfg = load_config(None, [s for s in sets if s != "--set"])
+    assert load_scenarios(bad, cfg)[0].obstacles[0, 0] == 150.0
+    # nine rays and another top speed: the scripted pilots are built from the run's config
+    pol = commands.resolve_policy("heuristic", "attacker", load_config(None, ["lidar.n_rays=9"]))
+    assert pol(np.zeros(13)).shape == (2,)
+    out = tmp_path / "n9.png"
+    argv = ["render", "--quiet", "--stage", "stage3", "--still", str(out), "--size", "64x48"]
+    argv += ["--set", "lidar.n_rays=9", "--set", "attacker.max_speed_kmps=0.4"]
+    argv += ["--set", "sim.max_steps=5"]
+    assert main(argv) == 0, capsys.readouterr().err
+    assert out.is_file()
 
 
 def test_resolve_policy_heuristic():

@@ -251,3 +251,61 @@ def test_parse_scenario_dict():
     assert sc.attacker is None
     with pytest.raises(ScenarioError, match="here: field 'obstacles' is missing"):
         parse_scenario({}, where="here")
+
+
+# ----------------------------------------------------------------------------- against the config
+def _start(**kw) -> dict:
+    return {"x": 2.5, "y": 2.5, "heading": 0.785, "speed": 0.17, **kw}
+
+
+WORLD_BAD = [
+    ({"obstacles": [[120, 40, 4]]}, ["obstacles[0]", "centre outside the arena"]),
+    ({"obstacles": [[40, 40, 5], [47, 40, 4]]}, ["obstacles[1]", "overlaps 'obstacles[0]'"]),
+    ({"obstacles": [], "attacker": _start(x=-1.0)}, ["field 'attacker'", "not inside"]),
+    ({"obstacles": [], "defender": _start(y=80.0)}, ["field 'defender'", "not inside"]),
+    ({"obstacles": [[4, 4, 3]], "attacker": _start()}, ["field 'attacker'", "inside 'obst"]),
+    ({"obstacles": [[4, 4, 3]]}, ["the config's attacker start", "inside 'obstacles[0]'"]),
+    ({"obstacles": [], "attacker": _start(speed=0.35)}, ["'attacker'.speed", "[0, 0.34]"]),
+    ({"obstacles": [], "defender": _start(x=90, speed=0.31)}, ["'defender'.speed", "0.3]"]),
+]
+
+
+@pytest.mark.parametrize("data,fragments", WORLD_BAD, ids=[str(b[0])[:50] for b in WORLD_BAD])
+def test_scenario_checked_against_the_config(tmp_path, data, fragments):
+    cfg = Config()
+    parse_scenario(data)  # well-formed: only the world rejects it
+    with pytest.raises(ScenarioError) as info:
+        parse_scenario(data, "line 3", cfg)
+    msg = str(info.value)
+    assert msg.startswith("line 3: ")
+    for fragment in fragments:
+        assert fragment in msg, msg
+    path = tmp_path / "s.jsonl"
+    path.write_text("\n" + json.dumps(data) + "\n")
+    with pytest.raises(ScenarioError, match=f"{path}:2: "):
+        load_scenarios(path, cfg)
+
+
+def test_validate_scenario_follows_the_config():
+    from uavmj.sim.scenarios import validate_scenario
+
+    clash = parse_scenario({"obstacles": [[40, 40, 5], [47, 40, 4]]})
+    assert validate_scenario(clash, apply_overrides(Config(), ["obstacles.allow_overlap=true"]))
+    fast = parse_scenario({"obstacles": [], "attacker": _start(speed=0.4)})
+    assert validate_scenario(fast, apply_overrides(Config(), ["attacker.max_speed_kmps=0.4"]))
+    far = parse_scenario({"obstacles": [[150, 40, 4]]})
+    assert validate_scenario(far, apply_overrides(Config(), ["arena.x_max_km=200"]))
+    # touching (not overlapping) obstacles and a start beside one are fine
+    touching = parse_scenario({"obstacles": [[40, 40, 5], [49, 40, 4]], "attacker": _start(x=35)})
+    assert validate_scenario(touching, Config()) is touching
+    for k in range(50):  # the sampler's layouts always pass
+        validate_scenario(sample_scenario(Config(), np.random.default_rng(k)), Config())
+
+
+def test_empty_file_is_an_error_for_the_iterator_too(tmp_path):
+    from uavmj.sim.scenarios import iter_scenarios
+
+    empty = tmp_path / "e.jsonl"
+    empty.write_text("")
+    with pytest.raises(ScenarioError, match="no scenarios"):
+        list(iter_scenarios(empty))

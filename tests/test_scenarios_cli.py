@@ -76,3 +76,17 @@ def test_module_entry_point(tmp_path):
     assert r.returncode == 0, r.stderr
     assert len(load_scenarios(out)) == 3
     assert "layouts" in r.stderr  # the tqdm progress bar
+
+
+def test_settings_reach_the_sampler_and_its_check(tmp_path, capsys):
+    out = tmp_path / "s.jsonl"
+    argv = ["scenarios", "--n", "3", "--out", str(out), "--no-progress"]
+    argv += ["--set", "lidar.n_rays=9", "--set", "attacker.max_speed_kmps=0.4"]
+    assert main(argv) == 0
+    assert len(load_scenarios(out)) == 3
+    # an obstacle region reaching past the arena gives layouts the check rejects: no file
+    bad = tmp_path / "bad.jsonl"
+    argv = ["scenarios", "--n", "3", "--out", str(bad), "--no-progress"]
+    assert main([*argv, "--set", "obstacles.region_x_km=[15, 150]"]) == 2
+    assert "centre outside the arena" in capsys.readouterr().err
+    assert not bad.exists()

@@ -255,3 +255,41 @@ def test_report_on_a_synthetic_sweep(tmp_path, capsys):
     for stage in ("stage1", "stage3"):
         png = root / f"curves_{stage}.png"
         assert png.is_file() and png.read_bytes()[:4] == b"\x89PNG"
+
+
+# ----------------------------------------------------------------------------- the run's config
+NINE_RAYS = ["--set", "lidar.n_rays=9", "--set", "attacker.max_speed_kmps=0.4"]
+
+
+def test_settings_reach_the_sweep_its_training_opponents_and_evaluations(tmp_path, capsys):
+    """Nine rays and another top speed: stage2's frozen attacker (stage1's policy, 13 inputs)
+    and each run's evaluation fly with the run's config."""
+    out = tmp_path / "sw"
+    argv = ["sweep", "--out", str(out), "--no-ray", "--runs", "stage1,stage2", "--episodes", "1"]
+    argv += ["--eval-episodes", "2", *NINE_RAYS]
+    for item in TINY:
+        argv += ["--set", item]
+    assert main(argv) == 0, capsys.readouterr().err
+    for run in ("stage1", "stage2"):
+        ev = json.loads((out / "seed_0" / run / "eval.json").read_text())
+        assert ev["episodes"] == 2
+    from uavmj.agents.policy import load_policy
+
+    policy = load_policy(out / "seed_0" / "stage1")
+    assert policy.obs_dim == 13 and policy.config["attacker"]["max_speed_kmps"] == 0.4
+
+
+def test_settings_reach_train_and_curriculum_scripted_opponents(tmp_path, capsys):
+    """``--attacker heuristic`` / ``--defender heuristic`` build the scripted opponent from the
+    run's config (nine rays; it failed with an IndexError from the default config's pilot)."""
+    for stage, flag in (("stage2", "--attacker"), ("stage3", "--defender")):
+        out = tmp_path / stage
+        argv = ["train", "--stage", stage, flag, "heuristic", "--out", str(out), "--episodes"]
+        argv += ["1", "--no-progress", *NINE_RAYS, "--set", "sim.max_steps=5"]
+        assert main(argv) == 0, capsys.readouterr().err
+        assert json.loads((out / "run.json").read_text())["obs_dim"] == 13
+    out = tmp_path / "cur"
+    argv = ["curriculum", "--out", str(out), "--only", "stage1", "--episodes", "1"]
+    argv += ["--no-progress", *NINE_RAYS, "--set", "sim.max_steps=5"]
+    assert main(argv) == 0, capsys.readouterr().err
+    assert json.loads((out / "stage1" / "run.json").read_text())["obs_dim"] == 13

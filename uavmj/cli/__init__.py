@@ -1,8 +1,12 @@
 """The ``uavmj`` command line: train, curriculum, eval, crossplay, render, reproduce, bench.
 
 Each subcommand lives in the module that implements it, which provides
-``add_arguments(parser)`` and ``run(args) -> int``; they are imported only when used, so that
-``uavmj --help`` stays fast.
+``add_arguments(parser)`` and ``run(args) -> int``; no command module imports torch, ray or
+matplotlib at import time, so that ``uavmj --help`` stays fast.
+
+Errors end a command with one line on stderr, ``uavmj <command>: error: <message>``, and exit
+status 2 (bad input), 1 (other failure) or 130 (Ctrl-C); ``--debug`` or ``UAVMJ_DEBUG=1`` shows
+the traceback (:mod:`uavmj.cli.errors`).
 """
 
 from __future__ import annotations
@@ -10,6 +14,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+
+from uavmj import __version__
+from uavmj.cli.errors import debug_enabled, error_line, exit_status
 
 #: subcommand -> (module, one-line help). Modules that do not exist yet are left out of --help.
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -47,9 +54,12 @@ def _load(module: str):
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="uavmj", description=__doc__.splitlines()[0])
-    from uavmj import __version__
-
     parser.add_argument("--version", action="version", version=f"uavmj {__version__}")
+    parser.add_argument(
+        "--debug",
+        action="store_true",
+        help="show the traceback of an error (also: environment UAVMJ_DEBUG=1)",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module, help_text) in COMMANDS.items():
         mod = _load(module)
@@ -62,16 +72,24 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    """Run one ``uavmj`` command; returns its exit status (see the module docstring)."""
+    try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+    except KeyboardInterrupt:
+        print("uavmj: error: interrupted", file=sys.stderr)
+        return 130
     if not getattr(args, "_run", None):
         parser.print_help()
         return 1
     try:
         return int(args._run(args) or 0)
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    except (Exception, KeyboardInterrupt) as e:
+        status = exit_status(e)
+        if status is None or debug_enabled(args.debug):
+            raise
+        print(f"uavmj {args.command}: error: {error_line(e)}", file=sys.stderr)
+        return status
 
 
 if __name__ == "__main__":

@@ -12,19 +12,25 @@ if finished, so the same command continues an interrupted curriculum.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
-from uavmj.agents.curriculum import ALL_RUN_NAMES, run_curriculum
-from uavmj.cli.train import (
-    USER_ERRORS,
-    add_common_arguments,
-    config_from_args,
-    eval_options,
-    report,
-)
+from uavmj.cli.errors import UsageError, check_out_dir
+from uavmj.cli.train import add_common_arguments, config_from_args, eval_options, report
 
-__all__ = ["add_arguments", "run"]
+__all__ = ["RUN_NAMES_HELP", "add_arguments", "run"]
+
+#: the names of uavmj.agents.curriculum.ALL_RUN_NAMES, spelled out so that --help needs no torch
+#: (tests/test_packaging.py checks that they agree)
+RUN_NAMES_HELP = (
+    "stage1",
+    "stage2",
+    "stage3_transfer",
+    "stage3_scratch",
+    "maddpg",
+    "stage1_finetune",
+    "stage3_transfer_finetune",
+    "stage3_scratch_finetune",
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -32,7 +38,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--only",
         metavar="NAMES",
-        help="comma-separated subset of " + ", ".join(ALL_RUN_NAMES) + " (their inputs must exist)",
+        help="comma-separated subset of "
+        + ", ".join(RUN_NAMES_HELP)
+        + " (their inputs must exist)",
     )
     parser.add_argument(
         "--finetune",
@@ -44,23 +52,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    only = tuple(x.strip() for x in args.only.split(",")) if args.only else None
-    try:
-        config = config_from_args(args)
-        run_curriculum(
-            args.out,
-            config,
-            seed=args.seed,
-            only=only,
-            finetune=args.finetune,
-            on_result=lambda name, result: print(f"[{name}] " + report(result), flush=True),
-            threads=args.threads,
-            progress=not args.no_progress,
-            tensorboard=args.tensorboard,
-            preset=args.preset,
-            **eval_options(args),
-        )
-    except USER_ERRORS as e:
-        print(f"uavmj curriculum: error: {e}", file=sys.stderr)
-        return 2
+    """Run the curriculum; errors are reported by :func:`uavmj.cli.main` (one line, exit 2 / 1)."""
+    from uavmj.agents.curriculum import ALL_RUN_NAMES, RUN_NAMES, run_curriculum  # torch
+
+    only = tuple(x.strip() for x in args.only.split(",") if x.strip()) if args.only else None
+    if only is not None:
+        names = ALL_RUN_NAMES if args.finetune else RUN_NAMES
+        unknown = [n for n in only if n not in names]
+        if unknown or not only:
+            raise UsageError(
+                f"--only {args.only}: unknown run(s) {', '.join(unknown) or '(none given)'}; "
+                f"one of {', '.join(names)}"
+                + ("" if args.finetune else " (the *_finetune runs need --finetune)")
+            )
+    check_out_dir(args.out, "--out")
+    config = config_from_args(args)
+    run_curriculum(
+        args.out,
+        config,
+        seed=args.seed,
+        only=only,
+        finetune=args.finetune,
+        on_result=lambda name, result: print(f"[{name}] " + report(result), flush=True),
+        threads=args.threads,
+        progress=not args.no_progress,
+        tensorboard=args.tensorboard,
+        preset=args.preset,
+        **eval_options(args),
+    )
     return 0

@@ -20,8 +20,16 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
+from uavmj import cli
+from uavmj.cli.errors import UsageError, check_out_file, positive_int
 from uavmj.render.episodes import make_env, play_episode, render_record
+from uavmj.render.renderer import RenderOptions, parse_camera
+from uavmj.render.video import VideoWriter, video_format, write_still
+from uavmj.sim.config import load_config
+from uavmj.sim.outcomes import OUTCOMES
+from uavmj.sim.scenarios import load_scenarios
 from uavmj.tasks.stages import ALL_TASKS, stage_spec
 
 __all__ = [
@@ -32,37 +40,18 @@ __all__ = [
 ]
 
 
-class RenderCommandError(ValueError):
-    """A command-line value is unusable; the message says which and why."""
+class RenderCommandError(UsageError):
+    """A command-line value is unusable; the message says which and why (exit 2)."""
 
 
 # ---------------------------------------------------------------------- policies
 def resolve_policy(spec: str, side: str, config=None) -> Callable[[np.ndarray], np.ndarray]:
-    """A policy ``(11,) -> (2,)`` for ``side`` from a command-line SPEC.
+    """A policy ``(4 + n_rays,) -> (2,)`` for ``side`` from a command-line SPEC and the run's
+    config: :func:`uavmj.agents.policy.resolve_policy`."""
+    # torch loads with uavmj.agents.policy: only when a policy is resolved, not for --help
+    from uavmj.agents.policy import resolve_policy as resolve
 
-    ``heuristic`` (or ``heuristic:<side>``) is the scripted pilot of
-    :mod:`uavmj.tasks.heuristics` for this side and config; anything else (a checkpoint or
-    ``policy.pt`` path, a run directory, ``shipped:NAME``) goes to ``uavmj.agents``'
-    ``load_policy(spec, side=side)`` when that module is available.
-    """
-    spec = str(spec).strip()
-    if spec in ("heuristic", f"heuristic:{side}", "scripted"):
-        from uavmj.tasks.heuristics import HEURISTICS
-
-        return HEURISTICS[side](config)
-    if spec.startswith("heuristic:"):
-        raise RenderCommandError(f"--{side} {spec}: a heuristic for the {side} is 'heuristic'")
-    try:
-        from uavmj.agents.policy import load_policy
-    except ImportError as e:
-        raise RenderCommandError(
-            f"--{side} {spec}: loading trained policies needs uavmj.agents.policy ({e}); "
-            f"use --{side} heuristic"
-        ) from None
-    try:
-        return load_policy(spec, side=side)
-    except (OSError, ValueError) as e:  # PolicyError is a ValueError
-        raise RenderCommandError(f"--{side} {spec}: {e}") from None
+    return resolve(spec, side, config)
 
 
 # ---------------------------------------------------------------------- command line
@@ -83,8 +72,6 @@ def _numbered(path: Path, k: int, many: bool) -> Path:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``uavmj render``."""
-    from uavmj.sim.outcomes import OUTCOMES
-
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.epilog = __doc__.split("Examples::", 1)[1]
     g = parser.add_argument_group("episodes")
@@ -97,7 +84,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="SPEC",
         help="attacker policy: heuristic, a policy.pt / run directory, or shipped:NAME",
     )
-    g.add_argument("--defender", default="heuristic", metavar="SPEC", help="defender policy")
+    g.add_argument(
+        "--defender",
+        metavar="SPEC",
+        help="defender policy (default heuristic); not for stage1, where no defender flies",
+    )
     g.add_argument(
         "--model",
         choices=("kinematic", "dynamic"),
@@ -108,7 +99,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--index", type=int, metavar="K", help="use only line K (0-based) of --scenarios"
     )
-    g.add_argument("--episodes", type=int, default=1, help="episodes to render (default 1)")
+    g.add_argument(
+        "--episodes", type=positive_int, default=1, help="episodes to render (default 1)"
+    )
     g.add_argument(
         "--only-outcome",
         choices=OUTCOMES,
@@ -117,7 +110,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--max-tries",
-        type=int,
+        type=positive_int,
         metavar="N",
         help="episodes to play at most while looking for --only-outcome (default 50 x --episodes)",
     )
@@ -149,25 +142,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _config(args):
-    from uavmj.sim.config import ConfigError, load_config
-
-    try:
-        return load_config(args.config, args.set or None)
-    except ConfigError as e:
-        raise RenderCommandError(str(e)) from None
+    return load_config(args.config, args.set or None)
 
 
-def _scenario(args):
+def _scenario(args, config):
+    """The ``--scenarios`` file (or its line ``--index``), every line checked against
+    ``config`` before any episode is played."""
     if args.scenarios is None:
         if args.index is not None:
             raise RenderCommandError("--index needs --scenarios FILE")
         return None
-    from uavmj.sim.scenarios import ScenarioError, load_scenarios
-
-    try:
-        scenarios = load_scenarios(args.scenarios)
-    except ScenarioError as e:
-        raise RenderCommandError(str(e)) from None
+    scenarios = load_scenarios(args.scenarios, config)
     if args.index is None:
         return Path(args.scenarios)
     if not 0 <= args.index < len(scenarios):
@@ -178,23 +163,18 @@ def _scenario(args):
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run ``uavmj render``; returns 0, or 1 if fewer episodes than asked were found."""
-    try:
-        return _run(args)
-    except RenderCommandError as e:
-        print(f"uavmj render: error: {e}", file=sys.stderr)
-        return 2
+    """Run ``uavmj render``; returns 0, or 1 if fewer episodes than asked were found.
 
-
-def _run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
-    from uavmj.render.renderer import RenderOptions, parse_camera
-    from uavmj.render.video import VideoWriter, video_format, write_still
-
+    Bad values raise (:class:`RenderCommandError` and the project's errors), reported by
+    :func:`uavmj.cli.main` as one line and exit status 2.
+    """
     width, height = parse_size(args.size)
     if args.episodes < 1:
         raise RenderCommandError(f"--episodes {args.episodes} must be >= 1")
+    if args.defender is not None and "defender" not in stage_spec(args.stage).flying:
+        raise RenderCommandError(
+            f"--defender {args.defender}: no defender flies in {args.stage} (only the attacker)"
+        )
     if args.fps <= 0:
         raise RenderCommandError(f"--fps {args.fps} must be > 0")
     kind, chased = parse_camera(args.camera)
@@ -209,7 +189,11 @@ def _run(args: argparse.Namespace) -> int:
             video_format(out)
         except ValueError as e:
             raise RenderCommandError(f"--out: {e}") from None
+        check_out_file(out, "--out")
+    if args.still is not None:
+        check_out_file(args.still, "--still")
     config = _config(args)
+    scenario = _scenario(args, config)
     specs = {"attacker": args.attacker, "defender": args.defender}
     policies = {u: resolve_policy(specs[u], u, config) for u in flying}
     env = make_env(
@@ -217,7 +201,7 @@ def _run(args: argparse.Namespace) -> int:
         policies=policies,
         model=args.model,
         seed=args.seed,
-        scenario=_scenario(args),
+        scenario=scenario,
         config=config,
     )
     options = RenderOptions(antialias=args.antialias, rays=not args.no_rays)
@@ -296,9 +280,8 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="uavmj render", description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    return run(parser.parse_args(argv))
+    """``uavmj render ARGS``, with the error handling of :func:`uavmj.cli.main`."""
+    return cli.main(["render", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":

@@ -11,14 +11,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
+from uavmj.cli.errors import UsageError, check_out_file
 from uavmj.sim.atomic import atomic_write
-from uavmj.sim.config import ConfigError, load_config
-from uavmj.sim.scenarios import ScenarioError, sample_scenario
+from uavmj.sim.config import load_config
+from uavmj.sim.scenarios import sample_scenario, validate_scenario
 
 __all__ = ["add_arguments", "run", "write_scenarios"]
 
@@ -39,14 +40,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def write_scenarios(config, n: int, seed: int, out: Path, progress: bool = True) -> Path:
-    """Sample ``n`` layouts with ``default_rng(seed)`` and write them to ``out`` atomically."""
-    from tqdm import tqdm
+    """Sample ``n`` layouts with ``default_rng(seed)`` and write them to ``out`` atomically.
 
+    Each layout is checked against ``config`` (:func:`~uavmj.sim.scenarios.validate_scenario`),
+    so that a config whose obstacle region leaves the arena fails before the file is written.
+    """
     rng = np.random.default_rng(seed)
 
     def write(f) -> None:
-        for _ in tqdm(range(n), desc="layouts", unit="layout", disable=not progress):
-            line = json.dumps(sample_scenario(config, rng).to_dict()) + "\n"
+        for k in tqdm(range(n), desc="layouts", unit="layout", disable=not progress):
+            sc = validate_scenario(sample_scenario(config, rng), config, f"layout {k}")
+            line = json.dumps(sc.to_dict()) + "\n"
             f.write(line.encode())
 
     return atomic_write(out, write)
@@ -54,13 +58,9 @@ def write_scenarios(config, n: int, seed: int, out: Path, progress: bool = True)
 
 def run(args: argparse.Namespace) -> int:
     if args.n < 1:
-        print(f"uavmj scenarios: --n = {args.n} must be at least 1", file=sys.stderr)
-        return 2
-    try:
-        config = load_config(args.config, args.set)
-        path = write_scenarios(config, args.n, args.seed, args.out, not args.no_progress)
-    except (ConfigError, ScenarioError) as e:
-        print(f"uavmj scenarios: {e}", file=sys.stderr)
-        return 2
+        raise UsageError(f"--n = {args.n} must be at least 1")
+    check_out_file(args.out, "--out")
+    config = load_config(args.config, args.set)
+    path = write_scenarios(config, args.n, args.seed, args.out, not args.no_progress)
     print(f"wrote {args.n} layouts to {path}")
     return 0

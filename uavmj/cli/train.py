@@ -14,36 +14,32 @@ Examples::
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from uavmj.agents.checkpoint import CheckpointError
-from uavmj.agents.ddpg import NonFiniteError
-from uavmj.agents.networks import ShapeMismatchError
-from uavmj.agents.policy import PolicyError
 from uavmj.agents.presets import PRESETS, build_config
-from uavmj.agents.training import RunResult, RunSpec, train
-from uavmj.sim.config import Config, ConfigError
+from uavmj.cli.errors import (
+    UsageError,
+    check_out_dir,
+    exit_status,
+    nonnegative_int,
+    positive_int,
+)
+from uavmj.sim.config import Config
 from uavmj.tasks.stages import ALL_TASKS, STAGES
+
+if TYPE_CHECKING:  # uavmj.agents.training imports torch: only when a run starts
+    from uavmj.agents.training import RunResult, RunSpec
 
 __all__ = [
     "add_arguments",
     "add_common_arguments",
     "add_config_arguments",
+    "check_policies",
     "config_from_args",
     "run",
+    "spec_from_args",
 ]
-
-#: errors reported as one line and exit status 2 instead of a traceback
-USER_ERRORS = (
-    ConfigError,
-    CheckpointError,
-    PolicyError,
-    ShapeMismatchError,
-    NonFiniteError,
-    ValueError,
-    FileNotFoundError,
-)
 
 
 def add_config_arguments(parser: argparse.ArgumentParser) -> None:
@@ -60,14 +56,16 @@ def add_config_arguments(parser: argparse.ArgumentParser) -> None:
         help="override one key, e.g. --set ddpg.batch_size=128 (repeatable)",
     )
     g.add_argument("--model", choices=("kinematic", "dynamic"), help="UAV model (sim.model)")
-    g.add_argument("--episodes", type=int, metavar="N", help="training episodes (ddpg.episodes)")
+    g.add_argument(
+        "--episodes", type=positive_int, metavar="N", help="training episodes (ddpg.episodes)"
+    )
 
 
 def add_common_arguments(parser: argparse.ArgumentParser, *, resume: bool = True) -> None:
     """Options shared by ``train`` and ``curriculum`` (which always resumes: no ``--resume``)."""
     add_config_arguments(parser)
     r = parser.add_argument_group("run")
-    r.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
+    r.add_argument("--seed", type=nonnegative_int, default=0, help="run seed (default 0)")
     if resume:
         r.add_argument("--resume", action="store_true", help="continue from OUT's checkpoint.pt")
         r.add_argument(
@@ -76,20 +74,22 @@ def add_common_arguments(parser: argparse.ArgumentParser, *, resume: bool = True
             help="with --resume, accept a changed ddpg.episodes (--episodes): epsilon and sigma "
             "then decay over the new length (the new schedule is printed)",
         )
-    r.add_argument("--threads", type=int, default=1, help="torch threads (default 1: fastest)")
+    r.add_argument(
+        "--threads", type=positive_int, default=1, help="torch threads (default 1: fastest)"
+    )
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--tensorboard", action="store_true", help="also write OUT/tb (if installed)")
     e = parser.add_argument_group("noise-free evaluation during training")
     e.add_argument(
         "--eval-every",
-        type=int,
+        type=nonnegative_int,
         metavar="N",
         help="every N episodes, fly the actor without noise into OUT/evals.csv and keep the "
         "best as OUT/policy_best.pt (default: never; curriculum fine-tuning runs: 20)",
     )
     e.add_argument(
         "--eval-episodes",
-        type=int,
+        type=positive_int,
         metavar="N",
         help="episodes per evaluation (default 1000; curriculum fine-tuning runs: 2000)",
     )
@@ -144,11 +144,19 @@ def config_from_args(args: argparse.Namespace) -> Config:
     )
 
 
+def _is_heuristic(spec: str | None) -> bool:
+    return spec is not None and spec.strip().partition(":")[0] in ("heuristic", "scripted")
+
+
 def _is_policy_file(spec: str | None) -> bool:
-    return spec is not None and not spec.startswith("heuristic:")
+    return spec is not None and not _is_heuristic(spec)
 
 
 def spec_from_args(args: argparse.Namespace) -> RunSpec:
+    """The :class:`~uavmj.agents.training.RunSpec` of ``uavmj train``'s arguments; a
+    :class:`~uavmj.cli.errors.UsageError` names the first inconsistent one."""
+    from uavmj.agents.training import RunSpec  # torch: only when a run is specified
+
     stage = args.stage or next(s.name for s in STAGES.values() if s.algo == (args.algo or "ddpg"))
     algo = args.algo or STAGES[stage].algo
     frozen = STAGES[stage].opponent
@@ -159,7 +167,12 @@ def spec_from_args(args: argparse.Namespace) -> RunSpec:
         ("--defender", args.defender, frozen == "defender"),
     ):
         if value is not None and not ok:
-            raise ValueError(f"{flag} is the frozen opponent of a stage; stage {stage} has none")
+            has = STAGES[stage].opponent
+            raise UsageError(
+                f"{flag} is the frozen opponent of a stage; stage {stage} has none"
+                if has is None
+                else f"{flag} is not the frozen opponent of stage {stage}: use --{has}"
+            )
     init = args.init_actor
     if (
         init is None
@@ -170,10 +183,18 @@ def spec_from_args(args: argparse.Namespace) -> RunSpec:
         init = args.attacker
     if init is not None and init.lower() == "none":
         init = None
+    config = config_from_args(args)
+    if _is_heuristic(opponent):
+        # the task builds its scripted opponent from this run's config; resolving the spec
+        # here names a wrong side (torch loads with uavmj.agents.policy: not for --help)
+        from uavmj.agents.policy import resolve_policy
+
+        resolve_policy(opponent, frozen, config, flag=f"--{frozen}")  # names a wrong side
+        opponent = None
     spec = RunSpec(
         stage=stage,
         out=args.out,
-        config=config_from_args(args),
+        config=config,
         algo=algo,
         seed=args.seed,
         opponent=opponent,
@@ -188,8 +209,36 @@ def spec_from_args(args: argparse.Namespace) -> RunSpec:
         name=Path(args.out).name,
         **eval_options(args),
     )
-    spec.validate()
+    try:
+        spec.validate()
+    except ValueError as e:
+        if exit_status(e) is None:  # RunSpec.validate's plain ValueErrors are bad settings
+            raise UsageError(str(e)) from None
+        raise
     return spec
+
+
+def check_policies(spec: RunSpec) -> None:
+    """Load the frozen opponent and the ``--init-actor`` policy of ``spec`` once, so that a
+    missing, foreign or misfitting file is reported before the run directory is touched."""
+    # torch loads with uavmj.agents.policy: only when a run starts, not for --help
+    from uavmj.agents.policy import PolicyError, load_policy, resolve_policy
+
+    side = STAGES[spec.stage].opponent
+    if isinstance(spec.opponent, (str, Path)) and side is not None:
+        resolve_policy(spec.opponent, side, spec.config, flag=f"--{side}")
+    if isinstance(spec.init_actor, (str, Path)):
+        try:
+            source = load_policy(spec.init_actor)
+        except PolicyError as e:
+            raise PolicyError(f"--init-actor: {e}") from None
+        want = 4 + spec.config.lidar.n_rays
+        if getattr(source, "obs_dim", want) != want:
+            raise PolicyError(
+                f"--init-actor {spec.init_actor}: the policy takes observations of length "
+                f"{source.obs_dim}, but this run's are of length {want} "
+                f"(lidar.n_rays = {spec.config.lidar.n_rays})"
+            )
 
 
 def report(result: RunResult) -> str:
@@ -206,10 +255,12 @@ def report(result: RunResult) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        result = train(spec_from_args(args))
-    except USER_ERRORS as e:
-        print(f"uavmj train: error: {e}", file=sys.stderr)
-        return 2
+    """Train one run; errors are reported by :func:`uavmj.cli.main` (one line, exit 2 / 1)."""
+    from uavmj.agents.training import train  # torch: only when a run starts
+
+    check_out_dir(args.out, "--out")
+    spec = spec_from_args(args)
+    check_policies(spec)
+    result = train(spec)
     print(report(result))
     return 0

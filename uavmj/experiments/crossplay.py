@@ -14,15 +14,18 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from uavmj.cli.errors import UsageError, check_out_file, positive_int
 from uavmj.experiments.evaluation import evaluate
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
-from uavmj.sim.config import load_config
+from uavmj.sim.config import Config, load_config, replace
+from uavmj.sim.scenarios import load_scenarios
 
 __all__ = ["crossplay", "markdown_table", "parse_entries"]
 
 
-def parse_entries(text: str | list[str]) -> list[tuple[str, str]]:
-    """``"a=x.pt,b=heuristic"`` -> ``[("a", "x.pt"), ("b", "heuristic")]`` (labels optional)."""
+def parse_entries(text: str | list[str], flag: str = "crossplay") -> list[tuple[str, str]]:
+    """``"a=x.pt,b=heuristic"`` -> ``[("a", "x.pt"), ("b", "heuristic")]`` (labels optional);
+    a :class:`~uavmj.cli.errors.UsageError` (a ValueError) for none or repeated labels."""
     items = text.split(",") if isinstance(text, str) else list(text)
     out = []
     for item in items:
@@ -30,12 +33,14 @@ def parse_entries(text: str | list[str]) -> list[tuple[str, str]]:
         if not item:
             continue
         label, sep, spec = item.partition("=")
-        out.append((label, spec) if sep else (item, item))
+        if sep and not (label.strip() and spec.strip()):
+            raise UsageError(f"{flag}: {item!r} needs LABEL=SPEC with both parts")
+        out.append((label.strip(), spec.strip()) if sep else (item, item))
     if not out:
-        raise ValueError("crossplay needs at least one attacker and one defender")
+        raise UsageError(f"{flag}: crossplay needs at least one attacker and one defender")
     labels = [label for label, _ in out]
     if len(set(labels)) != len(labels):
-        raise ValueError(f"crossplay labels must be unique, got {labels}")
+        raise UsageError(f"{flag}: crossplay labels must be unique, got {labels}")
     return out
 
 
@@ -57,7 +62,18 @@ def crossplay(
     """The matrix ``cells[attacker][defender]`` of evaluation summaries (see ``evaluate``).
 
     With ``address`` each cell's episodes run as Ray tasks
-    (:mod:`uavmj.experiments.distributed`)."""
+    (:mod:`uavmj.experiments.distributed`). Every policy and the scenario file are checked
+    against the run's config before the first cell runs."""
+    run_config = config if config is not None else Config()
+    if model is not None and model != run_config.sim.model:
+        run_config = replace(run_config, sim={"model": model})
+    if isinstance(scenarios, (str, Path)):
+        load_scenarios(scenarios, run_config)
+    from uavmj.agents.policy import resolve_policy  # torch: only when the command runs
+
+    for side, entries in (("attacker", attackers), ("defender", defenders)):
+        for _label, spec in entries:
+            resolve_policy(spec, side, run_config, flag=f"--{side}s")
     cells: dict[str, dict[str, dict]] = {}
     for a_label, a_spec in attackers:
         cells[a_label] = {}
@@ -110,7 +126,7 @@ def markdown_table(table: dict) -> str:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--attackers", required=True, help="comma list of LABEL=SPEC or SPEC")
     p.add_argument("--defenders", required=True, help="comma list of LABEL=SPEC or SPEC")
-    p.add_argument("--episodes", type=int, default=1000, help="episodes per cell")
+    p.add_argument("--episodes", type=positive_int, default=1000, help="episodes per cell")
     p.add_argument(
         "--models",
         default=None,
@@ -126,7 +142,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--address",
         help="Ray address (local, auto, ray://HOST:PORT): each cell's episodes run as Ray tasks",
     )
-    p.add_argument("--chunks", type=int, help="Ray tasks per cell")
+    p.add_argument("--chunks", type=positive_int, help="Ray tasks per cell")
     p.add_argument("--json", help="write the matrices here")
     p.add_argument("--md", help="write markdown tables here")
     p.add_argument("--png", help="write the matrix figure here (one per model: suffixed)")
@@ -134,9 +150,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run ``uavmj crossplay``; errors are reported by :func:`uavmj.cli.main`."""
+    for flag, path in (("--json", args.json), ("--md", args.md), ("--png", args.png)):
+        check_out_file(path, flag)
+    attackers = parse_entries(args.attackers, "--attackers")
+    defenders = parse_entries(args.defenders, "--defenders")
+    models = [m.strip() for m in args.models.split(",") if m.strip()] if args.models else [None]
+    bad = [m for m in models if m not in (None, "kinematic", "dynamic")]
+    if bad or not models:
+        raise UsageError(f"--models {args.models}: each one of kinematic, dynamic")
     config = load_config(args.config, args.set)
-    attackers, defenders = parse_entries(args.attackers), parse_entries(args.defenders)
-    models = [m.strip() for m in args.models.split(",")] if args.models else [None]
     tables = {}
     for model in models:
         t = crossplay(

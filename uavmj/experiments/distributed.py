@@ -213,7 +213,9 @@ def map_ray(
 
 def _absolute_spec(spec):
     """A policy SPEC that names an existing local path, made absolute (workers' cwd differ)."""
-    if isinstance(spec, (str, Path)) and not str(spec).startswith(("shipped:", "heuristic")):
+    if isinstance(spec, (str, Path)) and not str(spec).startswith(
+        ("shipped:", "heuristic", "scripted")
+    ):
         p = Path(spec)
         if p.exists():
             return str(p.resolve())

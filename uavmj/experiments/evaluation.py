@@ -19,10 +19,14 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
+from uavmj import tasks
+from uavmj.batch import evaluate_batched
+from uavmj.cli.errors import UsageError, check_out_file, positive_int
 from uavmj.sim.atomic import atomic_write_json
 from uavmj.sim.config import Config, load_config, replace
-from uavmj.sim.scenarios import Scenario, episode_scenario, load_scenarios
+from uavmj.sim.scenarios import Scenario, episode_scenario, load_scenarios, validate_scenario
 from uavmj.sim.stats import format_summary, summarize
 from uavmj.tasks.stages import ALL_TASKS, stage_spec
 
@@ -38,21 +42,20 @@ def episode_scenarios(
     return [episode_scenario(config, seed, k) for k in range(start, start + count)]
 
 
-def resolve_spec(spec: str | Policy | None, side: str) -> Policy:
-    """A frozen policy for ``side`` from a SPEC: a path, run directory, ``shipped:NAME``,
-    ``heuristic`` (the scripted pilot of this side) or ``heuristic:SIDE``; callables pass."""
-    if spec is None or spec == "heuristic":
-        spec = f"heuristic:{side}"
-    if callable(spec):
-        return spec
-    from uavmj.agents.policy import load_policy
+def resolve_spec(spec: str | Policy | None, side: str, config: Config | None = None) -> Policy:
+    """A frozen policy for ``side`` from a SPEC, for a run with ``config``: a path, run
+    directory, ``shipped:NAME``, ``heuristic`` (this side's scripted pilot, built from
+    ``config``) or ``heuristic:SIDE``; callables pass (:func:`uavmj.agents.policy.resolve_policy`).
+    """
+    # torch loads with uavmj.agents.policy: only when a policy is resolved, not for --help
+    from uavmj.agents.policy import resolve_policy
 
-    return load_policy(spec, side=side)
+    return resolve_policy(spec, side, config)
 
 
-def _policies(stage: str, attacker, defender) -> dict[str, Policy]:
+def _policies(stage: str, attacker, defender, config: Config | None = None) -> dict[str, Policy]:
     specs = {"attacker": attacker, "defender": defender}
-    return {u: resolve_spec(specs[u], u) for u in stage_spec(stage).flying}
+    return {u: resolve_spec(specs[u], u, config) for u in stage_spec(stage).flying}
 
 
 def run_single(
@@ -67,8 +70,6 @@ def run_single(
 
     Returns ``{"outcomes": [...], "lengths": [...], "env_steps": int}``, one entry per scenario.
     """
-    from uavmj import tasks
-
     side = stage_spec(stage).opponent
     opponent = policies[side] if side is not None else None
     env = tasks.load(stage, model=None, config=config, scenario=scenarios, opponent=opponent)
@@ -91,8 +92,6 @@ def run_single(
 
 
 def _bar(total: int, enabled: bool, unit: str):
-    from tqdm import tqdm
-
     return tqdm(total=total, disable=not enabled, unit=unit, dynamic_ncols=True)
 
 
@@ -118,13 +117,11 @@ def run_episodes(
     Returns:
       ``{"outcomes": [label, ...], "lengths": [steps, ...], "env_steps": int}`` in episode order.
     """
-    policies = _policies(stage, attacker, defender)
+    policies = _policies(stage, attacker, defender, config)
     layouts = episode_scenarios(config, seed, start, count, scenarios)
     if backend == "single":
         return run_single(stage, policies, layouts, config=config, progress=progress)
     if backend == "batch":
-        from uavmj.batch import evaluate_batched
-
         return evaluate_batched(
             stage, policies, layouts, config=config, batch_size=batch_size, progress=progress
         )
@@ -148,7 +145,7 @@ def evaluate(
     episodes: int = 1000,
     model: str | None = None,
     seed: int = 0,
-    scenarios: str | Path | None = None,
+    scenarios: str | Path | list[Scenario] | None = None,
     config: Config | None = None,
     backend: str = "batch",
     batch_size: int = 10_000,
@@ -165,7 +162,8 @@ def evaluate(
       episodes: number of episodes.
       model: ``kinematic`` or ``dynamic`` (default ``config.sim.model``).
       seed: layout seed (ignored for layouts when ``scenarios`` is given).
-      scenarios: a JSON-lines scenario file; episode k uses line k, cycling.
+      scenarios: a JSON-lines scenario file (or a list of scenarios); episode k uses line k,
+        cycling. Every line is checked against ``config`` before any episode runs.
       backend: ``batch`` or ``single``.
       address: a Ray address (``auto``, ``ray://host:port``, or ``local`` for a new local
         instance): the episodes run as ``chunks`` Ray tasks
@@ -177,8 +175,16 @@ def evaluate(
     config = config or Config()
     if model is not None and model != config.sim.model:
         config = replace(config, sim={"model": model})
-    file_scenarios = load_scenarios(scenarios) if scenarios else None
-    _policies(stage, attacker, defender)  # fail fast on a bad spec, before any work
+    if backend not in ("batch", "single"):
+        raise ValueError(f"backend = {backend!r} is not allowed: 'batch' or 'single'")
+    file_scenarios = None
+    if isinstance(scenarios, (str, Path)):
+        file_scenarios = load_scenarios(scenarios, config)
+    elif scenarios:
+        file_scenarios = [
+            validate_scenario(sc, config, f"scenario {k}") for k, sc in enumerate(scenarios)
+        ]
+    _policies(stage, attacker, defender, config)  # fail fast on a bad spec, before any work
     start = time.perf_counter()
     kwargs = dict(
         config=config,
@@ -213,7 +219,7 @@ def evaluate(
         stage=stage,
         model=config.sim.model,
         seed=seed,
-        scenarios=str(scenarios) if scenarios else None,
+        scenarios=str(scenarios) if isinstance(scenarios, (str, Path)) else None,
         backend=backend,
         attacker=str(attacker or "heuristic"),
         defender=str(defender or "heuristic") if "defender" in spec.flying else None,
@@ -229,8 +235,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default="heuristic",
         help="policy.pt path, run dir, shipped:NAME or heuristic (default)",
     )
-    p.add_argument("--defender", default="heuristic", help="as --attacker; unused in stage1")
-    p.add_argument("--episodes", type=int, default=1000)
+    p.add_argument(
+        "--defender",
+        default=None,
+        help="as --attacker (default heuristic); not for stage1, where no defender flies",
+    )
+    p.add_argument("--episodes", type=positive_int, default=1000)
     p.add_argument(
         "--model",
         choices=("kinematic", "dynamic"),
@@ -250,7 +260,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backend", choices=("batch", "single"), default="batch")
     p.add_argument(
         "--batch-size",
-        type=int,
+        type=positive_int,
         default=10_000,
         help="worlds stepped together (memory grows with it)",
     )
@@ -259,12 +269,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="Ray address (auto, ray://HOST:PORT, local): run the episodes as Ray tasks "
         "(pip install uavmj[ray])",
     )
-    p.add_argument("--chunks", type=int, help="number of Ray tasks (default: 4 per CPU)")
+    p.add_argument("--chunks", type=positive_int, help="number of Ray tasks (default: 4 per CPU)")
     p.add_argument("--json", help="write the result JSON here (atomically)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+def check_defender(stage: str, defender, flag: str = "--defender") -> None:
+    """A :class:`~uavmj.cli.errors.UsageError` if ``defender`` is given for a stage without one."""
+    if defender is not None and "defender" not in stage_spec(stage).flying:
+        raise UsageError(f"{flag} {defender}: no defender flies in {stage} (only the attacker)")
+
+
 def run(args: argparse.Namespace) -> int:
+    check_defender(args.stage, args.defender)
+    check_out_file(args.json, "--json")
     config = load_config(args.config, args.set)
     result = evaluate(
         args.stage,

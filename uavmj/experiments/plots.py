@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from uavmj.cli.errors import UsageError, check_out_file
 from uavmj.sim.outcomes import OUTCOMES
 
 __all__ = [
@@ -204,14 +205,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         s.add_argument("--title")
 
 
+def _read_json(path: str, flag: str) -> dict:
+    """A JSON file given on the command line; a named error if it is missing or not JSON."""
+    try:
+        return json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise UsageError(f"{flag} {path} does not exist") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise UsageError(f"{flag} {path} is not a JSON file ({e})") from None
+
+
 def run(args: argparse.Namespace) -> int:
+    """Run ``uavmj plot``; errors are reported by :func:`uavmj.cli.main`."""
+    check_out_file(args.out, "--out")
     if args.kind == "curves":
         path = plot_curves(_labelled(args.runs), args.out, column=args.column, title=args.title)
     elif args.kind == "outcomes":
-        results = [(label, json.loads(Path(f).read_text())) for label, f in _labelled(args.results)]
+        results = [(label, _read_json(f, "results")) for label, f in _labelled(args.results)]
         path = plot_outcomes(results, args.out, title=args.title)
     else:
-        data = json.loads(Path(args.table).read_text())
+        data = _read_json(args.table, "table")
         tables = data.get("tables", {"": data})  # uavmj crossplay --json writes {"tables": ..}
         for model, table in tables.items():
             out = Path(args.out)

@@ -32,13 +32,18 @@ import csv
 import json
 import math
 import re
-import sys
 from pathlib import Path
 
 import numpy as np
 
+from uavmj.cli.errors import check_out_dir
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 from uavmj.tasks.stages import STAGES
+
+
+class ReportError(ValueError):
+    """The report cannot be made as asked (the message says why)."""
+
 
 __all__ = [
     "add_arguments",
@@ -191,9 +196,9 @@ def _eval_rate(stage: str, ev: dict | None) -> float | None:
 def build_report(folder: Path, *, threshold: float = 0.9, window: int = 100) -> dict:
     """The report's data (see the module docstring)."""
     if not 0 < threshold <= 1:
-        raise ValueError(f"threshold = {threshold} must be in (0, 1]")
+        raise ReportError(f"threshold = {threshold} must be in (0, 1]")
     if window < 1:
-        raise ValueError(f"window = {window} must be >= 1")
+        raise ReportError(f"window = {window} must be >= 1")
     arms = read_sweep(folder)
     if not arms:
         raise FileNotFoundError(f"{folder} holds no seed_<s>/<run>/episodes.csv")
@@ -407,17 +412,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        rep = write_report(
-            args.sweep,
-            args.out,
-            threshold=args.threshold,
-            window=args.window,
-            plots=not args.no_plots,
-        )
-    except (ValueError, FileNotFoundError) as e:
-        print(f"uavmj report: error: {e}", file=sys.stderr)
-        return 2
+    """Run ``uavmj report``; errors are reported by :func:`uavmj.cli.main` (one line, exit 2)."""
+    check_out_dir(args.out, "--out")
+    rep = write_report(
+        args.sweep,
+        args.out,
+        threshold=args.threshold,
+        window=args.window,
+        plots=not args.no_plots,
+    )
     print(rep["markdown"], end="")
     where = args.out or args.sweep
     print(

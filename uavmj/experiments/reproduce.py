@@ -15,7 +15,7 @@ import json
 import shutil
 from pathlib import Path
 
-from uavmj.agents.policy import run_policy
+from uavmj.cli.errors import check_out_dir, positive_int
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 
 #: shipped name -> (run directory, file in it, side)
@@ -141,6 +141,8 @@ def policy_specs(runs: Path | None) -> dict[str, str]:
     (:func:`~uavmj.agents.policy.run_policy`), or ``shipped:NAME``."""
     if runs is None:
         return {name: f"shipped:{name}" for name in SHIPPED}
+    from uavmj.agents.policy import run_policy  # torch: only when policies are looked up
+
     specs = {}
     for name, (run, fname, _) in SHIPPED.items():
         specs[name] = str(run_policy(run_dir(runs, run), fname))
@@ -152,6 +154,7 @@ def ship(runs: Path, dest: Path | None = None, evaluations: dict | None = None) 
     their config,
     training log (continuing the log of the run a run fine-tuned), evaluations during training
     and Monte Carlo evaluation, to ``dest``."""
+    from uavmj.agents.policy import run_policy  # torch: only when shipping
     from uavmj.agents.runlog import episode_rows, write_episode_rows
 
     dest = Path(dest or policies_dir())
@@ -221,6 +224,12 @@ def reproduce(
         run_curriculum(Path(runs), config, seed=seed, finetune=finetune)
     specs = policy_specs(None if shipped else Path(runs))
     specs["heuristic"] = "heuristic"
+    from uavmj.agents.policy import resolve_policy  # torch: only when the rows are evaluated
+
+    for _row_id, _desc, _stage, att, dfd, _side, _paper in ROWS:  # every file, before any row
+        resolve_policy(specs[att], "attacker")
+        if dfd:
+            resolve_policy(specs[dfd], "defender")
     rows, evals = [], {}
     for row_id, desc, stage, att, dfd, side, paper in ROWS:
         r = evaluate(
@@ -292,8 +301,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--shipped", action="store_true", help="reuse the shipped policies")
     p.add_argument("--runs", default="runs/reproduce", help="curriculum directory (trained)")
     p.add_argument("--out", default="results", help="results directory")
-    p.add_argument("--episodes", type=int, default=10_000, help="Monte Carlo episodes per row")
-    p.add_argument("--train-episodes", type=int, default=None, help="episodes per training run")
+    p.add_argument(
+        "--episodes", type=positive_int, default=10_000, help="Monte Carlo episodes per row"
+    )
+    p.add_argument(
+        "--train-episodes", type=positive_int, default=None, help="episodes per training run"
+    )
     p.add_argument("--preset", choices=("paper", "tuned"), default="paper")
     p.add_argument("--model", choices=("kinematic", "dynamic"), default=None)
     p.add_argument("--seed", type=int, default=0)
@@ -317,6 +330,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run ``uavmj reproduce``; errors are reported by :func:`uavmj.cli.main`."""
+    check_out_dir(args.out, "--out")
+    if not args.shipped:
+        check_out_dir(args.runs, "--runs")
     result = reproduce(
         Path(args.out),
         shipped=args.shipped,

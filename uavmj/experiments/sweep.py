@@ -593,6 +593,7 @@ def _old_runs(out: Path) -> list[str]:
 
 # ----------------------------------------------------------------------------- CLI
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from uavmj.cli.errors import nonnegative_int, positive_int
     from uavmj.cli.train import add_config_arguments
 
     parser.add_argument("--out", required=True, type=Path, help="sweep folder, e.g. sweeps/NAME")
@@ -612,7 +613,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "sized to this machine)",
     )
     r.add_argument(
-        "--num-cpus", type=int, help="CPUs of the local instance (default: this machine's)"
+        "--num-cpus", type=positive_int, help="CPUs of the local instance (default: this machine's)"
     )
     r.add_argument(
         "--no-ray", action="store_true", help="run the jobs one after another in this process"
@@ -621,7 +622,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     e = parser.add_argument_group("evaluation of each run after training")
     e.add_argument(
         "--eval-episodes",
-        type=int,
+        type=nonnegative_int,
         default=0,
         metavar="N",
         help="Monte Carlo episodes per run into its eval.json (default 0: none)",
@@ -638,35 +639,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run ``uavmj sweep``; errors are reported by :func:`uavmj.cli.main` (one line, exit 2/1)."""
     from uavmj.agents.presets import build_config
-    from uavmj.cli.train import USER_ERRORS
-    from uavmj.experiments.distributed import RayUnavailableError
+    from uavmj.cli.errors import check_out_dir
 
-    try:
-        seeds = parse_seeds(args.seeds)
-        runs = parse_runs(args.runs)
-        if args.no_ray and args.address:
-            raise SweepError("--no-ray and --address exclude each other")
-        config = build_config(
-            args.preset, args.config, args.set, model=args.model, episodes=args.episodes
-        )
-        manifest = run_sweep(
-            args.out,
-            config,
-            seeds,
-            runs,
-            preset=args.preset,
-            address=args.address,
-            use_ray=False if args.no_ray else None,
-            num_cpus=args.num_cpus,
-            eval_episodes=args.eval_episodes,
-            eval_seed=args.eval_seed,
-            eval_backend=args.eval_backend,
-            log=lambda line: print(line, flush=True),
-        )
-    except (*USER_ERRORS, RayUnavailableError, ConnectionError) as e:
-        print(f"uavmj sweep: error: {e}", file=sys.stderr)
-        return 2
+    seeds = parse_seeds(args.seeds)
+    runs = parse_runs(args.runs)
+    if args.no_ray and args.address:
+        raise SweepError("--no-ray and --address exclude each other")
+    check_out_dir(args.out, "--out")
+    config = build_config(
+        args.preset, args.config, args.set, model=args.model, episodes=args.episodes
+    )
+    manifest = run_sweep(
+        args.out,
+        config,
+        seeds,
+        runs,
+        preset=args.preset,
+        address=args.address,
+        use_ray=False if args.no_ray else None,
+        num_cpus=args.num_cpus,
+        eval_episodes=args.eval_episodes,
+        eval_seed=args.eval_seed,
+        eval_backend=args.eval_backend,
+        log=lambda line: print(line, flush=True),
+    )
     bad = {k: j for k, j in manifest["jobs"].items() if j.get("status") != "done"}
     wanted = {f"seed_{s}/{r}" for s in seeds for r in runs}
     bad = {k: j for k, j in bad.items() if k in wanted}

@@ -7,11 +7,19 @@ A scenario file is JSON lines, one episode per line::
      "defender": {"x": 97.5, "y": 77.5, "heading": 3.93, "speed": 0.15}}  # optional
 
 Units km, rad, km/s. Missing UAV entries take the config's start. Malformed lines raise
-:class:`ScenarioError` with the line number and the field.
+:class:`ScenarioError` with the line number and the field; an empty file is an error.
+
+Given the run's :class:`~uavmj.sim.config.Config` (``load_scenarios(path, config)``,
+``parse_scenario(data, where, config)`` or :func:`validate_scenario`), a scenario is also checked
+against the world: every obstacle centre inside the arena, no two obstacles overlapping unless
+``obstacles.allow_overlap``, every start strictly inside the arena and outside every obstacle
+(where the termination rules would not end the episode at once), and every start speed in
+[0, ``max_speed_kmps``].
 """
 
 from __future__ import annotations
 
+import difflib
 import functools
 import json
 import math
@@ -36,6 +44,7 @@ __all__ = [
     "sample_obstacles",
     "sample_scenario",
     "save_scenarios",
+    "validate_scenario",
 ]
 
 
@@ -89,7 +98,7 @@ class Scenario:
 
 
 def default_start(config: Config, uav: str) -> UavStart:
-    """Table 3 start of ``uav``, at ``start_speed_fraction`` of v_max (DESIGN.md 3.8)."""
+    """Table 3 start of ``uav``, at ``start_speed_fraction`` of v_max (docs/design.md §3.8)."""
     u = config.uav(uav)
     return UavStart(
         u.start_x_km,
@@ -173,10 +182,13 @@ def _number(value: Any, where: str) -> float:
 def _parse_start(value: Any, where: str) -> UavStart:
     if not isinstance(value, dict):
         raise ScenarioError(f"{where} must be an object with x, y, heading, speed")
-    unknown = set(value) - {"x", "y", "heading", "speed"}
+    allowed = ("x", "y", "heading", "speed")
+    unknown = set(value) - set(allowed)
     if unknown:
+        first = sorted(unknown)[0]
         raise ScenarioError(
-            f"{where} has unknown field(s) {sorted(unknown)}: allowed x, y, heading, speed"
+            f"{where} has unknown field(s) {sorted(unknown)}{_close(first, allowed)}: allowed "
+            "x, y, heading, speed"
         )
     for key in ("x", "y", "heading", "speed"):
         if key not in value:
@@ -192,14 +204,25 @@ def _parse_start(value: Any, where: str) -> UavStart:
     )
 
 
-def parse_scenario(data: Any, where: str = "scenario") -> Scenario:
-    """Validate one scenario dict; ``where`` prefixes error messages (e.g. ``"file:3"``)."""
+def _close(name: str, allowed: Iterable[str]) -> str:
+    near = difflib.get_close_matches(name, list(allowed), n=1)
+    return f" (did you mean {near[0]!r}?)" if near else ""
+
+
+def parse_scenario(data: Any, where: str = "scenario", config: Config | None = None) -> Scenario:
+    """Validate one scenario dict; ``where`` prefixes error messages (e.g. ``"file:3"``).
+
+    With ``config`` the scenario is also checked against the world (:func:`validate_scenario`).
+    """
     if not isinstance(data, dict):
         raise ScenarioError(f"{where}: must be a JSON object with an 'obstacles' list")
-    unknown = set(data) - {"obstacles", "attacker", "defender"}
+    allowed = ("obstacles", "attacker", "defender")
+    unknown = set(data) - set(allowed)
     if unknown:
+        first = sorted(unknown)[0]
         raise ScenarioError(
-            f"{where}: unknown field(s) {sorted(unknown)}: allowed obstacles, attacker, defender"
+            f"{where}: unknown field(s) {sorted(unknown)}{_close(first, allowed)}: allowed "
+            "obstacles, attacker, defender"
         )
     if "obstacles" not in data:
         raise ScenarioError(f"{where}: field 'obstacles' is missing")
@@ -218,15 +241,86 @@ def parse_scenario(data: Any, where: str = "scenario") -> Scenario:
     for uav in ("attacker", "defender"):
         if uav in data:
             starts[uav] = _parse_start(data[uav], f"{where}: field '{uav}'")
-    return Scenario(obstacles=np.array(rows, dtype=float).reshape(-1, 3), **starts)
+    sc = Scenario(obstacles=np.array(rows, dtype=float).reshape(-1, 3), **starts)
+    return sc if config is None else validate_scenario(sc, config, where)
 
 
-def iter_scenarios(path: str | Path) -> Iterator[Scenario]:
-    """Yield the scenarios of a JSON-lines file; blank lines are skipped."""
+def _fmt(v: float) -> str:
+    return f"{v:g}"
+
+
+def validate_scenario(sc: Scenario, config: Config, where: str = "scenario") -> Scenario:
+    """Check a parsed scenario against the run's ``config``; returns it unchanged.
+
+    Raises :class:`ScenarioError` (prefixed by ``where``, e.g. ``"layouts.jsonl:3"``) for an
+    obstacle whose centre is outside the arena, two overlapping obstacles while
+    ``obstacles.allow_overlap`` is false, a start (the scenario's or, where it has none, the
+    config's) on or outside the arena boundary or on or inside an obstacle circle (where the
+    termination rules would end the episode at once), or a start speed outside
+    [0, ``max_speed_kmps``].
+    """
+    a = config.arena
+    box = f"[{_fmt(a.x_min_km)}, {_fmt(a.x_max_km)}] x [{_fmt(a.y_min_km)}, {_fmt(a.y_max_km)}]"
+    obs = np.asarray(sc.obstacles, dtype=float).reshape(-1, 3)
+    eps = 1e-9
+    for i, (x, y, r) in enumerate(obs):
+        if not (r > 0 and math.isfinite(x) and math.isfinite(y) and math.isfinite(r)):
+            raise ScenarioError(
+                f"{where}: field 'obstacles[{i}]' = {[float(x), float(y), float(r)]} needs finite "
+                "numbers and a radius > 0 km"
+            )
+        if not (a.x_min_km <= x <= a.x_max_km and a.y_min_km <= y <= a.y_max_km):
+            raise ScenarioError(
+                f"{where}: field 'obstacles[{i}]' = [{_fmt(x)}, {_fmt(y)}, {_fmt(r)}] has its "
+                f"centre outside the arena {box} km"
+            )
+    if not config.obstacles.allow_overlap and len(obs) > 1:
+        d = np.hypot(obs[:, None, 0] - obs[None, :, 0], obs[:, None, 1] - obs[None, :, 1])
+        gap = d - obs[:, None, 2] - obs[None, :, 2]
+        for i, j in zip(*np.nonzero(np.triu(gap < -eps, k=1)), strict=True):
+            raise ScenarioError(
+                f"{where}: field 'obstacles[{j}]' overlaps 'obstacles[{i}]' (centres "
+                f"{d[i, j]:.3g} km apart, radii {_fmt(obs[i, 2])} + {_fmt(obs[j, 2])} km) while "
+                "obstacles.allow_overlap = false"
+            )
+    for uav in ("attacker", "defender"):
+        own = getattr(sc, uav)
+        st = own if own is not None else default_start(config, uav)
+        field_name = f"field '{uav}'" if own is not None else f"the config's {uav} start"
+        u = config.uav(uav)
+        # the termination rules (paper eq. 9) crash the UAV's centre on or beyond the boundary
+        # and on or inside an obstacle circle: a start there would end the episode at once
+        if not (a.x_min_km < st.x < a.x_max_km and a.y_min_km < st.y < a.y_max_km):
+            raise ScenarioError(
+                f"{where}: {field_name} at ({_fmt(st.x)}, {_fmt(st.y)}) is not inside the arena "
+                f"{box} km"
+            )
+        if len(obs):
+            gaps = np.hypot(obs[:, 0] - st.x, obs[:, 1] - st.y) - obs[:, 2]
+            if np.any(gaps <= 0):
+                i = int(np.argmin(gaps))
+                raise ScenarioError(
+                    f"{where}: {field_name} at ({_fmt(st.x)}, {_fmt(st.y)}) is inside "
+                    f"'obstacles[{i}]' = [{_fmt(obs[i, 0])}, {_fmt(obs[i, 1])}, {_fmt(obs[i, 2])}]"
+                )
+        if own is not None and not 0 <= own.speed <= u.max_speed_kmps * (1 + 1e-9):
+            raise ScenarioError(
+                f"{where}: field '{uav}'.speed = {_fmt(own.speed)} km/s is outside "
+                f"[0, {_fmt(u.max_speed_kmps)}] ({uav}.max_speed_kmps)"
+            )
+    return sc
+
+
+def iter_scenarios(path: str | Path, config: Config | None = None) -> Iterator[Scenario]:
+    """Yield the scenarios of a JSON-lines file, checked against ``config`` if given; blank
+    lines are skipped, and a file without scenarios raises :class:`ScenarioError`."""
     path = Path(path)
     if not path.exists():
         raise ScenarioError(f"scenario file {path} does not exist")
-    with path.open() as f:
+    if path.is_dir():
+        raise ScenarioError(f"scenario file {path} is a directory")
+    count = 0
+    with path.open(encoding="utf-8", errors="replace") as f:
         for lineno, line in enumerate(f, start=1):
             if not line.strip():
                 continue
@@ -235,15 +329,16 @@ def iter_scenarios(path: str | Path) -> Iterator[Scenario]:
                 data = json.loads(line)
             except json.JSONDecodeError as e:
                 raise ScenarioError(f"{where}: not valid JSON ({e.msg})") from None
-            yield parse_scenario(data, where)
+            count += 1
+            yield parse_scenario(data, where, config)
+    if count == 0:
+        raise ScenarioError(f"scenario file {path} has no scenarios (a JSON object per line)")
 
 
-def load_scenarios(path: str | Path) -> list[Scenario]:
-    """All scenarios of a JSON-lines file (see the module docstring)."""
-    scenarios = list(iter_scenarios(path))
-    if not scenarios:
-        raise ScenarioError(f"scenario file {path} has no scenarios")
-    return scenarios
+def load_scenarios(path: str | Path, config: Config | None = None) -> list[Scenario]:
+    """All scenarios of a JSON-lines file (see the module docstring), checked against the run's
+    ``config`` if given (:func:`validate_scenario`)."""
+    return list(iter_scenarios(path, config))
 
 
 def save_scenarios(path: str | Path, scenarios: Iterable[Scenario]) -> Path:
@@ -251,34 +346,3 @@ def save_scenarios(path: str | Path, scenarios: Iterable[Scenario]) -> Path:
     text = "".join(json.dumps(s.to_dict()) + "\n" for s in scenarios)
     return atomic_write_text(path, text)
 
-
-def scenario_list(scenarios: Any, what: str = "environment") -> list[Scenario] | None:
-    """Fixed layouts of an environment or batch from any accepted form, or None to sample.
-
-    Accepted: None (sample), a :class:`Scenario`, a scenario dict, a JSON-lines file path, or a
-    sequence of scenarios and dicts. An empty sequence and layouts with different obstacle radii
-    (one compiled model holds one set of radii) raise :class:`ScenarioError`; ``what`` names the
-    consumer in that message.
-    """
-    from collections.abc import Mapping
-
-    if scenarios is None:
-        return None
-    if isinstance(scenarios, Scenario):
-        out = [scenarios]
-    elif isinstance(scenarios, Mapping):
-        out = [parse_scenario(dict(scenarios))]
-    elif isinstance(scenarios, (str, Path)):
-        out = load_scenarios(scenarios)
-    else:
-        out = [s if isinstance(s, Scenario) else parse_scenario(dict(s)) for s in scenarios]
-    if not out:
-        raise ScenarioError("scenarios is empty")
-    first = out[0].radii_km
-    for k, sc in enumerate(out):
-        if sc.radii_km != first:
-            raise ScenarioError(
-                f"scenario {k + 1} has obstacle radii {list(sc.radii_km)} but scenario 1 has "
-                f"{list(first)}: one {what} needs one set of radii"
-            )
-    return out
