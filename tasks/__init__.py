@@ -53,7 +53,7 @@ def make_task(
         config=config,
         stage=spec,
         opponents=opponents,
-        scenarios=ScenarioSource(scenario),
+        scenarios=ScenarioSource(scenario, config),
         random=seed,
     )
 

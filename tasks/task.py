@@ -38,11 +38,12 @@ STATE_SIZE = 11
 class ScenarioSource:
     """Where each episode's layout comes from: sampled, fixed, or a file's lines in turn.
 
-    ``scenario`` takes every form of :func:`uavmj.sim.scenarios.scenario_list`.
+    ``scenario`` takes every form of :func:`uavmj.sim.scenarios.scenario_list`; with ``config``
+    each fixed layout is validated against it.
     """
 
-    def __init__(self, scenario: ScenarioLike) -> None:
-        self._fixed: list[Scenario] | None = scenario_list(scenario)
+    def __init__(self, scenario: ScenarioLike, config: Config | None = None) -> None:
+        self._fixed: list[Scenario] | None = scenario_list(scenario, config=config)
         self.index = 0
 
     def radii_km(self, config: Config) -> tuple[float, ...]:

@@ -237,3 +237,18 @@ def test_step_compact_matches_step_and_states_are_read_only():
     np.testing.assert_array_equal(compact.outcome, full.outcome)
     np.testing.assert_array_equal(compact.steps, full.steps)
     np.testing.assert_array_equal(compact.returns["attacker"], full.returns["attacker"])
+
+
+@pytest.mark.parametrize("model", ["kinematic", "dynamic"])
+def test_layout_without_obstacles_matches_single_env(model):
+    """A scenario with ``"obstacles": []`` (open arena) runs in the batch and gives the
+    single-env episode's outcome and length."""
+    sc = {"obstacles": []}
+    pilot = optimal_heading_attacker()
+    res = run_episodes("stage1", pilot, 2, model=model, scenarios=[sc], progress=False)
+    env = load("stage1", model=model, scenario=sc)
+    ts = env.reset()
+    while not ts.last():
+        ts = env.step(pilot(ts.observation["state"]))
+    assert [OUTCOMES[c] for c in res["outcome_codes"]] == [env.task.outcome] * 2
+    assert res["lengths"].tolist() == [env.task.steps] * 2

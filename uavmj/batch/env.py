@@ -172,7 +172,7 @@ class BatchEnv:
         self.attacker_sees_defender = task.attacker_sees_defender
         self.learner: str | None = task.learner
         self.nthread = int(nthread or default_threads())
-        self._scenarios = scenario_list(scenarios, "batch")
+        self._scenarios = scenario_list(scenarios, "batch", config)
         radii = (
             self._scenarios[0].radii_km
             if self._scenarios
@@ -225,7 +225,7 @@ class BatchEnv:
         # beyond the range, i.e. "free", so the free fractions are exactly unchanged.
         self._rgba = self._sense.expand("geom_rgba")
         self._obstacle_geoms = np.array(
-            [m.geom(names.obstacle_geom(k)).id for k in range(m.nmocap)]
+            [m.geom(names.obstacle_geom(k)).id for k in range(m.nmocap)], dtype=int
         )
         self._wall_geoms = _as_slice(np.array([m.geom(w).id for w in names.WALLS]))
         self._obstacle_geoms = _as_slice(self._obstacle_geoms)

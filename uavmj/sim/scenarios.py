@@ -23,7 +23,7 @@ import difflib
 import functools
 import json
 import math
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -346,3 +346,38 @@ def save_scenarios(path: str | Path, scenarios: Iterable[Scenario]) -> Path:
     text = "".join(json.dumps(s.to_dict()) + "\n" for s in scenarios)
     return atomic_write_text(path, text)
 
+
+def scenario_list(
+    scenarios: Any, what: str = "environment", config: Config | None = None
+) -> list[Scenario] | None:
+    """Fixed layouts of an environment or batch from any accepted form, or None to sample.
+
+    Accepted: None (sample), a :class:`Scenario`, a scenario dict, a JSON-lines file path, or a
+    sequence of scenarios and dicts. With ``config`` every layout is checked against it
+    (:func:`validate_scenario`). An empty sequence and layouts with different obstacle radii
+    (one compiled model holds one set of radii) raise :class:`ScenarioError`; ``what`` names the
+    consumer in that message.
+    """
+    if scenarios is None:
+        return None
+    if isinstance(scenarios, (str, Path)):
+        out = load_scenarios(scenarios, config)
+    else:
+        items = [scenarios] if isinstance(scenarios, (Scenario, Mapping)) else list(scenarios)
+        out = []
+        for k, s in enumerate(items):
+            where = f"scenario {k + 1}"
+            if isinstance(s, Scenario):
+                out.append(validate_scenario(s, config, where) if config is not None else s)
+            else:
+                out.append(parse_scenario(dict(s), where, config))
+    if not out:
+        raise ScenarioError(f"scenarios is empty: a {what} needs at least one layout")
+    first = out[0].radii_km
+    for k, sc in enumerate(out):
+        if sc.radii_km != first:
+            raise ScenarioError(
+                f"scenario {k + 1} has obstacle radii {list(sc.radii_km)} but scenario 1 has "
+                f"{list(first)}: one {what} needs one set of radii"
+            )
+    return out
