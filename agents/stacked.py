@@ -21,9 +21,17 @@ The members never mix:
 - :class:`StackedReplay` draws seed ``k``'s minibatch indices from a counter-based generator keyed
   by ``SeedSequence([k, 2])`` and by how many indices seed ``k`` itself has drawn.
 
+Numerics (``tests/test_stacked.py``, torch 2.13 CPU with MKL): a 1-seed stack with the fused Adam
+reproduces the eager :class:`DDPG` / :class:`MADDPG` updates bit for bit; a seed's trajectory is
+bitwise the same in any stack of 2 or more members, whatever the other seeds and its position;
+a 1-member stack differs from that in the last bit of the critic's 64 -> 1 layer (MKL takes
+another path for a batch-1 ``bmm`` with one output column).
+
 :class:`StackedDDPG` and :class:`StackedMADDPG` share everything in :class:`_StackedLearner` and
 differ only in ``_critic_loss`` / ``_actor_loss`` (own obs and action vs. both sides'), as
-``ddpg.py`` and ``maddpg.py`` do. Hyperparameters come from :class:`DDPGConfig`.
+``ddpg.py`` and ``maddpg.py`` do. Hyperparameters come from :class:`DDPGConfig`; the episode loop
+that fills :class:`StackedReplay` and calls :meth:`~_StackedLearner.update` every env step (and
+:meth:`~_StackedLearner.update_targets` every ``cfg.target_update_every``) lives elsewhere.
 """
 
 from __future__ import annotations

@@ -1,0 +1,312 @@
+"""Training-update throughput: today's eager single-seed DDPG against the K-seed stack.
+
+Every path does what the trainer does per env step once learning has started: draw a minibatch
+of 64 from its replay buffer, one critic and one actor Adam step, and a soft update of both
+targets every ``c = 10`` updates (Table 5 networks and hyperparameters, :class:`DDPGConfig`):
+
+* ``eager``: :class:`uavmj.agents.ddpg.DDPG` with :class:`uavmj.agents.buffer.ReplayBuffer`;
+* ``stacked K=..``: :class:`uavmj.agents.stacked.StackedDDPG` with
+  :class:`~uavmj.agents.stacked.StackedReplay`, K seeds per update, with the fused or the foreach
+  :class:`~uavmj.agents.stacked.SeedAdam`, on 1 or 2 torch threads;
+* ``compiled K=16``: the same update written as one function (``torch.func.grad`` for both
+  gradients, Adam in tensor ops) under ``torch.compile(fullgraph=True)``, its compile time
+  counted separately. It lives here only, as a measurement: it has no ready mask, one Adam step
+  count for all seeds, no MADDPG and no prior term, so ``agents/stacked.py`` does not use it
+  (compiling just ``_critic_loss`` / ``_actor_loss`` there bought about 8%).
+
+The figure is seed-updates/s (K updates per stacked call). The buffers hold random transitions
+(capacity 20,000 per seed; sampling cost does not depend on the capacity). Other processes may
+load the machine: every configuration is timed once per round, rounds interleave all of them,
+and the median over rounds is reported.
+
+``python -m uavmj.benchmarks.bench_train [--seconds S] [--rounds R] [--no-compile] [--json P]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from uavmj.agents.buffer import ReplayBuffer
+from uavmj.agents.ddpg import DDPG
+from uavmj.agents.stacked import StackedDDPG, StackedReplay
+from uavmj.sim.config import DDPGConfig
+
+__all__ = ["bench_compiled", "bench_eager", "bench_stacked", "main", "run_suite"]
+
+OBS, ACT, CAPACITY = 11, 2, 20_000
+KS = (1, 4, 8, 16, 32)
+
+
+def _random_rows(rng: np.random.Generator, n: int) -> tuple[np.ndarray, ...]:
+    """``n`` random transitions ``(obs, action, reward, discount, next_obs)``."""
+    return (
+        rng.normal(size=(n, OBS)).astype(np.float32),
+        rng.uniform(-1, 1, size=(n, ACT)).astype(np.float32),
+        rng.normal(size=n).astype(np.float32),
+        (rng.uniform(size=n) > 0.01).astype(np.float32),
+        rng.normal(size=(n, OBS)).astype(np.float32),
+    )
+
+
+def _timed(step, seconds: float, chunk: int = 10) -> tuple[float, float]:
+    """Calls of ``step`` per wall second and per CPU second (``time.process_time``, all
+    threads: what the work costs whatever else loads the machine), over about ``seconds``."""
+    for _ in range(chunk):
+        step()
+    count, t0, c0 = 0, time.perf_counter(), time.process_time()
+    while time.perf_counter() - t0 < seconds:
+        for _ in range(chunk):
+            step()
+        count += chunk
+    return count / (time.perf_counter() - t0), count / max(time.process_time() - c0, 1e-9)
+
+
+class _Threads:
+    def __init__(self, n: int) -> None:
+        self.n, self.old = n, torch.get_num_threads()
+
+    def __enter__(self) -> None:
+        torch.set_num_threads(self.n)
+
+    def __exit__(self, *exc) -> None:
+        torch.set_num_threads(self.old)
+
+
+def make_eager(cfg: DDPGConfig):
+    """An eager DDPG update step (sample, update, soft update every c) on a random buffer."""
+    torch.manual_seed(0)
+    agent = DDPG(OBS, ACT, cfg)
+    buf = ReplayBuffer(CAPACITY, (OBS,), (ACT,), seed=0)
+    rows = _random_rows(np.random.default_rng(0), CAPACITY)
+    for t in range(CAPACITY):
+        buf.add(*(x[t] for x in rows))
+    n = [0]
+
+    def step() -> None:
+        agent.update(buf.sample(cfg.batch_size))
+        n[0] += 1
+        if n[0] % cfg.target_update_every == 0:
+            agent.update_targets()
+
+    return step
+
+
+def make_stacked(k: int, cfg: DDPGConfig, optimizer: str):
+    """A K-seed stacked update step on K random buffers."""
+    seeds = list(range(k))
+    agent = StackedDDPG(seeds, OBS, ACT, cfg, optimizer=optimizer)
+    buf = StackedReplay(seeds, CAPACITY, (OBS,), (ACT,))
+    rows = _random_rows(np.random.default_rng(0), CAPACITY * k)
+    packed = np.concatenate([np.reshape(x, (CAPACITY * k, -1)) for x in rows], axis=1)
+    buf._data.copy_(torch.from_numpy(packed).view_as(buf._data))  # filled in one go
+    buf._size[:] = CAPACITY
+    n = [0]
+
+    def step() -> None:
+        ready = buf.ready
+        agent.update(buf.sample(cfg.batch_size, ready), ready)
+        n[0] += 1
+        if n[0] % cfg.target_update_every == 0:
+            agent.update_targets()
+
+    return step, agent, buf
+
+
+def bench_eager(cfg: DDPGConfig, seconds: float, threads: int = 1) -> tuple[float, float]:
+    """Eager single-seed updates per wall second and per CPU second."""
+    with _Threads(threads):
+        return _timed(make_eager(cfg), seconds)
+
+
+def bench_stacked(
+    k: int, cfg: DDPGConfig, seconds: float, threads: int, optimizer: str
+) -> tuple[float, float]:
+    """Stacked seed-updates (K per call) per wall second and per CPU second."""
+    with _Threads(threads):
+        step, _, _ = make_stacked(k, cfg, optimizer)
+        wall, cpu = _timed(step, seconds)
+        return k * wall, k * cpu
+
+
+# ------------------------------------------------------------------------------ torch.compile
+def _compiled_step(agent: StackedDDPG, buf: StackedReplay):
+    """The whole stacked update as one function for ``torch.compile(fullgraph=True)``."""
+    cfg = agent.cfg
+    b1, b2, eps = 0.9, 0.999, 1e-8
+
+    def mlp(params, x):
+        n = len(params) // 2
+        for i in range(n):
+            x = torch.baddbmm(params[n + i], x, params[i])
+            if i < n - 1:
+                x = torch.relu(x)
+        return x
+
+    def adam(p, g, m, v, step_size, bc2_sqrt):
+        for pi, gi, mi, vi in zip(p, g, m, v, strict=True):
+            mi.lerp_(gi, 1 - b1)
+            vi.mul_(b2).addcmul_(gi, gi, value=1 - b2)
+            pi.sub_(step_size * mi / (vi.sqrt() / bc2_sqrt + eps))
+
+    def update(ap, cp, apt, cpt, am, av, cm, cv, obs, act, rew, disc, nobs, a_ss, c_ss, bc2):
+        next_mu = torch.tanh(mlp(apt, nobs))
+        next_q = mlp(cpt, torch.cat([nobs, next_mu], -1)).squeeze(-1)
+        y = rew + cfg.gamma * disc * next_q
+
+        def critic_loss(c):
+            q = mlp(c, torch.cat([obs, act], -1)).squeeze(-1)
+            return (q - y).square().mean(1).sum()
+
+        adam(cp, torch.func.grad(critic_loss)(cp), cm, cv, c_ss, bc2)
+
+        def actor_loss(a):
+            mu = torch.tanh(mlp(a, obs))
+            return -mlp(cp, torch.cat([obs, mu], -1)).squeeze(-1).mean(1).sum()
+
+        adam(ap, torch.func.grad(actor_loss)(ap), am, av, a_ss, bc2)
+
+    def plain(net):  # weights then biases, detached views sharing the parameters' storage
+        return tuple(p.detach() for p in [*net.weights, *net.biases])
+
+    nets = [plain(m) for m in (agent.actor, agent.critic, agent.actor_target, agent.critic_target)]
+    opt = [tuple(x) for o in (agent.actor_opt, agent.critic_opt) for x in (o.exp_avg, o.exp_avg_sq)]
+    am, av, cm, cv = opt
+    compiled = torch.compile(update, fullgraph=True)
+    t = [0]
+
+    def step() -> None:
+        t[0] += 1
+        b = buf.sample(cfg.batch_size)
+        shape = (agent.members, 1, 1)
+        a_ss = torch.full(shape, cfg.actor_lr / (1 - b1 ** t[0]))
+        c_ss = torch.full(shape, cfg.critic_lr / (1 - b1 ** t[0]))
+        bc2 = torch.full(shape, (1 - b2 ** t[0]) ** 0.5)
+        compiled(*nets[:2], *nets[2:], am, av, cm, cv, *b, a_ss, c_ss, bc2)
+        if t[0] % cfg.target_update_every == 0:
+            agent.update_targets()
+
+    return step
+
+
+def bench_compiled(k: int, cfg: DDPGConfig, seconds: float, rounds: int, threads: int = 1) -> dict:
+    """Compile time, then rounds alternating the compiled update and the eager-mode stack
+    (seed-updates per wall / CPU second, medians), or the error the compile raised."""
+    with _Threads(threads):
+        _, agent, buf = make_stacked(k, cfg, "fused")
+        try:
+            step = _compiled_step(agent, buf)
+            t0 = time.perf_counter()
+            step()  # compiles
+            compile_s = time.perf_counter() - t0
+        except Exception as e:  # noqa: BLE001 - reported, not hidden
+            return {"error": f"{type(e).__name__}: {str(e).splitlines()[0][:300]}"}
+        plain, _, _ = make_stacked(k, cfg, "fused")
+        runs: dict[str, list[tuple[float, float]]] = {"compiled": [], "eager-mode": []}
+        for _ in range(rounds):
+            runs["compiled"].append(_timed(step, seconds))
+            runs["eager-mode"].append(_timed(plain, seconds))
+    med = {
+        name: [k * statistics.median(r[i] for r in v) for i in (0, 1)] for name, v in runs.items()
+    }
+    return {"compile_s": compile_s, "median": med}
+
+
+# -------------------------------------------------------------------------------------- suite
+def run_suite(
+    seconds: float = 1.0, rounds: int = 3, compile_: bool = True, log=print
+) -> dict[str, object]:
+    """Every configuration once per round, interleaved; medians of seed-updates/s."""
+    cfg = DDPGConfig()
+    configs: list[tuple[str, object]] = [("eager t1", lambda: bench_eager(cfg, seconds, 1))]
+    configs.append(("eager t2", lambda: bench_eager(cfg, seconds, 2)))
+    for threads in (1, 2):
+        for optimizer in ("fused", "foreach"):
+            for k in KS:
+                name = f"stacked K={k} t{threads} {optimizer}"
+                configs.append(
+                    (name, lambda k=k, t=threads, o=optimizer: bench_stacked(k, cfg, seconds, t, o))
+                )
+    samples: dict[str, list[tuple[float, float]]] = {name: [] for name, _ in configs}
+    for r in range(rounds):
+        for name, fn in configs:
+            samples[name].append(fn())
+            wall, cpu = samples[name][-1]
+            log(f"round {r + 1}/{rounds}  {name:28s} {wall:7.0f}/s wall {cpu:7.0f}/CPU-s")
+    out: dict[str, object] = {
+        "torch": torch.__version__,
+        "rounds": rounds,
+        "seconds": seconds,
+        "median": {n: statistics.median(w for w, _ in v) for n, v in samples.items()},
+        "median_cpu": {n: statistics.median(c for _, c in v) for n, v in samples.items()},
+        "samples": samples,
+    }
+    if compile_:
+        out["compiled K=16 t1"] = bench_compiled(16, cfg, seconds, rounds, 1)
+    return out
+
+
+def format_report(res: dict) -> str:
+    med, cpu = res["median"], res["median_cpu"]
+    base, base_cpu = med["eager t1"], cpu["eager t1"]
+    lines = [
+        f"torch {res['torch']}; medians of {res['rounds']} interleaved rounds of "
+        f"{res['seconds']:.1f} s; seed-updates per wall second and per CPU second",
+        f"{'path':28s} {'wall/s':>7s} {'x eager':>7s} {'min..max':>13s} "
+        f"{'/CPU-s':>7s} {'x eager':>7s}",
+    ]
+    for name, v in med.items():
+        s = [w for w, _ in res["samples"][name]]
+        lines.append(
+            f"{name:28s} {v:7.0f} {v / base:7.2f} {min(s):6.0f}..{max(s):<6.0f} "
+            f"{cpu[name]:7.0f} {cpu[name] / base_cpu:7.2f}"
+        )
+    if "compiled K=16 t1" in res:
+        c = res["compiled K=16 t1"]
+        if "error" in c:
+            lines.append(f"compiled K=16 t1: failed: {c['error']}")
+        else:
+            (cw, cc), (pw, pc) = c["median"]["compiled"], c["median"]["eager-mode"]
+            lines.append(
+                f"compiled K=16 t1: compile {c['compile_s']:.1f} s; alternating rounds: compiled "
+                f"{cw:.0f}/s wall {cc:.0f}/CPU-s, eager-mode stack {pw:.0f}/s wall "
+                f"{pc:.0f}/CPU-s ({cw / pw:.2f}x wall, {cc / pc:.2f}x CPU)"
+            )
+    k16, k16c = med["stacked K=16 t1 fused"], cpu["stacked K=16 t1 fused"]
+    lines.append(
+        f"targets (16-seed stack, fused, 1 thread): >= 5x eager -> {k16 / base:.2f}x wall, "
+        f"{k16c / base_cpu:.2f}x CPU; >= 3000 seed-updates/s -> {k16:.0f} wall, {k16c:.0f}/CPU-s"
+    )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m uavmj.benchmarks.bench_train", description=__doc__.splitlines()[0]
+    )
+    parser.add_argument("--seconds", type=float, default=1.0, help="seconds per measurement")
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds (median)")
+    parser.add_argument("--no-compile", action="store_true", help="skip the torch.compile try")
+    parser.add_argument("--json", type=Path, default=None, metavar="PATH", help="write results")
+    args = parser.parse_args(argv)
+    res = run_suite(
+        args.seconds,
+        max(1, args.rounds),
+        not args.no_compile,
+        log=lambda m: print(m, file=sys.stderr, flush=True),
+    )
+    print(format_report(res))
+    if args.json is not None:
+        args.json.write_text(json.dumps(res, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
