@@ -9,12 +9,14 @@ module             what it holds
 ``ddpg``           :class:`DDPG` (paper section 3.4)
 ``maddpg``         :class:`MADDPG`: ``ddpg`` with centralised critics
 ``training``       :func:`train` one stage into a run directory (:class:`RunSpec`)
+``trainer``        :class:`Trainer`: the steps of one run (build, resume, episode, update,
+                   evaluate, checkpoint, export) behind :func:`train`
 ``curriculum``     the five runs of paper Table 1 plus MADDPG
 ``checkpoint``     atomic ``checkpoint.pt`` with everything needed to resume exactly
 ``policy``         ``policy.pt`` export and :func:`load_policy` (path, run dir, ``shipped:NAME``,
                    ``heuristic:SIDE``)
 ``presets``        ``paper`` and ``tuned`` config overlays
-``commands``       ``uavmj train``; ``curriculum_cli``: ``uavmj curriculum``
+``runlog``         ``episodes.csv`` / ``run.json`` writers and readers
 =================  ==========================================================================
 
 The names below are imported lazily, so that ``import uavmj.agents`` does not load torch.

@@ -3,7 +3,7 @@
 An action is ``clip(mu(s) + N(0, sigma^2))``; with probability ``epsilon`` it is replaced by a
 uniform random action. Both ``epsilon`` and ``sigma`` fall linearly from their start to their end
 value over the training episodes (Table 5: 0.1 -> 0 and 3 -> 0). Sigma is in m/s^2 of
-acceleration and is applied in normalised units, ``sigma / a_max`` (DESIGN.md 3.6: 3 -> 0.15),
+acceleration and is applied in normalised units, ``sigma / a_max`` (docs/design.md §3.6: 3 -> 0.15),
 to both action components, so that the turn rate gets the same fraction of ``omega_max``.
 """
 

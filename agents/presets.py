@@ -3,7 +3,7 @@ flags.
 
 - ``paper``: Table 5 exactly (the :class:`~uavmj.sim.config.DDPGConfig` defaults): updates begin
   when the 1e5-transition replay buffer is full.
-- ``tuned``: the paper's recipe with updates from 5e3 stored transitions. DESIGN.md 7: on the
+- ``tuned``: the paper's recipe with updates from 5e3 stored transitions. docs/design.md §7: on the
   kinematic stage 1 this reached 90% last-100 success by about episode 150-190 instead of 300,
   and the final deterministic actor evaluated at 97.8-98.5% (paper preset 99.0%) on 1,000
   layouts. The other changes tried there (a higher actor learning rate, noise kept above zero)

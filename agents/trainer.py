@@ -47,7 +47,7 @@ from uavmj.agents.ddpg import DDPG, NonFiniteError
 from uavmj.agents.exploration import noisy_action, schedule, schedule_summary
 from uavmj.agents.maddpg import MADDPG
 from uavmj.agents.monitor import evaluate_actors, win_side
-from uavmj.agents.policy import export_policy, load_policy
+from uavmj.agents.policy import export_policy, load_policy, resolve_policy
 from uavmj.agents.runlog import EpisodeLog, git_revision, update_run_info
 from uavmj.agents.training import (
     BEST_POLICY,
@@ -134,7 +134,7 @@ class Trainer:
         self.out.mkdir(parents=True, exist_ok=True)
         self.opponent = None
         if spec.opponent is not None:
-            self.opponent = load_policy(spec.opponent, side=self.opp_side)
+            self.opponent = resolve_policy(spec.opponent, self.opp_side, cfg, flag="opponent")
         self.env = (spec.make_env or _default_env)(spec, self.opponent)
         obs_spec, act_spec = self.env.observation_spec(), self.env.action_spec()
         self.obs_key = "state" if self.single else None

@@ -62,8 +62,8 @@ class RunSpec:
         algo: ``ddpg`` (stages 1-3) or ``maddpg`` (duel).
         seed: seeds the networks, the replay sampling and each episode (:func:`episode_seed`).
         opponent: the frozen opponent of stage 2 (an attacker) or 3 (a defender): a
-            :func:`~uavmj.agents.policy.load_policy` spec or a callable; None: the task's
-            scripted pilot.
+            :func:`~uavmj.agents.policy.resolve_policy` SPEC (built with this run's config) or a
+            callable; None: the task's scripted pilot.
         init_actor: a policy spec whose actor initialises the learner's (transfer), or None.
         init_agent: fine-tuning: a checkpoint (or the run directory holding one) of the same
             stage and algorithm whose networks, target networks, optimiser states and replay

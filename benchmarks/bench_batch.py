@@ -218,7 +218,7 @@ def bench_ddpg(seconds: float = 2.0, batch: int = 64, obs_dim: int = 11, act_dim
 
     Actor ``[obs, 128, 64, act]`` (ReLU, tanh), critic ``[obs + act, 128, 64, 1]``, Adam with the
     paper's learning rates, gamma 0.95, a soft update (tau 0.01) of both targets every update:
-    the per-update cost that bounds training time (DESIGN.md 7).
+    the per-update cost that bounds training time (docs/design.md §7).
     """
     import torch
     from torch import nn

@@ -6,7 +6,7 @@ lidar optimal-heading attacker (full throttle, turn toward the freest ray closes
 sight to the target), the same state, reward terms and termination (boundary, obstacle, target,
 timeout). Finished worlds are dropped from the arrays, as a careful user would do.
 
-It is written from DESIGN.md, not from uavmj's code, so its outcome counts on the same layouts
+It is written from docs/design.md, not from uavmj's code, so its outcome counts on the same layouts
 are also an independent check of the MuJoCo batch (they agree but for grazing rays and ties).
 """
 

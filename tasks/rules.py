@@ -68,7 +68,7 @@ def uav_state(
     y_max_km: float,
     max_speed_kmps: float,
 ) -> np.ndarray:
-    """The 11-number state of paper eq. 4 (DESIGN.md 3.1-3.2).
+    """The 11-number state of paper eq. 4 (docs/design.md §3.1-3.2).
 
     ``[x / x_max, y / y_max, psi / 2 pi, v / v_max, rays...]`` with the optimal ray's entry set
     to 2. Shapes: position ``(..., 2)``, heading and speed ``(...)``, fractions ``(..., n)``.
@@ -115,7 +115,7 @@ def guided_terms(
     max_speed_kmps: float,
     optimal_offset_rad: np.ndarray,
 ) -> RewardParts:
-    """Guided reward terms after a step (DESIGN.md 3.3).
+    """Guided reward terms after a step (docs/design.md §3.3).
 
     ``optimal_offset_rad`` is the optimal ray's angle relative to the heading, so
     ``wrap(psi_opt - psi)`` equals it.
@@ -129,7 +129,7 @@ def guided_terms(
 
 
 def sparse_rewards(outcome_code: np.ndarray, w: RewardConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Sparse rewards (attacker, defender) for outcome codes (DESIGN.md 3.4).
+    """Sparse rewards (attacker, defender) for outcome codes (docs/design.md §3.4).
 
     A crash costs the crasher ``collision_reward``; a success pays ``success_reward`` to the
     winner and its negative to the loser; other outcomes (running, timeout) pay nothing.

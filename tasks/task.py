@@ -2,7 +2,7 @@
 
 * ``stage1``: the attacker alone must reach the target among obstacles.
 * ``stage2``: the defender learns; a frozen attacker policy flies the attacker; the attacker's
-  lidar does not see the defender (DESIGN.md 3.7).
+  lidar does not see the defender (docs/design.md §3.7).
 * ``stage3``: the attacker learns against a frozen defender and its lidar sees the defender.
 * ``duel``: both act (dict actions), rewards per side, for MADDPG and cross-play.
 

@@ -21,7 +21,7 @@ from uavmj.sim.config import (
 
 
 def test_defaults_are_table_3():
-    # The paper's numbers written again (DESIGN.md section 2), in km, s, rad.
+    # The paper's numbers written again (docs/design.md §2), in km, s, rad.
     c = Config()
     assert (c.arena.x_min_km, c.arena.x_max_km, c.arena.y_min_km, c.arena.y_max_km) == (
         0,

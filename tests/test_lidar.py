@@ -233,7 +233,7 @@ def test_ray_fractions():
 
 
 def brute_optimal(fractions, heading, pos, goal, offsets, tie=1e-9):
-    """Paper Fig. 4 / DESIGN.md 3.2, by loops: among the rays with the largest free fraction,
+    """Paper Fig. 4 / docs/design.md §3.2, by loops: among the rays with the largest free fraction,
     the one with the smallest angle to the line of sight; remaining ties to the lowest index."""
     best = max(fractions)
     los = math.atan2(goal[1] - pos[1], goal[0] - pos[0])

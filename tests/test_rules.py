@@ -33,7 +33,7 @@ def _code(positions, early_end=True, steps=1, config=CFG, obstacles=OBSTACLES):
 
 # ---------------------------------------------------------------------------- rewards
 def _paper_reward(prev_d, d, frac, v, v_max, offset, sparse, w):
-    """Paper eq. 7-9 as read in DESIGN.md 3.3-3.4, term by term."""
+    """Paper eq. 7-9 as read in docs/design.md §3.3-3.4, term by term."""
     r_d = prev_d - d
     r_h = sum(x - 1.0 for x in frac)
     r_v = v / v_max

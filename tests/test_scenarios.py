@@ -25,7 +25,7 @@ N_SEEDS = 1000
 
 
 def _check_layout(obs: np.ndarray, cfg: Config) -> None:
-    """Table 3 / DESIGN.md 3.8 rules, written again with plain math."""
+    """Table 3 / docs/design.md §3.8 rules, written again with plain math."""
     oc = cfg.obstacles
     assert obs.shape == (len(oc.radii_km), 3)
     # Each slot keeps its configured radius (the sampler returns rows in radii_km order).

@@ -38,8 +38,8 @@ def sensing_model(
 
     Removed: inactive UAVs (parked and invisible in the single env), actuators, cameras,
     lights, the ground plane (parallel to the rays), the UAV visuals (above the ray plane) and
-    the attacker's hull (never visible, DESIGN 3.7); with ``rays="ray"`` also every UAV body
-    but a visible defender's hull, and all sites and sensors (rays are cast from the poses).
+    the attacker's hull (never visible, docs/design.md §3.7); with ``rays="ray"`` also every UAV
+    body but a visible defender's hull, and all sites and sensors (rays are cast from the poses).
     Rays never hit any of these, so readings are those of the full model.
     """
     spec = mujoco.MjSpec.from_string(world_xml(config, radii))

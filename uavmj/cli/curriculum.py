@@ -49,6 +49,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "policies were made; see uavmj.agents.curriculum)",
     )
     add_common_arguments(parser, resume=False)
+    parser.add_argument(
+        "--extend",
+        action="store_true",
+        help="accept a changed ddpg.episodes (--episodes) for runs that resume: epsilon and "
+        "sigma then decay over the new length (each new schedule is printed)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -78,6 +84,7 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         tensorboard=args.tensorboard,
         preset=args.preset,
+        extend=args.extend,
         **eval_options(args),
     )
     return 0

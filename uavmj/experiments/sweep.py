@@ -195,7 +195,7 @@ def plan_sweep(
     for seed in seeds:
         seed_dir = out / f"seed_{seed}"
         specs = curriculum_specs(
-            seed_dir, config, seed=seed, threads=1, progress=False, preset=preset
+            seed_dir, config, seed=seed, threads=1, progress=False, preset=preset, extend=True
         )
         by_name = {step.name: (step, spec) for step, spec in zip(CURRICULUM, specs, strict=True)}
         for step, spec in zip(CURRICULUM, specs, strict=True):

@@ -1,4 +1,4 @@
-"""Every number of the paper's Tables 3 and 5 and of DESIGN.md section 3, in frozen dataclasses.
+"""Every number of the paper's Tables 3 and 5 and of docs/design.md §3, in frozen dataclasses.
 
 Units are in the field names (km, s, rad). Every field carries an allowed range; constructing a
 config with a value outside it raises :class:`ConfigError` naming the dotted key and the range.
@@ -170,7 +170,7 @@ class ArenaConfig(_Validated):
 
 @dataclass(frozen=True)
 class ObstacleConfig(_Validated):
-    """Randomised cylinder obstacles (Table 3; overlap and clearance rules of DESIGN.md 3.8)."""
+    """Randomised cylinder obstacles (Table 3; overlap and clearance: docs/design.md §3.8)."""
 
     radii_km: tuple[float, ...] = _f(
         (4.0, 4.0, 4.0, 5.0, 5.0, 5.0, 6.0, 6.0, 6.0),
@@ -256,7 +256,7 @@ class LidarConfig(_Validated):
     fov_deg: float = _f(120.0, 1.0, 360.0, doc="angle covered, first to last ray (paper: 120)")
     height_km: float = _f(1.0, 0.01, 100.0, doc="height of the horizontal ray plane")
     defender_visible_in_duel: bool = _f(
-        True, doc="in the duel, the attacker's lidar sees the defender's hull (DESIGN 3.7)"
+        True, doc="in the duel, the attacker's lidar sees the defender's hull (docs/design.md §3.7)"
     )
 
     _prefix = "lidar."
@@ -276,7 +276,7 @@ class TargetConfig(_Validated):
 
 @dataclass(frozen=True)
 class RewardConfig(_Validated):
-    """Paper eq. 7-9 as read in DESIGN.md 3.3-3.4: weighted guided terms plus sparse +-10."""
+    """Paper eq. 7-9 as read in docs/design.md §3.3-3.4: weighted guided terms plus sparse +-10."""
 
     w_distance: float = _f(0.3, -100.0, 100.0, doc="alpha_1 on R_d = d_{t-1} - d_t (km)")
     w_lidar: float = _f(0.2, -100.0, 100.0, doc="alpha_2 on R_h = sum(x_n - 1)")
@@ -290,7 +290,7 @@ class RewardConfig(_Validated):
 
 @dataclass(frozen=True)
 class DynamicsConfig(_Validated):
-    """The dynamic (MuJoCo actuator) UAV model; DESIGN.md 6. Unit mass, km and s."""
+    """The dynamic (MuJoCo actuator) UAV model; docs/design.md §6. Unit mass, km and s."""
 
     mass: float = _f(1.0, 1e-3, 1e3, doc="UAV mass (normalised units)")
     yaw_inertia: float = _f(0.05, 1e-5, 1e3, doc="moment of inertia about the vertical axis")
@@ -358,7 +358,7 @@ class DDPGConfig(_Validated):
     epsilon_start: float = _f(0.1, 0.0, 1.0, doc="probability of a uniform random action, start")
     epsilon_end: float = _f(0.0, 0.0, 1.0, doc="... at the last episode (linear decay)")
     noise_sigma_start: float = _f(
-        3.0, 0.0, 100.0, doc="Gaussian noise sigma in m/s^2 of acceleration (DESIGN 3.6)"
+        3.0, 0.0, 100.0, doc="Gaussian noise sigma in m/s^2 of acceleration (docs/design.md §3.6)"
     )
     noise_sigma_end: float = _f(0.0, 0.0, 100.0, doc="... at the last episode (linear decay)")
     learning_starts: int = _f(
@@ -382,7 +382,7 @@ class DDPGConfig(_Validated):
 
 @dataclass(frozen=True)
 class Config(_Validated):
-    """The whole uavmj configuration: Table 3 world, Table 5 agent, DESIGN.md settings."""
+    """The whole uavmj configuration: Table 3 world, Table 5 agent, docs/design.md §3 readings."""
 
     arena: ArenaConfig = field(default_factory=ArenaConfig)
     obstacles: ObstacleConfig = field(default_factory=ObstacleConfig)

@@ -41,7 +41,7 @@ def optimal_ray(
     goal_km: np.ndarray,
     offsets_rad: np.ndarray,
 ) -> np.ndarray:
-    """Index of the optimal-heading ray (paper Fig. 4, DESIGN.md 3.2).
+    """Index of the optimal-heading ray (paper Fig. 4, docs/design.md §3.2).
 
     Among the rays with the largest free fraction, the one whose direction makes the smallest
     angle with the line of sight from ``position_km`` to ``goal_km``; remaining ties go to the

@@ -1,4 +1,4 @@
-"""Episode outcomes (DESIGN.md 4): exactly one label per finished episode.
+"""Episode outcomes (docs/design.md §4): exactly one label per finished episode.
 
 Events are checked after every control step in the priority order of :data:`OUTCOMES` (a crash
 is decided before an interception, an interception before reaching the target); ``timeout`` is
