@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from uavmj.agents.checkpoint import CheckpointError, load_checkpoint
 from uavmj.agents.files import read_versioned
 from uavmj.agents.networks import Actor, ShapeMismatchError, load_matching, param_hash
 from uavmj.assets import path as asset_path
@@ -352,9 +353,6 @@ def load_policy(
         return _heuristic(name, config)
     path = resolve_policy_path(spec)
     if path.name == "checkpoint.pt" and path.is_file():
-        # uavmj.agents.checkpoint imports this module (a cycle at the top)
-        from uavmj.agents.checkpoint import CheckpointError, load_checkpoint
-
         try:
             return _from_checkpoint(path, load_checkpoint(path), side)
         except CheckpointError as e:

@@ -23,9 +23,19 @@ import threading
 import time
 from typing import Any
 
+import mujoco
 import numpy as np
 
+from uavmj.batch import episode_scenario, run_episodes
+from uavmj.benchmarks.numpy_reference import run_stage1
 from uavmj.sim.config import Config
+from uavmj.tasks import load
+from uavmj.tasks.heuristics import optimal_heading_attacker
+
+try:
+    import resource
+except ImportError:  # pragma: no cover - not Unix
+    resource = None
 
 __all__ = [
     "PeakRSS",
@@ -45,8 +55,8 @@ def _rss_bytes() -> int:
         with open("/proc/self/statm") as f:
             return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
     except (OSError, ValueError):  # not Linux: the high-water mark so far
-        import resource
-
+        if resource is None:  # pragma: no cover - not Unix either
+            return 0
         return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 
 
@@ -93,8 +103,6 @@ def _timed(fn, *args, **kwargs) -> tuple[Any, dict[str, float]]:
 # ------------------------------------------------------------------------------- paths
 def make_layouts(config: Config, n: int, seed: int = 0) -> tuple[list, float]:
     """``n`` layouts of :func:`uavmj.batch.episode_scenario` and the seconds sampling took."""
-    from uavmj.batch import episode_scenario
-
     t0 = time.perf_counter()
     layouts = [episode_scenario(config, seed, k) for k in range(n)]
     return layouts, time.perf_counter() - t0
@@ -114,8 +122,6 @@ def _rates(res: dict, timing: dict) -> dict:
 
 def bench_reference(config: Config, layouts: list) -> tuple[dict, np.ndarray]:
     """The vectorised NumPy stage 1 over every layout at once."""
-    from .numpy_reference import run_stage1
-
     obstacles = np.stack([sc.sorted_obstacles() for sc in layouts])
     starts = np.array([[*_start(sc, config)] for sc in layouts])
     a, t, u, lid = config.arena, config.target, config.attacker, config.lidar
@@ -162,9 +168,6 @@ def bench_batch(
     batch_size: int | None = None,
 ) -> tuple[dict, np.ndarray]:
     """:func:`uavmj.batch.run_episodes` of stage 1 with the scripted attacker."""
-    from uavmj.batch import run_episodes
-    from uavmj.tasks.heuristics import optimal_heading_attacker
-
     res, timing = _timed(
         run_episodes,
         "stage1",
@@ -190,9 +193,6 @@ def bench_batch(
 
 def bench_single_env(config: Config, layouts: list, model: str, episodes: int) -> dict:
     """The dm_control environment stepped in Python, one episode after another."""
-    from uavmj.tasks import load
-    from uavmj.tasks.heuristics import optimal_heading_attacker
-
     pilot = optimal_heading_attacker(config)
     episodes = max(1, min(episodes, len(layouts)))
 
@@ -220,8 +220,8 @@ def bench_ddpg(seconds: float = 2.0, batch: int = 64, obs_dim: int = 11, act_dim
     paper's learning rates, gamma 0.95, a soft update (tau 0.01) of both targets every update:
     the per-update cost that bounds training time (docs/design.md §7).
     """
-    import torch
-    from torch import nn
+    import torch  # torch: slow to import, only this benchmark needs it
+    from torch import nn  # torch: as above
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -315,8 +315,6 @@ def run_suite(
         cpus = len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover
         cpus = os.cpu_count() or 1
-    import mujoco
-
     results: dict[str, Any] = {
         "n_episodes": n,
         "task": "stage1",

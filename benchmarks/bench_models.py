@@ -34,6 +34,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from uavmj.sim.atomic import atomic_write_json
 from uavmj.sim.config import Config
 from uavmj.sim.models import kinematic_step
 from uavmj.sim.physics import UavPhysics, make_physics
@@ -281,8 +282,6 @@ def main(argv: list[str] | None = None) -> int:
         )
     print("  (dyn-ODE / kin-ODE: largest distance of each model from the continuous unicycle)")
     if args.json:
-        from uavmj.sim.atomic import atomic_write_json
-
         atomic_write_json(
             args.json,
             {

@@ -40,8 +40,11 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from uavmj.batch import run_episodes
 from uavmj.benchmarks.bench_models import UAVS, _actions, _fly
+from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 from uavmj.sim.config import Config, ConfigError, replace
+from uavmj.tasks.heuristics import optimal_heading_attacker
 
 REFERENCE_DT_S = 0.0125
 CANDIDATES_DT_S = (0.025, 0.05, 0.1, 0.125, 0.2, 0.25, 0.5)
@@ -151,9 +154,6 @@ def trajectory_gaps(
 
 
 def _episodes(config: Config, model: str, episodes: int, seed: int) -> dict[str, Any]:
-    from uavmj.batch import run_episodes
-    from uavmj.tasks.heuristics import optimal_heading_attacker
-
     res = run_episodes(
         "stage1",
         optimal_heading_attacker(config),
@@ -514,13 +514,9 @@ def main(argv: list[str] | None = None) -> int:
     md = to_markdown(study)
     print(md)
     if args.json:
-        from uavmj.sim.atomic import atomic_write_json
-
         atomic_write_json(args.json, study)
         print(f"wrote {args.json}")
     if args.md:
-        from uavmj.sim.atomic import atomic_write_text
-
         atomic_write_text(args.md, md)
         print(f"wrote {args.md}")
     return 0

@@ -14,9 +14,11 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from uavmj.batch.env import BatchEnv, Policy, default_threads
 from uavmj.sim.config import Config
@@ -124,8 +126,6 @@ def run_episodes(
     ]
     bar = None
     if progress:
-        from tqdm import tqdm
-
         bar = tqdm(total=n_episodes, unit="ep", file=sys.stderr, desc=task_name)
 
     lock = threading.Lock()
@@ -150,8 +150,6 @@ def run_episodes(
     if workers == 1:
         work(0)
     else:
-        from concurrent.futures import ThreadPoolExecutor
-
         with ThreadPoolExecutor(workers) as pool:
             for f in [pool.submit(work, w) for w in range(workers)]:
                 f.result()

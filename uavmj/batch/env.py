@@ -47,7 +47,7 @@ from uavmj.sim.models import kinematic_step
 from uavmj.sim.outcomes import RUNNING
 from uavmj.sim.scenarios import Scenario, episode_scenario, scenario_list
 from uavmj.sim.world import lidar_offsets_rad
-from uavmj.tasks import rules
+from uavmj.tasks import make_task, rules
 
 if TYPE_CHECKING:
     from uavmj.tasks.task import UavTask
@@ -107,8 +107,6 @@ def default_threads() -> int:
 
 def _task_settings(task_name: str, config: Config, opponent: Callable | None) -> UavTask:
     """The single-env task of these settings: who learns, flies, sees whom, the opponents."""
-    from uavmj.tasks import make_task
-
     return make_task(task_name, config=config, seed=0, opponent=opponent)
 
 

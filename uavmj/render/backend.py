@@ -11,6 +11,10 @@ from __future__ import annotations
 import os
 import sys
 
+# Importing mujoco loads the MUJOCO_GL backend (and sets PYOPENGL_PLATFORM) as a side effect:
+# it happens here, before _choose, so that a fallback there can undo it.
+import mujoco  # noqa: F401
+
 __all__ = ["RenderBackendError", "backend_name", "gl_context"]
 
 
@@ -40,11 +44,11 @@ def _forget_opengl() -> None:
 def _try(name: str) -> type:
     """Import backend ``name`` and prove it by creating and freeing a tiny context."""
     if name == "egl":
-        from mujoco.egl import GLContext
+        from mujoco.egl import GLContext  # GL backend: chosen at run time
     elif name == "osmesa":
-        from mujoco.osmesa import GLContext
+        from mujoco.osmesa import GLContext  # GL backend: chosen at run time
     else:
-        from mujoco.glfw import GLContext
+        from mujoco.glfw import GLContext  # GL backend: chosen at run time
     ctx = GLContext(16, 16)
     try:
         ctx.make_current()
@@ -58,10 +62,6 @@ def _choose() -> tuple[str, type]:
     if _CHOSEN is not None:
         return _CHOSEN
     requested = os.environ.get("MUJOCO_GL", "egl").strip().lower() or "egl"
-    # Importing mujoco loads the MUJOCO_GL backend (and sets PYOPENGL_PLATFORM) as a side
-    # effect: let that happen first so that a fallback below can undo it.
-    import mujoco  # noqa: F401
-
     if requested in ("osmesa",):
         order = ["osmesa"]
     elif requested in ("glfw", "glx"):

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from uavmj.assets import path as asset_path
+
 __all__ = ["LENGTH_KM", "SPAN_KM", "build_uav_mesh", "write_uav_mesh"]
 
 #: Nose to tail, km.
@@ -28,7 +30,7 @@ FILE_NAME = "uav_wing.obj"
 
 def _extrude(polygon: np.ndarray, triangles: list[tuple[int, int, int]], z0: float, z1: float):
     """A closed prism over a counter-clockwise polygon ``(n, 2)`` with a given triangulation."""
-    import trimesh
+    import trimesh  # trimesh: slow to import, only needed to regenerate the asset
 
     n = len(polygon)
     vertices = np.vstack(
@@ -44,7 +46,7 @@ def _extrude(polygon: np.ndarray, triangles: list[tuple[int, int, int]], z0: flo
 
 def build_uav_mesh():
     """The aircraft as one ``trimesh.Trimesh`` (three closed shells: wing, fuselage, fin)."""
-    import trimesh
+    import trimesh  # trimesh: slow to import, only needed to regenerate the asset
 
     half_l, half_s = LENGTH_KM / 2, SPAN_KM / 2
     nose = (half_l, 0.0)
@@ -92,8 +94,6 @@ def write_uav_mesh(path: str | Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from uavmj.assets import path as asset_path
-
     parser = argparse.ArgumentParser(description="write the UAV visual mesh (OBJ)")
     parser.add_argument("--out", default=str(asset_path(FILE_NAME)), help="output .obj path")
     args = parser.parse_args(argv)

@@ -8,7 +8,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import imageio.v2 as imageio
+import imageio.v3 as iio
 import numpy as np
+from PIL import Image
 
 __all__ = ["VIDEO_SUFFIXES", "VideoWriter", "video_format", "write_still"]
 
@@ -54,8 +57,6 @@ class VideoWriter:
         self._writer = None
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if self.format == "mp4":
-            import imageio.v2 as imageio
-
             self._writer = imageio.get_writer(
                 str(self.path),
                 format="FFMPEG",
@@ -80,8 +81,6 @@ class VideoWriter:
         if self.format == "mp4":
             self._writer.append_data(_even(frame))
         else:
-            from PIL import Image
-
             # Palette images take a third of the memory of RGB ones until close() writes them.
             self._gif.append(
                 Image.fromarray(frame).quantize(colors=128, method=Image.Quantize.FASTOCTREE)
@@ -117,8 +116,6 @@ class VideoWriter:
 
 def write_still(path: str | Path, frame: np.ndarray) -> Path:
     """Write one frame as an image (png, or any format imageio knows by the suffix)."""
-    import imageio.v3 as iio
-
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     iio.imwrite(path, np.asarray(frame, dtype=np.uint8))

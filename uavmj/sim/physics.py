@@ -8,6 +8,7 @@ UAVs with the configured :class:`~uavmj.sim.models.UavModel`.
 
 from __future__ import annotations
 
+import copy
 import functools
 import math
 from dataclasses import dataclass
@@ -254,6 +255,4 @@ def make_physics(
 
 def _copy_model(model: mujoco.MjModel) -> mujoco.MjModel:
     # Each physics owns its model: set_lidar_visible writes geom_rgba per task.
-    import copy
-
     return copy.copy(model)
