@@ -138,7 +138,8 @@ class SeedAdam:
     - ``fused=True``: torch's fused CPU Adam kernel (``torch._fused_adam_``, what
       ``torch.optim.Adam(fused=True)`` calls), on runs of consecutive active members with equal
       step counts. In lockstep training that is one run (the whole tensors, no slicing); while
-      seeds are staggered it is a few ``[lo:hi]`` views per tensor.
+      seeds are staggered it is a few ``[lo:hi]`` views per tensor (worst case, every member at
+      its own count: ``benchmarks/bench_train.py`` measured K=16 about 7% slower).
     - ``fused=False``: the same arithmetic in ``torch._foreach_*`` ops with ``(M, 1, 1)`` factors:
       ``m <- lerp(m, g, a (1 - b1))``, ``v <- (1 - a (1 - b2)) v + (1 - b2) g^2``,
       ``p <- p - a (lr / bc1) m / (sqrt(v) / sqrt(bc2) + eps)`` with ``a`` the 0/1 mask (an
@@ -164,6 +165,8 @@ class SeedAdam:
         self.exp_avg_sq = [torch.zeros_like(p) for p in self.params]
         self.steps = np.zeros(members, np.int64)  # Adam steps taken, per member
         self._shape = (members,) + (1,) * (self.params[0].dim() - 1)
+        self._views_runs: list[tuple[int, int]] = []  # the runs ``_views`` were sliced for
+        self._views: tuple[list[torch.Tensor], ...] = ()
 
     def _runs(self, active: np.ndarray) -> list[tuple[int, int]]:
         """``[lo, hi)`` runs of consecutive active members sharing one step count."""
@@ -185,17 +188,26 @@ class SeedAdam:
     def _fused_step(self, grads: Sequence[torch.Tensor], active: np.ndarray) -> None:
         b1, b2 = self.betas
         grads = [g if g.is_contiguous() else g.contiguous() for g in grads]  # the kernel needs it
-        tensors = (self.params, grads, self.exp_avg, self.exp_avg_sq)
         runs = self._runs(active)
-        if runs == [(0, self.members)]:
-            lists, steps = tensors, [torch.tensor(float(self.steps[0]))] * len(self.params)
-        else:
-            lists = tuple([x[lo:hi] for lo, hi in runs for x in xs] for xs in tensors)
-            steps = [torch.tensor(float(self.steps[lo])) for lo, _ in runs for _ in self.params]
+        n = len(self.params)
+        if runs == [(0, self.members)]:  # lockstep: the whole tensors
+            params, exp_avg, exp_avg_sq = self.params, self.exp_avg, self.exp_avg_sq
+            steps = [torch.tensor(float(self.steps[0]))] * n
+        else:  # views per run; the state's views are kept while the runs stay the same
+            if runs != self._views_runs:
+                own = (self.params, self.exp_avg, self.exp_avg_sq)
+                self._views = tuple([x[lo:hi] for lo, hi in runs for x in xs] for xs in own)
+                self._views_runs = runs
+            params, exp_avg, exp_avg_sq = self._views
+            grads = [g[lo:hi] for lo, hi in runs for g in grads]
+            steps = [t for lo, _ in runs for t in [torch.tensor(float(self.steps[lo]))] * n]
         if not steps:
             return
         torch._fused_adam_(
-            *lists,
+            params,
+            grads,
+            exp_avg,
+            exp_avg_sq,
             [],
             steps,
             lr=self.lr,

@@ -7,7 +7,8 @@ targets every ``c = 10`` updates (Table 5 networks and hyperparameters, :class:`
 * ``eager``: :class:`uavmj.agents.ddpg.DDPG` with :class:`uavmj.agents.buffer.ReplayBuffer`;
 * ``stacked K=..``: :class:`uavmj.agents.stacked.StackedDDPG` with
   :class:`~uavmj.agents.stacked.StackedReplay`, K seeds per update, with the fused or the foreach
-  :class:`~uavmj.agents.stacked.SeedAdam`, on 1 or 2 torch threads;
+  :class:`~uavmj.agents.stacked.SeedAdam`, on 1 or 2 torch threads; ``stagger``: every seed at
+  another Adam step count and masked soft updates (the cost of exact per-seed starts, worst case);
 * ``compiled K=16``: the same update written as one function (``torch.func.grad`` for both
   gradients, Adam in tensor ops) under ``torch.compile(fullgraph=True)``, its compile time
   counted separately. It lives here only, as a measurement: it has no ready mask, one Adam step
@@ -99,8 +100,12 @@ def make_eager(cfg: DDPGConfig):
     return step
 
 
-def make_stacked(k: int, cfg: DDPGConfig, optimizer: str):
-    """A K-seed stacked update step on K random buffers."""
+def make_stacked(k: int, cfg: DDPGConfig, optimizer: str, staggered: bool = False):
+    """A K-seed stacked update step on K random buffers.
+
+    ``staggered``: every seed at another Adam step count (as if each buffer had filled at a
+    different env step: the worst case, K runs for the fused kernel) and masked soft updates.
+    """
     seeds = list(range(k))
     agent = StackedDDPG(seeds, OBS, ACT, cfg, optimizer=optimizer)
     buf = StackedReplay(seeds, CAPACITY, (OBS,), (ACT,))
@@ -108,6 +113,9 @@ def make_stacked(k: int, cfg: DDPGConfig, optimizer: str):
     packed = np.concatenate([np.reshape(x, (CAPACITY * k, -1)) for x in rows], axis=1)
     buf._data.copy_(torch.from_numpy(packed).view_as(buf._data))  # filled in one go
     buf._size[:] = CAPACITY
+    if staggered:
+        for opt in (agent.actor_opt, agent.critic_opt):
+            opt.steps[:] = np.arange(k)
     n = [0]
 
     def step() -> None:
@@ -115,7 +123,7 @@ def make_stacked(k: int, cfg: DDPGConfig, optimizer: str):
         agent.update(buf.sample(cfg.batch_size, ready), ready)
         n[0] += 1
         if n[0] % cfg.target_update_every == 0:
-            agent.update_targets()
+            agent.update_targets(ready if staggered else None)
 
     return step, agent, buf
 
@@ -127,11 +135,11 @@ def bench_eager(cfg: DDPGConfig, seconds: float, threads: int = 1) -> tuple[floa
 
 
 def bench_stacked(
-    k: int, cfg: DDPGConfig, seconds: float, threads: int, optimizer: str
+    k: int, cfg: DDPGConfig, seconds: float, threads: int, optimizer: str, staggered: bool = False
 ) -> tuple[float, float]:
     """Stacked seed-updates (K per call) per wall second and per CPU second."""
     with _Threads(threads):
-        step, _, _ = make_stacked(k, cfg, optimizer)
+        step, _, _ = make_stacked(k, cfg, optimizer, staggered)
         wall, cpu = _timed(step, seconds)
         return k * wall, k * cpu
 
@@ -234,6 +242,13 @@ def run_suite(
                 configs.append(
                     (name, lambda k=k, t=threads, o=optimizer: bench_stacked(k, cfg, seconds, t, o))
                 )
+    for optimizer in ("fused", "foreach"):
+        configs.append(
+            (
+                f"stacked K=16 t1 {optimizer} stagger",
+                lambda o=optimizer: bench_stacked(16, cfg, seconds, 1, o, staggered=True),
+            )
+        )
     samples: dict[str, list[tuple[float, float]]] = {name: [] for name, _ in configs}
     for r in range(rounds):
         for name, fn in configs:
