@@ -13,6 +13,10 @@ import json
 import sys
 from pathlib import Path
 
+from uavmj.sim.atomic import atomic_write_text
+
+from .bench_batch import format_report, run_suite
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
@@ -48,8 +52,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from .bench_batch import format_report, run_suite
-
     n = args.n if args.n is not None else (500 if args.quick else 10_000)
     if n < 1:
         print("--n must be >= 1", file=sys.stderr)
@@ -74,8 +76,6 @@ def run(args: argparse.Namespace) -> int:
     )
     print(format_report(results))
     if args.json is not None:
-        from uavmj.sim.atomic import atomic_write_text
-
         atomic_write_text(args.json, json.dumps(results, indent=2) + "\n")
         print(f"wrote {args.json}", file=sys.stderr)
     return 0

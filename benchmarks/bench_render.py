@@ -32,10 +32,9 @@ import numpy as np
 
 import uavmj  # noqa: F401  (MUJOCO_GL=egl)
 from uavmj import tasks
-from uavmj.cli import render as commands
-from uavmj.render import episodes
+from uavmj.experiments import episodes
 from uavmj.render.backend import backend_name
-from uavmj.render.renderer import RenderOptions, get_renderer
+from uavmj.render.renderer import RenderOptions, get_renderer, parse_frame_size
 from uavmj.render.trails import TrailRecorder
 from uavmj.render.video import VideoWriter
 from uavmj.sim.config import Config
@@ -47,7 +46,7 @@ STEPS = 500
 
 def _gl_renderer_string() -> str:
     try:
-        from OpenGL import GL
+        from OpenGL import GL  # OpenGL: platform-specific, loaded once a context is current
 
         return GL.glGetString(GL.GL_RENDERER).decode()
     except Exception:  # PyOpenGL missing or no current context
@@ -95,11 +94,12 @@ def bench_duel(
     options: RenderOptions, size: tuple[int, int], label: str, mp4: bool, stride: int = 1
 ) -> dict:
     """A stage-3 episode of the scripted pilots, replayed from its states as ``uavmj render``
-    does (stride 1: :func:`uavmj.cli.render.render_record` itself)."""
+    does (stride 1: :func:`uavmj.experiments.episodes.render_record` itself)."""
+    # torch loads with uavmj.agents.policy: only for the duel workload
+    from uavmj.agents.policy import resolve_policy
+
     config = Config()
-    policies = {
-        u: commands.resolve_policy("heuristic", u, config) for u in ("attacker", "defender")
-    }
+    policies = {u: resolve_policy("heuristic", u, config) for u in ("attacker", "defender")}
     env = tasks.load("stage3", seed=0, config=config, opponent=policies["defender"])
     t0 = time.perf_counter()
     rec = episodes.play_episode(env, "stage3", policies)
@@ -179,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--skip-default", action="store_true", help="tuned visuals only")
     parser.add_argument("--json", help="also write the results here")
     args = parser.parse_args(argv)
-    size = commands.parse_size(args.size)
+    size = parse_frame_size(args.size, "--size")
     load_before = os.getloadavg()
     tuned = RenderOptions()
     rows = []

@@ -18,6 +18,9 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+from uavmj import tasks
+from uavmj.render.renderer import render_frame
+from uavmj.render.trails import TrailRecorder
 from uavmj.sim.config import Config
 
 OBS_LOW, OBS_HIGH = -1.0, 2.0  # positions may leave [0, 1] by a step on the way out
@@ -32,15 +35,14 @@ def _act_space() -> spaces.Box:
 
 
 class _Frames:
-    """Trails and frames for ``render_mode="rgb_array"`` (imports the renderer lazily)."""
+    """Trails and frames for ``render_mode="rgb_array"`` (the GL context starts with the first
+    frame)."""
 
     def __init__(self, width: int, height: int, camera: str) -> None:
         self.width, self.height, self.camera = width, height, camera
         self.recorder = None
 
     def reset(self, env) -> None:
-        from uavmj.render import TrailRecorder
-
         self.recorder = TrailRecorder(env.physics, env.task.active_uavs)
 
     def step(self, env) -> None:
@@ -48,8 +50,6 @@ class _Frames:
             self.recorder.record(env.physics)
 
     def frame(self, env) -> np.ndarray:
-        from uavmj.render import render_frame
-
         return render_frame(
             env.physics,
             self.recorder,
@@ -85,8 +85,6 @@ class UavGymEnv(gym.Env):
         render_size: tuple[int, int] = (640, 480),
         camera: str = "top",
     ) -> None:
-        from uavmj import tasks
-
         if task == "duel":
             raise ValueError("task = 'duel' has two learners: use UavDuelParallelEnv")
         if render_mode not in (None, "rgb_array"):
@@ -154,8 +152,6 @@ class UavDuelParallelEnv(ParallelEnv):
         render_size: tuple[int, int] = (640, 480),
         camera: str = "top",
     ) -> None:
-        from uavmj import tasks
-
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode = {render_mode!r} is not allowed: None or 'rgb_array'")
         self._env = tasks.load("duel", model=model, config=config, scenario=scenario)

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from uavmj.cli import main
-from uavmj.experiments.crossplay import crossplay, markdown_table, parse_entries
+from uavmj.cli.crossplay import parse_entries
+from uavmj.experiments.crossplay import crossplay, markdown_table
 from uavmj.experiments.evaluation import evaluate
 from uavmj.experiments.plots import plot_curves, plot_outcomes, read_curve
 

@@ -223,7 +223,7 @@ def test_debug_shows_the_traceback_and_bugs_keep_theirs(files, monkeypatch, caps
     assert main(bad) == 2
     capsys.readouterr()
 
-    import uavmj.experiments.evaluation as evaluation
+    import uavmj.cli.eval as evaluation
 
     def boom(args):
         raise RuntimeError("a bug")

@@ -1,6 +1,6 @@
 """The import rules of docs/design.md §1, checked on the source with ``ast`` (nothing is imported).
 
-Layers, lowest first: assets < sim < tasks < batch < render < agents < experiments < benchmarks
+Layers, lowest first: assets < sim < render < tasks < batch < agents < experiments < benchmarks
 < cli. A module may import its own layer and the layers below it; uavmj.sim only uavmj.sim and
 uavmj.assets; benchmarks anything but the CLI. Module-level imports form no cycle. An import
 inside a function is only for a slow package (torch, ray, matplotlib, scipy, trimesh), directly
@@ -38,9 +38,9 @@ LAYERS = {
     "uavmj": 0,  # the root package's __init__: imported before everything, so it stays bare
     "uavmj.assets": 0,
     "uavmj.sim": 1,
-    "uavmj.tasks": 2,
-    "uavmj.batch": 3,
-    "uavmj.render": 4,
+    "uavmj.render": 2,  # the render core needs only uavmj.sim; tasks' adapters render frames
+    "uavmj.tasks": 3,
+    "uavmj.batch": 4,
     "uavmj.agents": 5,
     "uavmj.experiments": 6,
     "uavmj.benchmarks": 7,  # may import anything but the CLI
@@ -433,7 +433,6 @@ def test_the_checker_sees_function_level_and_type_checking_imports():
     assert "torch" in heavy_at_top("uavmj.agents.networks")
 
 
-@XFAIL
 def test_layer_order():
     bad = layer_violations()
     assert not bad, f"{len(bad)} imports break the layer order (docs/design.md §1):\n" + "\n".join(
@@ -446,7 +445,6 @@ def test_no_import_cycles():
     assert not cycles, "module-level import cycles:\n" + "\n".join(" <-> ".join(c) for c in cycles)
 
 
-@XFAIL
 def test_function_level_imports_are_heavy_and_explained():
     bad = function_import_violations()
     assert not bad, f"{len(bad)} function-level imports (docs/design.md §1):\n" + "\n".join(bad)

@@ -1,7 +1,8 @@
 """The ``uavmj`` command line: train, curriculum, eval, crossplay, render, reproduce, bench.
 
-Each subcommand lives in the module that implements it, which provides
-``add_arguments(parser)`` and ``run(args) -> int``; no command module imports torch, ray or
+Each subcommand is a module of :mod:`uavmj.cli` (``bench``: :mod:`uavmj.benchmarks.__main__`)
+that provides ``add_arguments(parser)`` and ``run(args) -> int`` and calls the library below it
+(:mod:`uavmj.experiments`, :mod:`uavmj.agents`, ...); no command module imports torch, ray or
 matplotlib at import time, so that ``uavmj --help`` stays fast.
 
 Errors end a command with one line on stderr, ``uavmj <command>: error: <message>``, and exit
@@ -23,21 +24,15 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "scenarios": ("uavmj.cli.scenarios", "sample obstacle layouts into a scenario file"),
     "train": ("uavmj.cli.train", "train DDPG or MADDPG on one stage"),
     "curriculum": ("uavmj.cli.curriculum", "run the whole transfer curriculum"),
-    "eval": ("uavmj.experiments.evaluation", "Monte Carlo evaluation of a policy pair"),
-    "crossplay": ("uavmj.experiments.crossplay", "win-rate matrix of attackers against defenders"),
+    "eval": ("uavmj.cli.eval", "Monte Carlo evaluation of a policy pair"),
+    "crossplay": ("uavmj.cli.crossplay", "win-rate matrix of attackers against defenders"),
     "render": ("uavmj.cli.render", "render duels to mp4 / gif / png"),
-    "reproduce": (
-        "uavmj.experiments.reproduce",
-        "train or reuse policies and rebuild the results table",
-    ),
+    "reproduce": ("uavmj.cli.reproduce", "train or reuse policies and rebuild the results table"),
     "bench": ("uavmj.benchmarks.__main__", "run the benchmark suite"),
-    "plot": ("uavmj.experiments.plots", "plot training curves and win rates"),
-    "sweep": (
-        "uavmj.experiments.sweep",
-        "the curriculum over many seeds as Ray tasks (or in-process)",
-    ),
+    "plot": ("uavmj.cli.plot", "plot training curves and win rates"),
+    "sweep": ("uavmj.cli.sweep", "the curriculum over many seeds as Ray tasks (or in-process)"),
     "report": (
-        "uavmj.experiments.report",
+        "uavmj.cli.report",
         "means and t-intervals over the seeds of a sweep: tables, curves",
     ),
 }

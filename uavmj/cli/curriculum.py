@@ -14,23 +14,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from uavmj.agents.curriculum import ALL_RUN_NAMES, RUN_NAMES, run_curriculum
 from uavmj.cli.errors import UsageError, check_out_dir
 from uavmj.cli.train import add_common_arguments, config_from_args, eval_options, report
 
 __all__ = ["RUN_NAMES_HELP", "add_arguments", "run"]
 
-#: the names of uavmj.agents.curriculum.ALL_RUN_NAMES, spelled out so that --help needs no torch
-#: (tests/test_packaging.py checks that they agree)
-RUN_NAMES_HELP = (
-    "stage1",
-    "stage2",
-    "stage3_transfer",
-    "stage3_scratch",
-    "maddpg",
-    "stage1_finetune",
-    "stage3_transfer_finetune",
-    "stage3_scratch_finetune",
-)
+#: the run names --only accepts (uavmj.agents.curriculum imports no torch at its top)
+RUN_NAMES_HELP = ALL_RUN_NAMES
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -59,8 +50,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the curriculum; errors are reported by :func:`uavmj.cli.main` (one line, exit 2 / 1)."""
-    from uavmj.agents.curriculum import ALL_RUN_NAMES, RUN_NAMES, run_curriculum  # torch
-
     only = tuple(x.strip() for x in args.only.split(",") if x.strip()) if args.only else None
     if only is not None:
         names = ALL_RUN_NAMES if args.finetune else RUN_NAMES

@@ -24,8 +24,8 @@ from tqdm import tqdm
 
 from uavmj import cli
 from uavmj.cli.errors import UsageError, check_out_file, positive_int
-from uavmj.render.episodes import make_env, play_episode, render_record
-from uavmj.render.renderer import RenderOptions, parse_camera
+from uavmj.experiments.episodes import make_env, play_episode, render_record
+from uavmj.render.renderer import RenderOptions, parse_camera, parse_frame_size
 from uavmj.render.video import VideoWriter, video_format, write_still
 from uavmj.sim.config import load_config
 from uavmj.sim.outcomes import OUTCOMES
@@ -56,14 +56,12 @@ def resolve_policy(spec: str, side: str, config=None) -> Callable[[np.ndarray], 
 
 # ---------------------------------------------------------------------- command line
 def parse_size(text: str) -> tuple[int, int]:
-    """``"640x480"`` -> (640, 480)."""
+    """``"640x480"`` -> (640, 480) (:func:`uavmj.render.renderer.parse_frame_size`); a
+    :class:`RenderCommandError` names ``--size``."""
     try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise RenderCommandError(f"--size {text!r} must look like 640x480") from None
-    if not (16 <= w <= 4096 and 16 <= h <= 4096):
-        raise RenderCommandError(f"--size {text!r}: width and height must be in [16, 4096]")
-    return w, h
+        return parse_frame_size(text, "--size")
+    except ValueError as e:
+        raise RenderCommandError(str(e)) from None
 
 
 def _numbered(path: Path, k: int, many: bool) -> Path:

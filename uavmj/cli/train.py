@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from uavmj.agents.presets import PRESETS, build_config
+from uavmj.agents.training import RunResult, RunSpec, train
 from uavmj.cli.errors import (
     UsageError,
     check_out_dir,
@@ -27,9 +27,6 @@ from uavmj.cli.errors import (
 )
 from uavmj.sim.config import Config
 from uavmj.tasks.stages import ALL_TASKS, STAGES
-
-if TYPE_CHECKING:  # uavmj.agents.training imports torch: only when a run starts
-    from uavmj.agents.training import RunResult, RunSpec
 
 __all__ = [
     "add_arguments",
@@ -155,8 +152,6 @@ def _is_policy_file(spec: str | None) -> bool:
 def spec_from_args(args: argparse.Namespace) -> RunSpec:
     """The :class:`~uavmj.agents.training.RunSpec` of ``uavmj train``'s arguments; a
     :class:`~uavmj.cli.errors.UsageError` names the first inconsistent one."""
-    from uavmj.agents.training import RunSpec  # torch: only when a run is specified
-
     stage = args.stage or next(s.name for s in STAGES.values() if s.algo == (args.algo or "ddpg"))
     algo = args.algo or STAGES[stage].algo
     frozen = STAGES[stage].opponent
@@ -256,8 +251,6 @@ def report(result: RunResult) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Train one run; errors are reported by :func:`uavmj.cli.main` (one line, exit 2 / 1)."""
-    from uavmj.agents.training import train  # torch: only when a run starts
-
     check_out_dir(args.out, "--out")
     spec = spec_from_args(args)
     check_policies(spec)

@@ -1,4 +1,4 @@
-"""Ray-backed fan-out: chunked Monte Carlo evaluation and a generic ordered map.
+"""Ray-backed fan-out: sessions, chunking and a generic ordered map.
 
 Ray is an optional extra (``pip install 'uavmj[ray]'``); this module imports it only when a
 function needs it and says how to install it when it is missing.
@@ -18,7 +18,8 @@ work reads or writes (policy files, scenario files, sweep folders) on a filesyst
 see at the same absolute path. Paths given relative to the current directory are made absolute
 here before they are shipped.
 
-Work that crossplay (or any other caller) fans out uses :func:`map_ray`::
+Chunked Monte Carlo evaluation (:func:`uavmj.experiments.evaluation.run_chunked`) and any other
+fan-out use :func:`map_ray`::
 
     from uavmj.experiments.distributed import chunk_bounds, map_ray
     from uavmj.experiments.evaluation import run_episodes, merge_raw
@@ -45,7 +46,6 @@ __all__ = [
     "ray_available",
     "ray_session",
     "require_ray",
-    "run_chunked",
 ]
 
 INSTALL_HINT = "pip install 'uavmj[ray]'  (or: pip install 'ray[default]')"
@@ -60,7 +60,7 @@ class RayUnavailableError(RuntimeError):
 def ray_available() -> bool:
     """Whether ``import ray`` works."""
     try:
-        import ray  # noqa: F401
+        import ray  # noqa: F401  # ray: optional and slow to import, only when asked
     except ImportError:
         return False
     return True
@@ -69,7 +69,7 @@ def ray_available() -> bool:
 def require_ray():
     """The ``ray`` module, or :class:`RayUnavailableError` with the install line."""
     try:
-        import ray
+        import ray  # ray: optional and slow to import, only when asked
     except ImportError:
         raise RayUnavailableError(f"Ray is not installed: {INSTALL_HINT}") from None
     return ray
@@ -149,7 +149,7 @@ def _limit_threads(n: int) -> None:
     """Keep numeric libraries in a worker to the CPUs its task declared."""
     os.environ.setdefault("OMP_NUM_THREADS", str(n))
     try:
-        import torch
+        import torch  # torch: slow to import, only inside a worker
 
         torch.set_num_threads(n)
     except ImportError:  # pragma: no cover - torch is a dependency
@@ -220,55 +220,3 @@ def _absolute_spec(spec):
         if p.exists():
             return str(p.resolve())
     return spec
-
-
-def run_chunked(
-    stage: str,
-    attacker,
-    defender,
-    episodes: int,
-    *,
-    address: str | None,
-    chunks: int | None = None,
-    progress: bool = False,
-    num_cpus: int | None = None,
-    **run_kwargs,
-) -> dict:
-    """:func:`uavmj.experiments.evaluation.run_episodes` over ``episodes`` split into Ray tasks,
-    merged.
-
-    The merged ``{"outcomes", "lengths", "env_steps"}`` equals one local
-    ``run_episodes(stage, attacker, defender, 0, episodes, ...)``: episode ``k``'s outcome depends
-    only on ``k`` (see :mod:`uavmj.experiments.evaluation`), whatever the chunking.
-
-    Args:
-        stage, attacker, defender: as :func:`~uavmj.experiments.evaluation.run_episodes` (SPEC
-            strings are resolved inside each worker).
-        episodes: number of episodes.
-        address: see the module docstring (``"local"`` starts a local instance).
-        chunks: number of tasks (default 4 per CPU of the cluster, at most ``episodes``).
-        progress: a progress bar over episodes, advanced as chunks finish.
-        num_cpus: CPUs of a new local instance.
-        run_kwargs: ``config``, ``seed``, ``scenarios``, ``backend``, ``batch_size``.
-    """
-    from uavmj.experiments.evaluation import merge_raw, run_episodes
-
-    attacker, defender = _absolute_spec(attacker), _absolute_spec(defender)
-    run_kwargs.pop("progress", None)
-    with ray_session(address, num_cpus=num_cpus) as ray:
-        n = chunks if chunks is not None else 4 * cluster_cpus(ray)
-        bounds = chunk_bounds(episodes, n)
-        from tqdm import tqdm
-
-        bar = tqdm(total=episodes, disable=not progress, unit="episodes", dynamic_ncols=True)
-        try:
-            parts = map_ray(
-                run_episodes,
-                [dict(start=s, count=c) for s, c in bounds],
-                shared=dict(stage=stage, attacker=attacker, defender=defender, **run_kwargs),
-                address=address,
-                on_result=lambda i, _: bar.update(bounds[i][1]),
-            )
-        finally:
-            bar.close()
-    return merge_raw(parts)

@@ -1,4 +1,4 @@
-"""Monte Carlo evaluation of a policy pair: ``uavmj eval``.
+"""Monte Carlo evaluation of a policy pair (the library of ``uavmj eval``, :mod:`uavmj.cli.eval`).
 
 Episode ``k`` of an evaluation with seed ``s`` flies the layout sampled from
 ``numpy.random.default_rng([s, k])`` or, with ``--scenarios FILE``, line ``k`` of the file
@@ -12,7 +12,6 @@ episode; the reference the batch is tested against).
 
 from __future__ import annotations
 
-import argparse
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -23,12 +22,17 @@ from tqdm import tqdm
 
 from uavmj import tasks
 from uavmj.batch import evaluate_batched
-from uavmj.cli.errors import UsageError, check_out_file, positive_int
-from uavmj.sim.atomic import atomic_write_json
-from uavmj.sim.config import Config, load_config, replace
+from uavmj.experiments.distributed import (
+    _absolute_spec,
+    chunk_bounds,
+    cluster_cpus,
+    map_ray,
+    ray_session,
+)
+from uavmj.sim.config import Config, replace
 from uavmj.sim.scenarios import Scenario, episode_scenario, load_scenarios, validate_scenario
-from uavmj.sim.stats import format_summary, summarize
-from uavmj.tasks.stages import ALL_TASKS, stage_spec
+from uavmj.sim.stats import summarize
+from uavmj.tasks.stages import stage_spec
 
 Policy = Callable[[np.ndarray], np.ndarray]
 
@@ -166,8 +170,8 @@ def evaluate(
         cycling. Every line is checked against ``config`` before any episode runs.
       backend: ``batch`` or ``single``.
       address: a Ray address (``auto``, ``ray://host:port``, or ``local`` for a new local
-        instance): the episodes run as ``chunks`` Ray tasks
-        (:mod:`uavmj.experiments.distributed`) and merge into the same result as a local run.
+        instance): the episodes run as ``chunks`` Ray tasks (:func:`run_chunked`) and merge
+        into the same result as a local run.
     """
     spec = stage_spec(stage)
     if episodes < 1:
@@ -194,8 +198,6 @@ def evaluate(
         batch_size=batch_size,
     )
     if address:
-        from uavmj.experiments.distributed import run_chunked
-
         raw = run_chunked(
             stage,
             attacker,
@@ -227,84 +229,49 @@ def evaluate(
     )
 
 
-# ---------------------------------------------------------------------- CLI
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--stage", choices=ALL_TASKS, default="stage1")
-    p.add_argument(
-        "--attacker",
-        default="heuristic",
-        help="policy.pt path, run dir, shipped:NAME or heuristic (default)",
-    )
-    p.add_argument(
-        "--defender",
-        default=None,
-        help="as --attacker (default heuristic); not for stage1, where no defender flies",
-    )
-    p.add_argument("--episodes", type=positive_int, default=1000)
-    p.add_argument(
-        "--model",
-        choices=("kinematic", "dynamic"),
-        default=None,
-        help="UAV model (default: the config's, kinematic)",
-    )
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--scenarios", help="JSON-lines scenario file; episode k uses line k")
-    p.add_argument("--config", help="TOML config file")
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="config override, e.g. sim.max_steps=300 (repeatable)",
-    )
-    p.add_argument("--backend", choices=("batch", "single"), default="batch")
-    p.add_argument(
-        "--batch-size",
-        type=positive_int,
-        default=10_000,
-        help="worlds stepped together (memory grows with it)",
-    )
-    p.add_argument(
-        "--address",
-        help="Ray address (auto, ray://HOST:PORT, local): run the episodes as Ray tasks "
-        "(pip install uavmj[ray])",
-    )
-    p.add_argument("--chunks", type=positive_int, help="number of Ray tasks (default: 4 per CPU)")
-    p.add_argument("--json", help="write the result JSON here (atomically)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+def run_chunked(
+    stage: str,
+    attacker,
+    defender,
+    episodes: int,
+    *,
+    address: str | None,
+    chunks: int | None = None,
+    progress: bool = False,
+    num_cpus: int | None = None,
+    **run_kwargs,
+) -> dict:
+    """:func:`run_episodes` over ``episodes`` split into Ray tasks
+    (:func:`uavmj.experiments.distributed.map_ray`), merged.
 
+    The merged ``{"outcomes", "lengths", "env_steps"}`` equals one local
+    ``run_episodes(stage, attacker, defender, 0, episodes, ...)``: episode ``k``'s outcome depends
+    only on ``k`` (see the module docstring), whatever the chunking.
 
-def check_defender(stage: str, defender, flag: str = "--defender") -> None:
-    """A :class:`~uavmj.cli.errors.UsageError` if ``defender`` is given for a stage without one."""
-    if defender is not None and "defender" not in stage_spec(stage).flying:
-        raise UsageError(f"{flag} {defender}: no defender flies in {stage} (only the attacker)")
-
-
-def run(args: argparse.Namespace) -> int:
-    check_defender(args.stage, args.defender)
-    check_out_file(args.json, "--json")
-    config = load_config(args.config, args.set)
-    result = evaluate(
-        args.stage,
-        attacker=args.attacker,
-        defender=args.defender,
-        episodes=args.episodes,
-        model=args.model,
-        seed=args.seed,
-        scenarios=args.scenarios,
-        config=config,
-        backend=args.backend,
-        batch_size=args.batch_size,
-        progress=not args.quiet,
-        address=args.address,
-        chunks=args.chunks,
-    )
-    title = f"{args.stage} on the {result['model']} model: attacker {result['attacker']}"
-    if result["defender"]:
-        title += f" vs defender {result['defender']}"
-    print(title)
-    print(format_summary(result))
-    if args.json:
-        atomic_write_json(args.json, result)
-        print(f"wrote {args.json}")
-    return 0
+    Args:
+        stage, attacker, defender: as :func:`run_episodes` (SPEC strings are resolved inside
+            each worker).
+        episodes: number of episodes.
+        address: see :mod:`uavmj.experiments.distributed` (``"local"`` starts a local instance).
+        chunks: number of tasks (default 4 per CPU of the cluster, at most ``episodes``).
+        progress: a progress bar over episodes, advanced as chunks finish.
+        num_cpus: CPUs of a new local instance.
+        run_kwargs: ``config``, ``seed``, ``scenarios``, ``backend``, ``batch_size``.
+    """
+    attacker, defender = _absolute_spec(attacker), _absolute_spec(defender)
+    run_kwargs.pop("progress", None)
+    with ray_session(address, num_cpus=num_cpus) as ray:
+        n = chunks if chunks is not None else 4 * cluster_cpus(ray)
+        bounds = chunk_bounds(episodes, n)
+        bar = tqdm(total=episodes, disable=not progress, unit="episodes", dynamic_ncols=True)
+        try:
+            parts = map_ray(
+                run_episodes,
+                [dict(start=s, count=c) for s, c in bounds],
+                shared=dict(stage=stage, attacker=attacker, defender=defender, **run_kwargs),
+                address=address,
+                on_result=lambda i, _: bar.update(bounds[i][1]),
+            )
+        finally:
+            bar.close()
+    return merge_raw(parts)

@@ -1,20 +1,18 @@
 """Figures like the paper: training curves (Figs. 6-8), outcomes (Fig. 12), cross-play (Fig. 13).
 
-``uavmj plot curves RUN_DIR... --out curves.png``, ``uavmj plot outcomes EVAL.json... --out``,
-``uavmj plot crossplay CROSSPLAY.json --out``. Matplotlib with the Agg backend (no display).
+The library of ``uavmj plot`` (:mod:`uavmj.cli.plot`). Matplotlib with the Agg backend (no
+display), imported when the first figure is drawn.
 """
 
 from __future__ import annotations
 
-import argparse
 import csv
-import json
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-from uavmj.cli.errors import UsageError, check_out_file
+from uavmj.agents.runlog import episode_rows
 from uavmj.sim.outcomes import OUTCOMES
 
 __all__ = [
@@ -29,10 +27,10 @@ __all__ = [
 
 def pyplot():
     """``matplotlib.pyplot`` on the file-only Agg backend (no display needed)."""
-    import matplotlib
+    import matplotlib  # matplotlib: slow to import, only when a figure is drawn
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # matplotlib: after choosing the Agg backend
 
     return plt
 
@@ -57,8 +55,6 @@ def read_curve(run_dir: str | Path, column: str = "mean100_return") -> dict[str,
     """
     path = Path(run_dir)
     if path.is_dir():
-        from uavmj.agents.runlog import episode_rows
-
         rows = episode_rows(path)
         path = path / "episodes.csv"
     else:
@@ -180,58 +176,3 @@ def plot_crossplay(table: dict, out: str | Path, *, title: str | None = None) ->
     fig.colorbar(im, ax=ax, label="attacker win rate (%)")
     ax.set_title(title or f"attacker win rate, {table.get('episodes', '?')} episodes per cell")
     return save_figure(fig, out)
-
-
-# ---------------------------------------------------------------------- CLI
-def _labelled(items: Sequence[str]) -> list[tuple[str, str]]:
-    out = []
-    for item in items:
-        label, sep, path = item.partition("=")
-        out.append((label, path) if sep else (Path(item).name or item, item))
-    return out
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    sub = p.add_subparsers(dest="kind", required=True)
-    c = sub.add_parser("curves", help="training curves from run directories (LABEL=DIR or DIR)")
-    c.add_argument("runs", nargs="+")
-    c.add_argument("--column", default="mean100_return")
-    o = sub.add_parser("outcomes", help="outcome bars from eval JSON files (LABEL=FILE or FILE)")
-    o.add_argument("results", nargs="+")
-    x = sub.add_parser("crossplay", help="cross-play matrix from a crossplay JSON")
-    x.add_argument("table")
-    for s in (c, o, x):
-        s.add_argument("--out", required=True, help="PNG path")
-        s.add_argument("--title")
-
-
-def _read_json(path: str, flag: str) -> dict:
-    """A JSON file given on the command line; a named error if it is missing or not JSON."""
-    try:
-        return json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise UsageError(f"{flag} {path} does not exist") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise UsageError(f"{flag} {path} is not a JSON file ({e})") from None
-
-
-def run(args: argparse.Namespace) -> int:
-    """Run ``uavmj plot``; errors are reported by :func:`uavmj.cli.main`."""
-    check_out_file(args.out, "--out")
-    if args.kind == "curves":
-        path = plot_curves(_labelled(args.runs), args.out, column=args.column, title=args.title)
-    elif args.kind == "outcomes":
-        results = [(label, _read_json(f, "results")) for label, f in _labelled(args.results)]
-        path = plot_outcomes(results, args.out, title=args.title)
-    else:
-        data = _read_json(args.table, "table")
-        tables = data.get("tables", {"": data})  # uavmj crossplay --json writes {"tables": ..}
-        for model, table in tables.items():
-            out = Path(args.out)
-            if len(tables) > 1:
-                out = out.with_name(f"{out.stem}_{model}{out.suffix}")
-            path = plot_crossplay(table, out, title=args.title)
-            print(f"wrote {path}")
-        return 0
-    print(f"wrote {path}")
-    return 0

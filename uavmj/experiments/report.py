@@ -1,4 +1,5 @@
-"""``uavmj report SWEEP``: per arm, means and 95% intervals over the seeds of a sweep.
+"""Per arm, means and 95% intervals over the seeds of a sweep (``uavmj report``,
+:mod:`uavmj.cli.report`).
 
 Example::
 
@@ -21,13 +22,12 @@ each as the mean over seeds with a two-sided 95% Student-t interval
 the mean over seeds of the logged mean-of-last-100 return and success rate against episode, with
 the 95% t-band, one figure per stage, transfer and non-transfer on the same axes.
 
-Writes ``report.md`` (also printed), ``report.json`` and the PNGs into ``--out`` (default: the
-sweep folder).
+:func:`write_report` writes ``report.md``, ``report.json`` and the PNGs into a folder (default:
+the sweep folder).
 """
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import math
@@ -36,7 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
-from uavmj.cli.errors import check_out_dir
+from uavmj.agents.curriculum import CURRICULUM, RUN_NAMES
+from uavmj.experiments.plots import pyplot, save_figure
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 from uavmj.tasks.stages import STAGES
 
@@ -46,13 +47,12 @@ class ReportError(ValueError):
 
 
 __all__ = [
-    "add_arguments",
+    "ReportError",
     "build_report",
     "episodes_to_threshold",
     "final_rate",
     "mean_ci",
     "read_sweep",
-    "run",
     "write_report",
 ]
 
@@ -63,7 +63,7 @@ TRANSFER_PAIR = ("stage3_transfer", "stage3_scratch")
 # ----------------------------------------------------------------------------- statistics
 def t_quantile(p: float, df: int) -> float:
     """The ``p`` quantile of Student's t with ``df`` degrees of freedom."""
-    from scipy.stats import t
+    from scipy.stats import t  # scipy: slow to import (about 0.9 s), only for intervals
 
     return float(t.ppf(p, df))
 
@@ -156,8 +156,6 @@ def read_run(run_dir: Path) -> dict | None:
 
 def read_sweep(folder: Path) -> dict[str, dict[int, dict]]:
     """``{arm: {seed: read_run(...)}}`` of every ``seed_<s>/<arm>/episodes.csv`` in ``folder``."""
-    from uavmj.agents.curriculum import RUN_NAMES
-
     folder = Path(folder)
     arms: dict[str, dict[int, dict]] = {}
     for seed_dir in sorted(folder.iterdir()) if folder.is_dir() else []:
@@ -179,8 +177,6 @@ def _stage_of(arm: str, runs: dict[int, dict]) -> str:
     for r in runs.values():
         if r["info"].get("stage"):
             return r["info"]["stage"]
-    from uavmj.agents.curriculum import CURRICULUM
-
     return next((s.stage for s in CURRICULUM if s.name == arm), "?")
 
 
@@ -329,8 +325,6 @@ def markdown(rep: dict) -> str:
 
 def plot_curves(folder: Path, out_dir: Path) -> list[Path]:
     """One PNG per stage: mean over seeds of each arm's curves with a 95% t-band."""
-    from uavmj.experiments.plots import pyplot, save_figure
-
     plt = pyplot()
 
     arms = read_sweep(folder)
@@ -396,35 +390,3 @@ def write_report(
     atomic_write_text(out_dir / "report.md", md)
     atomic_write_json(out_dir / "report.json", rep)
     return rep
-
-
-# ----------------------------------------------------------------------------- CLI
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("sweep", type=Path, help="sweep folder (uavmj sweep --out)")
-    parser.add_argument(
-        "--threshold", type=float, default=0.9, help="success share for episodes-to-threshold"
-    )
-    parser.add_argument(
-        "--window", type=int, default=100, help="episodes of the moving window (default 100)"
-    )
-    parser.add_argument("--out", type=Path, help="where to write (default: the sweep folder)")
-    parser.add_argument("--no-plots", action="store_true", help="tables only")
-
-
-def run(args: argparse.Namespace) -> int:
-    """Run ``uavmj report``; errors are reported by :func:`uavmj.cli.main` (one line, exit 2)."""
-    check_out_dir(args.out, "--out")
-    rep = write_report(
-        args.sweep,
-        args.out,
-        threshold=args.threshold,
-        window=args.window,
-        plots=not args.no_plots,
-    )
-    print(rep["markdown"], end="")
-    where = args.out or args.sweep
-    print(
-        f"wrote {where / 'report.md'}, {where / 'report.json'}"
-        + (f" and {len(rep['figures'])} figure(s)" if rep["figures"] else "")
-    )
-    return 0

@@ -1,21 +1,25 @@
-"""``uavmj reproduce``: the paper's results table, rebuilt from our policies, beside the paper's.
+"""The paper's results table, rebuilt from our policies, beside the paper's (``uavmj reproduce``,
+:mod:`uavmj.cli.reproduce`).
 
-Without ``--shipped`` it first runs the whole curriculum (:mod:`uavmj.agents.curriculum`) into
-``--runs``; with ``--shipped`` it uses the policies in ``uavmj/assets/policies``. Then it
-evaluates every row with ``--episodes`` Monte Carlo episodes (10,000 as in the paper), on layouts
-drawn from ``(seed, episode)``, and writes ``results/results.json``, ``results/results.md`` and
-the figures. ``--ship`` copies a finished curriculum's policies, configs, training logs and
+Unless ``shipped`` it first runs the whole curriculum (:mod:`uavmj.agents.curriculum`) into
+``runs``; with ``shipped`` it uses the policies in ``uavmj/assets/policies``. Then it
+evaluates every row with ``episodes`` Monte Carlo episodes (10,000 as in the paper), on layouts
+drawn from ``(seed, episode)``, and writes ``results.json``, ``results.md`` and the figures into
+``out``. :func:`ship` copies a finished curriculum's policies, configs, training logs and
 evaluation JSONs into the package's ``assets/policies``.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import shutil
 from pathlib import Path
 
-from uavmj.cli.errors import check_out_dir, positive_int
+from uavmj.agents.curriculum import run_curriculum
+from uavmj.agents.presets import build_config
+from uavmj.agents.runlog import episode_rows, write_episode_rows
+from uavmj.assets import path as asset_path
+from uavmj.experiments.evaluation import evaluate
+from uavmj.experiments.plots import plot_curves, plot_outcomes
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 
 #: shipped name -> (run directory, file in it, side)
@@ -125,9 +129,7 @@ ROWS = (
 
 def policies_dir() -> Path:
     """Where shipped policies live in the installed package."""
-    from uavmj.assets import path
-
-    return path("policies")
+    return asset_path("policies")
 
 
 def run_dir(runs: Path, run: str) -> Path:
@@ -155,7 +157,6 @@ def ship(runs: Path, dest: Path | None = None, evaluations: dict | None = None) 
     training log (continuing the log of the run a run fine-tuned), evaluations during training
     and Monte Carlo evaluation, to ``dest``."""
     from uavmj.agents.policy import run_policy  # torch: only when shipping
-    from uavmj.agents.runlog import episode_rows, write_episode_rows
 
     dest = Path(dest or policies_dir())
     dest.mkdir(parents=True, exist_ok=True)
@@ -213,13 +214,8 @@ def reproduce(
 ) -> dict:
     """Train (unless ``shipped`` or not ``train``), evaluate every row of :data:`ROWS`, write
     ``out``. With ``train=False`` the curriculum already in ``runs`` is evaluated as it is."""
-    from uavmj.experiments.evaluation import evaluate
-
     out = Path(out)
     if not shipped and train:
-        from uavmj.agents.curriculum import run_curriculum
-        from uavmj.agents.presets import build_config
-
         config = build_config(preset, episodes=train_episodes)
         run_curriculum(Path(runs), config, seed=seed, finetune=finetune)
     specs = policy_specs(None if shipped else Path(runs))
@@ -274,8 +270,6 @@ def reproduce(
 
 
 def _figures(out: Path, rows: list[dict], runs: Path | None) -> None:
-    from uavmj.experiments.plots import plot_curves, plot_outcomes
-
     plot_outcomes(
         [(r["id"], r["evaluation"]) for r in rows],
         out / "outcomes.png",
@@ -295,67 +289,3 @@ def _figures(out: Path, rows: list[dict], runs: Path | None) -> None:
             out / "curve_stage3.png",
             title="stage 3: transfer vs non-transfer",
         )
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--shipped", action="store_true", help="reuse the shipped policies")
-    p.add_argument("--runs", default="runs/reproduce", help="curriculum directory (trained)")
-    p.add_argument("--out", default="results", help="results directory")
-    p.add_argument(
-        "--episodes", type=positive_int, default=10_000, help="Monte Carlo episodes per row"
-    )
-    p.add_argument(
-        "--train-episodes", type=positive_int, default=None, help="episodes per training run"
-    )
-    p.add_argument("--preset", choices=("paper", "tuned"), default="paper")
-    p.add_argument("--model", choices=("kinematic", "dynamic"), default=None)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument(
-        "--no-train",
-        action="store_true",
-        help="evaluate the curriculum already in --runs without training",
-    )
-    p.add_argument(
-        "--ship",
-        action="store_true",
-        help="copy the trained policies of --runs into the package's assets/policies",
-    )
-    p.add_argument(
-        "--no-finetune",
-        action="store_true",
-        help="train the five curriculum runs only (the shipped policies were fine-tuned after "
-        "them: uavmj curriculum --finetune)",
-    )
-    p.add_argument("--quiet", action="store_true")
-
-
-def run(args: argparse.Namespace) -> int:
-    """Run ``uavmj reproduce``; errors are reported by :func:`uavmj.cli.main`."""
-    check_out_dir(args.out, "--out")
-    if not args.shipped:
-        check_out_dir(args.runs, "--runs")
-    result = reproduce(
-        Path(args.out),
-        shipped=args.shipped,
-        runs=Path(args.runs),
-        episodes=args.episodes,
-        seed=args.seed,
-        model=args.model,
-        preset=args.preset,
-        train_episodes=args.train_episodes,
-        train=not args.no_train,
-        finetune=not args.no_finetune,
-        progress=not args.quiet,
-    )
-    if args.ship and not args.shipped:
-        per_policy = {}
-        for row in result["rows"]:
-            for key in ("attacker", "defender"):
-                name = row[key]
-                if name in SHIPPED and SHIPPED[name][2] == row["side"]:
-                    per_policy.setdefault(name, row["evaluation"])
-        written = ship(Path(args.runs), evaluations=per_policy)
-        print(f"shipped {len(written)} policies to {written[0].parent}")
-    print(f"wrote {Path(args.out) / 'results.md'}")
-    print(json.dumps({r["id"]: round(100 * r["rate"], 2) for r in result["rows"]}))
-    return 0

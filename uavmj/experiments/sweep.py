@@ -1,4 +1,5 @@
-"""``uavmj sweep``: the curriculum over many seeds, each (run, seed) a Ray task.
+"""The curriculum over many seeds, each (run, seed) a Ray task (``uavmj sweep``,
+:mod:`uavmj.cli.sweep`).
 
 Example::
 
@@ -30,8 +31,8 @@ a folder.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
+import fcntl
 import json
 import math
 import os
@@ -43,17 +44,20 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from uavmj.agents.curriculum import CURRICULUM, RUN_NAMES, curriculum_specs
+from uavmj.agents.training import policy_paths, train
+from uavmj.experiments import distributed
+from uavmj.experiments.evaluation import evaluate
 from uavmj.sim.atomic import atomic_write_json
 from uavmj.sim.config import Config, config_diff, config_to_dict
+from uavmj.tasks.stages import stage_spec
 
 __all__ = [
     "Job",
     "SweepError",
-    "add_arguments",
     "parse_runs",
     "parse_seeds",
     "plan_sweep",
-    "run",
     "run_sweep",
 ]
 
@@ -98,8 +102,6 @@ def parse_seeds(text: str) -> list[int]:
 
 def parse_runs(text: str) -> tuple[str, ...]:
     """``"curriculum"`` (all five runs) or a comma list of run names, in curriculum order."""
-    from uavmj.agents.curriculum import RUN_NAMES
-
     names = [x.strip() for x in str(text).split(",") if x.strip()]
     if names == ["curriculum"]:
         return RUN_NAMES
@@ -132,9 +134,6 @@ class Job:
 
 def run_is_finished(spec) -> bool:
     """Whether the run directory of ``spec`` holds a finished run of ``spec``'s length."""
-    from uavmj.agents.training import policy_paths
-    from uavmj.tasks.stages import stage_spec
-
     info_path = Path(spec.out) / "run.json"
     try:
         info = json.loads(info_path.read_text())
@@ -150,8 +149,6 @@ def run_is_finished(spec) -> bool:
 
 def _eval_args(step, spec, out_seed: Path, episodes: int, seed: int, backend: str) -> dict:
     """What :func:`uavmj.experiments.evaluation.evaluate` gets for the evaluation of one run."""
-    from uavmj.agents.training import policy_paths
-
     run_dir = Path(spec.out)
     if step.algo == "maddpg":
         pol = policy_paths(run_dir, "maddpg", ("attacker", "defender"))
@@ -188,8 +185,6 @@ def plan_sweep(
 
     A dependency outside ``runs`` must already have finished in ``out/seed_<s>/``.
     """
-    from uavmj.agents.curriculum import CURRICULUM, curriculum_specs
-
     out = Path(out).resolve()
     jobs: list[Job] = []
     for seed in seeds:
@@ -254,10 +249,7 @@ def train_job(spec, *_deps, eval_args: dict | None = None) -> dict:
     ``_deps`` are the results of the jobs it waits for (Ray passes them once they finish; their
     values are not used: the policies are read from disk).
     """
-    from uavmj.agents.training import train
-    from uavmj.experiments.distributed import _limit_threads
-
-    _limit_threads(1)
+    distributed._limit_threads(1)
     t0 = time.time()
     result = train(spec)
     summary = {
@@ -282,8 +274,6 @@ def train_job(spec, *_deps, eval_args: dict | None = None) -> dict:
 
 def evaluate_job(run_dir: Path, eval_args: dict) -> dict:
     """Evaluate a finished run into ``run_dir/eval.json`` (skipped when current)."""
-    from uavmj.experiments.evaluation import evaluate
-
     path = Path(run_dir) / EVAL_FILE
     if eval_is_current(run_dir, eval_args):
         ev = json.loads(path.read_text())
@@ -351,8 +341,6 @@ class Manifest:
 @contextlib.contextmanager
 def _folder_lock(out: Path) -> Iterator[None]:
     """One sweep at a time in a folder (an advisory lock on ``out/.sweep.lock``)."""
-    import fcntl
-
     out.mkdir(parents=True, exist_ok=True)
     with open(out / ".sweep.lock", "a+") as f:
         try:
@@ -422,10 +410,8 @@ def _record(job: Job, summary: dict, manifest: Manifest, log) -> None:
 
 
 def _run_on_ray(jobs, manifest, log, *, address, num_cpus) -> dict:
-    from uavmj.experiments.distributed import cluster_cpus, ray_session
-
-    with ray_session(address, num_cpus=num_cpus) as ray:
-        cpus = cluster_cpus(ray)
+    with distributed.ray_session(address, num_cpus=num_cpus) as ray:
+        cpus = distributed.cluster_cpus(ray)
         where = "a new local instance" if address in (None, "local") else f"the cluster {address}"
         log(f"Ray {ray.__version__} on {where}: {cpus} CPUs, one CPU per job")
         # a retry after a lost worker or node resumes from the run's checkpoint
@@ -501,18 +487,15 @@ def run_sweep(
         eval_backend: ``single`` or ``batch`` (see :mod:`uavmj.experiments.evaluation`).
         log: where progress lines go.
     """
-    from uavmj.experiments.distributed import INSTALL_HINT, ray_available
-    from uavmj.sim.config import config_to_dict
-
     out = Path(out).resolve()
     if use_ray is None:
-        use_ray = ray_available()
+        use_ray = distributed.ray_available()
         if not use_ray and address is not None and address != "local":
             raise SweepError(
-                f"--address {address} needs Ray, which is not installed: {INSTALL_HINT}"
+                f"--address {address} needs Ray, which is not installed: {distributed.INSTALL_HINT}"
             )
-    elif use_ray and not ray_available():
-        raise SweepError(f"Ray is not installed: {INSTALL_HINT}")
+    elif use_ray and not distributed.ray_available():
+        raise SweepError(f"Ray is not installed: {distributed.INSTALL_HINT}")
     if eval_episodes < 0:
         raise SweepError(f"eval episodes = {eval_episodes} must be >= 0")
     jobs = plan_sweep(
@@ -567,10 +550,11 @@ def run_sweep(
             if todo and use_ray:
                 session.update(_run_on_ray(todo, manifest, log, address=address, num_cpus=num_cpus))
             elif todo:
-                why = "--no-ray" if use_ray is False and ray_available() else "Ray is not installed"
+                no_ray = use_ray is False and distributed.ray_available()
+                why = "--no-ray" if no_ray else "Ray is not installed"
                 log(
                     f"{why}: running the {len(todo)} jobs one after another in this process "
-                    f"(for parallel jobs: {INSTALL_HINT})"
+                    f"(for parallel jobs: {distributed.INSTALL_HINT})"
                 )
                 _run_in_process(todo, manifest, log)
         finally:
@@ -589,85 +573,3 @@ def _old_runs(out: Path) -> list[str]:
         return list(json.loads((out / MANIFEST).read_text()).get("runs", []))
     except (OSError, ValueError):
         return []
-
-
-# ----------------------------------------------------------------------------- CLI
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from uavmj.cli.errors import nonnegative_int, positive_int
-    from uavmj.cli.train import add_config_arguments
-
-    parser.add_argument("--out", required=True, type=Path, help="sweep folder, e.g. sweeps/NAME")
-    parser.add_argument(
-        "--seeds", default="0", help="seeds: 0-9, 0,3,5, 4 or a mixture (default 0)"
-    )
-    parser.add_argument(
-        "--runs",
-        default="curriculum",
-        help="'curriculum' (all five runs) or a comma list of stage1, stage2, stage3_transfer, "
-        "stage3_scratch, maddpg (default curriculum)",
-    )
-    r = parser.add_argument_group("where the jobs run")
-    r.add_argument(
-        "--address",
-        help="Ray cluster: auto, ray://HOST:PORT or HOST:PORT (default: a new local instance "
-        "sized to this machine)",
-    )
-    r.add_argument(
-        "--num-cpus", type=positive_int, help="CPUs of the local instance (default: this machine's)"
-    )
-    r.add_argument(
-        "--no-ray", action="store_true", help="run the jobs one after another in this process"
-    )
-    add_config_arguments(parser)
-    e = parser.add_argument_group("evaluation of each run after training")
-    e.add_argument(
-        "--eval-episodes",
-        type=nonnegative_int,
-        default=0,
-        metavar="N",
-        help="Monte Carlo episodes per run into its eval.json (default 0: none)",
-    )
-    e.add_argument(
-        "--eval-seed",
-        type=int,
-        default=DEFAULT_EVAL_SEED,
-        help=f"layout seed of every evaluation (default {DEFAULT_EVAL_SEED})",
-    )
-    e.add_argument(
-        "--eval-backend", choices=("single", "batch"), default="batch", help="default batch"
-    )
-
-
-def run(args: argparse.Namespace) -> int:
-    """Run ``uavmj sweep``; errors are reported by :func:`uavmj.cli.main` (one line, exit 2/1)."""
-    from uavmj.agents.presets import build_config
-    from uavmj.cli.errors import check_out_dir
-
-    seeds = parse_seeds(args.seeds)
-    runs = parse_runs(args.runs)
-    if args.no_ray and args.address:
-        raise SweepError("--no-ray and --address exclude each other")
-    check_out_dir(args.out, "--out")
-    config = build_config(
-        args.preset, args.config, args.set, model=args.model, episodes=args.episodes
-    )
-    manifest = run_sweep(
-        args.out,
-        config,
-        seeds,
-        runs,
-        preset=args.preset,
-        address=args.address,
-        use_ray=False if args.no_ray else None,
-        num_cpus=args.num_cpus,
-        eval_episodes=args.eval_episodes,
-        eval_seed=args.eval_seed,
-        eval_backend=args.eval_backend,
-        log=lambda line: print(line, flush=True),
-    )
-    bad = {k: j for k, j in manifest["jobs"].items() if j.get("status") != "done"}
-    wanted = {f"seed_{s}/{r}" for s in seeds for r in runs}
-    bad = {k: j for k, j in bad.items() if k in wanted}
-    for key, job in sorted(bad.items()):
-        print(f"  {key}: {job.get('status')} {job.get('error', '')}".rstrip(), file=sys.stderr)
-    return 1 if bad else 0

@@ -34,6 +34,7 @@ __all__ = [
     "get_renderer",
     "hud_text",
     "parse_camera",
+    "parse_frame_size",
     "render_frame",
 ]
 
@@ -144,6 +145,18 @@ def parse_camera(camera: str) -> tuple[str, str | None]:
             raise ValueError(f"camera {camera!r}: chase needs one of {', '.join(names.UAVS)}")
         return "chase", uav
     return "fixed", camera
+
+
+def parse_frame_size(text: str, label: str = "size") -> tuple[int, int]:
+    """``"640x480"`` -> (640, 480); a ValueError (naming ``label``) unless ``WxH`` with both
+    in [16, 4096]."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"{label} {text!r} must look like 640x480") from None
+    if not (16 <= w <= 4096 and 16 <= h <= 4096):
+        raise ValueError(f"{label} {text!r}: width and height must be in [16, 4096]")
+    return w, h
 
 
 def _hud_fields(physics, trails: TrailRecorder | None, level: int) -> list[str]:

@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from uavmj import tasks
+from uavmj.render.renderer import render_frame
+from uavmj.render.trails import TrailRecorder
 from uavmj.tasks.stages import stage_spec
 
 __all__ = ["EpisodeRecord", "make_env", "play_episode", "render_record"]
@@ -87,9 +89,6 @@ def render_record(
     final frame with the full trails and the outcome in the HUD. Leaves ``physics`` in the
     episode's final state.
     """
-    from uavmj.render.renderer import render_frame
-    from uavmj.render.trails import TrailRecorder
-
     trails = TrailRecorder()
     last = None
     n = len(record.states)

@@ -1,0 +1,103 @@
+"""``uavmj eval``: Monte Carlo evaluation of a policy pair (:mod:`uavmj.experiments.evaluation`).
+
+Episode ``k`` of an evaluation with seed ``s`` flies the layout sampled from ``(s, k)`` or, with
+``--scenarios FILE``, line ``k`` of the file (cycling); ``--address`` runs the episodes as Ray
+tasks. Prints the summary and writes it with ``--json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from uavmj.cli.errors import UsageError, check_out_file, positive_int
+from uavmj.experiments.evaluation import evaluate
+from uavmj.sim.atomic import atomic_write_json
+from uavmj.sim.config import load_config
+from uavmj.sim.stats import format_summary
+from uavmj.tasks.stages import ALL_TASKS, stage_spec
+
+__all__ = ["add_arguments", "check_defender", "run"]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of ``uavmj eval``."""
+    p.add_argument("--stage", choices=ALL_TASKS, default="stage1")
+    p.add_argument(
+        "--attacker",
+        default="heuristic",
+        help="policy.pt path, run dir, shipped:NAME or heuristic (default)",
+    )
+    p.add_argument(
+        "--defender",
+        default=None,
+        help="as --attacker (default heuristic); not for stage1, where no defender flies",
+    )
+    p.add_argument("--episodes", type=positive_int, default=1000)
+    p.add_argument(
+        "--model",
+        choices=("kinematic", "dynamic"),
+        default=None,
+        help="UAV model (default: the config's, kinematic)",
+    )
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--scenarios", help="JSON-lines scenario file; episode k uses line k")
+    p.add_argument("--config", help="TOML config file")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="config override, e.g. sim.max_steps=300 (repeatable)",
+    )
+    p.add_argument("--backend", choices=("batch", "single"), default="batch")
+    p.add_argument(
+        "--batch-size",
+        type=positive_int,
+        default=10_000,
+        help="worlds stepped together (memory grows with it)",
+    )
+    p.add_argument(
+        "--address",
+        help="Ray address (auto, ray://HOST:PORT, local): run the episodes as Ray tasks "
+        "(pip install uavmj[ray])",
+    )
+    p.add_argument("--chunks", type=positive_int, help="number of Ray tasks (default: 4 per CPU)")
+    p.add_argument("--json", help="write the result JSON here (atomically)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def check_defender(stage: str, defender, flag: str = "--defender") -> None:
+    """A :class:`~uavmj.cli.errors.UsageError` if ``defender`` is given for a stage without one."""
+    if defender is not None and "defender" not in stage_spec(stage).flying:
+        raise UsageError(f"{flag} {defender}: no defender flies in {stage} (only the attacker)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``uavmj eval``; errors are reported by :func:`uavmj.cli.main`."""
+    check_defender(args.stage, args.defender)
+    check_out_file(args.json, "--json")
+    config = load_config(args.config, args.set)
+    result = evaluate(
+        args.stage,
+        attacker=args.attacker,
+        defender=args.defender,
+        episodes=args.episodes,
+        model=args.model,
+        seed=args.seed,
+        scenarios=args.scenarios,
+        config=config,
+        backend=args.backend,
+        batch_size=args.batch_size,
+        progress=not args.quiet,
+        address=args.address,
+        chunks=args.chunks,
+    )
+    title = f"{args.stage} on the {result['model']} model: attacker {result['attacker']}"
+    if result["defender"]:
+        title += f" vs defender {result['defender']}"
+    print(title)
+    print(format_summary(result))
+    if args.json:
+        atomic_write_json(args.json, result)
+        print(f"wrote {args.json}")
+    return 0

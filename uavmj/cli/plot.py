@@ -1,0 +1,72 @@
+"""``uavmj plot``: training curves, outcome bars and cross-play matrices as PNGs.
+
+``uavmj plot curves RUN_DIR... --out curves.png``, ``uavmj plot outcomes EVAL.json... --out``,
+``uavmj plot crossplay CROSSPLAY.json --out`` (:mod:`uavmj.experiments.plots`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+from uavmj.cli.errors import UsageError, check_out_file
+from uavmj.experiments.plots import plot_crossplay, plot_curves, plot_outcomes
+
+__all__ = ["add_arguments", "run"]
+
+
+def _labelled(items: Sequence[str]) -> list[tuple[str, str]]:
+    out = []
+    for item in items:
+        label, sep, path = item.partition("=")
+        out.append((label, path) if sep else (Path(item).name or item, item))
+    return out
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The subcommands and options of ``uavmj plot``."""
+    sub = p.add_subparsers(dest="kind", required=True)
+    c = sub.add_parser("curves", help="training curves from run directories (LABEL=DIR or DIR)")
+    c.add_argument("runs", nargs="+")
+    c.add_argument("--column", default="mean100_return")
+    o = sub.add_parser("outcomes", help="outcome bars from eval JSON files (LABEL=FILE or FILE)")
+    o.add_argument("results", nargs="+")
+    x = sub.add_parser("crossplay", help="cross-play matrix from a crossplay JSON")
+    x.add_argument("table")
+    for s in (c, o, x):
+        s.add_argument("--out", required=True, help="PNG path")
+        s.add_argument("--title")
+
+
+def _read_json(path: str, flag: str) -> dict:
+    """A JSON file given on the command line; a named error if it is missing or not JSON."""
+    try:
+        return json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise UsageError(f"{flag} {path} does not exist") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise UsageError(f"{flag} {path} is not a JSON file ({e})") from None
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``uavmj plot``; errors are reported by :func:`uavmj.cli.main`."""
+    check_out_file(args.out, "--out")
+    if args.kind == "curves":
+        path = plot_curves(_labelled(args.runs), args.out, column=args.column, title=args.title)
+    elif args.kind == "outcomes":
+        results = [(label, _read_json(f, "results")) for label, f in _labelled(args.results)]
+        path = plot_outcomes(results, args.out, title=args.title)
+    else:
+        data = _read_json(args.table, "table")
+        tables = data.get("tables", {"": data})  # uavmj crossplay --json writes {"tables": ..}
+        for model, table in tables.items():
+            out = Path(args.out)
+            if len(tables) > 1:
+                out = out.with_name(f"{out.stem}_{model}{out.suffix}")
+            path = plot_crossplay(table, out, title=args.title)
+            print(f"wrote {path}")
+        return 0
+    print(f"wrote {path}")
+    return 0

@@ -1,0 +1,105 @@
+"""``uavmj sweep``: the curriculum over many seeds, each (run, seed) a Ray task.
+
+Example::
+
+    uavmj sweep --seeds 0-9 --runs curriculum --out sweeps/paper10 --preset paper
+    uavmj sweep --seeds 0,3,5 --runs stage1,stage2 --out sweeps/s12 --address auto
+
+Scheduling, resuming and the folder layout: :mod:`uavmj.experiments.sweep`. Exit status 1 when a
+job of the requested seeds and runs did not finish.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from uavmj.agents.presets import build_config
+from uavmj.cli.errors import check_out_dir, nonnegative_int, positive_int
+from uavmj.cli.train import add_config_arguments
+from uavmj.experiments.sweep import (
+    DEFAULT_EVAL_SEED,
+    SweepError,
+    parse_runs,
+    parse_seeds,
+    run_sweep,
+)
+
+__all__ = ["add_arguments", "run"]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``uavmj sweep``."""
+    parser.add_argument("--out", required=True, type=Path, help="sweep folder, e.g. sweeps/NAME")
+    parser.add_argument(
+        "--seeds", default="0", help="seeds: 0-9, 0,3,5, 4 or a mixture (default 0)"
+    )
+    parser.add_argument(
+        "--runs",
+        default="curriculum",
+        help="'curriculum' (all five runs) or a comma list of stage1, stage2, stage3_transfer, "
+        "stage3_scratch, maddpg (default curriculum)",
+    )
+    r = parser.add_argument_group("where the jobs run")
+    r.add_argument(
+        "--address",
+        help="Ray cluster: auto, ray://HOST:PORT or HOST:PORT (default: a new local instance "
+        "sized to this machine)",
+    )
+    r.add_argument(
+        "--num-cpus", type=positive_int, help="CPUs of the local instance (default: this machine's)"
+    )
+    r.add_argument(
+        "--no-ray", action="store_true", help="run the jobs one after another in this process"
+    )
+    add_config_arguments(parser)
+    e = parser.add_argument_group("evaluation of each run after training")
+    e.add_argument(
+        "--eval-episodes",
+        type=nonnegative_int,
+        default=0,
+        metavar="N",
+        help="Monte Carlo episodes per run into its eval.json (default 0: none)",
+    )
+    e.add_argument(
+        "--eval-seed",
+        type=int,
+        default=DEFAULT_EVAL_SEED,
+        help=f"layout seed of every evaluation (default {DEFAULT_EVAL_SEED})",
+    )
+    e.add_argument(
+        "--eval-backend", choices=("single", "batch"), default="batch", help="default batch"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``uavmj sweep``; errors are reported by :func:`uavmj.cli.main` (one line, exit 2/1)."""
+    seeds = parse_seeds(args.seeds)
+    runs = parse_runs(args.runs)
+    if args.no_ray and args.address:
+        raise SweepError("--no-ray and --address exclude each other")
+    check_out_dir(args.out, "--out")
+    config = build_config(
+        args.preset, args.config, args.set, model=args.model, episodes=args.episodes
+    )
+    manifest = run_sweep(
+        args.out,
+        config,
+        seeds,
+        runs,
+        preset=args.preset,
+        address=args.address,
+        use_ray=False if args.no_ray else None,
+        num_cpus=args.num_cpus,
+        eval_episodes=args.eval_episodes,
+        eval_seed=args.eval_seed,
+        eval_backend=args.eval_backend,
+        log=lambda line: print(line, flush=True),
+    )
+    bad = {k: j for k, j in manifest["jobs"].items() if j.get("status") != "done"}
+    wanted = {f"seed_{s}/{r}" for s in seeds for r in runs}
+    bad = {k: j for k, j in bad.items() if k in wanted}
+    for key, job in sorted(bad.items()):
+        print(f"  {key}: {job.get('status')} {job.get('error', '')}".rstrip(), file=sys.stderr)
+    return 1 if bad else 0
