@@ -20,8 +20,6 @@ from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 
 #: Source folder -> installed package (pyproject.toml's package-dir).
@@ -56,7 +54,6 @@ HEAVY = frozenset({"torch", "ray", "matplotlib", "scipy", "trimesh"})
 #: backend is chosen at run time by MUJOCO_GL), so they too are imported inside functions.
 PLATFORM = frozenset({"mujoco.egl", "mujoco.osmesa", "mujoco.glfw", "OpenGL"})
 
-XFAIL = pytest.mark.xfail(strict=False, reason="fixed in the integration pass")
 
 
 @dataclass(frozen=True)
@@ -460,7 +457,6 @@ def test_design_references_name_existing_sections():
     assert not bad, "\n".join(bad)
 
 
-@XFAIL
 def test_design_references_point_into_the_repository():
     bad = old_style_design_references()
     assert not bad, f"{len(bad)} references to DESIGN.md:\n" + "\n".join(bad)
