@@ -252,3 +252,53 @@ def test_layout_without_obstacles_matches_single_env(model):
         ts = env.step(pilot(ts.observation["state"]))
     assert [OUTCOMES[c] for c in res["outcome_codes"]] == [env.task.outcome] * 2
     assert res["lengths"].tolist() == [env.task.steps] * 2
+
+
+@pytest.mark.parametrize("model", ["kinematic", "dynamic"])
+def test_restart_mid_batch_replays_the_single_env_and_leaves_the_others(model):
+    """World 0 crashes, restarts on a new layout mid-batch and replays the single-env episode
+    of that layout bit for bit (rays="sensor"); worlds 1 and 2 fly exactly as without it."""
+    cfg = replace(CONFIG, sim={"max_steps": 60})
+    scs = [episode_scenario(cfg, 3, k) for k in range(3)]
+    fresh = episode_scenario(cfg, 4, 0)
+    pilot = OptimalRayPilot("attacker", cfg)
+
+    def fly(restart: bool):
+        env = BatchEnv("stage1", 3, model=model, config=cfg, scenarios=scs, rays="sensor")
+        env.reset()
+        straight, restarted, second = True, False, []
+        trace = {1: [], 2: []}
+        while env.n_active:
+            ids = env.active_ids
+            s = env.states()["attacker"]
+            a = pilot(s)
+            if straight and 0 in ids:
+                a[0] = (1.0, 0.0)  # full throttle straight on: out of the arena or a crash
+            step = env.step(a)
+            for k in trace:
+                trace[k].append(step.obs["attacker"][k].copy())
+            if restarted and 0 in ids:
+                second.append((a[list(ids).index(0)].copy(), step.obs["attacker"][0].copy()))
+            if restart and not restarted and step.done[0]:
+                env.restart([0], [fresh], episodes=[7])
+                assert env.episode[0] == 7 and not env.done[0] and 0 in env.active_ids
+                first = env.states()["attacker"][0].copy()
+                restarted, straight = True, False
+        return env, trace, (first if restart else None), second
+
+    env, trace, first, second = fly(restart=True)
+    _, ref, _, _ = fly(restart=False)
+    for k in (1, 2):
+        n = min(len(trace[k]), len(ref[k]))
+        np.testing.assert_array_equal(np.array(trace[k][:n]), np.array(ref[k][:n]))
+    single = load("stage1", model=model, config=cfg, scenario=fresh)
+    ts = single.reset()
+    np.testing.assert_array_equal(ts.observation["state"], first)
+    for action, obs in second:
+        ts = single.step(action)
+        np.testing.assert_array_equal(ts.observation["state"], obs)
+    assert ts.last() and single.task.outcome == OUTCOMES[env.outcome[0]]
+    with pytest.raises(ValueError, match="still running|must be distinct"):
+        env2 = BatchEnv("stage1", 2, config=cfg, scenarios=scs)
+        env2.reset()
+        env2.restart([0], [fresh])

@@ -395,48 +395,111 @@ class BatchEnv:
         eps = np.arange(self.n_worlds) if episodes is None else np.asarray(episodes, dtype=int)
         if eps.ndim != 1 or len(eps) > self.n_worlds or len(eps) == 0:
             raise ValueError(f"episodes must be 1 to {self.n_worlds} episode indices")
-        nb = len(eps)
-        cfg = self.config
-        scs = [self.scenario(e) for e in eps]
-        obstacles = np.stack([sc.sorted_obstacles() for sc in scs])
+        # every world done and empty compact arrays, then the one start path of restart()
         self.episode[:] = -1
-        self.episode[:nb] = eps
         self.done[:] = True
-        self.done[:nb] = False
         self.outcome[:] = RUNNING
         self.steps[:] = 0
+        self.obstacles[:] = 0.0
         for u in self.active_uavs:
             self.returns[u][:] = 0.0
             self._obs_full[u][:] = 0.0
-        self._ids = np.arange(nb, dtype=np.int32)
-        self.obstacles[:] = 0.0
-        self.obstacles[:nb, :, :2] = obstacles[:, :, :2]
-        self.obstacles[:nb, :, 2] = self._radii
-        self._mocap = np.zeros((nb, self.sense_model.nmocap, 3))
-        self._mocap[:, :, :2] = obstacles[:, :, :2]
-        self._sense_mocap[:nb] = self._mocap
-        self._ox = np.ascontiguousarray(self._mocap[:, :, 0])
-        self._oy = np.ascontiguousarray(self._mocap[:, :, 1])
-        self._obstacles = self.obstacles[:nb].copy()
-        self._steps_c = np.zeros(nb, dtype=np.int64)
-        self._ret_c = {u: np.zeros(nb) for u in self.active_uavs}
+        nm = self.sense_model.nmocap
+        self._ids = np.zeros(0, dtype=np.int32)
+        self._mocap = np.zeros((0, nm, 3))
+        self._obstacles = np.zeros((0, nm, 3))
+        self._steps_c = np.zeros(0, dtype=np.int64)
+        self._ret_c = {u: np.zeros(0) for u in self.active_uavs}
+        self._qpos = {u: np.zeros((0, 3)) for u in self.active_uavs}
+        self._qvel = {u: np.zeros((0, 3)) for u in self.active_uavs}
+        self._act, self._warm = {}, {}
+        if self.model_name == "dynamic":
+            self._act = {u: np.zeros(0) for u in self.active_uavs}
+            self._warm = {u: np.zeros((0, 3)) for u in self.active_uavs}
+        self._start(np.arange(len(eps)), [self.scenario(e) for e in eps], eps)
+        return self.observation()
 
-        self._qpos, self._qvel, self._act, self._warm = {}, {}, {}, {}
+    def restart(
+        self,
+        world_ids: Sequence[int] | np.ndarray,
+        scenarios: Sequence[Scenario],
+        episodes: Sequence[int] | np.ndarray | None = None,
+    ) -> None:
+        """Start new episodes in the finished worlds ``world_ids`` while the others go on.
+
+        World ``world_ids[i]`` plays ``scenarios[i]`` from its start (labelled ``episodes[i]``
+        in :attr:`episode`, default -1). The running worlds' states, steps and returns are
+        untouched; :meth:`states` then holds the restarted worlds' initial states among the
+        others' (rows in :attr:`active_ids` order). Shares :meth:`reset`'s start path.
+        """
+        ids = np.asarray(world_ids, dtype=np.int64).reshape(-1)
+        if len(ids) != len(scenarios):
+            raise ValueError(f"{len(ids)} world ids but {len(scenarios)} scenarios")
+        if len(ids) == 0:
+            return
+        if ids.min() < 0 or ids.max() >= self.n_worlds or len(np.unique(ids)) != len(ids):
+            raise ValueError(f"world ids {ids.tolist()} must be distinct, in [0, {self.n_worlds})")
+        if not self.done[ids].all():
+            busy = ids[~self.done[ids]]
+            raise ValueError(f"worlds {busy[:5].tolist()} are still running: restart needs done")
+        eps = np.full(len(ids), -1) if episodes is None else np.asarray(episodes, dtype=int)
+        self._start(ids, list(scenarios), eps)
+
+    def _start(self, ids: np.ndarray, scs: list[Scenario], eps: np.ndarray) -> None:
+        """The one start path: put worlds ``ids`` (done) at their scenarios' starts and merge
+        them into the compact arrays (kept in world-id order), then read their states."""
+        cfg = self.config
+        nb = len(ids)
+        obstacles = np.stack([sc.sorted_obstacles() for sc in scs])  # (nb, n_obstacles, 3)
+        self.episode[ids] = eps
+        self.done[ids] = False
+        self.outcome[ids] = RUNNING
+        self.steps[ids] = 0
+        for u in self.active_uavs:
+            self.returns[u][ids] = 0.0
+            self._obs_full[u][ids] = 0.0
+        self.obstacles[ids] = 0.0
+        self.obstacles[ids, :, :2] = obstacles[:, :, :2]
+        self.obstacles[ids, :, 2] = self._radii
+        mocap = np.zeros((nb, self.sense_model.nmocap, 3))
+        mocap[:, :, :2] = obstacles[:, :, :2]
+        new: dict[str, dict[str, np.ndarray]] = {"qpos": {}, "qvel": {}, "act": {}, "warm": {}}
         for u in self.active_uavs:
             st = np.array([[*_start_tuple(sc, u, cfg)] for sc in scs])  # (nb, 4) x y heading v
             x, y, hd, v = st.T
-            self._qpos[u] = np.stack([x, y, hd], axis=-1)
+            new["qpos"][u] = np.stack([x, y, hd], axis=-1)
             # as UavPhysics.write_state: velocity along the heading, turn rate 0
-            self._qvel[u] = np.stack([v * np.cos(hd), v * np.sin(hd), np.zeros(nb)], axis=-1)
+            new["qvel"][u] = np.stack([v * np.cos(hd), v * np.sin(hd), np.zeros(nb)], axis=-1)
             if self.model_name == "dynamic":
                 lo, hi = self._actrange[u]
-                self._act[u] = np.minimum(np.maximum(v, lo), hi)
-                self._warm[u] = np.zeros((nb, 3))
+                new["act"][u] = np.minimum(np.maximum(v, lo), hi)
+                new["warm"][u] = np.zeros((nb, 3))
+        all_ids = np.concatenate([self._ids, ids.astype(np.int32)])
+        order = np.argsort(all_ids, kind="stable")
+        self._ids = all_ids[order]
+
+        def merge(old: np.ndarray, add: np.ndarray) -> np.ndarray:
+            return np.concatenate([old, add])[order]
+
+        self._mocap = merge(self._mocap, mocap)
+        self._obstacles = merge(self._obstacles, self.obstacles[ids])
+        self._steps_c = merge(self._steps_c, np.zeros(nb, dtype=np.int64))
+        for u in self.active_uavs:
+            self._ret_c[u] = merge(self._ret_c[u], np.zeros(nb))
+            for name, store in (("qpos", self._qpos), ("qvel", self._qvel)):
+                store[u] = merge(store[u], new[name][u])
+            if self.model_name == "dynamic":
+                self._act[u] = merge(self._act[u], new["act"][u])
+                self._warm[u] = merge(self._warm[u], new["warm"][u])
+        self._ox = np.ascontiguousarray(self._mocap[:, :, 0])
+        self._oy = np.ascontiguousarray(self._mocap[:, :, 1])
+        # keep active world i in sensing simulation i
+        self._sense_mocap[: len(self._ids)] = self._mocap
+        # the running worlds' poses are unchanged, so their readouts come out as they were
         self._refresh()
         self._goal_distance = {u: o.goal_distance for u, o in self._observed.items()}
         for u in self.active_uavs:
-            self._obs_full[u][:nb] = self._state[u]
-        return self.observation()
+            self._obs_full[u][ids] = self._state[u][np.searchsorted(self._ids, ids)]
 
     # ------------------------------------------------------------------------------ step
     def _cast(self) -> dict[str, np.ndarray]:

@@ -34,6 +34,7 @@ from uavmj.sim.atomic import atomic_write_text
 from uavmj.sim.config import Config
 
 __all__ = [
+    "TRAINING_STREAM",
     "Scenario",
     "ScenarioError",
     "UavStart",
@@ -44,6 +45,7 @@ __all__ = [
     "sample_obstacles",
     "sample_scenario",
     "save_scenarios",
+    "training_scenario",
     "validate_scenario",
 ]
 
@@ -171,6 +173,22 @@ def episode_scenario(config: Config, seed: int, episode: int) -> Scenario:
 @functools.lru_cache(maxsize=20_000)
 def _episode_scenario(config: Config, seed: int, episode: int) -> Scenario:
     return sample_scenario(config, np.random.default_rng([seed, episode]))
+
+
+#: first word of the training layouts' stream ``default_rng([TRAINING_STREAM, seed, episode, 1])``
+TRAINING_STREAM = 0x7261696E
+
+
+def training_scenario(config: Config, seed: int, episode: int) -> Scenario:
+    """The sampled layout of training episode ``episode`` of seed ``seed``.
+
+    Drawn from ``default_rng([TRAINING_STREAM, seed, episode, 1])``. SeedSequence pads its
+    entropy with zero words to its pool size of 4, so an evaluation's ``[seed, episode]``
+    (32-bit values) is ``[seed, episode, 0, 0]``: the last word (1 here) always differs, hence
+    the training stream is disjoint from every evaluation's by construction. Not cached.
+    """
+    entropy = [TRAINING_STREAM, int(seed), int(episode), 1]
+    return sample_scenario(config, np.random.default_rng(entropy))
 
 
 def _number(value: Any, where: str) -> float:
