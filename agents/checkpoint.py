@@ -2,19 +2,20 @@
 
 A checkpoint (``checkpoint.pt``) is a ``torch.save`` dict readable with ``weights_only=True``::
 
-    {"format": "uavmj-checkpoint", "version": 1,
+    {"format": "uavmj-checkpoint", "version": 2,
      "algo", "stage", "learner",          # what run it belongs to (checked on resume)
-     "obs_dim", "act_dim", "seed",
-     "episode",                           # episodes completed = the next episode's index
-     "env_steps",                         # environment steps so far
-     "agent": {...},                      # networks, targets, optimisers, update counter
-     "buffer": {...},                     # replay contents, write position, sampling RNG
-     "rng": {...},                        # python, numpy, torch and the task's RandomState
-     "history": {...},                    # last-100 windows for the progress bar and the log
+     "obs_dim", "act_dim", "seeds",       # (and "seed" for a one-seed run)
+     "opponent_hash",                     # the frozen opponents' weights (one per seed)
+     "episode",                           # episodes every seed completed (a barrier)
+     "env_steps",                         # (K,) environment steps so far per seed
+     "agent": {...},                      # stacked networks, targets, SeedAdam, (K,) updates
+     "buffer": {...},                     # StackedReplay: (K, M, F) rows, positions, draws
+     "rng": {},                           # empty: every stream is counter-based
+     "history": [...],                    # per seed: last-100 windows
      "wall_s": float,                     # training time so far, s
      "config": {...},                     # the run's config (a resume must match it)
-     "best": {"episode", "win_rate"},     # the best noise-free evaluation so far
-     "scenario_index": int | None}        # the next line of a scenario file (None: sampled)
+     "best": [{"episode", "win_rate"}],   # per seed: the best noise-free evaluation so far
+     "scenario_index": [int]}             # per seed: the next line of a scenario file
 
 It is written with :func:`uavmj.sim.atomic.atomic_write`, so a ``kill -9`` leaves either the
 previous or the new file, never half of one. A truncated, random or foreign file, or one of
@@ -44,7 +45,7 @@ __all__ = [
 ]
 
 CHECKPOINT_FORMAT = "uavmj-checkpoint"
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2  # 2: the K-seed group checkpoint (stacked networks and replay)
 _REQUIRED = ("algo", "stage", "episode", "env_steps", "agent", "buffer", "rng", "history")
 
 
@@ -136,4 +137,6 @@ def describe_run(d: dict[str, Any]) -> str:
     what = " ".join(str(d[k]) for k in ("algo", "stage") if d.get(k) is not None)
     details = [str(d["learner"])] if d.get("learner") else []
     details += [f"{k} {d[k]}" for k in ("seed", "episode") if d.get(k) is not None]
+    if d.get("seed") is None and d.get("seeds") is not None:
+        details.insert(len(details) - (d.get("episode") is not None), f"seeds {list(d['seeds'])}")
     return f"a {what or 'uavmj'} checkpoint" + (f" ({', '.join(details)})" if details else "")

@@ -113,18 +113,32 @@ ALL_RUN_NAMES = tuple(s.name for s in ALL_RUNS)
 
 
 def curriculum_specs(
-    out: Path, config: Config, *, seed: int = 0, finetune: bool = False, **run_options
+    out: Path,
+    config: Config,
+    *,
+    seed: int = 0,
+    finetune: bool = False,
+    seeds: tuple[int, ...] | None = None,
+    **run_options,
 ) -> list[RunSpec]:
     """The :class:`RunSpec` of each curriculum run (policies of earlier runs as file paths):
-    :data:`CURRICULUM`, then :data:`FINETUNE` if ``finetune``."""
+    :data:`CURRICULUM`, then :data:`FINETUNE` if ``finetune``.
+
+    With ``seeds`` each run trains all seeds at once: seed ``k`` of run ``name`` writes
+    ``out/seed_<k>/name/`` and faces seed ``k``'s own earlier policies (``{seed}`` paths); the
+    group's checkpoint is ``out/groups/name/checkpoint.pt``."""
     out = Path(out)
     specs = []
     for step in ALL_RUNS if finetune else CURRICULUM:
 
-        def policy_of(name: str | None) -> Path | None:
+        def run_dir(name: str) -> Path:
+            return out / "seed_{seed}" / name if seeds is not None else out / name
+
+        def policy_of(name: str | None) -> Path | str | None:
             if name is None:
                 return None
-            return policy_paths(out / name, "ddpg", ("attacker",))["attacker"]
+            path = policy_paths(run_dir(name), "ddpg", ("attacker",))["attacker"]
+            return str(path) if seeds is not None else path
 
         options = dict(run_options)
         step_config = config
@@ -135,16 +149,19 @@ def curriculum_specs(
         if step.episodes_fraction is not None:
             n = max(1, round(config.ddpg.episodes * step.episodes_fraction))
             step_config = apply_overrides(step_config, [f"ddpg.episodes={n}"])
+        group = out / "groups" if seeds is not None else out
         specs.append(
             RunSpec(
                 stage=step.stage,
-                out=out / step.name,
+                out=group / step.name,
                 config=step_config,
                 algo=step.algo,
                 seed=seed,
+                seeds=None if seeds is None else tuple(seeds),
+                seed_out=None if seeds is None else str(run_dir(step.name)),
                 opponent=policy_of(step.opponent_from),
                 init_actor=policy_of(step.init_from),
-                init_agent=None if step.agent_from is None else out / step.agent_from,
+                init_agent=None if step.agent_from is None else group / step.agent_from,
                 resume=True,
                 name=step.name,
                 **options,
@@ -161,6 +178,7 @@ def run_curriculum(
     only: tuple[str, ...] | None = None,
     on_result: Callable[[str, RunResult], None] | None = None,
     finetune: bool = False,
+    seeds: tuple[int, ...] | None = None,
     **run_options,
 ) -> dict[str, RunResult]:
     """Run (or resume, or skip when finished) each curriculum run in order.
@@ -169,11 +187,12 @@ def run_curriculum(
         out: parent directory; run ``name`` goes to ``out/name``.
         config: the config of every run.
         seed: the seed of every run.
+        seeds: train these seeds together instead (see :func:`curriculum_specs`).
         only: run just these names (their inputs must already exist), default all five (all
             eight with ``finetune``).
         on_result: called after each run with its name and result.
         finetune: also run :data:`FINETUNE` after the five.
-        run_options: further :class:`RunSpec` fields (threads, progress, make_env, ...;
+        run_options: further :class:`RunSpec` fields (threads, progress, ...;
             ``extend=True`` lets the runs resume with a changed ``ddpg.episodes``).
     """
     if only is not None:
@@ -185,7 +204,7 @@ def run_curriculum(
                 + ("" if finetune else " (the *_finetune runs need finetune)")
             )
     results = {}
-    specs = curriculum_specs(out, config, seed=seed, finetune=finetune, **run_options)
+    specs = curriculum_specs(out, config, seed=seed, finetune=finetune, seeds=seeds, **run_options)
     steps = ALL_RUNS if finetune else CURRICULUM
     for step, spec in zip(steps, specs, strict=True):
         if only is not None and step.name not in only:
@@ -193,7 +212,7 @@ def run_curriculum(
         needs = [spec.opponent, spec.init_actor]
         if spec.init_agent is not None:
             needs.append(Path(spec.init_agent) / "checkpoint.pt")
-        for need in needs:
+        for need in [n for x in needs for n in spec.per_seed(x if x is None else str(x))]:
             if need is not None and not Path(need).is_file():
                 raise FileNotFoundError(
                     f"curriculum run {step.name} needs {need}: run "

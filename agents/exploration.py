@@ -13,7 +13,15 @@ import numpy as np
 
 from uavmj.sim.config import DDPGConfig, UavConfig
 
-__all__ = ["linear_decay", "noise_scale", "noisy_action", "schedule", "schedule_summary"]
+__all__ = [
+    "StackedNoise",
+    "linear_decay",
+    "noise_scale",
+    "noisy_action",
+    "schedule",
+    "schedule_arrays",
+    "schedule_summary",
+]
 
 
 def linear_decay(start: float, end: float, episode: int, episodes: int) -> float:
@@ -71,3 +79,80 @@ def noisy_action(
     take_random = rng.random() < epsilon
     action = uniform if take_random else np.clip(mu + noise, -1.0, 1.0)
     return action.astype(np.float32)
+
+
+def schedule_arrays(
+    cfg: DDPGConfig, episodes: np.ndarray, uav: UavConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`schedule` for an array of 0-based episodes ``(B,)``: ``(epsilon, sigma)`` ``(B,)``
+    each (sigma normalised), with each seed's own episode index."""
+    n = cfg.episodes
+    frac = np.clip(np.asarray(episodes, np.float64) / max(n - 1, 1), 0.0, 1.0)
+    if n <= 1:
+        frac = np.ones_like(frac)
+    eps = cfg.epsilon_start + (cfg.epsilon_end - cfg.epsilon_start) * frac
+    sig = cfg.noise_sigma_start + (cfg.noise_sigma_end - cfg.noise_sigma_start) * frac
+    return eps, sig * noise_scale(uav)
+
+
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_MIX1, _MIX2 = np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB)
+_TO_UNIT = 2.0**-53
+
+
+def _splitmix64(key: np.ndarray, counter: np.ndarray) -> np.ndarray:
+    z = key + (counter + np.uint64(1)) * _GOLDEN
+    z = (z ^ (z >> np.uint64(30))) * _MIX1
+    z = (z ^ (z >> np.uint64(27))) * _MIX2
+    return z ^ (z >> np.uint64(31))
+
+
+class StackedNoise:
+    """Exploration of K seeds at once from counter-based random streams (no generator state).
+
+    Seed ``k``'s numbers at (episode ``e``, step ``t``) are SplitMix64 outputs keyed by
+    ``SeedSequence([seed, 1])`` at counters ``(e * 2^24 + t) * 16 + j``, so they depend only on
+    (seed, episode, step): not on the other seeds, the batch or earlier sessions. Per learner
+    and step 5 numbers: 2 uniforms for a Box-Muller pair (the Gaussian noise on both action
+    components), 2 for the uniform random action, 1 for the epsilon test.
+
+    Args:
+        seeds: ``(K,)`` run seeds.
+        learners: learners per seed (1 for DDPG, 2 for MADDPG).
+    """
+
+    def __init__(self, seeds: np.ndarray | list[int], learners: int = 1) -> None:
+        self.keys = np.array(
+            [np.random.SeedSequence([int(s), 1]).generate_state(1, np.uint64)[0] for s in seeds],
+            dtype=np.uint64,
+        )
+        self.learners = int(learners)
+        self._j = np.arange(5 * self.learners, dtype=np.uint64)
+
+    def __call__(
+        self,
+        rows: np.ndarray,
+        mu: np.ndarray,
+        episode: np.ndarray,
+        step: np.ndarray,
+        epsilon: np.ndarray,
+        sigma: np.ndarray,
+    ) -> np.ndarray:
+        """Noisy actions of the seeds ``rows (B,)`` (indices into the seeds).
+
+        ``mu``: ``(B, L, 2)`` actor actions, ``episode``/``step``: ``(B,)`` each seed's 0-based
+        episode and step, ``epsilon``/``sigma``: ``(B, L)`` schedules (sigma normalised).
+        Returns ``(B, L, 2)`` float32 in [-1, 1]: eq. 10, then with probability epsilon a
+        uniform action.
+        """
+        base = (episode.astype(np.uint64) << np.uint64(24)) + step.astype(np.uint64)
+        counter = base[:, None] * np.uint64(16) + self._j  # (B, 5 L)
+        z = _splitmix64(self.keys[rows][:, None], counter)
+        u = ((z >> np.uint64(11)).astype(np.float64) * _TO_UNIT).reshape(len(rows), -1, 5)
+        radius = np.sqrt(-2.0 * np.log1p(-u[..., 0]))  # 1 - u in (0, 1]
+        angle = 2.0 * np.pi * u[..., 1]
+        noise = np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=-1)
+        uniform = 2.0 * u[..., 2:4] - 1.0
+        take = (u[..., 4] < epsilon)[..., None]
+        action = np.where(take, uniform, np.clip(mu + noise * sigma[..., None], -1.0, 1.0))
+        return action.astype(np.float32)

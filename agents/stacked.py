@@ -57,6 +57,7 @@ __all__ = [
     "StackedDDPG",
     "StackedMADDPG",
     "StackedMLP",
+    "StackedPolicy",
     "StackedReplay",
 ]
 
@@ -378,6 +379,39 @@ class StackedReplay:
         """``batch_size`` transitions per seed, ``(K, batch_size, *shape)``; see :meth:`indices`."""
         return self.gather(self.indices(batch_size, active))
 
+    def state_dict(self) -> dict:
+        """Contents ``(K, capacity, F)``, write positions, sizes and draw counters (checkpoints)."""
+        return {
+            "seeds": list(self.seeds),
+            "data": self._data,
+            "next": torch.from_numpy(self._next.copy()),
+            "size": torch.from_numpy(self._size.copy()),
+            "drawn": torch.from_numpy(self._drawn.astype(np.int64)),
+        }
+
+    def load_state_dict(
+        self, state: dict, rows: Sequence[int] | None = None, *, draws: bool = True
+    ) -> None:
+        """Restore :meth:`state_dict`; ``rows[k]`` picks the saved seed row of buffer ``k``
+        (default: the same seeds in the same order); ``draws=False`` keeps this buffer's own
+        draw counters (fine-tuning continues the transitions, not the sampling stream)."""
+        if rows is None:
+            if list(state["seeds"]) != list(self.seeds):
+                raise ValueError(f"replay of seeds {state['seeds']}, this one {list(self.seeds)}")
+            rows = list(range(self.k))
+        data = state["data"]
+        if tuple(data.shape[1:]) != (self.capacity, self.width):
+            raise ValueError(
+                f"replay of {data.shape[1]} x {data.shape[2]} (capacity x numbers), this one "
+                f"{self.capacity} x {self.width}"
+            )
+        idx = torch.as_tensor(list(rows), dtype=torch.int64)
+        self._data.copy_(data.index_select(0, idx))
+        self._next = state["next"].numpy()[list(rows)].copy()
+        self._size = state["size"].numpy()[list(rows)].copy()
+        if draws:
+            self._drawn = state["drawn"].numpy()[list(rows)].astype(np.uint64)
+
 
 # ------------------------------------------------------------------------------------ learners
 class _StackedLearner:
@@ -514,14 +548,72 @@ class _StackedLearner:
             "updates": torch.from_numpy(self.updates.copy()),
         }
 
-    def load_state_dict(self, state: dict) -> None:
-        if list(state["seeds"]) != list(self.seeds):
-            raise ValueError(f"checkpoint seeds {state['seeds']}, this stack {list(self.seeds)}")
+    def load_state_dict(self, state: dict, rows: Sequence[int] | None = None) -> None:
+        """Restore :meth:`state_dict`; ``rows[k]`` picks the saved seed row of seed ``k``
+        (default: the same seeds in the same order), e.g. one seed of a larger group."""
+        if rows is None:
+            if list(state["seeds"]) != list(self.seeds):
+                raise ValueError(f"checkpoint seeds {state['seeds']}, this stack {self.seeds}")
+        else:
+            state = _select_rows(state, list(rows), len(state["seeds"]), len(self.sides))
         for k, m in self.modules().items():
             m.load_state_dict(state["nets"][k])
         self.actor_opt.load_state_dict(state["actor_opt"])
         self.critic_opt.load_state_dict(state["critic_opt"])
         self.updates = state["updates"].numpy().copy()
+
+    @torch.no_grad()
+    def init_actor(self, k: int, net: nn.Sequential, side: str = "") -> None:
+        """Transfer: seed index ``k``'s ``side`` actor and its target from an eager actor net."""
+        m = k * len(self.sides) + self.sides.index(side)
+        self.actor.load_member(m, net)
+        self.actor_target.load_member(m, net)
+
+
+def _select_rows(state: dict, rows: list[int], k_src: int, sides: int) -> dict:
+    """The saved learner state of the seed rows ``rows`` (member axes ``k_src * sides``,
+    per-seed axes ``k_src``)."""
+    members = torch.as_tensor([r * sides + i for r in rows for i in range(sides)])
+    per_seed = torch.as_tensor(rows)
+
+    def take(x):
+        if isinstance(x, dict):
+            return {key: take(v) for key, v in x.items()}
+        if isinstance(x, list):
+            return [take(v) for v in x]
+        if isinstance(x, torch.Tensor) and x.dim() > 0:
+            if x.shape[0] == k_src * sides:
+                return x.index_select(0, members)
+            if x.shape[0] == k_src:
+                return x.index_select(0, per_seed)
+        return x
+
+    out = take({key: v for key, v in state.items() if key not in ("seeds", "updates")})
+    out["updates"] = state["updates"].index_select(0, per_seed)
+    out["seeds"] = [state["seeds"][r] for r in rows]
+    return out
+
+
+class StackedPolicy:
+    """K frozen actors (one per seed) called as one stacked batch.
+
+    ``policy(obs, rows)``: ``obs (B, obs_dim)`` states of the worlds whose seed indices are
+    ``rows (B,)`` (distinct) -> ``(B, act_dim)`` float64 actions of each row's own actor.
+    """
+
+    def __init__(self, actors: Sequence[nn.Module]) -> None:
+        a0 = actors[0]
+        self.k, self.obs_dim = len(actors), a0.obs_dim
+        self.actor = StackedActor(self.k, a0.obs_dim, a0.act_dim, a0.hidden).requires_grad_(False)
+        for k, a in enumerate(actors):
+            self.actor.load_member(k, a.net)
+        self._x = torch.zeros(self.k, 1, a0.obs_dim)
+
+    @torch.no_grad()
+    def __call__(self, obs: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        idx = torch.from_numpy(np.asarray(rows, np.int64))
+        self._x[idx, 0] = torch.from_numpy(np.asarray(obs, np.float32))
+        return self.actor(self._x)[idx, 0].numpy().astype(np.float64)
 
 
 def _eager(seed: int, build: Callable[[], object]) -> object:

@@ -1,21 +1,36 @@
-"""The trainer object behind :func:`uavmj.agents.training.train`: one run's state and its steps.
+"""The trainer behind :func:`uavmj.agents.training.train`: K independent seeds in lockstep.
 
-:meth:`Trainer.run` is the whole run; each step is a method, and everything a step changes is an
-attribute::
+World ``k`` of one :class:`uavmj.batch.BatchEnv` (``rays="ray"``, either model) is seed ``k``;
+the K learners are one :class:`~uavmj.agents.stacked.StackedDDPG` (or
+:class:`~uavmj.agents.stacked.StackedMADDPG`), the K replay buffers one
+:class:`~uavmj.agents.stacked.StackedReplay`. One env step of the batch is::
 
-    trainer = Trainer(spec)
-    trainer.build()                        # env (with the frozen opponent), agent, replay buffer
-    trainer.start()                        # resume from out/checkpoint.pt, or a fresh directory
-    for k in range(trainer.start_episode, trainer.end_episode):
-        stats = trainer.run_episode(k)     # act with noise, step, store; update() each step
-        trainer.record(k, stats)           # last-100 windows, episodes.csv, progress bar
-        if trainer.eval_due(): trainer.evaluate()        # evals.csv, policy_best.pt
-        if trainer.checkpoint_due(): trainer.checkpoint()  # checkpoint.pt, policy files
-    result = trainer.finish()              # run.json, RunResult
+    mu = agent.act(obs)                         # (K, [2,] act): every seed's actor
+    a = noise(rows, mu, episode, step, eps, sigma)   # counter-based per-seed streams
+    env.step_compact(a)                         # the running worlds only
+    buffer.add(..., mask=stepped)               # one transition per stepped seed
+    agent.update(buffer.sample(B, ready), ready)     # ready = stepped and buffer full
+    agent.update_targets(ready & (env_steps % c == 0))
 
-The episode loop (:meth:`run_episode`), the gradient steps (:meth:`update`), the logging
-(:meth:`record`) and the files (:meth:`checkpoint`, :meth:`export`) only meet through these
-attributes, so that each can be replaced on its own (e.g. by a K-seed vectorised loop).
+For each seed this is the single-seed recipe (Table 5): learning starts when *its* buffer holds
+``learning_starts`` transitions, one update per env step of that seed, a soft update every ``c``
+of its env steps, a timeout is not a termination (discount 1), epsilon and sigma decay with its
+own episode index. Its layouts are :func:`uavmj.sim.scenarios.training_scenario` ``(seed, e)``
+(or the lines of a scenario file in turn, the position checkpointed), its noise is keyed by
+``(seed, episode, step)`` (:class:`uavmj.agents.exploration.StackedNoise`), its replay sampling
+by its own draw counter, and its networks start as ``torch.manual_seed(seed)`` builds them: a
+seed's run does not depend on which seeds share the batch (``tests/test_multiseed.py``).
+
+A world whose episode ends restarts at once (:meth:`BatchEnv.restart`) unless its seed has
+reached the next *barrier*: a checkpoint (``ddpg.checkpoint_every``), an evaluation
+(``eval_every``) or the end. There it waits, world idle and no updates for it (its own sequence
+of steps and updates is unchanged), until every seed is there; then the evaluations and the
+checkpoint run and all worlds restart, so a checkpoint never holds a mid-episode world. The
+idle world-steps are counted (``idle_fraction`` in ``run.json`` and :class:`RunResult`).
+
+Layout: with ``RunSpec.seeds`` every seed writes what a single run writes into its own
+directory (``out/seed_<k>/`` or ``RunSpec.seed_out``) and the group's state is one atomic
+``out/checkpoint.pt``; without, the one seed writes into ``out/`` itself.
 """
 
 from __future__ import annotations
@@ -26,7 +41,6 @@ import math
 import sys
 import time
 from collections import deque
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -34,88 +48,66 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from uavmj import tasks
-from uavmj.agents.buffer import ReplayBuffer
-from uavmj.agents.checkpoint import (
-    CheckpointError,
-    capture_rng,
-    load_checkpoint,
-    restore_rng,
-    save_checkpoint,
-)
-from uavmj.agents.ddpg import DDPG, NonFiniteError
-from uavmj.agents.exploration import noisy_action, schedule, schedule_summary
-from uavmj.agents.maddpg import MADDPG
+from uavmj.agents.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from uavmj.agents.ddpg import NonFiniteError
+from uavmj.agents.exploration import StackedNoise, schedule_arrays, schedule_summary
 from uavmj.agents.monitor import evaluate_actors, win_side
+from uavmj.agents.networks import load_matching
 from uavmj.agents.policy import export_policy, load_policy, resolve_policy
 from uavmj.agents.runlog import EpisodeLog, git_revision, update_run_info
-from uavmj.agents.training import (
-    BEST_POLICY,
-    WINDOW,
-    RunResult,
-    RunSpec,
-    episode_seed,
-    policy_paths,
-)
+from uavmj.agents.stacked import StackedDDPG, StackedMADDPG, StackedPolicy, StackedReplay
+from uavmj.agents.training import BEST_POLICY, WINDOW, RunResult, RunSpec, policy_paths
+from uavmj.batch import BatchEnv
 from uavmj.sim.config import Config, config_diff, config_to_dict, dump_config
+from uavmj.sim.outcomes import OUTCOMES, RUNNING
+from uavmj.sim.scenarios import scenario_list, training_scenario
 from uavmj.tasks.heuristics import HEURISTICS
 from uavmj.tasks.stages import stage_spec
 
-__all__ = ["EpisodeStats", "Trainer"]
+__all__ = ["Trainer"]
 
 #: what loading a checkpoint's contents raises when they are damaged (not another run's)
 _DAMAGE = (KeyError, TypeError, ValueError, RuntimeError, IndexError, AttributeError)
-
-
-@dataclass
-class EpisodeStats:
-    """What one training episode hands to the log."""
-
-    returns: np.ndarray  # (n_learners,) summed rewards
-    terms: dict[str, float]  # r_<term>: each reward term summed over the episode
-    steps: int  # environment steps
-    outcome: str | None
-    success: bool  # the learner's (the first learner's in the duel) success
-    eps_sigma: list[tuple[float, float]]  # per learner: epsilon, sigma (normalised units)
-    losses: dict[str, float]  # summed over the episode's updates
-    updates: int  # gradient updates in the episode
-    wall_s: float  # seconds the episode took
+_TIMEOUT = OUTCOMES.index("timeout")
+_LOSSES = ("critic_loss", "actor_loss")
 
 
 class Trainer:
-    """One training run of :class:`~uavmj.agents.training.RunSpec` (see the module docstring)."""
+    """K seeds of one :class:`~uavmj.agents.training.RunSpec` (see the module docstring)."""
 
     def __init__(self, spec: RunSpec) -> None:
         spec.validate()
-        self.spec = spec
-        self.cfg = spec.config
-        self.d = spec.config.ddpg
+        self.spec, self.cfg, self.d = spec, spec.config, spec.config.ddpg
         self.out = Path(spec.out)
+        self.seeds: tuple[int, ...] = spec.seed_list()
+        self.k = len(self.seeds)
+        self.dirs = spec.seed_dirs()
         self.ckpt_path = self.out / "checkpoint.pt"
         stage = stage_spec(spec.stage)
+        self.stage = stage
         self.sides: tuple[str, ...] = stage.learners
         self.opp_side: str | None = stage.opponent
         self.single = spec.algo == "ddpg"
         self.cfg_dict = config_to_dict(self.cfg)
         self.label = spec.name or spec.stage
-        self.paths = policy_paths(self.out, spec.algo, self.sides)
-        # "when the buffer is full" (paper): a learning_starts at or above the capacity means full
-        self.learning_starts = max(min(self.d.learning_starts, self.d.buffer_size), 1)
-        # run state (a resume overwrites it)
-        self.start_episode = 0  # the first episode of this session
-        self.episode = 0  # episodes completed
-        self.env_steps = 0
+        self.paths = [policy_paths(d, spec.algo, self.sides) for d in self.dirs]
+        k = self.k
+        self.episode = 0  # episodes every seed has completed at the last barrier
+        self.start_episode = 0
+        self.done_eps = np.zeros(k, np.int64)  # (K,) episodes completed
+        self.env_steps = np.zeros(k, np.int64)  # (K,) env steps, all sessions
         self.wall_s = 0.0  # training seconds, all sessions
-        self.returns: dict[str, deque] = {s: deque(maxlen=WINDOW) for s in self.sides}
-        self.successes: deque = deque(maxlen=WINDOW)
-        self.best: dict[str, Any] = {"episode": None, "win_rate": None}
-        # this session's speed
+        self.returns = [{s: deque(maxlen=WINDOW) for s in self.sides} for _ in range(k)]
+        self.successes = [deque(maxlen=WINDOW) for _ in range(k)]
+        self.best: list[dict[str, Any]] = [{"episode": None, "win_rate": None} for _ in range(k)]
+        self.scenario_index = np.zeros(k, np.int64)  # next line of a scenario file, per seed
         self.session_t0 = time.perf_counter()
-        self.session_steps = 0
-        self.session_updates = 0
-        self.updates_t = 0.0  # seconds in gradient updates
-        self.log: EpisodeLog | None = None
-        self.eval_log: EpisodeLog | None = None
+        self.session_steps = 0  # seed env steps this session
+        self.session_updates = 0  # seed updates this session
+        self.world_steps = 0  # batch steps x K (for the barrier's idle fraction)
+        self.idle_steps = 0  # idle world-steps of seeds waiting at a barrier
+        self.logs: list[EpisodeLog] = []
+        self.eval_logs: list[EpisodeLog] = []
         self.bar = None
         self.git: str | None = None
 
@@ -128,51 +120,98 @@ class Trainer:
 
     # ------------------------------------------------------------------------- build
     def build(self) -> None:
-        """The environment (with the frozen opponent), the agent and the replay buffer."""
-        spec, cfg, d = self.spec, self.cfg, self.d
+        """The batch (with the frozen opponents), the stacked agent and replay, the noise."""
+        spec, cfg, d, k = self.spec, self.cfg, self.d, self.k
         torch.set_num_threads(spec.threads)
-        self.out.mkdir(parents=True, exist_ok=True)
-        self.opponent = None
-        if spec.opponent is not None:
-            self.opponent = resolve_policy(spec.opponent, self.opp_side, cfg, flag="opponent")
-        self.env = (spec.make_env or _default_env)(spec, self.opponent)
-        obs_spec, act_spec = self.env.observation_spec(), self.env.action_spec()
-        self.obs_key = "state" if self.single else None
-        obs_dim = int(obs_spec["state" if self.single else f"{self.sides[0]}_state"].shape[0])
-        act_dim = int((act_spec if self.single else act_spec[self.sides[0]]).shape[0])
-        self.uav_cfgs = [cfg.uav(s) for s in self.sides]
-
-        torch.manual_seed(spec.seed)
-        if self.single:
-            prior = None
-            if d.prior_weight > 0:
-                prior = HEURISTICS[self.sides[0]](cfg)
-            self.agent: DDPG | MADDPG = DDPG(obs_dim, act_dim, d, prior=prior)
-        else:
-            self.agent = MADDPG(obs_dim, act_dim, d)
+        for p in {self.out, *self.dirs}:
+            p.mkdir(parents=True, exist_ok=True)
+        self.opponents = self._resolve_opponents()
+        self.env = BatchEnv(
+            spec.stage,
+            k,
+            model=None,
+            config=cfg,
+            opponent=self._opponent_call(),
+            nthread=spec.threads,
+            rays="ray",
+        )
+        self.scenarios = scenario_list(spec.scenario, "training run", cfg)
+        obs_dim, act_dim = 4 + cfg.lidar.n_rays, 2
         n = len(self.sides)
-        self.buffer = ReplayBuffer(
+        if self.single:
+            prior = HEURISTICS[self.sides[0]](cfg) if d.prior_weight > 0 else None
+            self.agent: StackedDDPG | StackedMADDPG = StackedDDPG(
+                self.seeds, obs_dim, act_dim, d, prior=prior
+            )
+        else:
+            self.agent = StackedMADDPG(self.seeds, obs_dim, act_dim, d)
+        self.buffer = StackedReplay(
+            self.seeds,
             d.buffer_size,
             (obs_dim,) if self.single else (n, obs_dim),
             (act_dim,) if self.single else (n, act_dim),
             reward_shape=() if self.single else (n,),
-            seed=np.random.SeedSequence([spec.seed, 2]),
+            learning_starts=d.learning_starts,
         )
-        opp = self.opponent
+        self.noise = StackedNoise(self.seeds, n)
+        self.uav_cfgs = [cfg.uav(s) for s in self.sides]
+        # per-seed step arrays, reused every step: (K, L, obs), (K, L, act), (K, L)
+        self._obs = np.zeros((k, n, obs_dim), np.float32)
+        self._next = np.zeros((k, n, obs_dim), np.float32)
+        self._act = np.zeros((k, n, act_dim), np.float32)
+        self._rew = np.zeros((k, n), np.float32)
+        self._disc = np.ones(k, np.float32)
+        self._ep_step = np.zeros(k, np.int64)
+        self._ep_return = np.zeros((k, n))
+        self._ep_updates = np.zeros(k, np.int64)
+        shape = (k,) if self.single else (k, n)
+        self._loss_sum = {key: torch.zeros(shape) for key in _LOSSES}
+        hashes = [getattr(o, "param_hash", lambda: None)() for o in self.opponents]
         self.identity = {
             "algo": spec.algo,
             "stage": spec.stage,
             "learner": "+".join(self.sides),
             "obs_dim": obs_dim,
             "act_dim": act_dim,
-            "seed": spec.seed,
-            # a resumed run must face the same frozen opponent
-            "opponent_hash": opp.param_hash() if hasattr(opp, "param_hash") else None,
+            "seeds": list(self.seeds),
+            # a resumed run must face the same frozen opponents
+            "opponent_hash": hashes if any(h is not None for h in hashes) else None,
         }
+        if k == 1:
+            self.identity["seed"] = self.seeds[0]
+
+    def _resolve_opponents(self) -> list[Any]:
+        """Seed ``k``'s frozen opponent (``RunSpec.opponent``: one SPEC, K SPECs, a ``{seed}``
+        format) resolved with the run's config; ``[None] * K`` for the task's scripted pilot."""
+        specs = self.spec.per_seed(self.spec.opponent)
+        cache: dict[str, Any] = {}
+        out = []
+        for s in specs:
+            if s is None or not isinstance(s, (str, Path)):
+                out.append(s)
+                continue
+            key = str(s)
+            if key not in cache:
+                cache[key] = resolve_policy(s, self.opp_side, self.cfg, flag="opponent")
+            out.append(cache[key])
+        return out
+
+    def _opponent_call(self):
+        """One vectorised callable for the batch: the shared opponent as it is, or the K
+        seeds' actors as one :class:`StackedPolicy` on the active rows' seeds."""
+        opps = self.opponents
+        if all(o is None for o in opps):
+            return None
+        if all(o is opps[0] for o in opps):
+            return opps[0]
+        if not all(hasattr(o, "actor") for o in opps):
+            raise ValueError("per-seed opponents must all be trained policies (or one SPEC)")
+        stacked = StackedPolicy([o.actor for o in opps])
+        return lambda obs: stacked(obs, self.env.active_ids)
 
     # ------------------------------------------------------------------------- start
     def start(self) -> None:
-        """Resume from ``out/checkpoint.pt`` (``spec.resume``), or start a fresh run directory."""
+        """Resume from ``out/checkpoint.pt`` (``spec.resume``), or start fresh directories."""
         if self.ckpt_path.exists() and not self.spec.resume:
             raise CheckpointError(
                 f"{self.out} already holds a run (checkpoint.pt): pass --resume to continue it, "
@@ -185,7 +224,7 @@ class Trainer:
         self.git = git_revision().get("commit")
 
     def resume(self) -> None:
-        """Restore the agent, buffer, random streams, counters and windows of the checkpoint."""
+        """Restore the agents, buffers, counters, windows and file positions of the checkpoint."""
         path = self.ckpt_path
         ck = load_checkpoint(path, expect=self.identity)
         old = ck.get("config", {})
@@ -215,32 +254,25 @@ class Trainer:
                 f"{self.spec.stage} checkpoint but its contents do not load "
                 f"({type(e).__name__}: {e}); delete it or the run directory to start over"
             ) from None
-        tb = self.out / "tb" if self.spec.tensorboard else None
-        self.log = EpisodeLog(
-            self.out / "episodes.csv", resume_from=self.start_episode, tensorboard=tb
-        )
-        # an evaluation at the checkpoint's episode ran before the checkpoint was written
-        self.eval_log = EpisodeLog(self.out / "evals.csv", resume_from=self.start_episode + 1)
+        self._open_logs(resume_from=self.start_episode)
         print(f"[{self.label}] resuming {self.out} at episode {self.start_episode}", flush=True)
         if old_episodes != self.d.episodes:
             self._extend(old_episodes)
 
     def _restore(self, ck: dict) -> None:
-        self.agent.load_state_dict(ck["agent"])
+        self.agent.load_state_dict(ck["agent"]["stacked"])
         self.buffer.load_state_dict(ck["buffer"])
-        restore_rng(ck["rng"], self.env.task.random)
         self.start_episode = self.episode = int(ck["episode"])
-        self.env_steps, self.wall_s = int(ck["env_steps"]), float(ck["wall_s"])
-        for s in self.sides:
-            self.returns[s].extend(ck["history"]["returns"][s])
-        self.successes.extend(ck["history"]["successes"])
-        self.best = dict(ck.get("best") or self.best)
-        scenarios = getattr(self.env.task, "scenarios", None)
-        if scenarios is not None:
-            # the position in a scenario file; one layout per episode, so a checkpoint written
-            # before the position was saved was at its episode count
-            index = ck.get("scenario_index")
-            scenarios.index = self.start_episode if index is None else int(index)
+        self.done_eps[:] = self.episode
+        self.env_steps[:] = np.asarray(ck["env_steps"], np.int64)
+        self.wall_s = float(ck["wall_s"])
+        for i, h in enumerate(ck["history"]):
+            for s in self.sides:
+                self.returns[i][s].extend(h["returns"][s])
+            self.successes[i].extend(h["successes"])
+        self.best = [dict(b) for b in ck["best"]]
+        # one layout per episode, so a checkpoint without the position was at its episode count
+        self.scenario_index[:] = np.asarray(ck.get("scenario_index", self.episode), np.int64)
 
     def _extend(self, old_episodes: int) -> None:
         """Print and record the schedule a changed ``ddpg.episodes`` gives (``--extend``)."""
@@ -252,296 +284,384 @@ class Trainer:
             f"  was: {before}\n  now: {after}",
             flush=True,
         )
-        info_path = self.out / "run.json"
-        info = {}
-        if info_path.is_file():
-            info = json.loads(info_path.read_text())
-        update_run_info(
-            info_path,
-            episodes=self.d.episodes,
-            extended=[
-                *info.get("extended", []),
-                {"at_episode": k, "from": old_episodes, "to": self.d.episodes},
-            ],
-        )
+        for d in self.dirs:
+            info_path = d / "run.json"
+            info = json.loads(info_path.read_text()) if info_path.is_file() else {}
+            update_run_info(
+                info_path,
+                episodes=self.d.episodes,
+                extended=[
+                    *info.get("extended", []),
+                    {"at_episode": k, "from": old_episodes, "to": self.d.episodes},
+                ],
+            )
+
+    def _open_logs(self, resume_from: int | None) -> None:
+        tb = self.spec.tensorboard
+        self.logs = [
+            EpisodeLog(
+                d / "episodes.csv", resume_from=resume_from, tensorboard=d / "tb" if tb else None
+            )
+            for d in self.dirs
+        ]
+        # an evaluation at the checkpoint's episode ran before the checkpoint was written
+        after = None if resume_from is None else resume_from + 1
+        self.eval_logs = [EpisodeLog(d / "evals.csv", resume_from=after) for d in self.dirs]
 
     def start_fresh(self) -> None:
-        """A new run: the transfer or fine-tuning start, ``config.toml``, logs and ``run.json``."""
+        """New runs: the transfer or fine-tuning start, ``config.toml``, logs, ``run.json``."""
         spec = self.spec
-        if spec.resume and (self.out / "episodes.csv").exists():
+        if spec.resume and any((d / "episodes.csv").exists() for d in self.dirs):
             print(f"[{self.label}] no checkpoint in {self.out}: starting over", flush=True)
         if spec.init_agent is not None:
             self._init_agent()
-        if spec.init_actor is not None:
-            source = load_policy(spec.init_actor)
+        inits = spec.per_seed(spec.init_actor)
+        for i, init in enumerate(inits):
+            if init is None:
+                continue
+            source = load_policy(init)
             if not hasattr(source, "actor"):
-                raise ValueError(f"init_actor {spec.init_actor!r} is not a trained policy file")
+                raise ValueError(f"init_actor {init!r} is not a trained policy file")
             for s in self.sides:
-                self.agent.init_actor(
-                    source.actor.state_dict(), what=f"{source.source} into the {s} actor", side=s
+                what = f"{source.source} into the {s} actor of seed {self.seeds[i]}"
+                eager = type(source.actor)(
+                    self.agent.obs_dim, self.agent.act_dim, self.d.actor_hidden
                 )
-        dump_config(self.cfg, self.out / "config.toml")
-        tb = self.out / "tb" if spec.tensorboard else None
-        self.log = EpisodeLog(self.out / "episodes.csv", tensorboard=tb)
-        self.eval_log = EpisodeLog(self.out / "evals.csv")
-        update_run_info(
-            self.out / "run.json",
-            **self.identity,
-            preset=spec.preset,
-            opponent=_describe(spec.opponent, self.opp_side),
-            init_actor=None if spec.init_actor is None else str(spec.init_actor),
-            init_agent=None if spec.init_agent is None else str(spec.init_agent),
-            episodes=self.d.episodes,
-            git=git_revision(),
-            command=sys.argv,
-            torch=torch.__version__,
-            threads=spec.threads,
-            started=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-            status="running",
-        )
+                load_matching(eager, source.actor.state_dict(), what=what)
+                self.agent.init_actor(i, eager.net, s if not self.single else "")
+        for i, d in enumerate(self.dirs):
+            dump_config(self.cfg, d / "config.toml")
+            update_run_info(
+                d / "run.json",
+                **{key: v for key, v in self.identity.items() if key not in ("seeds", "seed")},
+                seed=self.seeds[i],
+                group=None if not spec.seeds else {"out": str(self.out), "seeds": list(self.seeds)},
+                preset=spec.preset,
+                opponent=_describe(spec.per_seed(spec.opponent)[i], self.opp_side),
+                init_actor=None if inits[i] is None else str(inits[i]),
+                init_agent=None if spec.init_agent is None else str(spec.init_agent),
+                episodes=self.d.episodes,
+                git=git_revision(),
+                command=sys.argv,
+                torch=torch.__version__,
+                threads=spec.threads,
+                started=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                status="running",
+            )
+        self._open_logs(resume_from=None)
 
     def _init_agent(self) -> None:
-        """Start the agent and buffer from another run's checkpoint (fine-tuning)."""
-        path = Path(self.spec.init_agent)
+        """Start the agents and buffers from another run's checkpoint (fine-tuning): the same
+        stage and algorithm and the same seeds (a group's, or one seed's ``seed_<k>`` dir)."""
+        path, only = Path(self.spec.init_agent), None
         if path.is_dir():
-            path = path / "checkpoint.pt"
-        expect = {k: self.identity[k] for k in ("algo", "stage", "learner", "obs_dim", "act_dim")}
-        ck = load_checkpoint(path, expect=expect)
-        self.agent.load_state_dict(ck["agent"])
-        self.agent.updates = 0
-        rng_state = self.buffer.rng.bit_generator.state  # keep this run's own sampling stream
+            if (path / "checkpoint.pt").is_file():
+                path = path / "checkpoint.pt"
+            elif path.name.startswith("seed_") and (path.parent / "checkpoint.pt").is_file():
+                only, path = int(path.name[len("seed_") :]), path.parent / "checkpoint.pt"
+            else:
+                path = path / "checkpoint.pt"
+        keys = ("algo", "stage", "learner", "obs_dim", "act_dim")
+        ck = load_checkpoint(path, expect={key: self.identity[key] for key in keys})
+        src = [int(s) for s in ck.get("seeds", [])]
+        want = [only] * self.k if only is not None else list(self.seeds)
+        if only is None and self.k == 1 and len(src) == 1:
+            want = src  # a one-seed run continues a one-seed run (whatever its seed)
+        missing = [s for s in want if s not in src]
+        if missing or (only is not None and self.k != 1):
+            raise CheckpointError(
+                f"init_agent {path} holds seeds {src}, this run needs seeds {want}"
+                + (" (a seed_<k> directory starts a one-seed run)" if only is not None else "")
+            )
+        rows = [src.index(s) for s in want]
         try:
-            self.buffer.load_state_dict(ck["buffer"])
+            self.agent.load_state_dict(ck["agent"]["stacked"], rows=rows)
+            self.buffer.load_state_dict(ck["buffer"], rows=rows, draws=False)
         except ValueError as e:
             raise CheckpointError(f"init_agent {path}: {e} (ddpg.buffer_size must match)") from None
-        self.buffer.rng.bit_generator.state = rng_state
+        self.agent.updates[:] = 0
         print(
             f"[{self.label}] fine-tuning from {path} (episode {ck['episode']}, "
-            f"{len(self.buffer)} replay transitions)",
+            f"{self.buffer.sizes.tolist()} replay transitions)",
             flush=True,
         )
 
-    # ------------------------------------------------------------------------- one episode
-    def run_episode(self, k: int) -> EpisodeStats:
-        """Fly 0-based episode ``k`` with exploration noise, storing every transition and
-        calling :meth:`update` after each step once the buffer holds ``learning_starts``.
+    # ------------------------------------------------------------------------- episodes
+    def _layout(self, i: int, episode: int):
+        """Seed index ``i``'s layout of 0-based ``episode``."""
+        if self.scenarios is not None:
+            sc = self.scenarios[int(self.scenario_index[i]) % len(self.scenarios)]
+            self.scenario_index[i] += 1
+            return sc
+        return training_scenario(self.cfg, self.seeds[i], episode)
 
-        Episode ``k``'s layout comes from ``episode_seed(seed, k)`` and its noise from a
-        generator seeded with ``(seed, k, 1)``, so it does not depend on earlier sessions.
-        """
-        t0 = time.perf_counter()
-        env, seed = self.env, self.spec.seed
-        env.task.random.seed(episode_seed(seed, k))
-        rng = np.random.default_rng(np.random.SeedSequence([seed, k, 1]))
-        eps_sigma = [schedule(self.d, k, u) for u in self.uav_cfgs]
-        ts = env.reset()
-        obs = self._observe(ts.observation)
-        ep_return = np.zeros(len(self.sides))
-        terms: dict[str, float] = {}
-        losses: dict[str, float] = {}
-        updates, steps = 0, 0
-        while not ts.last():
-            action = self._explore(obs, eps_sigma, rng)
-            ts = env.step(self._env_action(action))
-            reward = self._reward(ts.reward)
-            next_obs = self._observe(ts.observation)
-            if not (np.isfinite(reward).all() and np.isfinite(next_obs).all()):
+    def _begin(self, rows: np.ndarray) -> None:
+        """Start the next episode of the seeds ``rows`` in their worlds."""
+        if len(rows) == 0:
+            return
+        scs = [self._layout(int(i), int(self.done_eps[i])) for i in rows]
+        self.env.restart(rows, scs, episodes=self.done_eps[rows])
+        self._ep_step[rows] = 0
+        self._ep_return[rows] = 0.0
+        self._ep_updates[rows] = 0
+        for key in _LOSSES:
+            self._loss_sum[key][torch.from_numpy(np.asarray(rows, np.int64))] = 0.0
+
+    def run_until(self, target: int) -> None:
+        """Run every seed up to ``target`` completed episodes (a barrier)."""
+        env, d, k = self.env, self.d, self.k
+        self._seg_t0 = time.perf_counter()
+        self._begin(np.flatnonzero(self.done_eps < target))
+        n = len(self.sides)
+        stepped = np.zeros(k, bool)
+        while env.n_active:
+            ids = env.active_ids  # (B,) seed indices of the running worlds
+            states = env.states()
+            for j, s in enumerate(self.sides):
+                self._obs[ids, j] = states[s]
+            mu = self.agent.act(self._obs[:, 0] if self.single else self._obs)
+            mu = mu.reshape(k, n, -1)[ids]
+            eps_sig = [schedule_arrays(d, self.done_eps[ids], u) for u in self.uav_cfgs]
+            eps = np.stack([e for e, _ in eps_sig], axis=1)
+            sig = np.stack([s_ for _, s_ in eps_sig], axis=1)
+            a = self.noise(ids, mu, self.done_eps[ids], self._ep_step[ids], eps, sig)
+            act = {s: a[:, j].astype(np.float64) for j, s in enumerate(self.sides)}
+            cs = env.step_compact(act[self.sides[0]] if self.single else act)
+            code = cs.outcome
+            alive = code == RUNNING
+            if alive.all():
+                nxt = env.states()
+                for j, s in enumerate(self.sides):
+                    self._next[ids, j] = nxt[s]
+            else:
+                full = env.observation()
+                for j, s in enumerate(self.sides):
+                    self._next[ids, j] = full[s][ids]
+            for j, s in enumerate(self.sides):
+                self._rew[ids, j] = cs.reward[s]
+            self._disc[ids] = np.where(alive | (code == _TIMEOUT), 1.0, 0.0)
+            if not (np.isfinite(self._rew[ids]).all() and np.isfinite(self._next[ids]).all()):
+                bad = ids[
+                    ~(np.isfinite(self._rew[ids]).all(1) & np.isfinite(self._next[ids]).all((1, 2)))
+                ]
                 raise NonFiniteError(
-                    f"the environment returned a non-finite reward or observation at episode "
-                    f"{k} step {steps}: reward {reward}, observation {next_obs}"
+                    f"the environment returned a non-finite reward or observation for seed "
+                    f"{self.seeds[bad[0]]} at episode {self.done_eps[bad[0]]}"
                 )
-            self.buffer.add(obs, action, reward, ts.discount, next_obs)
-            ep_return += reward
-            _add_terms(terms, env.task.reward_terms, self.sides)
-            steps += 1
-            self.env_steps += 1
-            if len(self.buffer) >= self.learning_starts:
-                updates += self.update(losses)
-            obs = next_obs
-        outcome = env.task.outcome
-        return EpisodeStats(
-            returns=ep_return,
-            terms=terms,
-            steps=steps,
-            outcome=outcome,
-            success=bool(env.task.success(outcome)),
-            eps_sigma=eps_sigma,
-            losses=losses,
-            updates=updates,
-            wall_s=time.perf_counter() - t0,
-        )
+            self._act[ids] = a
+            stepped[:] = False
+            stepped[ids] = True
+            obs, nxt_obs = (
+                (self._obs[:, 0], self._next[:, 0]) if self.single else (self._obs, self._next)
+            )
+            rew = self._rew[:, 0] if self.single else self._rew
+            self.buffer.add(
+                obs,
+                self._act[:, 0] if self.single else self._act,
+                rew,
+                self._disc,
+                nxt_obs,
+                mask=stepped,
+            )
+            self.env_steps[ids] += 1
+            self._ep_step[ids] += 1
+            self._ep_return[ids] += self._rew[ids]
+            self.session_steps += len(ids)
+            self.world_steps += k
+            self.idle_steps += k - len(ids)  # worlds of seeds waiting at the barrier
+            ready = stepped & self.buffer.ready
+            if ready.any():
+                self._update(ready)
+            ended = ids[~alive]
+            if len(ended):
+                for i, c in zip(ended, code[~alive], strict=True):
+                    self._record(int(i), int(c))
+                self._begin(ended[self.done_eps[ended] < target])
 
-    def _explore(
-        self, obs: np.ndarray, eps_sigma: list[tuple[float, float]], rng: np.random.Generator
-    ) -> np.ndarray:
-        """The noisy action(s) of the learner(s): ``(act_dim,)`` or ``(n, act_dim)``."""
-        mu = self.agent.act(obs)
-        if self.single:
-            return noisy_action(mu, *eps_sigma[0], rng)
-        return np.stack([noisy_action(mu[i], *eps_sigma[i], rng) for i in range(len(self.sides))])
-
-    def _env_action(self, action: np.ndarray):
-        if self.single:
-            return action.astype(np.float64)
-        return {s: action[i].astype(np.float64) for i, s in enumerate(self.sides)}
-
-    def _reward(self, reward) -> float | np.ndarray:
-        if self.single:
-            return float(reward)
-        return np.array([reward[s] for s in self.sides], dtype=np.float64)
-
-    def _observe(self, observation) -> np.ndarray:
-        """The learner's observation ``(obs_dim,)``, or both sides' ``(2, obs_dim)`` in the duel."""
-        if self.obs_key is not None:
-            return np.asarray(observation[self.obs_key], dtype=np.float32)
-        return np.stack(
-            [np.asarray(observation[f"{s}_state"], dtype=np.float32) for s in self.sides]
-        )
-
-    def update(self, losses: dict[str, float]) -> int:
-        """``updates_per_step`` gradient steps on replay minibatches, adding each step's losses to
-        ``losses``, then the target networks every ``target_update_every`` environment steps.
-        Returns the number of gradient steps."""
+    def _update(self, ready: np.ndarray) -> None:
+        """``updates_per_step`` stacked updates of the ``ready`` seeds, then the soft update of
+        those at a multiple of ``target_update_every`` of their own env steps."""
         d = self.d
-        t0 = time.perf_counter()
+        mask = torch.from_numpy(ready)
+        if not self.single:
+            mask = mask.unsqueeze(1)
         for _ in range(d.updates_per_step):
-            for key, v in self.agent.update(self.buffer.sample(d.batch_size)).items():
-                losses[key] = losses.get(key, 0.0) + v
-        if self.env_steps % d.target_update_every == 0:
-            self.agent.update_targets()
-        self.updates_t += time.perf_counter() - t0
-        return d.updates_per_step
+            losses = self.agent.update(self.buffer.sample(d.batch_size, ready), ready)
+            for key in _LOSSES:
+                self._loss_sum[key] += torch.where(mask, losses[key], 0.0)
+        n = int(ready.sum())
+        self._ep_updates[ready] += d.updates_per_step
+        self.session_updates += n * d.updates_per_step
+        soft = ready & (self.env_steps % d.target_update_every == 0)
+        if soft.any():
+            self.agent.update_targets(soft)
 
     # ------------------------------------------------------------------------- logging
-    def record(self, k: int, stats: EpisodeStats) -> None:
-        """Count episode ``k`` in the windows and the session, log its row, move the bar."""
-        for i, s in enumerate(self.sides):
-            self.returns[s].append(float(stats.returns[i]))
-        self.successes.append(stats.success)
-        self.wall_s += stats.wall_s
-        self.session_steps += stats.steps
-        self.session_updates += stats.updates
-        self.episode = k + 1
-        n = stats.updates
-        self.log.write(
+    def _record(self, i: int, code: int) -> None:
+        """Log seed index ``i``'s finished episode (and check its losses are finite)."""
+        k = int(self.done_eps[i])
+        n = int(self._ep_updates[i])
+        losses: dict[str, float] = {}
+        if n:
+            for key in _LOSSES:
+                v = self._loss_sum[key][i].numpy() / n
+                if not np.isfinite(v).all():
+                    raise NonFiniteError(
+                        f"seed {self.seeds[i]}: {key} is not finite in episode {k}: stopping "
+                        "without writing a checkpoint"
+                    )
+                if self.single:
+                    losses[key] = float(v)
+                else:
+                    losses.update({f"{s}_{key}": float(v[j]) for j, s in enumerate(self.sides)})
+        outcome = OUTCOMES[code]
+        success = outcome in self.stage.wins
+        for j, s in enumerate(self.sides):
+            self.returns[i][s].append(float(self._ep_return[i, j]))
+        self.successes[i].append(success)
+        eps_sigma = [
+            tuple(float(x[0]) for x in schedule_arrays(self.d, np.array([k]), u))
+            for u in self.uav_cfgs
+        ]
+        wall = time.perf_counter() - self._seg_t0  # this barrier segment's seconds so far
+        self.done_eps[i] = k + 1
+        self.logs[i].write(
             _row(
                 k,
                 self.sides,
-                returns=stats.returns,
-                terms=stats.terms,
-                steps=stats.steps,
-                outcome=stats.outcome,
-                success=stats.success,
-                windows=(self.returns, self.successes),
-                eps_sigma=stats.eps_sigma,
-                updates=self.agent.updates,
-                losses={key: v / n for key, v in stats.losses.items()},
-                env_steps=self.env_steps,
-                wall_s=self.wall_s,
+                returns=self._ep_return[i],
+                steps=int(self._ep_step[i]),
+                outcome=outcome,
+                success=success,
+                windows=(self.returns[i], self.successes[i]),
+                eps_sigma=eps_sigma,
+                updates=int(self.agent.updates[i]),
+                losses=losses,
+                env_steps=int(self.env_steps[i]),
+                wall_s=self.wall_s + wall,
             )
         )
         if self.bar is not None:
             el = max(time.perf_counter() - self.session_t0, 1e-9)
             self.bar.update(1)
             self.bar.set_postfix_str(
-                " ".join(f"R100[{s[0]}]={np.mean(self.returns[s]):.1f}" for s in self.sides)
-                + f" win100={np.mean(self.successes):.0%} steps/s={self.session_steps / el:.0f}"
-                + (
-                    f" upd/s={self.session_updates / self.updates_t:.0f}"
-                    if self.updates_t > 0
-                    else ""
-                )
+                f"win100={np.mean([np.mean(x) for x in self.successes if x]):.0%} "
+                f"steps/s={self.session_steps / el:.0f} seed-upd/s={self.session_updates / el:.0f}"
             )
 
     # ------------------------------------------------------------------------- evaluation
     def eval_due(self) -> bool:
-        """Whether an evaluation follows the episode just recorded (every ``eval_every`` and at
+        """Whether an evaluation follows the barrier just reached (every ``eval_every`` and at
         the last episode)."""
         every, k = self.spec.eval_every, self.episode
-        return bool(every) and (k % every == 0 or k == self.d.episodes)
+        return bool(every) and k > 0 and (k % every == 0 or k == self.d.episodes)
 
-    def actors(self) -> dict[str, torch.nn.Module]:
-        """The learners' current actors by side."""
-        return {side or self.sides[0]: a for side, a in self.agent.exported_actors().items()}
+    def actors(self, i: int) -> dict[str, torch.nn.Module]:
+        """Seed index ``i``'s current actors by side."""
+        return {side or self.sides[0]: a for side, a in self.agent.exported_actors(i).items()}
 
     def evaluate(self) -> None:
-        """Fly the actor(s) without noise into ``evals.csv``; keep the best as ``policy_best.pt``.
-
-        Runs before the checkpoint of the same episode, which records the best so far."""
+        """Fly each seed's actor(s) without noise into its ``evals.csv``; keep its best as
+        ``policy_best.pt``. Runs before the checkpoint of the same barrier."""
         spec = self.spec
-        r = evaluate_actors(
-            spec.stage,
-            self.actors(),
-            config=self.cfg,
-            opponent=self.opponent,
-            episodes=spec.eval_episodes,
-            seed=spec.eval_seed,
-        )
-        best = self.best["win_rate"]
-        improved = self.single and (best is None or r["win_rate"] > best)
-        if improved:
-            self.best.update(episode=self.episode, win_rate=r["win_rate"])
-            self.export(
-                {self.sides[0]: self.out / BEST_POLICY},
-                extra={"eval": {**r, "episodes": spec.eval_episodes, "seed": spec.eval_seed}},
+        for i, d in enumerate(self.dirs):
+            r = evaluate_actors(
+                spec.stage,
+                self.actors(i),
+                config=self.cfg,
+                opponent=self.opponents[i],
+                episodes=spec.eval_episodes,
+                seed=spec.eval_seed,
             )
-        self.eval_log.write(
-            {
-                "episode": self.episode,
-                "env_steps": self.env_steps,
-                "win_rate": r["win_rate"],
-                "ci95_lo": r["ci95_lo"],
-                "ci95_hi": r["ci95_hi"],
-                "mean_length": r["mean_length"],
-                **r["outcomes"],
-                "best": improved,
-            }
-        )
-        if self.bar is not None:
-            self.bar.write(
-                f"[{self.label}] episode {self.episode}: {win_side(spec.stage)} wins "
-                f"{r['win_rate']:.2%} of {spec.eval_episodes} noise-free episodes"
-                + (" (best so far)" if improved else "")
+            best = self.best[i]["win_rate"]
+            improved = self.single and (best is None or r["win_rate"] > best)
+            if improved:
+                self.best[i].update(episode=self.episode, win_rate=r["win_rate"])
+                self.export(
+                    i,
+                    {self.sides[0]: d / BEST_POLICY},
+                    extra={"eval": {**r, "episodes": spec.eval_episodes, "seed": spec.eval_seed}},
+                )
+            self.eval_logs[i].write(
+                {
+                    "episode": self.episode,
+                    "env_steps": int(self.env_steps[i]),
+                    "win_rate": r["win_rate"],
+                    "ci95_lo": r["ci95_lo"],
+                    "ci95_hi": r["ci95_hi"],
+                    "mean_length": r["mean_length"],
+                    **r["outcomes"],
+                    "best": improved,
+                }
             )
+            if self.bar is not None:
+                self.bar.write(
+                    f"[{self.label} seed {self.seeds[i]}] episode {self.episode}: "
+                    f"{win_side(spec.stage)} wins {r['win_rate']:.2%} of {spec.eval_episodes} "
+                    "noise-free episodes" + (" (best so far)" if improved else "")
+                )
 
     # ------------------------------------------------------------------------- files
     def checkpoint_due(self) -> bool:
-        """Whether a checkpoint follows the episode just recorded."""
         k = self.episode
         return k % self.d.checkpoint_every == 0 or k == self.end_episode
 
     def checkpoint(self) -> None:
-        """Write ``checkpoint.pt`` (after a non-finite check of the networks), then export."""
-        _check_modules_finite(self.agent, self.episode)
-        for log in (self.log, self.eval_log):
+        """Write the group's ``checkpoint.pt`` (after a non-finite check), then export."""
+        for name, m in self.agent.modules().items():
+            for pname, p in m.named_parameters():
+                finite = torch.isfinite(p).flatten(1).all(1).view(self.k, -1).all(1)
+                if not bool(finite.all()):
+                    seed = self.seeds[int(torch.nonzero(~finite)[0, 0])]
+                    raise NonFiniteError(
+                        f"seed {seed}: {name}.{pname} holds NaN/inf after episode {self.episode}: "
+                        "stopping without writing a checkpoint"
+                    )
+        for log in (*self.logs, *self.eval_logs):
             log.sync()  # the rows up to the checkpoint reach the disk before it does
-        scenarios = getattr(self.env.task, "scenarios", None)
         save_checkpoint(
             self.ckpt_path,
             {
                 **self.identity,
                 "episode": self.episode,
-                "env_steps": self.env_steps,
-                "agent": self.agent.state_dict(),
+                "env_steps": torch.from_numpy(self.env_steps.copy()),
+                "agent": {"stacked": self.agent.state_dict(), "nets": self._eager_actors()},
                 "buffer": self.buffer.state_dict(),
-                "rng": capture_rng(self.env.task.random),
-                "history": {
-                    "returns": {s: list(self.returns[s]) for s in self.sides},
-                    "successes": list(self.successes),
-                },
+                "rng": {},  # every stream is counter-based on (seed, episode, step)
+                "history": [
+                    {
+                        "returns": {s: list(self.returns[i][s]) for s in self.sides},
+                        "successes": list(self.successes[i]),
+                    }
+                    for i in range(self.k)
+                ],
                 "wall_s": self.wall_s,
                 "config": self.cfg_dict,
                 "best": self.best,
-                "scenario_index": None if scenarios is None else int(scenarios.index),
+                "scenario_index": self.scenario_index.tolist(),
             },
         )
-        self.export()
+        for i in range(self.k):
+            self.export(i)
 
-    def export(self, targets: dict[str, Path] | None = None, extra: dict | None = None) -> None:
-        """Export each learner's actor to ``targets[side]`` (default: the run's policy files)."""
-        for side, actor in self.actors().items():
+    def _eager_actors(self) -> dict[str, dict]:
+        """A one-seed run's current actor(s) as eager state dicts under the names
+        :func:`uavmj.agents.policy.load_policy` reads from a ``checkpoint.pt`` (``actor``, or
+        ``<side>_actor``); empty for a group, whose checkpoint is no policy."""
+        if self.k != 1:
+            return {}
+        actors = self.agent.exported_actors(0)
+        if self.single:
+            return {"actor": actors[""].state_dict()}
+        return {f"{s}_actor": a.state_dict() for s, a in actors.items()}
+
+    def export(
+        self, i: int, targets: dict[str, Path] | None = None, extra: dict | None = None
+    ) -> None:
+        """Export seed index ``i``'s actor(s) to ``targets[side]`` (default: its policy files)."""
+        for side, actor in self.actors(i).items():
             export_policy(
-                (targets or self.paths)[side],
+                (targets or self.paths[i])[side],
                 actor,
                 side=side,
                 stage=self.spec.stage,
@@ -553,101 +673,131 @@ class Trainer:
             )
 
     # ------------------------------------------------------------------------- the run
+    def barriers(self) -> list[int]:
+        """The episode counts where all seeds meet: checkpoints, evaluations, the end."""
+        d, every = self.d, self.spec.eval_every
+        out = set(range(d.checkpoint_every, self.end_episode, d.checkpoint_every))
+        if every:
+            out |= set(range(every, self.end_episode, every))
+        out.add(self.end_episode)
+        return sorted(b for b in out if b > self.start_episode)
+
     def run(self) -> RunResult:
-        """Build, start, run the episodes up to :attr:`end_episode`, finish."""
+        """Build, start, run to each barrier (evaluate, checkpoint) up to the end, finish."""
         self.build()
         self.start()
         self.session_t0 = time.perf_counter()
-        self.bar = _progress(self.spec, self.start_episode, self.d.episodes)
+        if self.spec.progress:
+            self.bar = tqdm(
+                total=self.k * self.d.episodes,
+                initial=self.k * self.start_episode,
+                desc=self.label + (f" ({self.k} seeds)" if self.k > 1 else ""),
+                unit="ep",
+                dynamic_ncols=True,
+                mininterval=0.5,
+            )
         try:
-            for k in range(self.start_episode, self.end_episode):
-                stats = self.run_episode(k)
-                self.record(k, stats)
+            for target in self.barriers():
+                t0 = time.perf_counter()
+                self.run_until(target)
+                self.wall_s += time.perf_counter() - t0
+                self.episode = target
                 if self.eval_due():
                     self.evaluate()  # before the checkpoint, which records the best so far
                 if self.checkpoint_due():
                     self.checkpoint()
         except NonFiniteError as e:
-            update_run_info(self.out / "run.json", status=f"failed: {e}")
+            for d in self.dirs:
+                update_run_info(d / "run.json", status=f"failed: {e}")
             raise
         finally:
             self.close()
         return self.finish()
 
     def close(self) -> None:
-        """Close the progress bar and the logs."""
         if self.bar is not None:
             self.bar.close()
-        for log in (self.log, self.eval_log):
-            if log is not None:
-                log.close()
+        for log in (*self.logs, *self.eval_logs):
+            log.close()
+
+    @property
+    def idle_fraction(self) -> float:
+        """Idle world-steps (seeds waiting at a barrier) over all world-steps this session."""
+        return self.idle_steps / self.world_steps if self.world_steps else 0.0
 
     def finish(self) -> RunResult:
-        """The session's :class:`RunResult`, also merged into ``run.json`` if episodes ran."""
+        """The session's :class:`RunResult` (per seed in ``per_seed``), merged into each
+        seed's ``run.json`` if episodes ran."""
         episode, start = self.episode, self.start_episode
         if episode == start and start > 0:
-            self.export()  # nothing left to run: make sure the policy files exist
+            for i in range(self.k):
+                self.export(i)  # nothing left to run: make sure the policy files exist
         el = time.perf_counter() - self.session_t0
         done = episode >= self.d.episodes
-        result = RunResult(
-            out=self.out,
-            episodes=episode,
-            env_steps=self.env_steps,
-            updates=self.agent.updates,
-            wall_s=self.wall_s,
-            mean100={s: _mean(self.returns[s]) for s in self.sides},
-            success100=_mean(self.successes),
-            policies=self.paths,
-            env_steps_per_s=self.session_steps / el if self.session_steps else math.nan,
-            updates_per_s=(
-                self.session_updates / self.updates_t if self.updates_t > 0 else math.nan
-            ),
-            done=done,
-            session_episodes=episode - start,
-        )
-        if result.session_episodes == 0:
-            return result  # nothing ran: keep run.json as the last session left it
-        update_run_info(
-            self.out / "run.json",
-            status="done" if done else f"stopped at episode {episode}",
-            episodes_done=episode,
-            env_steps=self.env_steps,
-            updates=self.agent.updates,
-            wall_s=round(self.wall_s, 2),
-            mean100=result.mean100,
-            success100=result.success100,
-            best=self.best if self.best["episode"] is not None else None,
-            last_session={
-                "episodes": [start, episode],
-                "env_steps_per_s": _round(result.env_steps_per_s),
-                "updates_per_s": _round(result.updates_per_s),
-            },
-        )
+        steps_s = self.session_steps / el if self.session_steps else math.nan
+        upd_s = self.session_updates / el if self.session_updates else math.nan
+        per_seed = []
+        for i, d in enumerate(self.dirs):
+            r = RunResult(
+                out=d,
+                episodes=episode,
+                env_steps=int(self.env_steps[i]),
+                updates=int(self.agent.updates[i]),
+                wall_s=self.wall_s,
+                mean100={s: _mean(self.returns[i][s]) for s in self.sides},
+                success100=_mean(self.successes[i]),
+                policies=self.paths[i],
+                env_steps_per_s=steps_s / self.k,
+                updates_per_s=upd_s / self.k,
+                done=done,
+                session_episodes=episode - start,
+            )
+            per_seed.append(r)
+            if r.session_episodes:
+                best = self.best[i]
+                update_run_info(
+                    d / "run.json",
+                    status="done" if done else f"stopped at episode {episode}",
+                    episodes_done=episode,
+                    env_steps=r.env_steps,
+                    updates=r.updates,
+                    wall_s=round(self.wall_s, 2),
+                    mean100=r.mean100,
+                    success100=r.success100,
+                    best=best if best["episode"] is not None else None,
+                    last_session={
+                        "episodes": [start, episode],
+                        "seeds": self.k,
+                        "env_steps_per_s": _round(steps_s),
+                        "seed_updates_per_s": _round(upd_s),
+                        "idle_fraction": round(self.idle_fraction, 4),
+                    },
+                )
+        if self.k == 1:
+            result = dataclasses.replace(per_seed[0], out=self.out)
+        else:
+            result = RunResult(
+                out=self.out,
+                episodes=episode,
+                env_steps=int(self.env_steps.sum()),
+                updates=int(self.agent.updates.sum()),
+                wall_s=self.wall_s,
+                mean100={
+                    s: float(np.nanmean([r.mean100[s] for r in per_seed])) for s in self.sides
+                },
+                success100=float(np.nanmean([r.success100 for r in per_seed])),
+                policies=self.paths[0],
+                env_steps_per_s=steps_s,
+                updates_per_s=upd_s,
+                done=done,
+                session_episodes=episode - start,
+            )
+        result.per_seed = per_seed
+        result.idle_fraction = self.idle_fraction
         return result
 
 
 # ----------------------------------------------------------------------------- helpers
-def _default_env(spec: RunSpec, opponent: Any):
-    return tasks.load(
-        spec.stage,
-        model=None,
-        seed=spec.seed,
-        scenario=spec.scenario,
-        config=spec.config,
-        opponent=opponent,
-    )
-
-
-def _check_modules_finite(agent, episode: int) -> None:
-    for name, m in agent.modules().items():
-        for pname, p in m.named_parameters():
-            if not bool(torch.isfinite(p).all()):
-                raise NonFiniteError(
-                    f"{name}.{pname} holds NaN/inf after episode {episode}: stopping without "
-                    "writing a checkpoint"
-                )
-
-
 def _mean(values: deque) -> float:
     return float(np.mean(values)) if values else math.nan
 
@@ -664,26 +814,11 @@ def _describe(opponent: Any, side: str | None) -> str | None:
     return str(opponent) if isinstance(opponent, (str, Path)) else repr(opponent)
 
 
-def _add_terms(acc: dict[str, float], terms: dict, sides: tuple[str, ...]) -> None:
-    """Accumulate the step's named reward terms (per side in the duel) into ``acc``."""
-    if not terms:
-        return
-    if len(sides) == 1:
-        own = terms.get(sides[0], terms)
-        for k, v in own.items():
-            acc[f"r_{k}"] = acc.get(f"r_{k}", 0.0) + float(v)
-        return
-    for s in sides:
-        for k, v in terms.get(s, {}).items():
-            acc[f"r_{s}_{k}"] = acc.get(f"r_{s}_{k}", 0.0) + float(v)
-
-
 def _row(
     k: int,
     sides: tuple[str, ...],
     *,
     returns: np.ndarray,
-    terms: dict[str, float],
     steps: int,
     outcome: str | None,
     success: bool,
@@ -703,7 +838,6 @@ def _row(
     row: dict[str, Any] = {"episode": k}
     for i, s in enumerate(sides):
         row[col("return", s)] = float(returns[i])
-    row.update(terms)
     row.update(steps=steps, outcome=outcome, success=success)
     for s in sides:
         row["mean100_return" if single else f"mean100_{s}"] = float(np.mean(windows[0][s]))
@@ -711,22 +845,8 @@ def _row(
     for i, s in enumerate(sides):
         row[col("epsilon", s)], row[col("sigma", s)] = eps_sigma[i]
     row["updates"] = updates
-    loss_names = ("critic_loss", "actor_loss")
-    keys = loss_names if single else [f"{s}_{key}" for s in sides for key in loss_names]
+    keys = _LOSSES if single else [f"{s}_{key}" for s in sides for key in _LOSSES]
     for key in keys:
         row[key] = losses.get(key, math.nan)
     row.update(env_steps=env_steps, wall_s=wall_s)
     return row
-
-
-def _progress(spec: RunSpec, initial: int, total: int):
-    if not spec.progress:
-        return None
-    return tqdm(
-        total=total,
-        initial=initial,
-        desc=spec.name or spec.stage,
-        unit="ep",
-        dynamic_ncols=True,
-        mininterval=0.5,
-    )

@@ -9,20 +9,20 @@
     out/policy.pt        the learner's actor (``policy_attacker.pt`` / ``policy_defender.pt``
                          for MADDPG), see :mod:`uavmj.agents.policy`
 
-Reproducibility: episode ``k``'s layout comes from the task's ``RandomState`` re-seeded with
-``episode_seed(seed, k)`` and its exploration noise from a generator seeded with ``(seed, k)``;
-the replay sampling generator, the networks and the optimisers are checkpointed. A run resumed
-from the checkpoint of episode ``k`` is therefore bit-identical to an uninterrupted one; the
-position in a multi-line scenario file is checkpointed too. A resume must use the checkpoint's
-config; only ``ddpg.episodes`` may change, and only with ``extend`` (``--extend``), since the
-epsilon and sigma schedules decay over it.
+Reproducibility: seed ``s``'s layout of episode ``k`` is
+:func:`uavmj.sim.scenarios.training_scenario` ``(s, k)``, its exploration noise is counter-based
+on ``(s, k, step)`` and its replay sampling on its own draw counter; networks, optimisers,
+buffers and counters are checkpointed at episode boundaries. A run resumed from the checkpoint
+of episode ``k`` is therefore bit-identical to an uninterrupted one; the position in a
+multi-line scenario file is checkpointed too. A resume must use the checkpoint's config; only
+``ddpg.episodes`` may change, and only with ``extend`` (``--extend``), since the epsilon and
+sigma schedules decay over it.
 
-The run itself is :class:`uavmj.agents.trainer.Trainer`, one method per step.
+The run itself is :class:`uavmj.agents.trainer.Trainer`: K seeds in lockstep (K = 1 for ``seed``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -60,11 +60,18 @@ class RunSpec:
         out: the run directory.
         config: the full config (``config.ddpg`` holds the hyperparameters).
         algo: ``ddpg`` (stages 1-3) or ``maddpg`` (duel).
-        seed: seeds the networks, the replay sampling and each episode (:func:`episode_seed`).
+        seed: the one seed of a single run (written into ``out`` itself): it seeds the
+            networks, the replay sampling, the noise and the training layouts.
+        seeds: K seeds trained together in one batch (:mod:`uavmj.agents.trainer`); seed ``k``
+            writes into ``seed_out.format(seed=k)`` (default ``out/seed_<k>``) and the group's
+            checkpoint is ``out/checkpoint.pt``. None: ``seed`` alone.
+        seed_out: with ``seeds``, a format with ``{seed}`` for each seed's directory.
         opponent: the frozen opponent of stage 2 (an attacker) or 3 (a defender): a
             :func:`~uavmj.agents.policy.resolve_policy` SPEC (built with this run's config) or a
-            callable; None: the task's scripted pilot.
-        init_actor: a policy spec whose actor initialises the learner's (transfer), or None.
+            callable for every seed, a list of one per seed, or a string with ``{seed}``
+            (seed k's own earlier policy); None: the task's scripted pilot.
+        init_actor: a policy spec whose actor initialises the learner's (transfer), or None;
+            per seed as ``opponent``.
         init_agent: fine-tuning: a checkpoint (or the run directory holding one) of the same
             stage and algorithm whose networks, target networks, optimiser states and replay
             transitions start this run (its counters, schedule and random streams do not).
@@ -77,8 +84,6 @@ class RunSpec:
         name: label of the progress bar.
         stop_after: stop, with a checkpoint, once this many episodes are done in total
             (for chunked runs and tests; None: run all ``config.ddpg.episodes``).
-        make_env: ``make_env(spec, opponent) -> dm_control Environment`` (default
-            :func:`uavmj.tasks.load`); tests pass a tiny environment.
         eval_every: every this many episodes (at a checkpoint), evaluate the actor without
             noise on ``eval_episodes`` held-out layouts into ``evals.csv`` and keep the best one
             as ``policy_best.pt`` (:mod:`uavmj.agents.monitor`); 0: never.
@@ -104,12 +109,35 @@ class RunSpec:
     preset: str | None = None
     name: str = ""
     stop_after: int | None = None
-    make_env: Callable | None = None
     init_agent: Any = None
     eval_every: int = 0
     eval_episodes: int = 1000
     eval_seed: int = 1_000_000
     extend: bool = False
+    seeds: tuple[int, ...] | None = None
+    seed_out: str | None = None
+
+    def seed_list(self) -> tuple[int, ...]:
+        """The run's seeds: ``seeds``, or ``(seed,)``."""
+        return tuple(int(s) for s in self.seeds) if self.seeds is not None else (int(self.seed),)
+
+    def seed_dirs(self) -> list[Path]:
+        """Each seed's run directory: ``out`` for a single run, else ``seed_out`` / ``seed_<k>``."""
+        if self.seeds is None:
+            return [Path(self.out)]
+        fmt = self.seed_out or str(Path(self.out) / "seed_{seed}")
+        return [Path(fmt.format(seed=s)) for s in self.seed_list()]
+
+    def per_seed(self, value: Any) -> list[Any]:
+        """``value`` for each seed: a list of K, a string with ``{seed}``, or one for all."""
+        seeds = self.seed_list()
+        if isinstance(value, (list, tuple)):
+            if len(value) != len(seeds):
+                raise ValueError(f"{len(value)} values for {len(seeds)} seeds")
+            return list(value)
+        if isinstance(value, str) and "{seed}" in value:
+            return [value.format(seed=s) for s in seeds]
+        return [value] * len(seeds)
 
     def validate(self) -> None:
         """Raise :class:`ValueError` naming the first inconsistent setting."""
@@ -125,6 +153,14 @@ class RunSpec:
             raise ValueError(f"stage {self.stage} has no frozen opponent, but one was given")
         if self.seed < 0:
             raise ValueError(f"seed = {self.seed} must be a non-negative integer")
+        if self.seeds is not None:
+            seeds = list(self.seeds)
+            if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
+                raise ValueError(f"seeds = {seeds} must be distinct non-negative integers")
+        for name in ("opponent", "init_actor"):
+            value = getattr(self, name)
+            if isinstance(value, (list, tuple)) and len(value) != len(self.seed_list()):
+                raise ValueError(f"{name}: {len(value)} values for {len(self.seed_list())} seeds")
         if self.threads < 1:
             raise ValueError(f"threads = {self.threads} must be at least 1")
         if self.eval_every < 0:
@@ -163,6 +199,8 @@ class RunResult:
     updates_per_s: float
     done: bool
     session_episodes: int = 0  # episodes run by this call (0: it was already finished)
+    per_seed: list[RunResult] = field(default_factory=list)  # each seed's (K-seed runs)
+    idle_fraction: float = 0.0  # world-steps idle at barriers / all world-steps (this session)
 
 
 def policy_paths(out: Path, algo: str, sides: tuple[str, ...]) -> dict[str, Path]:

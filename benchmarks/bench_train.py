@@ -20,7 +20,15 @@ The figure is seed-updates/s (K updates per stacked call). The buffers hold rand
 load the machine: every configuration is timed once per round, rounds interleave all of them,
 and the median over rounds is reported.
 
-``python -m uavmj.benchmarks.bench_train [--seconds S] [--rounds R] [--no-compile] [--json P]``
+End to end (``--end-to-end``): the trainer itself (:func:`uavmj.agents.training.train`, env,
+noise, replay, updates, logs, checkpoints) on a 20-episode stage-1 run with learning from the
+start (``learning_starts = 64``), for K = 1, 4, 16 seeds on 1 and 2 threads, kinematic and
+dynamic, reported as seed-updates/s and seed env-steps/s beside :data:`OLD_TRAINER_UPDATES_PER_S`
+(today's single-seed eager trainer before the K-seed trainer replaced it, measured the same way),
+plus the estimated wall time of a 16-seed, 1500-episode paper-preset stage-1 run.
+
+``python -m uavmj.benchmarks.bench_train [--seconds S] [--rounds R] [--no-compile] [--json P]
+[--end-to-end [--episodes N]]``
 """
 
 from __future__ import annotations
@@ -29,6 +37,7 @@ import argparse
 import json
 import statistics
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -38,12 +47,28 @@ import torch
 from uavmj.agents.buffer import ReplayBuffer
 from uavmj.agents.ddpg import DDPG
 from uavmj.agents.stacked import StackedDDPG, StackedReplay
-from uavmj.sim.config import DDPGConfig
+from uavmj.agents.training import RunSpec, train
+from uavmj.sim.config import Config, DDPGConfig, apply_overrides
 
-__all__ = ["bench_compiled", "bench_eager", "bench_stacked", "main", "run_suite"]
+__all__ = [
+    "OLD_TRAINER_UPDATES_PER_S",
+    "bench_compiled",
+    "bench_eager",
+    "bench_stacked",
+    "bench_trainer",
+    "main",
+    "run_end_to_end",
+    "run_suite",
+]
 
 OBS, ACT, CAPACITY = 11, 2, 20_000
 KS = (1, 4, 8, 16, 32)
+#: today's single-seed trainer (the eager DDPG loop over one dm_control env, replaced by the
+#: K-seed trainer) end to end on the 20-episode stage-1 run of :func:`bench_trainer` (kinematic,
+#: 1 thread, learning_starts 64, buffer 1e5): 1868 updates in 4.8 s wall = 387 updates/s,
+#: 400 env-steps/s (second of two runs; the first, 8.4 s, paid the imports' warm-up). Measured
+#: here (2 shared CPU cores, torch 2.13 CPU) on 2026-12-14 before its code was removed.
+OLD_TRAINER_UPDATES_PER_S = 387.0
 
 
 def _random_rows(rng: np.random.Generator, n: int) -> tuple[np.ndarray, ...]:
@@ -302,6 +327,108 @@ def format_report(res: dict) -> str:
     return "\n".join(lines)
 
 
+# --------------------------------------------------------------------------------- end to end
+def bench_trainer(
+    k: int, threads: int = 1, *, episodes: int = 20, overrides: tuple[str, ...] = ()
+) -> dict[str, float]:
+    """One K-seed stage-1 training run end to end in a temporary directory (``seed=0`` for
+    K = 1, else seeds ``0..K-1``): wall seconds, seed-updates/s, seed env-steps/s."""
+    cfg = apply_overrides(
+        Config(),
+        [f"ddpg.episodes={episodes}", "ddpg.learning_starts=64", "ddpg.buffer_size=100000"]
+        + list(overrides),
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        seeds = None if k == 1 else tuple(range(k))
+        spec = RunSpec(
+            "stage1", Path(tmp) / "run", cfg, seeds=seeds, threads=threads, progress=False
+        )
+        t0 = time.perf_counter()
+        r = train(spec)
+        wall = time.perf_counter() - t0
+    return {
+        "wall_s": wall,
+        "seed_updates": r.updates,
+        "seed_env_steps": r.env_steps,
+        "seed_updates_per_s": r.updates / wall,
+        "seed_env_steps_per_s": r.env_steps / wall,
+        "idle_fraction": r.idle_fraction,
+    }
+
+
+def run_end_to_end(episodes: int = 20, log=print) -> dict[str, object]:
+    """The trainer end to end: K = 1, 4, 16 on 1 and 2 threads (kinematic), the dynamic model
+    at sim_dt_s 0.2 and 0.05 against kinematic for K = 16, and the paper-run estimate."""
+    runs: dict[str, dict[str, float]] = {}
+    bench_trainer(1, episodes=2)  # warm-up: imports, first allocations
+    plan = [(f"K={k} t{t} kinematic", k, t, ()) for t in (1, 2) for k in (1, 4, 16)]
+    plan += [
+        (f"K=16 t1 dynamic dt={dt}", 16, 1, ("sim.model='dynamic'", f"sim.sim_dt_s={dt}"))
+        for dt in (0.2, 0.05)
+    ]
+    for name, k, t, ov in plan:
+        runs[name] = bench_trainer(k, t, episodes=episodes, overrides=ov)
+        r = runs[name]
+        log(
+            f"{name:28s} {r['wall_s']:6.1f} s  {r['seed_updates_per_s']:7.0f} seed-updates/s  "
+            f"{r['seed_env_steps_per_s']:7.0f} seed-env-steps/s  idle {r['idle_fraction']:.1%}"
+        )
+    # warm-up rate (no updates: the paper fills 1e5 transitions first) for the estimate
+    warm = bench_trainer(16, 1, episodes=episodes, overrides=("ddpg.learning_starts=100000",))
+    runs["K=16 t1 kinematic no updates"] = warm
+    return {
+        "episodes": episodes,
+        "runs": runs,
+        "old_trainer_updates_per_s": OLD_TRAINER_UPDATES_PER_S,
+    }
+
+
+def estimate_paper_run(res: dict, mean_length: float) -> float:
+    """Hours of a 16-seed, 1500-episode paper-preset stage-1 run (kinematic, 1 thread) with
+    episodes of ``mean_length`` steps: 1e5 warm-up steps per seed at the no-update rate, the rest
+    at the learning rate (both measured in seed env-steps/s over the 16 seeds)."""
+    runs = res["runs"]
+    learn = runs["K=16 t1 kinematic"]["seed_env_steps_per_s"]
+    warm = runs["K=16 t1 kinematic no updates"]["seed_env_steps_per_s"]
+    per_seed = 1500 * mean_length
+    warm_steps = min(100_000, per_seed)
+    return 16 * (warm_steps / warm + (per_seed - warm_steps) / learn) / 3600
+
+
+def format_end_to_end(res: dict) -> str:
+    base = res["old_trainer_updates_per_s"]
+    lines = [
+        f"trainer end to end: {res['episodes']}-episode stage-1 runs, learning from step 64; "
+        f"today's single-seed trainer (before): {base:.0f} updates/s",
+        f"{'run':32s} {'wall s':>7s} {'seed-upd/s':>10s} {'x before':>8s} {'env-st/s':>9s} "
+        f"{'idle':>6s}",
+    ]
+    for name, r in res["runs"].items():
+        lines.append(
+            f"{name:32s} {r['wall_s']:7.1f} {r['seed_updates_per_s']:10.0f} "
+            f"{r['seed_updates_per_s'] / base:8.2f} {r['seed_env_steps_per_s']:9.0f} "
+            f"{r['idle_fraction']:6.1%}"
+        )
+    runs = res["runs"]
+    kin = runs["K=16 t1 kinematic"]
+    for dt in (0.2, 0.05):
+        dyn = runs[f"K=16 t1 dynamic dt={dt}"]
+        per_step = (dyn["wall_s"] / dyn["seed_env_steps"]) / (kin["wall_s"] / kin["seed_env_steps"])
+        lines.append(
+            f"dynamic (sim_dt_s {dt}) / kinematic wall time per env step, K=16: {per_step:.2f}x"
+        )
+    lines.append(
+        f"targets: 16 seeds >= 5x before -> {kin['seed_updates_per_s'] / base:.2f}x; "
+        f">= 3000 seed-updates/s -> {kin['seed_updates_per_s']:.0f}"
+    )
+    for length in (200, 350, 500):
+        lines.append(
+            f"estimate: 16 seeds x 1500 paper-preset stage-1 episodes of {length} steps: "
+            f"{estimate_paper_run(res, length):.2f} h (target <= 1 h)"
+        )
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m uavmj.benchmarks.bench_train", description=__doc__.splitlines()[0]
@@ -310,7 +437,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds (median)")
     parser.add_argument("--no-compile", action="store_true", help="skip the torch.compile try")
     parser.add_argument("--json", type=Path, default=None, metavar="PATH", help="write results")
+    parser.add_argument(
+        "--end-to-end", action="store_true", help="the trainer end to end instead of the updates"
+    )
+    parser.add_argument("--episodes", type=int, default=20, help="episodes per end-to-end run")
     args = parser.parse_args(argv)
+    if args.end_to_end:
+        res = run_end_to_end(args.episodes, log=lambda m: print(m, file=sys.stderr, flush=True))
+        print(format_end_to_end(res))
+        if args.json is not None:
+            args.json.write_text(json.dumps(res, indent=2) + "\n")
+        return 0
     res = run_suite(
         args.seconds,
         max(1, args.rounds),

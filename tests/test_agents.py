@@ -1,13 +1,12 @@
 """Tests of uavmj.agents: buffer, networks, DDPG/MADDPG updates, transfer, checkpoints, resume.
 
-Most tests run on :class:`FakeReach`, a tiny dm_env environment with the uavmj task API (points
-on a line that must reach x >= 0.8 within 20 steps), so that learning shows in seconds; the
-resume-after-kill and curriculum tests use the real kinematic tasks with short episodes.
+The training tests run the real kinematic tasks with tiny settings (:func:`tiny_config`: 30-step
+episodes, a 400-transition buffer, updates from 64 transitions), through the one K-seed trainer
+(``tests/test_multiseed.py`` has its K > 1 guarantees).
 """
 
 from __future__ import annotations
 
-import collections
 import copy
 import csv
 import math
@@ -18,11 +17,9 @@ import sys
 import time
 from pathlib import Path
 
-import dm_env
 import numpy as np
 import pytest
 import torch
-from dm_env import specs
 
 from uavmj.agents.buffer import Batch, ReplayBuffer
 from uavmj.agents.checkpoint import CheckpointError, load_checkpoint
@@ -37,13 +34,6 @@ from uavmj.sim.config import Config, replace
 OBS = 11
 ACT = 2
 SIDES = ("attacker", "defender")
-STAGE_LEARNERS = {
-    "stage1": ("attacker",),
-    "stage2": ("defender",),
-    "stage3": ("attacker",),
-    "duel": SIDES,
-}
-STAGE_OPPONENT = {"stage2": "attacker", "stage3": "defender"}
 
 
 @pytest.fixture(autouse=True)
@@ -55,133 +45,11 @@ def one_torch_thread():
     torch.set_num_threads(old)
 
 
-# ----------------------------------------------------------------------------- a tiny task
-class FakeTask:
-    """The part of uavmj.tasks.UavTask the trainer uses."""
-
-    def __init__(self, learners, seed):
-        self.random = np.random.RandomState(seed)
-        self.learners = learners
-        self.learner = learners[0] if len(learners) == 1 else None
-        self.reward_terms: dict = {}
-        self.outcome: str | None = None
-
-    def success(self, outcome=None):
-        outcome = self.outcome if outcome is None else outcome
-        if self.learner == "defender":
-            return outcome == "intercepted"
-        return outcome == "target_reached"
-
-
-class FakeReach(dm_env.Environment):
-    """Each UAV is a point x in [-1, 1] moved by ``0.2 * action[0]`` a step.
-
-    A learner wins at x >= 0.8 (+10, terminal) and crashes at x <= -0.8 (-10, terminal); the
-    guided reward is ``5 * (x_t - x_{t-1})``; 20 steps truncate (discount 1). Stage 2/3's frozen
-    opponent moves the other point by its policy. ``nan_at_episode`` makes rewards NaN from that
-    (0-based) episode on, for the non-finite guard.
-    """
-
-    max_steps = 20
-
-    def __init__(self, stage, opponent=None, seed=0, nan_at_episode=None):
-        self.stage = stage
-        self.learners = STAGE_LEARNERS[stage]
-        self.opp_side = STAGE_OPPONENT.get(stage)
-        self.opponent = opponent
-        self.active = tuple(u for u in SIDES if u in self.learners or u == self.opp_side)
-        self._task = FakeTask(self.learners, seed)
-        self.nan_at_episode = nan_at_episode
-        self.episodes = 0
-        self.opponent_calls = 0
-
-    @property
-    def task(self):
-        return self._task
-
-    def _obs(self):
-        obs = collections.OrderedDict()
-        states = {}
-        for u in self.active:
-            s = np.zeros(OBS)
-            s[0] = self.x[u]
-            s[1] = self.t / self.max_steps
-            states[u] = s
-        if self._task.learner:
-            obs["state"] = states[self._task.learner].copy()
-        for u in self.active:
-            obs[f"{u}_state"] = states[u]
-        return obs
-
-    def reset(self):
-        r = self._task.random
-        self.x = {u: float(r.uniform(-0.3, 0.3)) for u in self.active}
-        self.t = 0
-        self._task.outcome = None
-        self.episodes += 1
-        return dm_env.restart(self._obs())
-
-    def step(self, action):
-        acts = dict(action) if isinstance(action, dict) else {self.learners[0]: action}
-        if self.opp_side is not None:
-            self.opponent_calls += 1
-            acts[self.opp_side] = self.opponent(self._obs()[f"{self.opp_side}_state"])
-        self.t += 1
-        rewards, terms, done = {}, {}, None
-        for u in self.active:
-            old = self.x[u]
-            self.x[u] = float(np.clip(old + 0.2 * float(np.asarray(acts[u])[0]), -1.0, 1.0))
-            guided = 5.0 * (self.x[u] - old)
-            sparse = 0.0
-            if self.x[u] >= 0.8:
-                win = "target_reached" if u == "attacker" else "intercepted"
-                sparse, done = 10.0, done or win
-            elif self.x[u] <= -0.8:
-                sparse, done = -10.0, done or f"{u}_out_of_bounds"
-            rewards[u] = guided + sparse
-            terms[u] = {"progress": guided, "sparse": sparse}
-        if self.nan_at_episode is not None and self.episodes > self.nan_at_episode:
-            rewards = {u: math.nan for u in rewards}
-        self._task.reward_terms = terms
-        obs = self._obs()
-        reward = rewards[self.learners[0]] if self._task.learner else rewards
-        if done:
-            self._task.outcome = done
-            return dm_env.termination(reward, obs)
-        if self.t >= self.max_steps:
-            self._task.outcome = "timeout"
-            return dm_env.truncation(reward, obs)
-        return dm_env.transition(reward, obs)
-
-    def observation_spec(self):
-        return {k: specs.Array((OBS,), np.float64, name=k) for k in self._obs_keys()}
-
-    def _obs_keys(self):
-        return (["state"] if self._task.learner else []) + [f"{u}_state" for u in self.active]
-
-    def action_spec(self):
-        one = specs.BoundedArray((ACT,), np.float64, -1.0, 1.0)
-        if self._task.learner:
-            return one
-        return {u: one for u in self.learners}
-
-
-def fake_factory(**kw):
-    made = []
-
-    def make_env(spec, opponent):
-        env = FakeReach(spec.stage, opponent=opponent, seed=spec.seed, **kw)
-        made.append(env)
-        return env
-
-    make_env.made = made
-    return make_env
-
-
+# ----------------------------------------------------------------------------- small runs
 def tiny_config(**ddpg) -> Config:
-    """Small buffer, early updates and fast learning rates for the fake task."""
+    """The real tasks with short episodes, a small buffer and early, fast learning."""
     values = dict(
-        buffer_size=5000,
+        buffer_size=400,
         learning_starts=64,
         batch_size=32,
         actor_lr=1e-3,
@@ -194,19 +62,7 @@ def tiny_config(**ddpg) -> Config:
         critic_hidden=[32, 32],
     )
     values.update(ddpg)
-    return replace(Config(), ddpg=values)
-
-
-def evaluate(policy, stage="stage1", episodes=50, seed=123) -> float:
-    """Success rate of a deterministic policy on fresh fake episodes."""
-    env = FakeReach(stage, seed=seed)
-    wins = 0
-    for _ in range(episodes):
-        ts = env.reset()
-        while not ts.last():
-            ts = env.step(policy(ts.observation["state"]))
-        wins += env.task.success()
-    return wins / episodes
+    return replace(Config(), ddpg=values, sim={"max_steps": 30})
 
 
 def random_batch(n=64, obs_shape=(OBS,), act_shape=(ACT,), reward_shape=(), seed=0) -> Batch:
@@ -358,23 +214,20 @@ def test_exploration_schedule_units():
 
 
 # ----------------------------------------------------------------------------- learning
-def test_ddpg_learns_the_fake_task(tmp_path):
-    t0 = time.perf_counter()
-    untrained = DDPG(OBS, ACT, tiny_config().ddpg)
-    base = evaluate(untrained.act)
+def test_updates_start_at_learning_starts_then_one_per_env_step(tmp_path):
+    """Table 5 per seed: no update before the buffer holds ``learning_starts``, then one a step;
+    the logged losses are finite means over each episode's updates."""
     result = train(
         RunSpec(
-            stage="stage1",
-            out=tmp_path / "run",
-            config=tiny_config(episodes=50),
-            progress=False,
-            make_env=fake_factory(),
+            stage="stage1", out=tmp_path / "run", config=tiny_config(episodes=5), progress=False
         )
     )
-    learned = evaluate(load_policy(result.policies["attacker"]))
-    assert result.done and result.episodes == 50 and result.updates > 300
-    assert learned >= 0.9 and learned > base + 0.5, (base, learned)
-    assert time.perf_counter() - t0 < 30
+    assert result.done and result.episodes == 5
+    assert result.updates == result.env_steps - 64 + 1
+    rows = _csv_rows(tmp_path / "run" / "episodes.csv")
+    assert rows[0]["updates"] == "0" and math.isnan(float(rows[0]["critic_loss"]))
+    assert int(rows[-1]["updates"]) == result.updates
+    assert all(math.isfinite(float(r["critic_loss"])) for r in rows[3:])
 
 
 # ----------------------------------------------------------------------------- transfer
@@ -385,7 +238,6 @@ def _stage1_policy(tmp_path) -> Path:
             out=tmp_path / "s1",
             config=tiny_config(episodes=8),
             progress=False,
-            make_env=fake_factory(),
         )
     )
     return res.policies["attacker"]
@@ -403,7 +255,6 @@ def test_transfer_stage2_defender_starts_from_stage1_actor(tmp_path):
             opponent=s1,
             init_actor=s1,
             progress=False,
-            make_env=fake_factory(),
         )
     )
     assert res.updates == 0
@@ -419,20 +270,24 @@ def test_transfer_stage2_defender_starts_from_stage1_actor(tmp_path):
 def test_frozen_opponent_unchanged_by_training(tmp_path):
     opponent = load_policy(_stage1_policy(tmp_path), side="attacker")
     before = opponent.param_hash()
-    factory = fake_factory()
+    calls = []
+
+    def counted(obs):
+        calls.append(len(obs))
+        return opponent(obs)
+
+    counted.actor = opponent.actor  # noqa: B018 (an attribute the trainer may read)
     res = train(
         RunSpec(
             stage="stage2",
             out=tmp_path / "s2",
-            config=tiny_config(episodes=30, learning_starts=32),
-            opponent=opponent,
+            config=tiny_config(episodes=4, learning_starts=32),
+            opponent=counted,
             progress=False,
-            make_env=factory,
         )
     )
     assert res.updates > 20
-    assert factory.made[0].opponent is opponent
-    assert factory.made[0].opponent_calls == res.env_steps
+    assert sum(calls) == res.env_steps  # called on every active world's state, every step
     assert opponent.param_hash() == before
     assert not any(p.requires_grad for p in opponent.actor.parameters())
 
@@ -508,7 +363,7 @@ def test_policy_spec_errors(tmp_path):
 # ----------------------------------------------------------------------------- checkpoints
 def _final_weights(out: Path) -> dict:
     ck = load_checkpoint(out / "checkpoint.pt")
-    return ck["agent"]["nets"]
+    return ck["agent"]["stacked"]["nets"]  # networks and targets of every seed
 
 
 def _csv_rows(path: Path, drop=("wall_s",)) -> list[dict]:
@@ -535,7 +390,6 @@ def test_resume_is_bit_identical(tmp_path, stage, algo):
             config=cfg,
             seed=3,
             progress=False,
-            make_env=fake_factory(),
             **kw,
         )
 
@@ -561,7 +415,7 @@ def test_episode_seed_depends_on_seed_and_episode():
 def test_bad_checkpoints_give_clear_errors(tmp_path):
     out = tmp_path / "run"
     cfg = tiny_config(episodes=2, checkpoint_every=1)
-    train(RunSpec(stage="stage1", out=out, config=cfg, progress=False, make_env=fake_factory()))
+    train(RunSpec(stage="stage1", out=out, config=cfg, progress=False))
     ck = out / "checkpoint.pt"
     good = ck.read_bytes()
 
@@ -574,7 +428,6 @@ def test_bad_checkpoints_give_clear_errors(tmp_path):
                 config=cfg,
                 resume=True,
                 progress=False,
-                make_env=fake_factory(),
             )
         )
     torch.save({"weights": torch.zeros(3)}, ck)
@@ -589,7 +442,6 @@ def test_bad_checkpoints_give_clear_errors(tmp_path):
                 config=cfg,
                 resume=True,
                 progress=False,
-                make_env=fake_factory(),
             )
         )
     other = tiny_config(episodes=2, checkpoint_every=1, batch_size=16)
@@ -601,7 +453,6 @@ def test_bad_checkpoints_give_clear_errors(tmp_path):
                 config=other,
                 resume=True,
                 progress=False,
-                make_env=fake_factory(),
             )
         )
     foreign = tmp_path / "foreign.pt"
@@ -613,22 +464,29 @@ def test_bad_checkpoints_give_clear_errors(tmp_path):
     assert from_ck.param_hash() == load_policy(out / "policy.pt").param_hash()
 
 
-def test_nan_guard_stops_without_a_corrupt_checkpoint(tmp_path):
+def test_nan_guard_stops_without_a_corrupt_checkpoint(tmp_path, monkeypatch):
+    """A loss that turns NaN stops the run at the episode's end, naming the seed, and leaves the
+    last good checkpoint."""
+    from uavmj.agents.stacked import StackedDDPG
+
     out = tmp_path / "run"
     cfg = tiny_config(episodes=10, checkpoint_every=1)
-    with pytest.raises(NonFiniteError, match="non-finite reward"):
-        train(
-            RunSpec(
-                stage="stage1",
-                out=out,
-                config=cfg,
-                progress=False,
-                make_env=fake_factory(nan_at_episode=3),
-            )
-        )
+    update = StackedDDPG.update
+    calls = {"n": 0}
+
+    def poisoned(self, batch, ready=None):
+        calls["n"] += 1
+        losses = update(self, batch, ready)
+        if calls["n"] > 80:  # in episode 4 (30 steps each, updates from step 64)
+            losses["critic_loss"] = losses["critic_loss"] * float("nan")
+        return losses
+
+    monkeypatch.setattr(StackedDDPG, "update", poisoned)
+    with pytest.raises(NonFiniteError, match="seed 0: critic_loss is not finite in episode 4"):
+        train(RunSpec(stage="stage1", out=out, config=cfg, progress=False))
     ck = load_checkpoint(out / "checkpoint.pt")
-    assert ck["episode"] == 3  # the last good one
-    for nets in ck["agent"]["nets"].values():
+    assert ck["episode"] == 4  # the last good one
+    for nets in ck["agent"]["stacked"]["nets"].values():
         assert all(torch.isfinite(t).all() for t in nets.values())
     import json
 
@@ -708,7 +566,7 @@ def test_curriculum_end_to_end_on_the_real_tasks(tmp_path, capsys):
     with pytest.raises(PolicyError, match="say which side"):
         load_policy(duel_ck)
     duel_cols = _csv_rows(tmp_path / "maddpg" / "episodes.csv")[0]
-    assert {"return_attacker", "return_defender", "r_defender_sparse"} <= duel_cols.keys()
+    assert {"return_attacker", "return_defender", "sigma_defender"} <= duel_cols.keys()
     # a second call finds every run finished and changes nothing
     before = s1.param_hash()
     assert main(["curriculum", "--out", str(tmp_path), *args]) == 0

@@ -138,6 +138,10 @@ ROWS: list[tuple[str, int, tuple[str, ...]]] = [
     ("render --quiet --set sim.max_steps=0", 2, ("sim.max_steps",)),
     # ---- command-line arguments
     ("eval --stage stage9", 2, ("--stage", "stage9")),
+    ("train --seeds 3-1 --out {d}/tr", 2, ("--seeds", "seed range", "3-1")),
+    ("train --seeds 0-x --out {d}/tr", 2, ("--seeds", "0-x")),
+    ("train --seeds 0 --seed 1 --out {d}/tr", 2, ("--seed", "not allowed")),
+    ("curriculum --seeds ,, --out {d}/cu", 2, ("--seeds", "no seed")),
     ("eval --episodes 0", 2, ("--episodes", "0 must be at least 1")),
     ("eval --episodes -5", 2, ("--episodes", "-5")),
     ("eval --stage stage1 --defender heuristic", 2, ("--defender", "no defender flies")),

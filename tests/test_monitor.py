@@ -1,6 +1,6 @@
 """Noise-free evaluations during training (evals.csv, policy_best.pt) and fine-tuning
-(init_agent). The training runs use the tiny fake task of test_agents; the evaluations fly the
-actor on the real stage 1, batched."""
+(init_agent). The training runs are tiny real stage-1 runs (test_agents.tiny_config); the
+evaluations fly the actor on the real stage 1, batched."""
 
 from __future__ import annotations
 
@@ -15,7 +15,6 @@ from tests.test_agents import (
     _assert_same_nets,
     _csv_rows,
     _final_weights,
-    fake_factory,
     one_torch_thread,  # noqa: F401  (autouse fixture)
     tiny_config,
 )
@@ -29,8 +28,8 @@ EVAL_EPISODES = 40
 
 
 def _spec(out: Path, **kw) -> RunSpec:
-    # the shipped stage-1 actor, retrained on the fake task with fast learning rates: its win
-    # rate on the real stage 1 moves between evaluations
+    # the shipped stage-1 actor, retrained in short episodes with fast learning rates: its
+    # win rate on the real stage 1 moves between evaluations
     cfg = tiny_config(
         episodes=12,
         checkpoint_every=4,
@@ -44,7 +43,6 @@ def _spec(out: Path, **kw) -> RunSpec:
         config=cfg,
         seed=5,
         progress=False,
-        make_env=fake_factory(),
         init_actor="shipped:stage1_attacker",
     )
     base.update(kw)
@@ -90,7 +88,7 @@ def test_evaluations_log_and_best_policy(tmp_path):
     )
     assert res["outcomes"]["target_reached"] / EVAL_EPISODES == pytest.approx(rates[best_i])
     ck = load_checkpoint(out / "checkpoint.pt")
-    assert ck["best"] == {"episode": best["episodes"], "win_rate": pytest.approx(rates[best_i])}
+    assert ck["best"][0] == {"episode": best["episodes"], "win_rate": pytest.approx(rates[best_i])}
     if best_i != len(rows) - 1:  # the last actor is not the kept one
         assert not torch.equal(
             load_policy(out / "policy.pt").actor.net[0].weight,
@@ -121,9 +119,9 @@ def test_evaluations_leave_training_and_resume_unchanged(tmp_path):
 def test_init_agent_starts_from_the_checkpoint(tmp_path):
     cfg = tiny_config(episodes=6, checkpoint_every=3)
     src = tmp_path / "src"
-    train(RunSpec(stage="stage1", out=src, config=cfg, progress=False, make_env=fake_factory()))
+    train(RunSpec(stage="stage1", out=src, config=cfg, progress=False))
     source = load_checkpoint(src / "checkpoint.pt")
-    n = int(source["buffer"]["size"])
+    n = int(source["buffer"]["size"][0])
 
     # no updates (learning_starts above what the buffer will hold): the networks stay the source's
     frozen = tiny_config(episodes=1, checkpoint_every=1, learning_starts=5000)
@@ -134,17 +132,15 @@ def test_init_agent_starts_from_the_checkpoint(tmp_path):
             out=ft,
             config=frozen,
             progress=False,
-            make_env=fake_factory(),
             init_agent=src,
             seed=9,
         )
     )
     assert res.updates == 0
-    _assert_same_nets(source["agent"]["nets"], _final_weights(ft))
+    _assert_same_nets(source["agent"]["stacked"]["nets"], _final_weights(ft))
     after = load_checkpoint(ft / "checkpoint.pt")["buffer"]
-    assert int(after["size"]) > n  # the source's transitions, then this run's
-    for k, v in source["buffer"]["data"].items():
-        assert torch.equal(after["data"][k][:n], v), k
+    assert int(after["size"][0]) > n  # the source's transitions, then this run's
+    assert torch.equal(after["data"][0, :n], source["buffer"]["data"][0, :n])
 
     with pytest.raises(CheckpointError, match="stage = 'stage1'"):
         train(
@@ -153,7 +149,6 @@ def test_init_agent_starts_from_the_checkpoint(tmp_path):
                 out=tmp_path / "bad",
                 config=frozen,
                 progress=False,
-                make_env=fake_factory(),
                 init_agent=src / "checkpoint.pt",
             )
         )
@@ -201,14 +196,13 @@ def test_fine_tune_log_continues_the_source_curve_and_best_is_the_run_policy(tmp
 
     cfg = tiny_config(episodes=5, checkpoint_every=5)
     src, ft = tmp_path / "src", tmp_path / "ft"
-    train(RunSpec(stage="stage1", out=src, config=cfg, progress=False, make_env=fake_factory()))
+    train(RunSpec(stage="stage1", out=src, config=cfg, progress=False))
     train(
         RunSpec(
             stage="stage1",
             out=ft,
             config=replace_episodes(cfg, 3),
             progress=False,
-            make_env=fake_factory(),
             init_agent=src / "checkpoint.pt",
         )
     )
@@ -279,7 +273,6 @@ def test_prior_weight_pulls_the_actor_to_the_pilot():
                 out=Path("/nonexistent/never-written"),
                 config=tiny_config(prior_weight=1.0),
                 progress=False,
-                make_env=fake_factory(),
             )
         )
 

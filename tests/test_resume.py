@@ -1,8 +1,7 @@
 """Training resume safety: the scenario-file position, a changed ``ddpg.episodes`` (``--extend``),
 damaged or foreign checkpoints, and directory fsyncs after the atomic replace.
 
-The runs use the tiny fake task of test_agents, except the scenario-file test, which needs the
-real stage-1 task (its layouts come from the file)."""
+The runs are tiny real stage-1 runs (test_agents.tiny_config)."""
 
 from __future__ import annotations
 
@@ -18,7 +17,6 @@ from tests.test_agents import (
     _assert_same_nets,
     _csv_rows,
     _final_weights,
-    fake_factory,
     one_torch_thread,  # noqa: F401  (autouse fixture)
     tiny_config,
 )
@@ -28,13 +26,12 @@ from uavmj.agents.training import RunSpec, train
 from uavmj.sim.config import Config, replace
 
 
-def _fake(out: Path, config: Config, **kw) -> RunSpec:
+def _small(out: Path, config: Config, **kw) -> RunSpec:
     return RunSpec(
         stage=kw.pop("stage", "stage1"),
         out=out,
         config=config,
         progress=False,
-        make_env=fake_factory(),
         **kw,
     )
 
@@ -72,7 +69,7 @@ def test_resume_goes_on_in_the_scenario_file(tmp_path):
     train(spec(tmp_path / "full"))
     part = tmp_path / "part"
     assert not train(spec(part, stop_after=4)).done
-    assert load_checkpoint(part / "checkpoint.pt")["scenario_index"] == 4
+    assert load_checkpoint(part / "checkpoint.pt")["scenario_index"] == [4]
     assert train(spec(part, resume=True)).done
     full_rows = _csv_rows(tmp_path / "full" / "episodes.csv")
     assert _csv_rows(part / "episodes.csv") == full_rows
@@ -82,15 +79,15 @@ def test_resume_goes_on_in_the_scenario_file(tmp_path):
 # ----------------------------------------------------------------------------- --extend
 def test_changing_episodes_on_resume_needs_extend(tmp_path, capsys):
     out = tmp_path / "run"
-    train(_fake(out, tiny_config(episodes=6, checkpoint_every=3), stop_after=3))
+    train(_small(out, tiny_config(episodes=6, checkpoint_every=3), stop_after=3))
     longer = tiny_config(episodes=10, checkpoint_every=3)
     with pytest.raises(CheckpointError, match=r"ddpg.episodes = 6, now 10.*--extend"):
-        train(_fake(out, longer, resume=True))
+        train(_small(out, longer, resume=True))
     with pytest.raises(ValueError, match="needs resume"):
-        _fake(out, longer, extend=True).validate()
+        _small(out, longer, extend=True).validate()
 
     capsys.readouterr()
-    res = train(_fake(out, longer, resume=True, extend=True))
+    res = train(_small(out, longer, resume=True, extend=True))
     printed = capsys.readouterr().out
     assert "ddpg.episodes 6 -> 10" in printed
     assert "epsilon 0.1 -> 0 and sigma 3 -> 0 m/s^2 over 10 episodes, reaching 0 at episode 9" in (
@@ -112,7 +109,7 @@ def test_changing_episodes_on_resume_needs_extend(tmp_path, capsys):
     info = json.loads((out / "run.json").read_text())
     assert info["episodes"] == 10 and info["extended"] == [{"at_episode": 3, "from": 6, "to": 10}]
     # the checkpoint now holds the new length: resuming again needs no --extend
-    train(_fake(out, longer, resume=True))
+    train(_small(out, longer, resume=True))
 
 
 def test_cli_extend_flag():
@@ -133,24 +130,24 @@ def test_an_older_checkpoint_without_a_new_key_resumes(tmp_path):
     """A config key added after the checkpoint was written counts as its default."""
     out = tmp_path / "run"
     cfg = tiny_config(episodes=4, checkpoint_every=2)
-    train(_fake(out, cfg, stop_after=2))
+    train(_small(out, cfg, stop_after=2))
     ck = load_checkpoint(out / "checkpoint.pt")
     del ck["config"]["ddpg"]["prior_weight"]
     del ck["scenario_index"]  # not written before the scenario position was saved
     save_checkpoint(out / "checkpoint.pt", ck)
-    assert train(_fake(out, cfg, resume=True)).done
+    assert train(_small(out, cfg, resume=True)).done
 
 
 # ----------------------------------------------------------------------------- bad checkpoints
 def _resume_error(out: Path, **kw) -> str:
     with pytest.raises(CheckpointError) as info:
-        train(_fake(out, tiny_config(episodes=2, checkpoint_every=1), resume=True, **kw))
+        train(_small(out, tiny_config(episodes=2, checkpoint_every=1), resume=True, **kw))
     return str(info.value)
 
 
 def test_damaged_or_foreign_checkpoints_are_named(tmp_path):
     out = tmp_path / "run"
-    train(_fake(out, tiny_config(episodes=2, checkpoint_every=1)))
+    train(_small(out, tiny_config(episodes=2, checkpoint_every=1)))
     ck = out / "checkpoint.pt"
     good = ck.read_bytes()
     expected = "expected a ddpg stage1 checkpoint (attacker, seed 0)"
@@ -184,7 +181,7 @@ def test_damaged_or_foreign_checkpoints_are_named(tmp_path):
 
     # another algorithm: a MADDPG duel run's checkpoint where a DDPG stage-1 run is resumed
     duel = tmp_path / "duel"
-    train(_fake(duel, tiny_config(episodes=2, checkpoint_every=1), stage="duel", algo="maddpg"))
+    train(_small(duel, tiny_config(episodes=2, checkpoint_every=1), stage="duel", algo="maddpg"))
     msg = _resume_error(duel)
     assert "algo = 'maddpg', this run has algo = 'ddpg'" in msg
     assert "the file is a maddpg duel checkpoint (attacker+defender, seed 0, episode 2)" in msg
@@ -228,7 +225,7 @@ def test_atomic_writes_fsync_the_directory_after_the_rename(tmp_path, monkeypatc
     # a training run's checkpoints and policy exports do the same, and the episode log reaches
     # the disk before the checkpoint that counts its rows
     events.clear()
-    train(_fake(tmp_path / "train", tiny_config(episodes=2, checkpoint_every=2)))
+    train(_small(tmp_path / "train", tiny_config(episodes=2, checkpoint_every=2)))
     names = [e[1] for e in events if e[0] == "replace"]
     assert "checkpoint.pt" in names and "policy.pt" in names
     for i, e in enumerate(events):

@@ -256,6 +256,7 @@ class BatchEnv:
         self.episode = np.full(n, -1, dtype=np.int64)
         self._ids = np.zeros(0, dtype=np.int32)
         self.obstacles = np.zeros((n, m.nmocap, 3))
+        self._clear()  # no world running until reset() or restart()
         #: wall seconds this env has spent inside MuJoCo's C calls since it was made:
         #: ``physics`` (the dynamic model's substeps) and ``rays`` (the lidar casts)
         self.mujoco_seconds = {"physics": 0.0, "rays": 0.0}
@@ -395,7 +396,12 @@ class BatchEnv:
         eps = np.arange(self.n_worlds) if episodes is None else np.asarray(episodes, dtype=int)
         if eps.ndim != 1 or len(eps) > self.n_worlds or len(eps) == 0:
             raise ValueError(f"episodes must be 1 to {self.n_worlds} episode indices")
-        # every world done and empty compact arrays, then the one start path of restart()
+        self._clear()
+        self._start(np.arange(len(eps)), [self.scenario(e) for e in eps], eps)
+        return self.observation()
+
+    def _clear(self) -> None:
+        """Every world done, empty compact arrays (then :meth:`_start` adds worlds)."""
         self.episode[:] = -1
         self.done[:] = True
         self.outcome[:] = RUNNING
@@ -416,8 +422,6 @@ class BatchEnv:
         if self.model_name == "dynamic":
             self._act = {u: np.zeros(0) for u in self.active_uavs}
             self._warm = {u: np.zeros((0, 3)) for u in self.active_uavs}
-        self._start(np.arange(len(eps)), [self.scenario(e) for e in eps], eps)
-        return self.observation()
 
     def restart(
         self,

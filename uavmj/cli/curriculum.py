@@ -6,7 +6,9 @@ Example::
 
 Runs ``stage1``, ``stage2``, ``stage3_transfer``, ``stage3_scratch`` and ``maddpg`` in order
 (see :mod:`uavmj.agents.curriculum`); each resumes from its checkpoint if present and is skipped
-if finished, so the same command continues an interrupted curriculum.
+if finished, so the same command continues an interrupted curriculum. ``--seeds 0-9`` trains
+every run for all seeds at once into ``OUT/seed_<k>/<run>/`` (group checkpoints in
+``OUT/groups/<run>/``).
 """
 
 from __future__ import annotations
@@ -66,6 +68,7 @@ def run(args: argparse.Namespace) -> int:
         args.out,
         config,
         seed=args.seed,
+        seeds=args.seeds,
         only=only,
         finetune=args.finetune,
         on_result=lambda name, result: print(f"[{name}] " + report(result), flush=True),

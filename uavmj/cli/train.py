@@ -9,6 +9,13 @@ Examples::
     uavmj train --algo maddpg --stage duel --out runs/maddpg
     uavmj train --stage stage1 --init-agent runs/stage1 --episodes 300 \\
         --eval-every 25 --out runs/stage1_finetune
+    uavmj train --stage stage1 --seeds 0-15 --out runs/s1x16     # runs/s1x16/seed_<k>/
+    uavmj train --stage stage2 --seeds 0-15 --attacker 'runs/s1x16/seed_{seed}' --out runs/s2x16
+
+``--seed k`` trains one seed into OUT itself; ``--seeds`` trains K seeds in one process
+(:mod:`uavmj.agents.trainer`), each into ``OUT/seed_<k>/`` (a run directory, usable as a policy
+SPEC or ``--init-agent``), with the group's checkpoint in ``OUT/checkpoint.pt``. A policy SPEC
+with ``{seed}`` gives each seed its own opponent / initial actor.
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ from uavmj.cli.errors import (
     nonnegative_int,
     positive_int,
 )
+from uavmj.experiments.sweep import SweepError, parse_seeds
 from uavmj.sim.config import Config
 from uavmj.tasks.stages import ALL_TASKS, STAGES
 
@@ -58,11 +66,27 @@ def add_config_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def seed_range(text: str) -> tuple[int, ...]:
+    """argparse ``type=``: ``0-15``, ``0,3,5``, ``0-3,8`` -> sorted distinct seeds."""
+    try:
+        return tuple(parse_seeds(text))
+    except SweepError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
 def add_common_arguments(parser: argparse.ArgumentParser, *, resume: bool = True) -> None:
     """Options shared by ``train`` and ``curriculum`` (which always resumes: no ``--resume``)."""
     add_config_arguments(parser)
     r = parser.add_argument_group("run")
-    r.add_argument("--seed", type=nonnegative_int, default=0, help="run seed (default 0)")
+    seeds = r.add_mutually_exclusive_group()
+    seeds.add_argument("--seed", type=nonnegative_int, default=0, help="run seed (default 0)")
+    seeds.add_argument(
+        "--seeds",
+        type=seed_range,
+        metavar="RANGE",
+        help="train these seeds together in one process, e.g. 0-15, 0,3,5 or 0-3,8: each "
+        "into OUT/seed_<k>/ (curriculum: OUT/seed_<k>/<run>/)",
+    )
     if resume:
         r.add_argument("--resume", action="store_true", help="continue from OUT's checkpoint.pt")
         r.add_argument(
@@ -192,6 +216,7 @@ def spec_from_args(args: argparse.Namespace) -> RunSpec:
         config=config,
         algo=algo,
         seed=args.seed,
+        seeds=getattr(args, "seeds", None),
         opponent=opponent,
         init_actor=init,
         init_agent=args.init_agent,
@@ -220,17 +245,20 @@ def check_policies(spec: RunSpec) -> None:
     from uavmj.agents.policy import PolicyError, load_policy, resolve_policy
 
     side = STAGES[spec.stage].opponent
-    if isinstance(spec.opponent, (str, Path)) and side is not None:
-        resolve_policy(spec.opponent, side, spec.config, flag=f"--{side}")
-    if isinstance(spec.init_actor, (str, Path)):
+    for opponent in dict.fromkeys(map(str, spec.per_seed(spec.opponent))):
+        if opponent != "None" and side is not None and isinstance(spec.opponent, (str, Path)):
+            resolve_policy(opponent, side, spec.config, flag=f"--{side}")
+    if not isinstance(spec.init_actor, (str, Path)):
+        return
+    for init in dict.fromkeys(map(str, spec.per_seed(spec.init_actor))):
         try:
-            source = load_policy(spec.init_actor)
+            source = load_policy(init)
         except PolicyError as e:
             raise PolicyError(f"--init-actor: {e}") from None
         want = 4 + spec.config.lidar.n_rays
         if getattr(source, "obs_dim", want) != want:
             raise PolicyError(
-                f"--init-actor {spec.init_actor}: the policy takes observations of length "
+                f"--init-actor {init}: the policy takes observations of length "
                 f"{source.obs_dim}, but this run's are of length {want} "
                 f"(lidar.n_rays = {spec.config.lidar.n_rays})"
             )
@@ -241,11 +269,13 @@ def report(result: RunResult) -> str:
     if result.session_episodes == 0:
         return f"{result.out}: already finished ({result.episodes} episodes)"
     means = ", ".join(f"{s} {v:.2f}" for s, v in result.mean100.items())
+    k = len(result.per_seed)
+    group = f" ({k} seeds; idle at barriers {result.idle_fraction:.1%})" if k > 1 else ""
     return (
-        f"{result.out}: {result.episodes} episodes, {result.env_steps} env steps, "
+        f"{result.out}{group}: {result.episodes} episodes, {result.env_steps} env steps, "
         f"{result.updates} updates in {result.wall_s:.0f} s; mean of last 100 returns: {means}; "
         f"success {result.success100:.1%}; {result.env_steps_per_s:.0f} env-steps/s, "
-        f"{result.updates_per_s:.0f} updates/s"
+        f"{result.updates_per_s:.0f} {'seed-' if k > 1 else ''}updates/s"
     )
 
 

@@ -1,0 +1,273 @@
+"""The K-seed trainer (uavmj.agents.trainer): seed independence, kill -9 and resume, layouts,
+per-seed opponents, fine-tuning from one seed of a group, the dynamic model, the curriculum.
+
+Real tasks with tiny settings: short episodes (``sim.max_steps``), small buffers and early
+learning, so a few hundred updates take seconds.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from uavmj.agents.checkpoint import load_checkpoint
+from uavmj.agents.exploration import StackedNoise, schedule, schedule_arrays
+from uavmj.agents.policy import load_policy
+from uavmj.agents.training import RunSpec, train
+from uavmj.sim.config import Config, apply_overrides
+from uavmj.sim.scenarios import episode_scenario, training_scenario
+
+SMALL = [
+    "sim.max_steps=40",
+    "ddpg.buffer_size=150",
+    "ddpg.learning_starts=60",
+    "ddpg.batch_size=16",
+    "ddpg.checkpoint_every=3",
+]
+
+
+def small(episodes: int = 6, *extra: str) -> Config:
+    return apply_overrides(Config(), [f"ddpg.episodes={episodes}", *SMALL, *extra])
+
+
+def rows(path: Path, drop=("wall_s",)) -> list[dict]:
+    with open(path) as f:
+        return [{k: v for k, v in r.items() if k not in drop} for r in csv.DictReader(f)]
+
+
+def nets(path: Path, seed: int) -> dict[str, torch.Tensor]:
+    """Seed ``seed``'s stacked networks and optimiser moments in a group checkpoint."""
+    ck = load_checkpoint(path)
+    i = list(ck["seeds"]).index(seed)
+    st = ck["agent"]["stacked"]
+    out = {}
+    for name, sd in st["nets"].items():
+        for key, t in sd.items():
+            out[f"{name}.{key}"] = t[i]
+    for opt in ("actor_opt", "critic_opt"):
+        for j, t in enumerate(st[opt]["exp_avg"] + st[opt]["exp_avg_sq"]):
+            out[f"{opt}.{j}"] = t[i]
+    return out
+
+
+def test_seed_k_does_not_depend_on_the_other_seeds(tmp_path):
+    """Seeds 2 and 3 trained beside {0, 1} and beside {4, 5}: identical logs, bitwise weights."""
+    cfg = small(8)
+    a = train(RunSpec("stage1", tmp_path / "a", cfg, seeds=(0, 1, 2, 3), progress=False))
+    b = train(RunSpec("stage1", tmp_path / "b", cfg, seeds=(2, 3, 4, 5), progress=False))
+    assert a.done and b.done
+    for seed in (2, 3):
+        ra = rows(tmp_path / "a" / f"seed_{seed}" / "episodes.csv")
+        rb = rows(tmp_path / "b" / f"seed_{seed}" / "episodes.csv")
+        assert len(ra) == 8 and ra == rb
+        wa, wb = (
+            nets(tmp_path / "a" / "checkpoint.pt", seed),
+            nets(tmp_path / "b" / "checkpoint.pt", seed),
+        )
+        for key in wa:
+            assert torch.equal(wa[key], wb[key]), key  # bitwise (stacks of >= 2 members)
+        pa = load_policy(tmp_path / "a" / f"seed_{seed}").param_hash()
+        assert pa == load_policy(tmp_path / "b" / f"seed_{seed}").param_hash()
+    ups = [r.updates for r in a.per_seed]
+    assert min(ups) > 100 and sum(ups) == a.updates  # a few hundred updates each
+    # different seeds learn differently
+    assert rows(tmp_path / "a" / "seed_0" / "episodes.csv") != rows(
+        tmp_path / "a" / "seed_1" / "episodes.csv"
+    )
+
+
+def test_one_seed_run_is_the_k1_case_of_the_same_trainer(tmp_path):
+    """``seed=k`` writes into ``out`` itself; its episodes equal seed k's in a group up to the
+    last bits of a 1-member stack (the critic's 64 -> 1 layer, docs in agents/stacked.py)."""
+    cfg = small(3, "ddpg.learning_starts=1000")  # no updates: the trajectories are exact
+    one = train(RunSpec("stage1", tmp_path / "one", cfg, seed=5, progress=False))
+    grp = train(RunSpec("stage1", tmp_path / "grp", cfg, seeds=(4, 5), progress=False))
+    assert one.out == tmp_path / "one" and (tmp_path / "one" / "policy.pt").is_file()
+    assert rows(tmp_path / "one" / "episodes.csv") == rows(grp.out / "seed_5" / "episodes.csv")
+    assert load_checkpoint(tmp_path / "one" / "checkpoint.pt")["seed"] == 5
+
+
+def test_noise_is_per_seed_episode_and_step():
+    noise = StackedNoise([0, 1, 2])
+    mu = np.zeros((3, 1, 2))
+    ep, st = np.array([4, 4, 4]), np.array([7, 7, 7])
+    e, s = np.zeros((3, 1)), np.full((3, 1), 0.5)
+    a = noise(np.arange(3), mu, ep, st, e, s)
+    # seed 1's row alone gives the same numbers
+    b = noise(np.array([1]), mu[:1], ep[:1], st[:1], e[:1], s[:1])
+    assert np.array_equal(a[1], b[0]) and not np.array_equal(a[0], a[1])
+    # Gaussian with the schedule's sigma, epsilon-random with its probability
+    n = 20000
+    many = StackedNoise(range(n))
+    g = many(
+        np.arange(n),
+        np.zeros((n, 1, 2)),
+        np.zeros(n, int),
+        np.zeros(n, int),
+        np.zeros((n, 1)),
+        np.full((n, 1), 0.15),
+    )
+    assert g.std() == pytest.approx(0.15, rel=0.03) and abs(g.mean()) < 0.01
+    u = many(
+        np.arange(n),
+        np.zeros((n, 1, 2)),
+        np.zeros(n, int),
+        np.zeros(n, int),
+        np.full((n, 1), 0.1),
+        np.zeros((n, 1)),
+    )
+    assert np.mean(np.any(u != 0, axis=(1, 2))) == pytest.approx(0.1, abs=0.01)
+    cfg = Config()
+    eps, sig = schedule_arrays(cfg.ddpg, np.array([0, 700, 1499]), cfg.attacker)
+    for j, k in enumerate((0, 700, 1499)):
+        assert (eps[j], sig[j]) == pytest.approx(schedule(cfg.ddpg, k, cfg.attacker))
+
+
+def test_training_layouts_are_their_own_stream():
+    cfg = Config()
+    train_sc = {
+        training_scenario(cfg, s, k).sorted_obstacles().tobytes()
+        for s in range(3)
+        for k in range(20)
+    }
+    eval_sc = {
+        episode_scenario(cfg, s, k).sorted_obstacles().tobytes()
+        for s in range(3)
+        for k in range(20)
+    }
+    assert len(train_sc) == 60 and not train_sc & eval_sc
+    again = training_scenario(cfg, 1, 2).sorted_obstacles()
+    assert np.array_equal(training_scenario(cfg, 1, 2).sorted_obstacles(), again)
+
+
+def _cli(out: Path, episodes: int, *extra: str) -> list[str]:
+    sets = [x for kv in SMALL for x in ("--set", kv)]
+    return [
+        "train",
+        "--stage",
+        "stage1",
+        "--seeds",
+        "0-3",
+        "--out",
+        str(out),
+        "--episodes",
+        str(episodes),
+        *sets,
+        "--no-progress",
+        *extra,
+    ]
+
+
+def test_kill_9_and_resume_k4_matches_uninterrupted_run(tmp_path):
+    from uavmj.cli import main
+
+    episodes = 15
+    assert main(_cli(tmp_path / "full", episodes)) == 0
+    out = tmp_path / "killed"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "uavmj", *_cli(out, episodes)],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    log = out / "seed_3" / "episodes.csv"
+    deadline = time.time() + 90
+    while time.time() < deadline and proc.poll() is None:
+        n = len(log.read_text().splitlines()) - 1 if log.exists() else 0
+        if n >= 5:  # past the checkpoint of episode 3, before the end
+            break
+        time.sleep(0.01)
+    killed_mid_run = proc.poll() is None
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert killed_mid_run, proc.stderr.read().decode()
+    assert load_checkpoint(out / "checkpoint.pt")["episode"] < episodes
+    assert main([*_cli(out, episodes), "--resume"]) == 0
+    for seed in range(4):
+        full, res = tmp_path / "full" / f"seed_{seed}", out / f"seed_{seed}"
+        r = rows(res / "episodes.csv")
+        assert [x["episode"] for x in r] == [str(k) for k in range(episodes)]
+        assert rows(full / "episodes.csv") == r
+        assert load_policy(full).param_hash() == load_policy(res).param_hash()
+    wf, wk = nets(tmp_path / "full" / "checkpoint.pt", 2), nets(out / "checkpoint.pt", 2)
+    assert all(torch.equal(wf[k], wk[k]) for k in wf)
+
+
+def test_per_seed_opponents_and_fine_tuning_from_one_seed(tmp_path):
+    cfg = small(3)
+    s1 = train(RunSpec("stage1", tmp_path / "s1", cfg, seeds=(0, 1), progress=False))
+    opp = str(tmp_path / "s1" / "seed_{seed}")
+    s2 = train(
+        RunSpec(
+            "stage2",
+            tmp_path / "s2",
+            cfg,
+            seeds=(0, 1),
+            opponent=opp,
+            init_actor=opp,
+            progress=False,
+        )
+    )
+    assert s2.done
+    ck = load_checkpoint(tmp_path / "s2" / "checkpoint.pt")
+    h = [load_policy(tmp_path / "s1" / f"seed_{k}").param_hash() for k in (0, 1)]
+    assert ck["opponent_hash"] == h and h[0] != h[1]
+    # fine-tune seed 1 alone from its slice of the stage-1 group
+    ft = train(
+        RunSpec(
+            "stage1",
+            tmp_path / "ft",
+            small(2, "ddpg.learning_starts=0"),
+            seed=1,
+            init_agent=tmp_path / "s1" / "seed_1",
+            progress=False,
+        )
+    )
+    src = load_checkpoint(tmp_path / "s1" / "checkpoint.pt")["buffer"]
+    assert ft.done and s1.per_seed[1].updates > 0
+    dst = load_checkpoint(tmp_path / "ft" / "checkpoint.pt")["buffer"]
+    # 120 transitions came along, 80 new ones fill the 150 (80 alone without the carry)
+    assert int(src["size"][1]) == 120 and int(dst["size"][0]) == 150
+
+
+@pytest.mark.parametrize("stage,algo", [("duel", "maddpg"), ("stage1", "ddpg")])
+def test_dynamic_model_and_maddpg_go_through_the_same_trainer(tmp_path, stage, algo):
+    cfg = small(3, "sim.model='dynamic'" if stage == "stage1" else "sim.max_steps=30")
+    res = train(RunSpec(stage, tmp_path / "r", cfg, algo=algo, seeds=(0, 1), progress=False))
+    assert res.done and res.updates > 0
+    for k in (0, 1):
+        assert len(rows(tmp_path / "r" / f"seed_{k}" / "episodes.csv")) == 3
+
+
+def test_curriculum_with_seeds(tmp_path):
+    from uavmj.cli import main
+
+    sets = [x for kv in SMALL for x in ("--set", kv)]
+    args = [
+        "curriculum",
+        "--seeds",
+        "0,2",
+        "--out",
+        str(tmp_path),
+        "--episodes",
+        "2",
+        *sets,
+        "--no-progress",
+    ]
+    assert main(args) == 0
+    for k in (0, 2):
+        for name in ("stage1", "stage2", "stage3_transfer", "stage3_scratch", "maddpg"):
+            d = tmp_path / f"seed_{k}" / name
+            assert (d / "run.json").is_file() and len(rows(d / "episodes.csv")) == 2
+    assert (tmp_path / "groups" / "stage2" / "checkpoint.pt").is_file()
+    assert main(args) == 0  # finished: skipped
