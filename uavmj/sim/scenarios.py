@@ -371,8 +371,10 @@ def scenario_list(
     """Fixed layouts of an environment or batch from any accepted form, or None to sample.
 
     Accepted: None (sample), a :class:`Scenario`, a scenario dict, a JSON-lines file path, or a
-    sequence of scenarios and dicts. With ``config`` every layout is checked against it
-    (:func:`validate_scenario`). An empty sequence and layouts with different obstacle radii
+    sequence of scenarios and dicts. With ``config`` every file line and dict is checked against
+    it (:func:`validate_scenario`); :class:`Scenario` objects pass as they are (they come from the
+    sampler or from a file read with a config, and checking 10,000 of them again would cost a
+    tenth of a batch evaluation). An empty sequence and layouts with different obstacle radii
     (one compiled model holds one set of radii) raise :class:`ScenarioError`; ``what`` names the
     consumer in that message.
     """
@@ -386,7 +388,7 @@ def scenario_list(
         for k, s in enumerate(items):
             where = f"scenario {k + 1}"
             if isinstance(s, Scenario):
-                out.append(validate_scenario(s, config, where) if config is not None else s)
+                out.append(s)
             else:
                 out.append(parse_scenario(dict(s), where, config))
     if not out:
