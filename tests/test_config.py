@@ -45,7 +45,7 @@ def test_defaults_are_table_3():
     assert c.defender.start_heading_rad == pytest.approx(5 * math.pi / 4)
     assert (c.target.x_km, c.target.y_km, c.target.radius_km) == (95, 75, 5)
     assert c.target.kill_radius_km == 1
-    assert c.sim.ctrl_dt_s == 1 and c.sim.max_steps == 500 and c.sim.n_substeps == 20
+    assert c.sim.ctrl_dt_s == 1 and c.sim.max_steps == 500 and c.sim.n_substeps == 5
     d = c.ddpg
     assert (d.gamma, d.tau, d.buffer_size, d.batch_size) == (0.95, 0.01, 100_000, 64)
     assert (d.actor_lr, d.critic_lr, d.episodes) == (1e-5, 1e-4, 1500)

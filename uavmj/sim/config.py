@@ -325,7 +325,9 @@ class SimConfig(_Validated):
         doc="kinematic (paper eq. 3 written into qpos) or dynamic (MuJoCo actuators)",
     )
     ctrl_dt_s: float = _f(1.0, 0.001, 100.0, doc="control step dT (paper: 1 s)")
-    sim_dt_s: float = _f(0.05, 1e-5, 10.0, doc="physics substep of the dynamic model")
+    sim_dt_s: float = _f(
+        0.2, 1e-5, 10.0, doc="physics substep of the dynamic model (results/substeps.md)"
+    )
     max_steps: int = _f(500, 1, 10**6, doc="steps before truncation (paper: 500)")
 
     _prefix = "sim."
