@@ -265,6 +265,10 @@ WORLD_BAD = [
     ({"obstacles": [], "defender": _start(y=80.0)}, ["field 'defender'", "not inside"]),
     ({"obstacles": [[4, 4, 3]], "attacker": _start()}, ["field 'attacker'", "inside 'obst"]),
     ({"obstacles": [[4, 4, 3]]}, ["the config's attacker start", "inside 'obstacles[0]'"]),
+    # the hull (0.5 km) counts: centre outside the obstacle / inside the arena is not enough
+    ({"obstacles": [[10, 2.5, 7.2]], "attacker": _start()}, ["inside 'obstacles[0]'", "hull"]),
+    ({"obstacles": [], "attacker": _start(x=0.3)}, ["field 'attacker'", "with its hull"]),
+    ({"obstacles": [], "defender": _start(x=90, y=79.6)}, ["field 'defender'", "hull"]),
     ({"obstacles": [], "attacker": _start(speed=0.35)}, ["'attacker'.speed", "[0, 0.34]"]),
     ({"obstacles": [], "defender": _start(x=90, speed=0.31)}, ["'defender'.speed", "0.3]"]),
 ]
@@ -295,9 +299,13 @@ def test_validate_scenario_follows_the_config():
     assert validate_scenario(fast, apply_overrides(Config(), ["attacker.max_speed_kmps=0.4"]))
     far = parse_scenario({"obstacles": [[150, 40, 4]]})
     assert validate_scenario(far, apply_overrides(Config(), ["arena.x_max_km=200"]))
-    # touching (not overlapping) obstacles and a start beside one are fine
-    touching = parse_scenario({"obstacles": [[40, 40, 5], [49, 40, 4]], "attacker": _start(x=35)})
+    # touching (not overlapping) obstacles and a start whose hull touches one are fine
+    touching = parse_scenario(
+        {"obstacles": [[40, 40, 5], [49, 40, 4]], "attacker": _start(x=34.5, y=40)}
+    )
     assert validate_scenario(touching, Config()) is touching
+    thin = parse_scenario({"obstacles": [[10, 2.5, 7.2]], "attacker": _start()})
+    assert validate_scenario(thin, apply_overrides(Config(), ["attacker.hull_radius_km=0.2"]))
     for k in range(50):  # the sampler's layouts always pass
         validate_scenario(sample_scenario(Config(), np.random.default_rng(k)), Config())
 

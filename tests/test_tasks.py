@@ -250,11 +250,14 @@ def test_lidar_term_and_optimal_ray_with_obstacle_straight_ahead():
 
 @pytest.mark.parametrize("model", MODELS)
 def test_collision_with_obstacle_ends_with_penalty(model):
-    start = pose(50.8, 40.0, 0.0, 0.34)
+    # the hull (0.5 km) just clear of the obstacle; the centre is inside it after 2 steps
+    start = pose(50.5, 40.0, 0.0, 0.34)
     env = tasks.load(
         "stage1", model=model, scenario={"obstacles": [[55.0, 40.0, 4.0]], "attacker": start}
     )
     env.reset()
+    ts = env.step(np.array([0.0, 0.0]))
+    assert not ts.last()
     ts = env.step(np.array([0.0, 0.0]))
     assert ts.last() and ts.discount == 0.0
     assert env.task.outcome == "attacker_hit_obstacle"
@@ -263,9 +266,11 @@ def test_collision_with_obstacle_ends_with_penalty(model):
 
 @pytest.mark.parametrize("model", MODELS)
 def test_boundary_ends_with_penalty(model):
-    start = pose(99.9, 40.0, 0.0, 0.3)
+    start = pose(99.5, 40.0, 0.0, 0.3)  # the hull touches the wall x = 100
     env = tasks.load("stage1", model=model, scenario={"obstacles": FAR_OBSTACLE, "attacker": start})
     env.reset()
+    ts = env.step(np.array([1.0, 0.0]))
+    assert not ts.last()
     ts = env.step(np.array([1.0, 0.0]))
     assert ts.last() and env.task.outcome == "attacker_out_of_bounds"
     assert env.task.reward_terms["attacker"]["sparse"] == -10.0
@@ -345,17 +350,21 @@ def test_stage3_attacker_passing_defender_ends_early():
 
 
 def test_stage2_defender_collisions():
-    scen = {"obstacles": [[90.0, 77.5, 4.0]], "defender": pose(94.2, 77.5, math.pi, 0.3)}
+    # hull (0.5 km) clear of the obstacle at the start, centre inside it after 2 steps at 0.3 km/s
+    scen = {"obstacles": [[90.0, 77.5, 4.0]], "defender": pose(94.55, 77.5, math.pi, 0.3)}
     env = tasks.load("stage2", scenario=scen)
     env.reset()
+    ts = env.step(np.array([0.0, 0.0]))
+    assert env.task.outcome is None
     ts = env.step(np.array([0.0, 0.0]))
     assert env.task.outcome == "defender_hit_obstacle" and ts.discount == 0.0
     assert ts.reward == pytest.approx(sum(env.task.reward_terms["defender"].values()))
     assert env.task.reward_terms["defender"]["sparse"] == -10.0
-    scen = {"obstacles": FAR_OBSTACLE, "defender": pose(97.5, 79.9, math.pi / 2, 0.3)}
+    scen = {"obstacles": FAR_OBSTACLE, "defender": pose(97.5, 79.5, math.pi / 2, 0.3)}
     env = tasks.load("stage2", scenario=scen)
     env.reset()
-    env.step(np.array([0.0, 0.0]))
+    for _ in range(2):
+        env.step(np.array([0.0, 0.0]))
     assert env.task.outcome == "defender_out_of_bounds"
 
 

@@ -273,9 +273,8 @@ def validate_scenario(sc: Scenario, config: Config, where: str = "scenario") -> 
     Raises :class:`ScenarioError` (prefixed by ``where``, e.g. ``"layouts.jsonl:3"``) for an
     obstacle whose centre is outside the arena, two overlapping obstacles while
     ``obstacles.allow_overlap`` is false, a start (the scenario's or, where it has none, the
-    config's) on or outside the arena boundary or on or inside an obstacle circle (where the
-    termination rules would end the episode at once), or a start speed outside
-    [0, ``max_speed_kmps``].
+    config's) whose hull (``hull_radius_km``) crosses the arena boundary or overlaps an obstacle,
+    or a start speed outside [0, ``max_speed_kmps``].
     """
     a = config.arena
     box = f"[{_fmt(a.x_min_km)}, {_fmt(a.x_max_km)}] x [{_fmt(a.y_min_km)}, {_fmt(a.y_max_km)}]"
@@ -306,20 +305,25 @@ def validate_scenario(sc: Scenario, config: Config, where: str = "scenario") -> 
         st = own if own is not None else default_start(config, uav)
         field_name = f"field '{uav}'" if own is not None else f"the config's {uav} start"
         u = config.uav(uav)
-        # the termination rules (paper eq. 9) crash the UAV's centre on or beyond the boundary
-        # and on or inside an obstacle circle: a start there would end the episode at once
-        if not (a.x_min_km < st.x < a.x_max_km and a.y_min_km < st.y < a.y_max_km):
+        # the UAV's hull (radius hull_radius_km) must start wholly inside the arena and clear
+        # of every obstacle: a start across a wall or an obstacle edge is no layout to fly
+        h = u.hull_radius_km
+        inside = (
+            a.x_min_km + h <= st.x <= a.x_max_km - h and a.y_min_km + h <= st.y <= a.y_max_km - h
+        )
+        if not inside:
             raise ScenarioError(
                 f"{where}: {field_name} at ({_fmt(st.x)}, {_fmt(st.y)}) is not inside the arena "
-                f"{box} km"
+                f"{box} km with its hull ({uav}.hull_radius_km = {_fmt(h)})"
             )
         if len(obs):
-            gaps = np.hypot(obs[:, 0] - st.x, obs[:, 1] - st.y) - obs[:, 2]
-            if np.any(gaps <= 0):
+            gaps = np.hypot(obs[:, 0] - st.x, obs[:, 1] - st.y) - obs[:, 2] - h
+            if np.any(gaps < -eps):
                 i = int(np.argmin(gaps))
                 raise ScenarioError(
                     f"{where}: {field_name} at ({_fmt(st.x)}, {_fmt(st.y)}) is inside "
-                    f"'obstacles[{i}]' = [{_fmt(obs[i, 0])}, {_fmt(obs[i, 1])}, {_fmt(obs[i, 2])}]"
+                    f"'obstacles[{i}]' = [{_fmt(obs[i, 0])}, {_fmt(obs[i, 1])}, {_fmt(obs[i, 2])}] "
+                    f"with its hull ({uav}.hull_radius_km = {_fmt(h)})"
                 )
         if own is not None and not 0 <= own.speed <= u.max_speed_kmps * (1 + 1e-9):
             raise ScenarioError(
