@@ -401,7 +401,7 @@ def run_suite(
 _LABELS = {
     "numpy_reference": "NumPy reference (kinematic, vectorised)",
     "batch_kinematic": "uavmj.batch kinematic (MuJoCo rays)",
-    "batch_dynamic": "uavmj.batch dynamic (MuJoCo, sim.n_substeps substeps)",
+    "batch_dynamic": f"uavmj.batch dynamic (MuJoCo, {Config().sim.n_substeps} substeps)",
     "single_kinematic": "dm_control single env, kinematic *",
     "single_dynamic": "dm_control single env, dynamic *",
 }
