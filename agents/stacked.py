@@ -18,6 +18,9 @@ The members never mix:
   so a seed whose buffer fills later starts with a fresh bias correction, exactly as an eager
   learner would; a member that has not started gets a zero gradient and, with zero moments,
   Adam moves it by exactly 0;
+- an update of only some ready seeds (the others idle or not started) runs on their members
+  gathered into a sub-stack (padded to 2 seeds) and scatters the gradients back: bit for bit
+  the whole-stack update (``tests/test_stacked.py``), at a cost that follows the ready seeds;
 - :class:`StackedReplay` draws seed ``k``'s minibatch indices from a counter-based generator keyed
   by ``SeedSequence([k, 2])`` and by how many indices seed ``k`` itself has drawn.
 
@@ -80,10 +83,15 @@ class StackedMLP(nn.Module):
         self.weights = nn.ParameterList(nn.Parameter(torch.zeros(n, i, o)) for i, o in pairs)
         self.biases = nn.ParameterList(nn.Parameter(torch.zeros(n, 1, o)) for _, o in pairs)
         self._layers = tuple(zip(self.weights, self.biases, strict=True))  # no module lookups
+        #: member indices ``(n',)`` the forward pass runs on (a gathered sub-stack), or None
+        self.select: torch.Tensor | None = None
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         last = len(self._layers) - 1
+        sel = self.select
         for i, (w, b) in enumerate(self._layers):
+            if sel is not None:
+                w, b = w.index_select(0, sel), b.index_select(0, sel)
             x = torch.baddbmm(b, x, w)
             if i < last:
                 x = torch.relu(x)
@@ -482,21 +490,54 @@ class _StackedLearner:
         them with ``torch.isfinite`` when logging).
         """
         active = self._member_mask(ready)
-        weight = torch.from_numpy(active.astype(np.float32))  # (M,) 0/1 on each member's loss
-        critic_loss = self._critic_loss(batch)
-        grads = torch.autograd.grad((critic_loss * weight).sum(), self.critic_params)
-        self.critic_opt.step(grads, active)
+        seeds = self._sub_stack(ready)
+        nets = (self.actor, self.critic, self.actor_target, self.critic_target)
+        if seeds is not None:  # compute on the ready seeds' members only (a gathered sub-stack)
+            n = len(self.sides)
+            members = (seeds[:, None] * n + np.arange(n)).reshape(-1)
+            sel = torch.from_numpy(members)
+            for net in nets:
+                net.select = sel
+            rows = torch.from_numpy(seeds)
+            batch = Batch(*(t.index_select(0, rows) for t in batch))
+            weight = torch.from_numpy(active[members].astype(np.float32))
+        else:
+            weight = torch.from_numpy(active.astype(np.float32))  # (M,) 0/1 on each loss
+        try:
+            critic_loss = self._critic_loss(batch)
+            grads = torch.autograd.grad((critic_loss * weight).sum(), self.critic_params)
+            self.critic_opt.step(grads, active)
 
-        actor_loss = self._actor_loss(batch)
-        grads = torch.autograd.grad((actor_loss * weight).sum(), self.actor_params)
-        self.actor_opt.step(grads, active)
+            actor_loss = self._actor_loss(batch)
+            grads = torch.autograd.grad((actor_loss * weight).sum(), self.actor_params)
+            self.actor_opt.step(grads, active)
+        finally:
+            for net in nets:
+                net.select = None
 
         self.updates += 1 if ready is None else np.asarray(ready, np.int64)
         shape = (self.k,) if len(self.sides) == 1 else (self.k, len(self.sides))
-        return {
-            "critic_loss": critic_loss.detach().view(shape),
-            "actor_loss": actor_loss.detach().view(shape),
-        }
+        losses = {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss.detach()}
+        if seeds is not None:  # back to every seed's row (0 for the seeds not updated)
+            for key, v in losses.items():
+                full = torch.zeros(self.members)
+                full[torch.from_numpy(members)] = v
+                losses[key] = full
+        return {key: v.view(shape) for key, v in losses.items()}
+
+    def _sub_stack(self, ready: np.ndarray | None) -> np.ndarray | None:
+        """The seed rows an update computes on when only some seeds are ready: the ready ones,
+        padded to 2 (a 1-member stack rounds differently, see the module docstring); None:
+        the whole stack (every seed ready, or too few seeds to gain)."""
+        if ready is None:
+            return None
+        on = np.flatnonzero(np.asarray(ready, bool))
+        if len(on) == 0 or len(on) >= self.k - 1 or self.k < 3:
+            return None
+        if len(on) == 1:  # pad with another seed, whose loss weight is 0
+            other = 0 if on[0] != 0 else 1
+            on = np.sort(np.array([on[0], other]))
+        return on.astype(np.int64)
 
     @torch.no_grad()
     def update_targets(self, ready: np.ndarray | None = None) -> None:

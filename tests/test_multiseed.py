@@ -45,40 +45,43 @@ def rows(path: Path, drop=("wall_s",)) -> list[dict]:
 
 
 def nets(path: Path, seed: int) -> dict[str, torch.Tensor]:
-    """Seed ``seed``'s stacked networks and optimiser moments in a group checkpoint."""
+    """Seed ``seed``'s stacked networks and optimiser moments in a group checkpoint (its
+    members ``n i .. n i + n - 1`` for ``n`` learners per seed)."""
     ck = load_checkpoint(path)
-    i = list(ck["seeds"]).index(seed)
+    i, n = list(ck["seeds"]).index(seed), len(ck["learner"].split("+"))
     st = ck["agent"]["stacked"]
     out = {}
     for name, sd in st["nets"].items():
         for key, t in sd.items():
-            out[f"{name}.{key}"] = t[i]
+            out[f"{name}.{key}"] = t[n * i : n * i + n]
     for opt in ("actor_opt", "critic_opt"):
         for j, t in enumerate(st[opt]["exp_avg"] + st[opt]["exp_avg_sq"]):
-            out[f"{opt}.{j}"] = t[i]
+            out[f"{opt}.{j}"] = t[n * i : n * i + n]
     return out
 
 
-def test_seed_k_does_not_depend_on_the_other_seeds(tmp_path):
+@pytest.mark.parametrize("stage,algo", [("stage1", "ddpg"), ("duel", "maddpg")])
+def test_seed_k_does_not_depend_on_the_other_seeds(tmp_path, stage, algo):
     """Seeds 2 and 3 trained beside {0, 1} and beside {4, 5}: identical logs, bitwise weights."""
-    cfg = small(8)
-    a = train(RunSpec("stage1", tmp_path / "a", cfg, seeds=(0, 1, 2, 3), progress=False))
-    b = train(RunSpec("stage1", tmp_path / "b", cfg, seeds=(2, 3, 4, 5), progress=False))
+    cfg = small(8) if algo == "ddpg" else small(6, "sim.max_steps=30")
+    n = 8 if algo == "ddpg" else 6
+    a = train(RunSpec(stage, tmp_path / "a", cfg, algo=algo, seeds=(0, 1, 2, 3), progress=False))
+    b = train(RunSpec(stage, tmp_path / "b", cfg, algo=algo, seeds=(2, 3, 4, 5), progress=False))
     assert a.done and b.done
     for seed in (2, 3):
         ra = rows(tmp_path / "a" / f"seed_{seed}" / "episodes.csv")
         rb = rows(tmp_path / "b" / f"seed_{seed}" / "episodes.csv")
-        assert len(ra) == 8 and ra == rb
-        wa, wb = (
-            nets(tmp_path / "a" / "checkpoint.pt", seed),
-            nets(tmp_path / "b" / "checkpoint.pt", seed),
-        )
+        assert len(ra) == n and ra == rb
+        wa = nets(tmp_path / "a" / "checkpoint.pt", seed)
+        wb = nets(tmp_path / "b" / "checkpoint.pt", seed)
         for key in wa:
             assert torch.equal(wa[key], wb[key]), key  # bitwise (stacks of >= 2 members)
-        pa = load_policy(tmp_path / "a" / f"seed_{seed}").param_hash()
-        assert pa == load_policy(tmp_path / "b" / f"seed_{seed}").param_hash()
+        side = None if algo == "ddpg" else "attacker"
+        fname = "policy.pt" if algo == "ddpg" else "policy_attacker.pt"
+        pa = load_policy(tmp_path / "a" / f"seed_{seed}" / fname, side=side).param_hash()
+        assert pa == load_policy(tmp_path / "b" / f"seed_{seed}" / fname).param_hash()
     ups = [r.updates for r in a.per_seed]
-    assert min(ups) > 100 and sum(ups) == a.updates  # a few hundred updates each
+    assert min(ups) > (100 if algo == "ddpg" else 60) and sum(ups) == a.updates
     # different seeds learn differently
     assert rows(tmp_path / "a" / "seed_0" / "episodes.csv") != rows(
         tmp_path / "a" / "seed_1" / "episodes.csv"

@@ -272,3 +272,35 @@ def test_stacked_ddpg_learns_a_bandit() -> None:
     after = error()
     assert (after < 0.2).all() and (after < before).all(), (before, after)
     assert (out["critic_loss"] < 0.2 * first).all(), (first, out["critic_loss"])
+
+
+@pytest.mark.parametrize("algo", ["ddpg", "maddpg"])
+def test_sub_stack_updates_of_some_ready_seeds_are_bitwise_the_full_ones(algo: str) -> None:
+    """When only some seeds are ready the update runs on their gathered members (padded to 2
+    seeds); every member ends bit for bit as with the update on the whole stack."""
+    side = () if algo == "ddpg" else (2,)
+    seeds = [2, 0, 1, 3, 4]
+
+    def build():
+        if algo == "ddpg":
+            return StackedDDPG(seeds, OBS, ACT, CFG)
+        return StackedMADDPG(seeds, OBS, ACT, CFG)
+
+    sub, whole = build(), build()
+    whole._sub_stack = lambda ready: None  # always the whole stack
+    g = torch.Generator().manual_seed(0)
+    for t in range(30):
+        batch = random_batch(g, 5, side)
+        ready = np.zeros(5, bool)
+        ready[0] = True
+        ready[1 + t % 4] = t % 3 == 0  # alone (padded to 2) or with one other seed
+        la, lb = sub.update(batch, ready), whole.update(batch, ready)
+        mask = torch.from_numpy(ready).view(5, *([1] * (la["critic_loss"].dim() - 1)))
+        for key in la:
+            assert torch.equal(la[key] * mask, lb[key] * mask)
+        sub.update_targets(ready)
+        whole.update_targets(ready)
+    for m in range(sub.members):
+        pa, pb = member_params(sub, m), member_params(whole, m)
+        assert all(torch.equal(x, y) for x, y in zip(pa, pb, strict=True)), m
+    assert sub.updates[0] == 30 and sub.updates[1:].sum() < 30
