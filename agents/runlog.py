@@ -2,10 +2,13 @@
 
 ``episodes.csv`` columns (single learner; the duel has ``_attacker`` / ``_defender`` variants)::
 
-    episode, return, r_<term> (each reward term summed over the episode), steps, outcome,
-    success, mean100_return (the paper's curve: mean of the last 100 returns), success100,
-    epsilon, sigma, updates, critic_loss, actor_loss (means over the episode's updates),
-    env_steps, wall_s
+    episode, return, steps, outcome, success, mean100_return (the paper's curve: mean of the
+    last 100 returns), success100, epsilon, sigma, updates (the seed's total), critic_loss,
+    actor_loss (means over the episode's updates), env_steps, wall_s
+
+The K-seed trainer (:mod:`uavmj.agents.trainer`) writes one such file per seed. The per-term
+``r_<term>`` columns of the former single-env trainer are not written: the batch environment
+sums the reward parts without keeping them.
 
 The header is written with the first row; on resume the rows of episodes after the checkpoint
 are dropped, so that no episode appears twice.

@@ -647,9 +647,13 @@ class Trainer:
     def _eager_actors(self) -> dict[str, dict]:
         """A one-seed run's current actor(s) as eager state dicts under the names
         :func:`uavmj.agents.policy.load_policy` reads from a ``checkpoint.pt`` (``actor``, or
-        ``<side>_actor``); empty for a group, whose checkpoint is no policy."""
+        ``<side>_actor``). A group's checkpoint is no policy: its entries are a placeholder
+        whose name tells a loader to take a seed's ``policy.pt`` (loading it fails with that
+        name in a one-line error)."""
         if self.k != 1:
-            return {}
+            hint = f"(a group of {self.k} seeds: load a seed_<k>/ run directory instead)"
+            names = ["actor"] if self.single else [f"{s}_actor" for s in self.sides]
+            return {name: {hint: torch.zeros(0)} for name in names}
         actors = self.agent.exported_actors(0)
         if self.single:
             return {"actor": actors[""].state_dict()}

@@ -21,7 +21,7 @@ import torch
 
 from uavmj.agents.checkpoint import load_checkpoint
 from uavmj.agents.exploration import StackedNoise, schedule, schedule_arrays
-from uavmj.agents.policy import load_policy
+from uavmj.agents.policy import PolicyError, load_policy
 from uavmj.agents.training import RunSpec, train
 from uavmj.sim.config import Config, apply_overrides
 from uavmj.sim.scenarios import episode_scenario, training_scenario
@@ -225,6 +225,8 @@ def test_per_seed_opponents_and_fine_tuning_from_one_seed(tmp_path):
     ck = load_checkpoint(tmp_path / "s2" / "checkpoint.pt")
     h = [load_policy(tmp_path / "s1" / f"seed_{k}").param_hash() for k in (0, 1)]
     assert ck["opponent_hash"] == h and h[0] != h[1]
+    with pytest.raises(PolicyError, match="a group of 2 seeds"):  # a group's state is no policy
+        load_policy(tmp_path / "s1" / "checkpoint.pt")
     # fine-tune seed 1 alone from its slice of the stage-1 group
     ft = train(
         RunSpec(
