@@ -27,6 +27,12 @@ dynamic, reported as seed-updates/s and seed env-steps/s beside :data:`OLD_TRAIN
 (today's single-seed eager trainer before the K-seed trainer replaced it, measured the same way),
 plus the estimated wall time of a 16-seed, 1500-episode paper-preset stage-1 run.
 
+Measured here (2 shared cores, torch 2.13 CPU, 2026-12-15, ``--end-to-end``, one run each):
+K=1 434, K=4 612, K=16 1509 seed-updates/s on 1 thread (1.12x, 1.58x, 3.90x the old trainer's
+387); K=16 on 2 threads 1675 (4.33x); idle at the end barrier 50% of world-steps (K=4, K=16:
+the seeds' 20-episode totals differ widely); dynamic model K=16, wall per env step against
+kinematic: 0.98x (sim_dt_s 0.2), 1.07x (0.05). Targets 5x and 3,000 seed-updates/s: not met.
+
 ``python -m uavmj.benchmarks.bench_train [--seconds S] [--rounds R] [--no-compile] [--json P]
 [--end-to-end [--episodes N]]``
 """
