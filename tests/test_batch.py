@@ -302,3 +302,89 @@ def test_restart_mid_batch_replays_the_single_env_and_leaves_the_others(model):
         env2 = BatchEnv("stage1", 2, config=cfg, scenarios=scs)
         env2.reset()
         env2.restart([0], [fresh])
+
+
+@pytest.mark.parametrize("model", ["kinematic", "dynamic"])
+def test_snapshot_mid_episode_restores_into_a_fresh_env(model):
+    """stage3 (both UAVs fly): a snapshot taken mid-episode, some worlds already done, restored
+    into a new BatchEnv of the same settings, continues exactly as the original (observations,
+    rewards, outcomes, steps, returns and reward parts bit for bit)."""
+    cfg = replace(CONFIG, sim={"max_steps": 80})
+    scs = [episode_scenario(cfg, 8, k) for k in range(5)]
+    pilot = OptimalRayPilot("attacker", cfg)
+    rng = np.random.default_rng(3)
+    noise = rng.normal(0, 0.4, (200, 5, 2))
+
+    def make() -> BatchEnv:
+        return BatchEnv("stage3", 5, model=model, config=cfg, scenarios=scs, rays="ray")
+
+    def act(env: BatchEnv, t: int) -> np.ndarray:
+        a = pilot(env.states()["attacker"]) + noise[t, env.active_ids]
+        a[env.active_ids == 4] = (1.0, 0.0)  # world 4 crashes or leaves early
+        return np.clip(a, -1, 1)
+
+    def run(env: BatchEnv, t: int) -> list:
+        trace = []
+        while env.n_active:
+            step = env.step(act(env, t))
+            trace.append((step.obs, step.reward, step.outcome, env.states()))
+            t += 1
+        return trace
+
+    env = make()
+    env.reset()
+    t = 0
+    while env.done.sum() == 0 or t < 20:  # mid-episode, with at least one world finished
+        env.step(act(env, t))
+        t += 1
+    assert 0 < env.n_active < 5
+    snap = env.get_state()
+    restored = make()
+    restored.set_state(snap)
+    for key, v in restored.get_state().items():
+        np.testing.assert_array_equal(v, snap[key], err_msg=key)
+    for u, s in env.states().items():
+        np.testing.assert_array_equal(restored.states()[u], s)
+    a, b = run(env, t), run(restored, t)
+    assert len(a) == len(b) > 0
+    for (oa, ra, ca, sa), (ob, rb, cb, sb) in zip(a, b, strict=True):
+        assert np.array_equal(ra, rb) and np.array_equal(ca, cb)
+        for u in oa:
+            assert np.array_equal(oa[u], ob[u]) and np.array_equal(sa[u], sb[u])
+    assert np.array_equal(env.steps, restored.steps)
+    for u in env.active_uavs:
+        assert np.array_equal(env.returns[u], restored.returns[u])
+        for term, v in env.term_returns[u].items():
+            assert np.array_equal(v, restored.term_returns[u][term])
+    with pytest.raises(ValueError, match="worlds"):
+        BatchEnv("stage3", 4, model=model, config=cfg, scenarios=scs).set_state(snap)
+
+
+@pytest.mark.parametrize("task", ["stage3", "duel"])
+def test_reward_parts_sum_to_the_return_and_match_the_single_env(task):
+    """Each flying UAV's per-episode sums of the named reward parts add up to its return and
+    equal the single-env task's ``reward_terms`` summed over the same episode (rays="sensor")."""
+    env, scs, history = _batch_run(task, "kinematic", "sensor")
+    assert env.done.all()
+    for u in env.active_uavs:
+        parts = env.term_returns[u]
+        assert set(parts) == {"distance", "lidar", "speed", "heading", "sparse"}
+        np.testing.assert_allclose(sum(parts.values()), env.returns[u], rtol=0, atol=1e-9)
+    learners = LEARNERS[task]
+    for k, sc in enumerate(scs):
+        single = load(task, model="kinematic", config=CONFIG, scenario=sc)
+        ts = single.reset()
+        sums = {u: dict.fromkeys(env.term_returns[u], 0.0) for u in env.active_uavs}
+        t = 0
+        while not ts.last():
+            t += 1
+            acts = history[t]["actions"]
+            ts = single.step(
+                acts[learners[0]][k] if len(learners) == 1 else {u: acts[u][k] for u in learners}
+            )
+            for u in env.active_uavs:
+                for term, v in single.task.reward_terms[u].items():
+                    sums[u][term] += v
+        for u in env.active_uavs:
+            for term, v in sums[u].items():
+                assert env.term_returns[u][term][k] == pytest.approx(v, abs=1e-12), (k, u, term)

@@ -48,6 +48,7 @@ from uavmj.sim.outcomes import RUNNING
 from uavmj.sim.scenarios import Scenario, episode_scenario, scenario_list
 from uavmj.sim.world import lidar_offsets_rad
 from uavmj.tasks import make_task, rules
+from uavmj.tasks.rules import REWARD_TERMS
 
 if TYPE_CHECKING:
     from uavmj.tasks.task import UavTask
@@ -253,6 +254,10 @@ class BatchEnv:
         self.outcome = np.full(n, RUNNING, dtype=np.int64)
         self.steps = np.zeros(n, dtype=np.int64)
         self.returns = {u: np.zeros(n) for u in self.active_uavs}
+        #: ``{uav: {term: (N,)}}`` each flying UAV's episode sums of the weighted reward parts
+        #: of :func:`uavmj.tasks.rules.reward` (:data:`~uavmj.tasks.rules.REWARD_TERMS`); they
+        #: add up to :attr:`returns`. Recorded like ``returns``: final once a world is done.
+        self.term_returns = {u: {t: np.zeros(n) for t in REWARD_TERMS} for u in self.active_uavs}
         self.episode = np.full(n, -1, dtype=np.int64)
         self._ids = np.zeros(0, dtype=np.int32)
         self.obstacles = np.zeros((n, m.nmocap, 3))
@@ -380,6 +385,110 @@ class BatchEnv:
         """``{uav: (N, 11)}`` every world's latest state (finished worlds: the final one)."""
         return {u: o.copy() for u, o in self._obs_full.items()}
 
+    # --------------------------------------------------------------------------- snapshot
+    def get_state(self) -> dict[str, np.ndarray]:
+        """A snapshot of every world, mid-episode included: ``{name: array}`` (copies).
+
+        Holds the compact arrays of the active worlds (``ids`` ``(B,)``, per UAV ``qpos`` /
+        ``qvel`` ``(B, 3)``, the dynamic model's ``act`` ``(B,)`` and ``warm`` ``(B, 3)``
+        warm start, ``return`` and ``term/<term>`` ``(B,)``, ``goal_distance`` ``(B,)`` km;
+        ``steps`` ``(B,)``, ``mocap`` / ``obstacles`` ``(B, n_obstacles, 3)``) and the
+        full-width ones (``done``, ``outcome``, ``steps``, ``episode`` ``(N,)``, ``obstacles``
+        ``(N, n_obstacles, 3)``, per UAV ``obs`` ``(N, 11)``, ``returns`` and ``term/<term>``
+        ``(N,)``), plus ``n_worlds`` and ``dynamic`` (0-d) to check the restoring env. Keys are
+        ``"c/..."`` (compact) and ``"f/..."`` (full), a UAV's ``"<name>/<uav>"``.
+
+        A :class:`BatchEnv` built with the same task, config, opponent and ray backend and
+        given this by :meth:`set_state` continues the episodes bit for bit
+        (``tests/test_batch.py``); the readouts (rays, states) are recomputed from the poses,
+        as :meth:`restart` does for the worlds that go on.
+        """
+        st: dict[str, np.ndarray] = {
+            "n_worlds": np.array(self.n_worlds),
+            "dynamic": np.array(self.model_name == "dynamic"),
+            "c/ids": self._ids,
+            "c/steps": self._steps_c,
+            "c/mocap": self._mocap,
+            "c/obstacles": self._obstacles,
+            "f/done": self.done,
+            "f/outcome": self.outcome,
+            "f/steps": self.steps,
+            "f/episode": self.episode,
+            "f/obstacles": self.obstacles,
+        }
+        for u in self.active_uavs:
+            st[f"c/qpos/{u}"] = self._qpos[u]
+            st[f"c/qvel/{u}"] = self._qvel[u]
+            st[f"c/return/{u}"] = self._ret_c[u]
+            st[f"c/goal_distance/{u}"] = self._goal_distance[u]
+            st[f"f/obs/{u}"] = self._obs_full[u]
+            st[f"f/returns/{u}"] = self.returns[u]
+            if self.model_name == "dynamic":
+                st[f"c/act/{u}"] = self._act[u]
+                st[f"c/warm/{u}"] = self._warm[u]
+            for t in REWARD_TERMS:
+                st[f"c/term/{t}/{u}"] = self._terms_c[u][t]
+                st[f"f/term/{t}/{u}"] = self.term_returns[u][t]
+        return {key: np.array(v, copy=True) for key, v in st.items()}
+
+    def set_state(self, state: Mapping[str, Any]) -> None:
+        """Restore a :meth:`get_state` snapshot (arrays, or anything ``np.asarray`` takes).
+
+        Raises:
+            ValueError: the snapshot is of another number of worlds or model, or lacks a key.
+        """
+        st = {key: np.asarray(v) for key, v in state.items()}
+        want = set(self.get_state())
+        if set(st) != want:
+            missing, extra = sorted(want - set(st)), sorted(set(st) - want)
+            raise ValueError(
+                f"not a snapshot of this BatchEnv: missing {missing[:4]}, unexpected {extra[:4]}"
+            )
+        if int(st["n_worlds"]) != self.n_worlds or bool(st["dynamic"]) != (
+            self.model_name == "dynamic"
+        ):
+            raise ValueError(
+                f"snapshot of {int(st['n_worlds'])} worlds (dynamic: {bool(st['dynamic'])}), "
+                f"this env has {self.n_worlds} ({self.model_name})"
+            )
+
+        def get(key: str, dtype: Any = float) -> np.ndarray:
+            return np.array(st[key], dtype=dtype, copy=True)
+
+        self.done[:] = st["f/done"]
+        self.outcome[:] = st["f/outcome"]
+        self.steps[:] = st["f/steps"]
+        self.episode[:] = st["f/episode"]
+        self.obstacles[:] = st["f/obstacles"]
+        self._ids = get("c/ids", np.int32)
+        self._steps_c = get("c/steps", np.int64)
+        self._mocap = get("c/mocap")
+        self._obstacles = get("c/obstacles")
+        for u in self.active_uavs:
+            self._qpos[u] = get(f"c/qpos/{u}")
+            self._qvel[u] = get(f"c/qvel/{u}")
+            self._ret_c[u] = get(f"c/return/{u}")
+            self._obs_full[u][:] = st[f"f/obs/{u}"]
+            self.returns[u][:] = st[f"f/returns/{u}"]
+            if self.model_name == "dynamic":
+                self._act[u] = get(f"c/act/{u}")
+                self._warm[u] = get(f"c/warm/{u}")
+            for t in REWARD_TERMS:
+                self._terms_c[u][t] = get(f"c/term/{t}/{u}")
+                self.term_returns[u][t][:] = st[f"f/term/{t}/{u}"]
+        self._ox = np.ascontiguousarray(self._mocap[:, :, 0])
+        self._oy = np.ascontiguousarray(self._mocap[:, :, 1])
+        nb = len(self._ids)
+        self._sense_mocap[:nb] = self._mocap
+        if nb:
+            self._refresh()
+        else:
+            empty = np.zeros(0)
+            self._heading = {u: empty for u in self.active_uavs}
+            self._speed = {u: empty for u in self.active_uavs}
+            self._state = {u: np.zeros((0, self._obs_full[u].shape[1])) for u in self.active_uavs}
+        self._goal_distance = {u: get(f"c/goal_distance/{u}") for u in self.active_uavs}
+
     # --------------------------------------------------------------------------- episodes
     def scenario(self, episode: int) -> Scenario:
         """The layout and starts of episode ``episode``."""
@@ -410,12 +519,16 @@ class BatchEnv:
         for u in self.active_uavs:
             self.returns[u][:] = 0.0
             self._obs_full[u][:] = 0.0
+            for t in REWARD_TERMS:
+                self.term_returns[u][t][:] = 0.0
         nm = self.sense_model.nmocap
         self._ids = np.zeros(0, dtype=np.int32)
         self._mocap = np.zeros((0, nm, 3))
         self._obstacles = np.zeros((0, nm, 3))
         self._steps_c = np.zeros(0, dtype=np.int64)
         self._ret_c = {u: np.zeros(0) for u in self.active_uavs}
+        self._terms_c = {u: {t: np.zeros(0) for t in REWARD_TERMS} for u in self.active_uavs}
+        self._goal_distance = {u: np.zeros(0) for u in self.active_uavs}
         self._qpos = {u: np.zeros((0, 3)) for u in self.active_uavs}
         self._qvel = {u: np.zeros((0, 3)) for u in self.active_uavs}
         self._act, self._warm = {}, {}
@@ -462,6 +575,8 @@ class BatchEnv:
         for u in self.active_uavs:
             self.returns[u][ids] = 0.0
             self._obs_full[u][ids] = 0.0
+            for t in REWARD_TERMS:
+                self.term_returns[u][t][ids] = 0.0
         self.obstacles[ids] = 0.0
         self.obstacles[ids, :, :2] = obstacles[:, :, :2]
         self.obstacles[ids, :, 2] = self._radii
@@ -490,6 +605,8 @@ class BatchEnv:
         self._steps_c = merge(self._steps_c, np.zeros(nb, dtype=np.int64))
         for u in self.active_uavs:
             self._ret_c[u] = merge(self._ret_c[u], np.zeros(nb))
+            for t in REWARD_TERMS:
+                self._terms_c[u][t] = merge(self._terms_c[u][t], np.zeros(nb))
             for name, store in (("qpos", self._qpos), ("qvel", self._qvel)):
                 store[u] = merge(store[u], new[name][u])
             if self.model_name == "dynamic":
@@ -621,6 +738,8 @@ class BatchEnv:
         for u in self.active_uavs:
             self._obs_full[u][ids] = self._state[u]
             self.returns[u][ids] = self._ret_c[u]
+            for t in REWARD_TERMS:
+                self.term_returns[u][t][ids] = self._terms_c[u][t]
         self.steps[ids] = self._steps_c
         reward_full = {}
         for u in self.learners:
@@ -697,7 +816,7 @@ class BatchEnv:
         rewards = {}
         for u in self.active_uavs:
             o = self._observed[u]
-            r = rules.reward(
+            rr = rules.reward(
                 self._goal_distance[u],
                 o.goal_distance,
                 self._frac[u],
@@ -706,10 +825,13 @@ class BatchEnv:
                 o.optimal_offset,
                 sparse[u],
                 w,
-            ).total
+            )
             self._goal_distance[u] = o.goal_distance
-            rewards[u] = r
-            self._ret_c[u] += r
+            rewards[u] = rr.total
+            self._ret_c[u] += rr.total
+            terms = self._terms_c[u]
+            for t in REWARD_TERMS:
+                terms[t] += rr.parts[t]
         return rewards, code
 
     def _finish(self, code: np.ndarray) -> None:
@@ -724,6 +846,9 @@ class BatchEnv:
         for u in self.active_uavs:
             self.returns[u][ids] = self._ret_c[u][finished]
             self._obs_full[u][ids] = self._state[u][finished]
+            for t in REWARD_TERMS:
+                self.term_returns[u][t][ids] = self._terms_c[u][t][finished]
+                self._terms_c[u][t] = self._terms_c[u][t][~finished]
         keep = ~finished
         self._ids = self._ids[keep]
         self._obstacles = self._obstacles[keep]
