@@ -15,10 +15,20 @@ from pathlib import Path
 
 import pytest
 
+from uavmj.agents.curriculum import run_curriculum
 from uavmj.agents.presets import build_config
 from uavmj.agents.training import train
 from uavmj.cli import main
-from uavmj.experiments.sweep import SweepError, parse_runs, parse_seeds, plan_sweep, run_sweep
+from uavmj.experiments.sweep import (
+    SweepError,
+    default_group_size,
+    group_name,
+    parse_runs,
+    parse_seeds,
+    plan_sweep,
+    run_sweep,
+    seed_groups,
+)
 
 TINY = [
     "ddpg.learning_starts=64",
@@ -53,11 +63,24 @@ def test_parse_seeds_and_runs():
         parse_runs("stage1,stage9")
 
 
+def test_seed_groups_are_sized_to_the_cpus():
+    assert seed_groups(list(range(16)), default_group_size(16, 2)) == [
+        tuple(range(8)),
+        tuple(range(8, 16)),
+    ]
+    assert [len(g) for g in seed_groups(list(range(10)), 3)] == [3, 3, 2, 2]
+    assert seed_groups([5, 0, 3], 8) == [(0, 3, 5)]
+    assert default_group_size(3, 16) == 1
+    assert group_name((0, 1, 2)) == "seeds_0-2" and group_name((0, 3)) == "seeds_0_3"
+    assert group_name((4,)) == "seeds_4"
+
+
 def test_plan_respects_the_curriculum_dependencies(tmp_path):
-    jobs = plan_sweep(tmp_path, tiny_config(2), [0, 7], parse_runs("curriculum"))
+    jobs = plan_sweep(tmp_path, tiny_config(2), [0, 1, 7], parse_runs("curriculum"), group_size=2)
+    assert [j.seeds for j in jobs] == [(0, 1)] * 5 + [(7,)] * 5  # one job per (group, run)
     deps = {j.key: set(j.deps) for j in jobs}
-    for s in (0, 7):
-        p = f"seed_{s}/"
+    for g in ("seeds_0-1", "seeds_7"):
+        p = f"{g}/"
         assert deps[p + "stage1"] == set() and deps[p + "maddpg"] == set()
         assert deps[p + "stage2"] == {p + "stage1"}
         assert deps[p + "stage3_transfer"] == {p + "stage2", p + "stage1"}
@@ -66,58 +89,119 @@ def test_plan_respects_the_curriculum_dependencies(tmp_path):
     for key, need in deps.items():  # listed after what they wait for
         assert all(order.index(n) < order.index(key) for n in need)
     j = {x.key: x for x in jobs}
-    assert j["seed_7/stage3_transfer"].spec.init_actor == tmp_path / "seed_7/stage1/policy.pt"
-    assert j["seed_7/stage3_scratch"].spec.init_actor is None
-    assert j["seed_7/stage3_scratch"].spec.opponent == tmp_path / "seed_7/stage2/policy.pt"
-    assert j["seed_7/stage1"].spec.seed == 7 and j["seed_7/stage1"].spec.threads == 1
+    t = j["seeds_0-1/stage3_transfer"].spec
+    assert t.seeds == (0, 1) and t.threads == 1
+    assert t.out == tmp_path / "groups/seeds_0-1/stage3_transfer"  # the group's checkpoint
+    assert j["seeds_0-1/stage3_transfer"].seed_dirs == [
+        tmp_path / f"seed_{s}/stage3_transfer" for s in (0, 1)
+    ]
+    assert t.per_seed(t.init_actor) == [
+        str(tmp_path / f"seed_{s}/stage1/policy.pt") for s in (0, 1)
+    ]
+    s = j["seeds_7/stage3_scratch"].spec
+    assert s.init_actor is None
+    assert s.per_seed(s.opponent) == [str(tmp_path / "seed_7/stage2/policy.pt")]
     # a dependency outside --runs must have finished already
     with pytest.raises(SweepError, match="add stage2 to --runs"):
         plan_sweep(tmp_path, tiny_config(2), [0], ("stage3_scratch",))
 
 
 # ----------------------------------------------------------------------------- running
-def test_interrupted_sweep_resumes_without_repeating_finished_jobs(tmp_path, monkeypatch):
-    """One job finished, one stopped mid-way (checkpoint at episode 2), then the whole sweep:
-    the finished job is not touched, the stopped one continues at episode 2, the rest run.
-    Ray is hidden, so this is also the in-process path."""
+SMALL = ["ddpg.learning_starts=32", "ddpg.batch_size=16", "ddpg.buffer_size=400"]
+SMALL += ["sim.max_steps=30", "ddpg.checkpoint_every=1"]
+
+
+def small_config(episodes: int):
+    return build_config("paper", None, SMALL, episodes=episodes)
+
+
+def same_run(a: Path, b: Path) -> None:
+    """Two seed folders of one run hold the same episodes and the same actor."""
+    from uavmj.agents.policy import load_policy
+
+    ra, rb = rows(a / "episodes.csv"), rows(b / "episodes.csv")
+    assert len(ra) == len(rb) > 0
+    for x, y in zip(ra, rb, strict=True):
+        x.pop("wall_s", None), y.pop("wall_s", None)
+        assert x == y
+    sa, sb = (load_policy(d).actor.state_dict() for d in (a, b))
+    assert sa.keys() == sb.keys()
+    assert all(bool((sa[k] == sb[k]).all()) for k in sa)
+
+
+def test_two_groups_train_each_seed_as_one_group_does(tmp_path):
+    """4 seeds in 2 groups of 2 (stage1, then stage2 per group) give each seed the episodes
+    and actors of the 4 seeds trained in one group (the trainer is seed-independent)."""
+    cfg, runs = small_config(3), ("stage1", "stage2")
+    lines: list[str] = []
+    manifest = run_sweep(
+        tmp_path / "sw", cfg, [0, 1, 2, 3], runs, use_ray=False, group_size=2, log=lines.append
+    )
+    assert "4 seed(s) in 2 group(s) of at most 2" in lines[0]
+    assert sorted(manifest["jobs"]) == [f"seeds_{g}/{r}" for g in ("0-1", "2-3") for r in runs]
+    assert all(j["status"] == "done" for j in manifest["jobs"].values())
+    assert (tmp_path / "sw/groups/seeds_2-3/stage2/checkpoint.pt").is_file()
+    run_curriculum(tmp_path / "one", cfg, seeds=(0, 1, 2, 3), only=runs, threads=1, progress=False)
+    for seed in range(4):
+        for run in runs:
+            same_run(tmp_path / f"sw/seed_{seed}/{run}", tmp_path / f"one/seed_{seed}/{run}")
+        info = json.loads((tmp_path / f"sw/seed_{seed}/stage2/run.json").read_text())
+        assert info["seed"] == seed and info["group"]["seeds"] == [seed - seed % 2, seed | 1]
+        assert info["init_actor"] == str(tmp_path / f"sw/seed_{seed}/stage1/policy.pt")
+
+
+def test_interrupted_sweep_resumes_without_repeating_finished_groups(tmp_path, monkeypatch):
+    """One group finished, one stopped mid-way (group checkpoint at episode 2), then the whole
+    sweep: the finished group is not touched, the stopped one continues at episode 2, the rest
+    run. Ray is hidden, so this is also the in-process path."""
     import uavmj.experiments.distributed
 
     monkeypatch.setattr(uavmj.experiments.distributed, "ray_available", lambda: False)
-    out, cfg, runs = tmp_path / "sw", tiny_config(4), ("stage1", "stage2")
+    out, cfg, runs = tmp_path / "sw", small_config(4), ("stage1", "stage2")
     lines: list[str] = []
-    run_sweep(out, cfg, [0], ("stage1",), log=lines.append)
+    run_sweep(out, cfg, [0, 1], ("stage1",), group_size=2, log=lines.append)
     assert any("one after another in this process" in x for x in lines)
-    done = out / "seed_0" / "stage1"
-    before = {p: (done / p).read_bytes() for p in ("episodes.csv", "run.json", "policy.pt")}
-    stopped = next(j for j in plan_sweep(out, cfg, [1], runs) if j.run == "stage1")
+    done = [out / f"seed_{s}" / "stage1" for s in (0, 1)]
+    files = ("episodes.csv", "run.json", "policy.pt")
+    before = {d / p: (d / p).read_bytes() for d in done for p in files}
+    stopped = next(j for j in plan_sweep(out, cfg, [2, 3], runs) if j.run == "stage1")
+    assert stopped.key == "seeds_2-3/stage1"
     assert not train(replace(stopped.spec, stop_after=2)).done
 
     lines.clear()
-    manifest = run_sweep(out, cfg, [0, 1], runs, log=lines.append)
-    assert "1 finished earlier, 3 to run" in lines[0]
-    assert {p: (done / p).read_bytes() for p in before} == before  # not run again
-    for key in ("seed_0/stage1", "seed_0/stage2", "seed_1/stage1", "seed_1/stage2"):
-        run_dir = out / key
-        assert [r["episode"] for r in rows(run_dir / "episodes.csv")] == ["0", "1", "2", "3"]
-        info = json.loads((run_dir / "run.json").read_text())
-        assert info["status"] == "done" and info["episodes_done"] == 4
+    manifest = run_sweep(out, cfg, [0, 1, 2, 3], runs, log=lines.append)  # size 2 recorded
+    assert "in 2 group(s) of at most 2" in lines[0] and "1 finished earlier, 3 to run" in lines[0]
+    assert {p: p.read_bytes() for p in before} == before  # not run again
+    for seed in range(4):
+        for run in runs:
+            run_dir = out / f"seed_{seed}" / run
+            assert [r["episode"] for r in rows(run_dir / "episodes.csv")] == ["0", "1", "2", "3"]
+            info = json.loads((run_dir / "run.json").read_text())
+            assert info["status"] == "done" and info["episodes_done"] == 4
+    for key in ("seeds_0-1/stage1", "seeds_0-1/stage2", "seeds_2-3/stage1", "seeds_2-3/stage2"):
         assert manifest["jobs"][key]["status"] == "done"
-    resumed = json.loads((out / "seed_1/stage1/run.json").read_text())
-    assert resumed["last_session"]["episodes"] == [2, 4]
-    assert manifest["jobs"]["seed_1/stage1"]["result"]["session_episodes"] == 2
+    for seed in (2, 3):
+        resumed = json.loads((out / f"seed_{seed}/stage1/run.json").read_text())
+        assert resumed["last_session"]["episodes"] == [2, 4]
+    assert manifest["jobs"]["seeds_2-3/stage1"]["result"]["session_episodes"] == 2
     on_disk = json.loads((out / "sweep.json").read_text())
     assert on_disk["jobs"] == manifest["jobs"] and len(on_disk["sessions"]) == 2
-    assert on_disk["seeds"] == [0, 1] and on_disk["config"]["ddpg"]["batch_size"] == 32
-    # a third call has nothing to do; another config is refused
+    assert on_disk["seeds"] == [0, 1, 2, 3] and on_disk["config"]["ddpg"]["batch_size"] == 16
+    # a third call has nothing to do; other groups for begun runs, or another config, refused
     lines.clear()
-    run_sweep(out, cfg, [0, 1], runs, log=lines.append)
+    run_sweep(out, cfg, [0, 1, 2, 3], runs, log=lines.append)
     assert "4 finished earlier, 0 to run" in lines[0]
+    more = small_config(6)
+    train(replace(plan_sweep(out, more, [2, 3], runs)[0].spec, stop_after=5))
+    with pytest.raises(SweepError, match="was trained in group"):
+        run_sweep(out, more, [0, 1, 2, 3], runs, group_size=1, log=lines.append)
     with pytest.raises(SweepError, match="another config"):
         run_sweep(out, build_config("paper"), [0], runs, log=lines.append)
 
 
 def test_tiny_sweep_on_a_local_two_worker_ray_instance(tmp_path, capsys):
-    """2 seeds x (stage1, stage2), 3 episodes each, as Ray tasks on a new 2-CPU instance."""
+    """2 seeds x (stage1, stage2), 3 episodes each, as Ray tasks on a new 2-CPU instance: one
+    group of one seed per CPU."""
     pytest.importorskip("ray")
     out = tmp_path / "sw"
     args = ["sweep", "--seeds", "0-1", "--runs", "stage1,stage2", "--out", str(out)]
@@ -126,7 +210,7 @@ def test_tiny_sweep_on_a_local_two_worker_ray_instance(tmp_path, capsys):
         args += ["--set", s]
     assert main(args) == 0
     text = capsys.readouterr().out
-    assert "Ray" in text and "2 CPUs" in text
+    assert "Ray" in text and "2 CPUs" in text and "2 group(s) of at most 1" in text
     manifest = json.loads((out / "sweep.json").read_text())
     assert manifest["sessions"][-1]["mode"] == "ray"
     for seed in (0, 1):
@@ -139,7 +223,7 @@ def test_tiny_sweep_on_a_local_two_worker_ray_instance(tmp_path, capsys):
         info2 = json.loads((s2 / "run.json").read_text())
         assert info2["init_actor"] == str(s1 / "policy.pt") and info2["seed"] == seed
         assert (s1 / "policy.pt").stat().st_mtime <= (s2 / "config.toml").stat().st_mtime
-        assert manifest["jobs"][f"seed_{seed}/stage2"]["deps"] == [f"seed_{seed}/stage1"]
+        assert manifest["jobs"][f"seeds_{seed}/stage2"]["deps"] == [f"seeds_{seed}/stage1"]
     assert all(j["status"] == "done" for j in manifest["jobs"].values())
     # the same command again skips everything
     assert main(args) == 0
@@ -152,8 +236,9 @@ def test_cli_user_errors(tmp_path, capsys):
             main(argv)
         assert e.value.code == 0
     assert "uavmj report" in capsys.readouterr().out
-    assert main(["sweep", "--out", str(tmp_path), "--seeds", "x"]) == 2
-    assert "uavmj sweep: error" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:  # the train command's seed-range parser (argparse)
+        main(["sweep", "--out", str(tmp_path), "--seeds", "x"])
+    assert e.value.code == 2 and "uavmj sweep: error" in capsys.readouterr().err
     assert main(["sweep", "--out", str(tmp_path), "--runs", "stage3_transfer"]) == 2
     assert "add stage2" in capsys.readouterr().err
     assert main(["report", str(tmp_path / "nothing")]) == 2

@@ -1,11 +1,12 @@
-"""``uavmj sweep``: the curriculum over many seeds, each (run, seed) a Ray task.
+"""``uavmj sweep``: the curriculum over many seeds, each (group of seeds, run) a Ray task.
 
 Example::
 
     uavmj sweep --seeds 0-9 --runs curriculum --out sweeps/paper10 --preset paper
     uavmj sweep --seeds 0,3,5 --runs stage1,stage2 --out sweeps/s12 --address auto
 
-Scheduling, resuming and the folder layout: :mod:`uavmj.experiments.sweep`. Exit status 1 when a
+Groups (one per CPU by default, ``--group-size N`` to cap them), scheduling, resuming and the
+folder layout: :mod:`uavmj.experiments.sweep`. Exit status 1 when a
 job of the requested seeds and runs did not finish.
 """
 
@@ -17,14 +18,8 @@ from pathlib import Path
 
 from uavmj.agents.presets import build_config
 from uavmj.cli.errors import check_out_dir, nonnegative_int, positive_int
-from uavmj.cli.train import add_config_arguments
-from uavmj.experiments.sweep import (
-    DEFAULT_EVAL_SEED,
-    SweepError,
-    parse_runs,
-    parse_seeds,
-    run_sweep,
-)
+from uavmj.cli.train import add_config_arguments, seed_range
+from uavmj.experiments.sweep import DEFAULT_EVAL_SEED, SweepError, parse_runs, run_sweep
 
 __all__ = ["add_arguments", "run"]
 
@@ -33,7 +28,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``uavmj sweep``."""
     parser.add_argument("--out", required=True, type=Path, help="sweep folder, e.g. sweeps/NAME")
     parser.add_argument(
-        "--seeds", default="0", help="seeds: 0-9, 0,3,5, 4 or a mixture (default 0)"
+        "--seeds",
+        type=seed_range,
+        default=(0,),
+        help="seeds: 0-9, 0,3,5, 4 or a mixture (default 0)",
     )
     parser.add_argument(
         "--runs",
@@ -52,6 +50,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     r.add_argument(
         "--no-ray", action="store_true", help="run the jobs one after another in this process"
+    )
+    r.add_argument(
+        "--group-size",
+        type=positive_int,
+        metavar="N",
+        help="at most N seeds per group, each group one task per run trained in one process "
+        "(default: the seeds split evenly over the CPUs, or the size the folder recorded)",
     )
     add_config_arguments(parser)
     e = parser.add_argument_group("evaluation of each run after training")
@@ -75,7 +80,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``uavmj sweep``; errors are reported by :func:`uavmj.cli.main` (one line, exit 2/1)."""
-    seeds = parse_seeds(args.seeds)
+    seeds = list(args.seeds)
     runs = parse_runs(args.runs)
     if args.no_ray and args.address:
         raise SweepError("--no-ray and --address exclude each other")
@@ -92,14 +97,14 @@ def run(args: argparse.Namespace) -> int:
         address=args.address,
         use_ray=False if args.no_ray else None,
         num_cpus=args.num_cpus,
+        group_size=args.group_size,
         eval_episodes=args.eval_episodes,
         eval_seed=args.eval_seed,
         eval_backend=args.eval_backend,
         log=lambda line: print(line, flush=True),
     )
-    bad = {k: j for k, j in manifest["jobs"].items() if j.get("status") != "done"}
-    wanted = {f"seed_{s}/{r}" for s in seeds for r in runs}
-    bad = {k: j for k, j in bad.items() if k in wanted}
+    wanted = manifest["sessions"][-1]["planned"]
+    bad = {k: manifest["jobs"][k] for k in wanted if manifest["jobs"][k].get("status") != "done"}
     for key, job in sorted(bad.items()):
         print(f"  {key}: {job.get('status')} {job.get('error', '')}".rstrip(), file=sys.stderr)
     return 1 if bad else 0

@@ -1,4 +1,4 @@
-"""The curriculum over many seeds, each (run, seed) a Ray task (``uavmj sweep``,
+"""The curriculum over many seeds, each (group of seeds, run) a Ray task (``uavmj sweep``,
 :mod:`uavmj.cli.sweep`).
 
 Example::
@@ -6,16 +6,24 @@ Example::
     uavmj sweep --seeds 0-9 --runs curriculum --out sweeps/paper10 --preset paper
     uavmj sweep --seeds 0,3,5 --runs stage1,stage2 --out sweeps/s12 --address auto
 
-Layout (one folder per (run, seed) in the agents' layout, see :mod:`uavmj.agents.training`)::
+Groups: the seeds are cut into consecutive groups (:func:`seed_groups`), one per CPU of the Ray
+instance (or of this machine without Ray) unless ``--group-size N`` caps them at N seeds; each
+run of a group is one job that trains all its seeds at once (:mod:`uavmj.agents.trainer`,
+seed-independent, so the grouping does not change any seed's results). ``--seeds 0-15`` on 2
+CPUs gives 2 groups of 8. A folder keeps the group size its manifest recorded unless
+``--group-size`` is given.
 
-    sweeps/NAME/sweep.json              the manifest: config, seeds, runs, every job's status
-    sweeps/NAME/seed_<s>/<run>/         run.json, episodes.csv, checkpoint.pt, policy.pt, ...
+Layout (each seed's runs in the agents' layout, see :mod:`uavmj.agents.training`)::
+
+    sweeps/NAME/sweep.json              the manifest: config, seeds, groups, every job's status
+    sweeps/NAME/seed_<s>/<run>/         run.json, episodes.csv, policy.pt, ...
     sweeps/NAME/seed_<s>/<run>/eval.json  with --eval-episodes N: Monte Carlo evaluation
+    sweeps/NAME/groups/<group>/<run>/   checkpoint.pt of the group (e.g. groups/seeds_0-7/)
 
 Scheduling: every job declares one CPU (torch runs one thread) and starts when its
-dependencies of the same seed have finished: ``stage2`` waits for ``stage1``; both stage-3 runs
-wait for ``stage2`` (and ``stage1``, whose actor the transfer run starts from); ``maddpg`` has no
-dependency. Different seeds never wait for each other.
+dependencies of the same group have finished: ``stage2`` waits for ``stage1``; both stage-3
+runs wait for ``stage2`` (and ``stage1``, whose actor the transfer run starts from); ``maddpg``
+has no dependency. Different groups never wait for each other.
 
 Where it runs: with no ``--address`` a local Ray instance sized to this machine; with
 ``--address auto`` or ``ray://HOST:PORT`` an existing cluster, used as it is (every node needs
@@ -24,9 +32,10 @@ uavmj and must see ``--out`` at the same absolute path, e.g. on NFS). Without Ra
 this process.
 
 Interrupted and started again with the same command, a sweep skips the jobs that finished and
-resumes the others from their checkpoints (:func:`uavmj.agents.training.train`); a sweep folder
-is tied to its config (only ``ddpg.episodes`` may grow), and only one sweep at a time may run in
-a folder.
+resumes the others from their group checkpoints (:func:`uavmj.agents.training.train`); a run
+that a seed began in another group than the plan's is refused (give the ``--seeds`` and
+``--group-size`` of the call that began it). A sweep folder is tied to its config (only
+``ddpg.episodes`` may grow), and only one sweep at a time may run in a folder.
 """
 
 from __future__ import annotations
@@ -55,10 +64,13 @@ from uavmj.tasks.stages import stage_spec
 __all__ = [
     "Job",
     "SweepError",
+    "default_group_size",
+    "group_name",
     "parse_runs",
     "parse_seeds",
     "plan_sweep",
     "run_sweep",
+    "seed_groups",
 ]
 
 MANIFEST = "sweep.json"
@@ -115,28 +127,58 @@ def parse_runs(text: str) -> tuple[str, ...]:
 
 
 # ----------------------------------------------------------------------------- planning
+def seed_groups(seeds: list[int], group_size: int) -> list[tuple[int, ...]]:
+    """The sorted ``seeds`` cut into ``ceil(n / group_size)`` consecutive groups of as equal
+    sizes as possible (the first ones one longer), each at most ``group_size`` seeds."""
+    seeds = sorted(seeds)
+    if group_size < 1:
+        raise SweepError(f"group size = {group_size} must be at least 1")
+    n_groups = -(-len(seeds) // group_size)
+    return [tuple(seeds[a : a + c]) for a, c in distributed.chunk_bounds(len(seeds), n_groups)]
+
+
+def default_group_size(n_seeds: int, cpus: int) -> int:
+    """Seeds per group so that ``cpus`` groups cover ``n_seeds`` seeds (one task per CPU)."""
+    return max(1, -(-n_seeds // max(1, cpus)))
+
+
+def group_name(seeds: tuple[int, ...]) -> str:
+    """``seeds_0-7`` for a range, ``seeds_0_3_5`` otherwise: the group's folder in ``groups/``."""
+    seeds = tuple(sorted(seeds))
+    if len(seeds) > 1 and seeds == tuple(range(seeds[0], seeds[-1] + 1)):
+        return f"seeds_{seeds[0]}-{seeds[-1]}"
+    return "seeds_" + "_".join(map(str, seeds))
+
+
 @dataclass
 class Job:
-    """One (seed, run) of a sweep: a training run, then optionally its evaluation."""
+    """One run of one group of seeds: a K-seed training run, then optionally its evaluations."""
 
-    seed: int
+    seeds: tuple[int, ...]
     run: str
     stage: str
-    spec: Any  # uavmj.agents.training.RunSpec
+    spec: Any  # uavmj.agents.training.RunSpec with seeds
     deps: list[str] = field(default_factory=list)  # keys of jobs of this sweep it waits for
     finished: bool = False  # done before this call (skipped)
-    eval_args: dict | None = None  # uavmj.experiments.evaluation.evaluate keywords, or None
+    eval_args: list[dict] | None = None  # per seed: evaluate keywords, or None
+
+    @property
+    def group(self) -> str:
+        return group_name(self.seeds)
 
     @property
     def key(self) -> str:
-        return f"seed_{self.seed}/{self.run}"
+        return f"{self.group}/{self.run}"
+
+    @property
+    def seed_dirs(self) -> list[Path]:
+        return self.spec.seed_dirs()
 
 
-def run_is_finished(spec) -> bool:
-    """Whether the run directory of ``spec`` holds a finished run of ``spec``'s length."""
-    info_path = Path(spec.out) / "run.json"
+def _dir_finished(run_dir: Path, spec) -> bool:
+    """Whether ``run_dir`` (one seed's folder of ``spec``) holds a finished run of its length."""
     try:
-        info = json.loads(info_path.read_text())
+        info = json.loads((Path(run_dir) / "run.json").read_text())
     except (OSError, ValueError):
         return False
     if info.get("status") != "done":
@@ -144,30 +186,59 @@ def run_is_finished(spec) -> bool:
     if int(info.get("episodes_done", -1)) < spec.config.ddpg.episodes:
         return False
     sides = stage_spec(spec.stage).learners
-    return all(p.is_file() for p in policy_paths(Path(spec.out), spec.algo, sides).values())
+    return all(p.is_file() for p in policy_paths(Path(run_dir), spec.algo, sides).values())
 
 
-def _eval_args(step, spec, out_seed: Path, episodes: int, seed: int, backend: str) -> dict:
-    """What :func:`uavmj.experiments.evaluation.evaluate` gets for the evaluation of one run."""
-    run_dir = Path(spec.out)
+def run_is_finished(spec) -> bool:
+    """Whether every seed directory of ``spec`` holds a finished run of ``spec``'s length."""
+    return all(_dir_finished(d, spec) for d in spec.seed_dirs())
+
+
+def _eval_args(step, spec, seed: int, episodes: int, eval_seed: int, backend: str) -> dict:
+    """What :func:`uavmj.experiments.evaluation.evaluate` gets for one seed's run."""
+    i = spec.seed_list().index(seed)
+    run_dir = spec.seed_dirs()[i]
+    opponent = spec.per_seed(spec.opponent)[i]
     if step.algo == "maddpg":
         pol = policy_paths(run_dir, "maddpg", ("attacker", "defender"))
         attacker, defender = pol["attacker"], pol["defender"]
     elif step.stage == "stage1":
         attacker, defender = run_dir / "policy.pt", None
     elif step.stage == "stage2":
-        attacker, defender = spec.opponent, run_dir / "policy.pt"
+        attacker, defender = opponent, run_dir / "policy.pt"
     else:
-        attacker, defender = run_dir / "policy.pt", spec.opponent
+        attacker, defender = run_dir / "policy.pt", opponent
     return dict(
         stage=step.stage,
         attacker=str(attacker),
         defender=None if defender is None else str(defender),
         episodes=episodes,
-        seed=seed,
+        seed=eval_seed,
         config=spec.config,
         backend=backend,
     )
+
+
+def _check_membership(job: Job) -> None:
+    """Refuse a job whose seed has trained part of this run in another group, whose checkpoint
+    alone can continue it (the group plan changed between two calls: other ``--group-size``,
+    seeds or CPUs); a fresh start would discard that seed's episodes."""
+    for seed, run_dir in zip(job.seeds, job.seed_dirs, strict=True):
+        try:
+            info = json.loads((run_dir / "run.json").read_text())
+        except (OSError, ValueError):
+            continue
+        old = info.get("group") or {}
+        if (
+            old.get("out")
+            and Path(old["out"]) != Path(job.spec.out)
+            and (Path(old["out"]) / "checkpoint.pt").is_file()
+        ):
+            raise SweepError(
+                f"seed {seed}'s {job.run} was trained in group {old['out']} (seeds "
+                f"{old.get('seeds')}), whose checkpoint continues it, not in {job.group}: use "
+                "the --seeds and --group-size of the call that started it"
+            )
 
 
 def plan_sweep(
@@ -176,41 +247,57 @@ def plan_sweep(
     seeds: list[int],
     runs: tuple[str, ...],
     *,
+    group_size: int | None = None,
     preset: str | None = None,
     eval_episodes: int = 0,
     eval_seed: int = DEFAULT_EVAL_SEED,
     eval_backend: str = "batch",
 ) -> list[Job]:
-    """The jobs of a sweep in an order that respects the dependencies (seed-major).
+    """The jobs of a sweep, one per (group of seeds, run), in dependency order (group-major).
 
-    A dependency outside ``runs`` must already have finished in ``out/seed_<s>/``.
+    ``group_size``: at most this many seeds per group (:func:`seed_groups`; default all seeds
+    in one group). Seed ``k`` of run ``name`` writes ``out/seed_<k>/name/``; the group's
+    checkpoint is ``out/groups/<group>/name/checkpoint.pt``. A dependency outside ``runs``
+    must already have finished in each seed's folder.
     """
     out = Path(out).resolve()
+    seeds = sorted(seeds)
     jobs: list[Job] = []
-    for seed in seeds:
-        seed_dir = out / f"seed_{seed}"
+    for group in seed_groups(seeds, group_size or len(seeds)):
+        gname = group_name(group)
         specs = curriculum_specs(
-            seed_dir, config, seed=seed, threads=1, progress=False, preset=preset, extend=True
+            out, config, seeds=group, threads=1, progress=False, preset=preset, extend=True
         )
-        by_name = {step.name: (step, spec) for step, spec in zip(CURRICULUM, specs, strict=True)}
+        for spec, step in zip(specs, CURRICULUM, strict=True):
+            spec.out = out / "groups" / gname / step.name
+            spec.name = f"{gname}/{step.name}"
+        by_name = {step.name: spec for step, spec in zip(CURRICULUM, specs, strict=True)}
         for step, spec in zip(CURRICULUM, specs, strict=True):
             if step.name not in runs:
                 continue
-            spec.name = f"seed_{seed}/{step.name}"
             deps = []
             for need in dict.fromkeys(n for n in (step.opponent_from, step.init_from) if n):
                 if need in runs:
-                    deps.append(f"seed_{seed}/{need}")
-                elif not run_is_finished(by_name[need][1]):
+                    deps.append(f"{gname}/{need}")
+                elif not run_is_finished(by_name[need]):
+                    dirs = by_name[need].seed_dirs()
+                    missing = [
+                        s
+                        for s, d in zip(group, dirs, strict=True)
+                        if not _dir_finished(d, by_name[need])
+                    ]
                     raise SweepError(
-                        f"run {step.name} of seed {seed} needs {need}, which is not in --runs and "
-                        f"has not finished in {seed_dir / need}: add {need} to --runs"
+                        f"run {step.name} of seed {missing[0]} needs {need}, which is not in "
+                        f"--runs and has not finished in {out / f'seed_{missing[0]}' / need}: "
+                        f"add {need} to --runs"
                     )
-            job = Job(seed, step.name, step.stage, spec, deps, finished=run_is_finished(spec))
+            job = Job(group, step.name, step.stage, spec, deps, finished=run_is_finished(spec))
+            if not job.finished:
+                _check_membership(job)
             if eval_episodes > 0:
-                job.eval_args = _eval_args(
-                    step, spec, seed_dir, eval_episodes, eval_seed, eval_backend
-                )
+                job.eval_args = [
+                    _eval_args(step, spec, s, eval_episodes, eval_seed, eval_backend) for s in group
+                ]
             jobs.append(job)
     return jobs
 
@@ -243,8 +330,16 @@ def eval_is_current(run_dir: Path, eval_args: dict) -> bool:
     )
 
 
-def train_job(spec, *_deps, eval_args: dict | None = None) -> dict:
-    """Train (resume, or skip when finished) one run, then evaluate it; the worker's task.
+def evals_are_current(job: Job) -> bool:
+    """Whether every seed of ``job`` has a current ``eval.json`` (or none is asked for)."""
+    if job.eval_args is None:
+        return True
+    return all(eval_is_current(d, a) for d, a in zip(job.seed_dirs, job.eval_args, strict=True))
+
+
+def train_job(spec, *_deps, eval_args: list[dict] | None = None) -> dict:
+    """Train (resume, or skip when finished) one group's run, then evaluate each seed's; the
+    worker's task.
 
     ``_deps`` are the results of the jobs it waits for (Ray passes them once they finish; their
     values are not used: the policies are read from disk).
@@ -262,13 +357,18 @@ def train_job(spec, *_deps, eval_args: dict | None = None) -> dict:
         "mean100": result.mean100,
         "env_steps_per_s": result.env_steps_per_s,
         "updates_per_s": result.updates_per_s,
+        "idle_fraction": round(result.idle_fraction, 4),
         "done": result.done,
         "host": socket.gethostname(),
         "pid": os.getpid(),
         "job_seconds": round(time.time() - t0, 2),
     }
-    if eval_args is not None and result.done:
-        summary["eval"] = evaluate_job(Path(spec.out), eval_args)
+    per_seed = {}
+    for i, (seed, r) in enumerate(zip(spec.seed_list(), result.per_seed, strict=True)):
+        per_seed[str(seed)] = {"success100": r.success100, "mean100": r.mean100}
+        if eval_args is not None and result.done:
+            per_seed[str(seed)]["eval"] = evaluate_job(Path(r.out), eval_args[i])
+    summary["per_seed"] = per_seed
     return _clean(summary)
 
 
@@ -376,7 +476,7 @@ def _run_in_process(jobs, manifest, log) -> None:
         except KeyboardInterrupt:
             manifest.job(job.key, status="interrupted")
             raise
-        except Exception as e:  # one job's failure does not stop the other seeds
+        except Exception as e:  # one job's failure does not stop the other groups
             failed[job.key] = _error_line(e)
             manifest.job(job.key, status="failed", error=failed[job.key])
             log(f"[{job.key}] failed: {failed[job.key]}")
@@ -392,69 +492,65 @@ def _record(job: Job, summary: dict, manifest: Manifest, log) -> None:
     s = summary.get("success100")
     line = (
         f"[{job.key}] {status}: {summary.get('session_episodes')} episodes this session "
-        f"({summary.get('episodes')} in all), {summary.get('job_seconds')} s, "
-        f"success100 {'-' if s is None else f'{s:.0%}'} on {summary.get('host')}"
+        f"({summary.get('episodes')} in all) x {len(job.seeds)} seed(s), "
+        f"{summary.get('job_seconds')} s, mean success100 {'-' if s is None else f'{s:.0%}'} "
+        f"on {summary.get('host')}"
     )
-    ev = summary.get("eval")
-    if ev:
-        line += (
-            f"; eval ({ev['episodes']} episodes) attacker {ev['attacker_win_rate']:.1%}, "
-            f"defender {ev['defender_win_rate']:.1%}"
-        )
+    for seed, r in (summary.get("per_seed") or {}).items():
+        ev = r.get("eval")
+        if ev:
+            line += (
+                f"\n  seed {seed}: eval ({ev['episodes']} episodes) attacker "
+                f"{ev['attacker_win_rate']:.1%}, defender {ev['defender_win_rate']:.1%}"
+            )
     log(line)
-    if not (Path(job.spec.out) / "run.json").is_file():
+    if not (job.seed_dirs[0] / "run.json").is_file():
         log(
-            f"  warning: {job.key} ran on {summary.get('host')} and its folder {job.spec.out} is "
-            "not visible here: on a cluster, --out must be on a filesystem all nodes share"
+            f"  warning: {job.key} ran on {summary.get('host')} and its folder "
+            f"{job.seed_dirs[0]} is not visible here: on a cluster, --out must be on a "
+            "filesystem all nodes share"
         )
 
 
-def _run_on_ray(jobs, manifest, log, *, address, num_cpus) -> dict:
-    with distributed.ray_session(address, num_cpus=num_cpus) as ray:
-        cpus = distributed.cluster_cpus(ray)
-        where = "a new local instance" if address in (None, "local") else f"the cluster {address}"
-        log(f"Ray {ray.__version__} on {where}: {cpus} CPUs, one CPU per job")
-        # a retry after a lost worker or node resumes from the run's checkpoint
-        task = ray.remote(num_cpus=1, max_retries=2)(train_job)
-        refs: dict[str, Any] = {}
-        owner: dict[Any, Job] = {}
-        for job in jobs:  # dependency order: a job's deps are submitted before it
-            dep_refs = [refs[d] for d in job.deps if d in refs]
-            ref = task.options(name=job.key).remote(job.spec, *dep_refs, eval_args=job.eval_args)
-            refs[job.key] = ref
-            owner[ref] = job
-            manifest.job(job.key, status="queued", deps=job.deps)
-        pending = list(owner)
-        failed: dict[str, str] = {}
-        try:
-            while pending:
-                done, pending = ray.wait(pending, num_returns=1)
-                for ref in done:
-                    job = owner[ref]
-                    try:
-                        summary = ray.get(ref)
-                    except Exception as e:
-                        bad = next((d for d in job.deps if d in failed), None)
-                        if bad is not None:
-                            failed[job.key] = "blocked"
-                            manifest.job(
-                                job.key, status="blocked", error=f"needs {bad}, which failed"
-                            )
-                            log(f"[{job.key}] not run: needs {bad}, which failed")
-                        else:
-                            failed[job.key] = _error_line(e)
-                            manifest.job(job.key, status="failed", error=failed[job.key])
-                            log(f"[{job.key}] failed: {failed[job.key]}")
-                        continue
-                    _record(job, summary, manifest, log)
-        except BaseException:
-            for ref in pending:
-                with contextlib.suppress(Exception):
-                    ray.cancel(ref, force=True)
-            for ref in pending:
-                manifest.job(owner[ref].key, status="interrupted")
-            raise
-        return {"cpus": cpus, "ray": ray.__version__}
+def _run_on_ray(ray, jobs, manifest, log) -> None:
+    # a retry after a lost worker or node resumes from the group's checkpoint
+    task = ray.remote(num_cpus=1, max_retries=2)(train_job)
+    refs: dict[str, Any] = {}
+    owner: dict[Any, Job] = {}
+    for job in jobs:  # dependency order: a job's deps are submitted before it
+        dep_refs = [refs[d] for d in job.deps if d in refs]
+        ref = task.options(name=job.key).remote(job.spec, *dep_refs, eval_args=job.eval_args)
+        refs[job.key] = ref
+        owner[ref] = job
+        manifest.job(job.key, status="queued", deps=job.deps)
+    pending = list(owner)
+    failed: dict[str, str] = {}
+    try:
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            for ref in done:
+                job = owner[ref]
+                try:
+                    summary = ray.get(ref)
+                except Exception as e:
+                    bad = next((d for d in job.deps if d in failed), None)
+                    if bad is not None:
+                        failed[job.key] = "blocked"
+                        manifest.job(job.key, status="blocked", error=f"needs {bad}, which failed")
+                        log(f"[{job.key}] not run: needs {bad}, which failed")
+                    else:
+                        failed[job.key] = _error_line(e)
+                        manifest.job(job.key, status="failed", error=failed[job.key])
+                        log(f"[{job.key}] failed: {failed[job.key]}")
+                    continue
+                _record(job, summary, manifest, log)
+    except BaseException:
+        for ref in pending:
+            with contextlib.suppress(Exception):
+                ray.cancel(ref, force=True)
+        for ref in pending:
+            manifest.job(owner[ref].key, status="interrupted")
+        raise
 
 
 def run_sweep(
@@ -467,6 +563,7 @@ def run_sweep(
     address: str | None = None,
     use_ray: bool | None = None,
     num_cpus: int | None = None,
+    group_size: int | None = None,
     eval_episodes: int = 0,
     eval_seed: int = DEFAULT_EVAL_SEED,
     eval_backend: str = "batch",
@@ -481,16 +578,20 @@ def run_sweep(
         preset: recorded in each run.json and the manifest.
         address: Ray address (None: a new local instance).
         use_ray: None: Ray if installed; False: in-process; True: Ray or an error.
-        num_cpus: CPUs of a new local Ray instance (default: this machine's).
-        eval_episodes: after training, evaluate each run on this many episodes (0: no eval).
+        num_cpus: CPUs of a new local Ray instance (default: this machine's); without Ray,
+            the CPUs the default group size is computed for.
+        group_size: at most this many seeds per group (default: the size the folder's manifest
+            recorded, else ``ceil(len(seeds) / CPUs)``).
+        eval_episodes: after training, evaluate each seed's run on this many episodes (0: none).
         eval_seed: layout seed of the evaluations (the same for every seed and arm).
         eval_backend: ``single`` or ``batch`` (see :mod:`uavmj.experiments.evaluation`).
         log: where progress lines go.
     """
     out = Path(out).resolve()
+    seeds = sorted(set(seeds))
     if use_ray is None:
         use_ray = distributed.ray_available()
-        if not use_ray and address is not None and address != "local":
+        if not use_ray and not distributed.is_local(address):
             raise SweepError(
                 f"--address {address} needs Ray, which is not installed: {distributed.INSTALL_HINT}"
             )
@@ -498,23 +599,46 @@ def run_sweep(
         raise SweepError(f"Ray is not installed: {distributed.INSTALL_HINT}")
     if eval_episodes < 0:
         raise SweepError(f"eval episodes = {eval_episodes} must be >= 0")
-    jobs = plan_sweep(
-        out,
-        config,
-        seeds,
-        runs,
-        preset=preset,
-        eval_episodes=eval_episodes,
-        eval_seed=eval_seed,
-        eval_backend=eval_backend,
-    )
-    with _folder_lock(out):
+    if group_size is not None and group_size < 1:
+        raise SweepError(f"--group-size {group_size} must be at least 1")
+    recorded = _old(out).get("group_size")
+    local_cpus = num_cpus if num_cpus is not None else (os.cpu_count() or 1)
+
+    def plan(cpus: int) -> tuple[int, list[Job]]:
+        size = group_size or recorded or default_group_size(len(seeds), cpus)
+        jobs = plan_sweep(
+            out,
+            config,
+            seeds,
+            runs,
+            group_size=size,
+            preset=preset,
+            eval_episodes=eval_episodes,
+            eval_seed=eval_seed,
+            eval_backend=eval_backend,
+        )
+        return size, jobs
+
+    Manifest(out, config_to_dict(config))  # another config is refused before anything else
+    size, jobs = plan(local_cpus)  # errors (a missing dependency) before Ray starts
+    with _folder_lock(out), contextlib.ExitStack() as stack:
+        mode = "ray" if use_ray else "in-process"
+        info: dict[str, Any] = {}
+        if use_ray:
+            ray = stack.enter_context(distributed.ray_session(address, num_cpus=num_cpus))
+            cpus = distributed.cluster_cpus(ray)
+            if cpus != local_cpus:
+                size, jobs = plan(cpus)
+            where = "a new local instance" if distributed.is_local(address) else address
+            log(f"Ray {ray.__version__} on {where}: {cpus} CPUs, one CPU per group of seeds")
+            info = {"cpus": cpus, "ray": ray.__version__}
         manifest = Manifest(
             out,
             config_to_dict(config),
             preset=preset,
-            runs=list(dict.fromkeys([*_old_runs(out), *runs])),
+            runs=list(dict.fromkeys([*_old(out).get("runs", []), *runs])),
             seeds=seeds,
+            group_size=size,
             eval={"episodes": eval_episodes, "seed": eval_seed, "backend": eval_backend}
             if eval_episodes
             else None,
@@ -522,39 +646,46 @@ def run_sweep(
         todo = []
         for job in jobs:
             manifest.data["jobs"].setdefault(job.key, {}).update(
-                seed=job.seed, run=job.run, stage=job.stage, dir=str(job.spec.out), deps=job.deps
+                seeds=list(job.seeds),
+                run=job.run,
+                stage=job.stage,
+                group_dir=str(job.spec.out),
+                dirs=[str(d) for d in job.seed_dirs],
+                deps=job.deps,
             )
-            if job.finished and (
-                job.eval_args is None or eval_is_current(job.spec.out, job.eval_args)
-            ):
+            if job.finished and evals_are_current(job):
                 manifest.data["jobs"][job.key]["status"] = "done"
             else:
                 todo.append(job)
         n_done = len(jobs) - len(todo)
-        mode = "ray" if use_ray else "in-process"
+        groups = list(dict.fromkeys(j.group for j in jobs))
         session = {
             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "mode": mode,
             "address": address,
+            "groups": groups,
             "jobs": len(todo),
+            "planned": [j.key for j in jobs],
             "command": sys.argv,
+            **info,
         }
         manifest.data["sessions"].append(session)
         manifest.write()
         log(
-            f"sweep {out}: {len(seeds)} seed(s) x {len(runs)} run(s) = {len(jobs)} jobs; "
-            f"{n_done} finished earlier, {len(todo)} to run"
+            f"sweep {out}: {len(seeds)} seed(s) in {len(groups)} group(s) of at most {size} "
+            f"x {len(runs)} run(s) = {len(jobs)} jobs; {n_done} finished earlier, "
+            f"{len(todo)} to run"
         )
         t0 = time.perf_counter()
         try:
             if todo and use_ray:
-                session.update(_run_on_ray(todo, manifest, log, address=address, num_cpus=num_cpus))
+                _run_on_ray(ray, todo, manifest, log)
             elif todo:
                 no_ray = use_ray is False and distributed.ray_available()
                 why = "--no-ray" if no_ray else "Ray is not installed"
                 log(
                     f"{why}: running the {len(todo)} jobs one after another in this process "
-                    f"(for parallel jobs: {distributed.INSTALL_HINT})"
+                    f"(for parallel groups: {distributed.INSTALL_HINT})"
                 )
                 _run_in_process(todo, manifest, log)
         finally:
@@ -568,8 +699,9 @@ def run_sweep(
     return manifest.data
 
 
-def _old_runs(out: Path) -> list[str]:
+def _old(out: Path) -> dict:
+    """The folder's manifest as it was (empty when there is none or it does not read)."""
     try:
-        return list(json.loads((out / MANIFEST).read_text()).get("runs", []))
-    except (OSError, ValueError):
-        return []
+        return dict(json.loads((out / MANIFEST).read_text()))
+    except (OSError, ValueError, TypeError):
+        return {}
