@@ -6,7 +6,11 @@ A checkpoint (``checkpoint.pt``) is a ``torch.save`` dict readable with ``weight
      "algo", "stage", "learner",          # what run it belongs to (checked on resume)
      "obs_dim", "act_dim", "seeds",       # (and "seed" for a one-seed run)
      "opponent_hash",                     # the frozen opponents' weights (one per seed)
-     "episode",                           # episodes every seed completed (a barrier)
+     "episode",                           # episodes every seed completed (the slowest's)
+     "trainer": {"done_eps", "ep_step",   # (K,) per seed: episodes done, step of the running
+                 "ep_return", "ep_updates",   # episode, its (K, L) return and update count,
+                 "loss_sum"},             # its loss sums (absent: written at a barrier)
+     "env": {name: tensor},               # BatchEnv.get_state(): the running worlds mid-episode
      "env_steps",                         # (K,) environment steps so far per seed
      "agent": {...},                      # stacked networks, targets, SeedAdam, (K,) updates
      "buffer": {...},                     # StackedReplay: (K, M, F) rows, positions, draws

@@ -2,13 +2,15 @@
 
 ``episodes.csv`` columns (single learner; the duel has ``_attacker`` / ``_defender`` variants)::
 
-    episode, return, steps, outcome, success, mean100_return (the paper's curve: mean of the
-    last 100 returns), success100, epsilon, sigma, updates (the seed's total), critic_loss,
-    actor_loss (means over the episode's updates), env_steps, wall_s
+    episode, return, r_distance, r_lidar, r_speed, r_heading, r_sparse (each weighted reward
+    part of uavmj.tasks.rules.reward summed over the episode; they add up to return), steps,
+    outcome, success, mean100_return (the paper's curve: mean of the last 100 returns),
+    success100, epsilon, sigma, updates (the seed's total), critic_loss, actor_loss (means over
+    the episode's updates), env_steps, wall_s
 
-The K-seed trainer (:mod:`uavmj.agents.trainer`) writes one such file per seed. The per-term
-``r_<term>`` columns of the former single-env trainer are not written: the batch environment
-sums the reward parts without keeping them.
+The duel's parts are ``r_attacker_<term>`` then ``r_defender_<term>``. The K-seed trainer
+(:mod:`uavmj.agents.trainer`) writes one such file per seed, the parts from
+:attr:`uavmj.batch.BatchEnv.term_returns`.
 
 The header is written with the first row; on resume the rows of episodes after the checkpoint
 are dropped, so that no episode appears twice.

@@ -22,11 +22,21 @@ by its own draw counter, and its networks start as ``torch.manual_seed(seed)`` b
 seed's run does not depend on which seeds share the batch (``tests/test_multiseed.py``).
 
 A world whose episode ends restarts at once (:meth:`BatchEnv.restart`) unless its seed has
-reached the next *barrier*: a checkpoint (``ddpg.checkpoint_every``), an evaluation
-(``eval_every``) or the end. There it waits, world idle and no updates for it (its own sequence
-of steps and updates is unchanged), until every seed is there; then the evaluations and the
-checkpoint run and all worlds restart, so a checkpoint never holds a mid-episode world. The
-idle world-steps are counted (``idle_fraction`` in ``run.json`` and :class:`RunResult`).
+done its episodes; there are no barriers:
+
+* seed ``k`` is evaluated (noise-free, :mod:`uavmj.agents.monitor`, in its own batch) when *its*
+  episode count reaches a multiple of ``eval_every`` (and at ``ddpg.episodes``), right after
+  that episode's last update; the other seeds' worlds are not stopped (the evaluation draws
+  nothing from any training stream, so its rows do not depend on which seeds share the batch);
+* the group checkpoint is written after the lockstep step in which the slowest seed completes
+  a multiple of ``ddpg.checkpoint_every`` episodes, and at the end. It holds the batch's
+  mid-episode state (:meth:`BatchEnv.get_state`) and every seed's episode counters, step,
+  return, update and loss sums, so a resumed run continues each running episode bit for bit;
+* the only idle world-steps are at the end, where seeds that are done wait for the others
+  (``idle_fraction`` in ``run.json`` and :class:`RunResult`).
+
+``episodes.csv`` has the reward parts' episode sums (``r_<term>``, the duel ``r_<side>_<term>``,
+from :attr:`BatchEnv.term_returns`).
 
 Layout: with ``RunSpec.seeds`` every seed writes what a single run writes into its own
 directory (``out/seed_<k>/`` or ``RunSpec.seed_out``) and the group's state is one atomic
@@ -62,6 +72,7 @@ from uavmj.sim.config import Config, config_diff, config_to_dict, dump_config
 from uavmj.sim.outcomes import OUTCOMES, RUNNING
 from uavmj.sim.scenarios import scenario_list, training_scenario
 from uavmj.tasks.heuristics import HEURISTICS
+from uavmj.tasks.rules import REWARD_TERMS
 from uavmj.tasks.stages import stage_spec
 
 __all__ = ["Trainer"]
@@ -92,8 +103,7 @@ class Trainer:
         self.label = spec.name or spec.stage
         self.paths = [policy_paths(d, spec.algo, self.sides) for d in self.dirs]
         k = self.k
-        self.episode = 0  # episodes every seed has completed at the last barrier
-        self.start_episode = 0
+        self.start_episode = 0  # episodes the slowest seed had completed at the session start
         self.done_eps = np.zeros(k, np.int64)  # (K,) episodes completed
         self.env_steps = np.zeros(k, np.int64)  # (K,) env steps, all sessions
         self.wall_s = 0.0  # training seconds, all sessions
@@ -104,12 +114,19 @@ class Trainer:
         self.session_t0 = time.perf_counter()
         self.session_steps = 0  # seed env steps this session
         self.session_updates = 0  # seed updates this session
-        self.world_steps = 0  # batch steps x K (for the barrier's idle fraction)
-        self.idle_steps = 0  # idle world-steps of seeds waiting at a barrier
+        self.world_steps = 0  # batch steps x K (for the idle fraction)
+        self.idle_steps = 0  # idle world-steps of seeds that are done, waiting at the end
+        self._ckpt_mark = 0  # checkpoints written: the slowest seed's episodes // checkpoint_every
+        self._dirty = False  # steps taken since the last checkpoint
         self.logs: list[EpisodeLog] = []
         self.eval_logs: list[EpisodeLog] = []
         self.bar = None
         self.git: str | None = None
+
+    @property
+    def episode(self) -> int:
+        """Episodes every seed has completed (the slowest seed's count)."""
+        return int(self.done_eps.min())
 
     @property
     def end_episode(self) -> int:
@@ -254,16 +271,29 @@ class Trainer:
                 f"{self.spec.stage} checkpoint but its contents do not load "
                 f"({type(e).__name__}: {e}); delete it or the run directory to start over"
             ) from None
-        self._open_logs(resume_from=self.start_episode)
-        print(f"[{self.label}] resuming {self.out} at episode {self.start_episode}", flush=True)
+        self._open_logs(resume_from=self.done_eps)
+        at = f"episode {self.start_episode}"
+        if self.done_eps.max() > self.start_episode or self.env.n_active:
+            at = f"episodes {self.done_eps.tolist()} (mid-episode for {self.env.n_active} seeds)"
+        print(f"[{self.label}] resuming {self.out} at {at}", flush=True)
         if old_episodes != self.d.episodes:
             self._extend(old_episodes)
 
     def _restore(self, ck: dict) -> None:
         self.agent.load_state_dict(ck["agent"]["stacked"])
         self.buffer.load_state_dict(ck["buffer"])
-        self.start_episode = self.episode = int(ck["episode"])
-        self.done_eps[:] = self.episode
+        self.start_episode = int(ck["episode"])
+        self.done_eps[:] = self.start_episode
+        tr = ck.get("trainer")
+        if tr is not None:  # a mid-run checkpoint: per-seed counters, running worlds
+            self.done_eps[:] = tr["done_eps"].numpy()
+            self._ep_step[:] = tr["ep_step"].numpy()
+            self._ep_return[:] = tr["ep_return"].numpy()
+            self._ep_updates[:] = tr["ep_updates"].numpy()
+            for key in _LOSSES:
+                self._loss_sum[key][:] = tr["loss_sum"][key]
+            self.env.set_state({key: v.numpy() for key, v in ck["env"].items()})
+        self._ckpt_mark = self.episode // self.d.checkpoint_every
         self.env_steps[:] = np.asarray(ck["env_steps"], np.int64)
         self.wall_s = float(ck["wall_s"])
         for i, h in enumerate(ck["history"]):
@@ -272,7 +302,7 @@ class Trainer:
             self.successes[i].extend(h["successes"])
         self.best = [dict(b) for b in ck["best"]]
         # one layout per episode, so a checkpoint without the position was at its episode count
-        self.scenario_index[:] = np.asarray(ck.get("scenario_index", self.episode), np.int64)
+        self.scenario_index[:] = np.asarray(ck.get("scenario_index", self.start_episode), np.int64)
 
     def _extend(self, old_episodes: int) -> None:
         """Print and record the schedule a changed ``ddpg.episodes`` gives (``--extend``)."""
@@ -296,17 +326,19 @@ class Trainer:
                 ],
             )
 
-    def _open_logs(self, resume_from: int | None) -> None:
+    def _open_logs(self, resume_from: np.ndarray | None) -> None:
+        """Open the seeds' logs; on resume drop the rows after each seed's (K,) episode count."""
         tb = self.spec.tensorboard
+        at = [None] * self.k if resume_from is None else [int(x) for x in resume_from]
         self.logs = [
-            EpisodeLog(
-                d / "episodes.csv", resume_from=resume_from, tensorboard=d / "tb" if tb else None
-            )
-            for d in self.dirs
+            EpisodeLog(d / "episodes.csv", resume_from=r, tensorboard=d / "tb" if tb else None)
+            for d, r in zip(self.dirs, at, strict=True)
         ]
-        # an evaluation at the checkpoint's episode ran before the checkpoint was written
-        after = None if resume_from is None else resume_from + 1
-        self.eval_logs = [EpisodeLog(d / "evals.csv", resume_from=after) for d in self.dirs]
+        # an evaluation at a seed's checkpointed episode count ran before the checkpoint
+        self.eval_logs = [
+            EpisodeLog(d / "evals.csv", resume_from=None if r is None else r + 1)
+            for d, r in zip(self.dirs, at, strict=True)
+        ]
 
     def start_fresh(self) -> None:
         """New runs: the transfer or fine-tuning start, ``config.toml``, logs, ``run.json``."""
@@ -407,11 +439,15 @@ class Trainer:
         for key in _LOSSES:
             self._loss_sum[key][torch.from_numpy(np.asarray(rows, np.int64))] = 0.0
 
-    def run_until(self, target: int) -> None:
-        """Run every seed up to ``target`` completed episodes (a barrier)."""
+    def run_loop(self) -> None:
+        """Run every seed to ``end_episode`` completed episodes: lockstep steps, evaluations as
+        seeds reach them, checkpoints as the slowest seed passes a multiple of
+        ``checkpoint_every``, and a last checkpoint at the end."""
         env, d, k = self.env, self.d, self.k
+        target = self.end_episode
         self._seg_t0 = time.perf_counter()
-        self._begin(np.flatnonzero(self.done_eps < target))
+        # worlds restored running go on; the other seeds with episodes left start one
+        self._begin(np.flatnonzero(env.done & (self.done_eps < target)))
         n = len(self.sides)
         stepped = np.zeros(k, bool)
         while env.n_active:
@@ -468,7 +504,8 @@ class Trainer:
             self._ep_return[ids] += self._rew[ids]
             self.session_steps += len(ids)
             self.world_steps += k
-            self.idle_steps += k - len(ids)  # worlds of seeds waiting at the barrier
+            self.idle_steps += k - len(ids)  # worlds of seeds that are done
+            self._dirty = True
             ready = stepped & self.buffer.ready
             if ready.any():
                 self._update(ready)
@@ -477,6 +514,13 @@ class Trainer:
                 for i, c in zip(ended, code[~alive], strict=True):
                     self._record(int(i), int(c))
                 self._begin(ended[self.done_eps[ended] < target])
+                mark = self.episode // d.checkpoint_every
+                if mark > self._ckpt_mark and env.n_active:
+                    self._ckpt_mark = mark
+                    self.checkpoint()
+        if self._dirty:
+            self._ckpt_mark = self.episode // d.checkpoint_every
+            self.checkpoint()  # the end (or stop_after): every seed done, no world running
 
     def _update(self, ready: np.ndarray) -> None:
         """``updates_per_step`` stacked updates of the ``ready`` seeds, then the soft update of
@@ -523,13 +567,16 @@ class Trainer:
             tuple(float(x[0]) for x in schedule_arrays(self.d, np.array([k]), u))
             for u in self.uav_cfgs
         ]
-        wall = time.perf_counter() - self._seg_t0  # this barrier segment's seconds so far
+        wall = time.perf_counter() - self._seg_t0  # seconds since the last checkpoint
         self.done_eps[i] = k + 1
+        tr = self.env.term_returns
+        terms = {s: {t: float(tr[s][t][i]) for t in REWARD_TERMS} for s in self.sides}
         self.logs[i].write(
             _row(
                 k,
                 self.sides,
                 returns=self._ep_return[i],
+                terms=terms,
                 steps=int(self._ep_step[i]),
                 outcome=outcome,
                 success=success,
@@ -548,66 +595,71 @@ class Trainer:
                 f"win100={np.mean([np.mean(x) for x in self.successes if x]):.0%} "
                 f"steps/s={self.session_steps / el:.0f} seed-upd/s={self.session_updates / el:.0f}"
             )
+        if self.eval_due(k + 1):
+            t0 = time.perf_counter()
+            self.evaluate(i)
+            self._seg_t0 += time.perf_counter() - t0  # evaluations are not training time
 
     # ------------------------------------------------------------------------- evaluation
-    def eval_due(self) -> bool:
-        """Whether an evaluation follows the barrier just reached (every ``eval_every`` and at
-        the last episode)."""
-        every, k = self.spec.eval_every, self.episode
+    def eval_due(self, k: int) -> bool:
+        """Whether a seed that has just completed ``k`` episodes is evaluated (every
+        ``eval_every`` and at the last episode)."""
+        every = self.spec.eval_every
         return bool(every) and k > 0 and (k % every == 0 or k == self.d.episodes)
 
     def actors(self, i: int) -> dict[str, torch.nn.Module]:
         """Seed index ``i``'s current actors by side."""
         return {side or self.sides[0]: a for side, a in self.agent.exported_actors(i).items()}
 
-    def evaluate(self) -> None:
-        """Fly each seed's actor(s) without noise into its ``evals.csv``; keep its best as
-        ``policy_best.pt``. Runs before the checkpoint of the same barrier."""
-        spec = self.spec
-        for i, d in enumerate(self.dirs):
-            r = evaluate_actors(
-                spec.stage,
-                self.actors(i),
-                config=self.cfg,
-                opponent=self.opponents[i],
-                episodes=spec.eval_episodes,
-                seed=spec.eval_seed,
+    def evaluate(self, i: int) -> None:
+        """Fly seed index ``i``'s actor(s) without noise (its own batch) into its ``evals.csv``;
+        keep its best as ``policy_best.pt``. Runs before any checkpoint of the same step."""
+        spec, d, episode = self.spec, self.dirs[i], int(self.done_eps[i])
+        r = evaluate_actors(
+            spec.stage,
+            self.actors(i),
+            config=self.cfg,
+            opponent=self.opponents[i],
+            episodes=spec.eval_episodes,
+            seed=spec.eval_seed,
+        )
+        best = self.best[i]["win_rate"]
+        improved = self.single and (best is None or r["win_rate"] > best)
+        if improved:
+            self.best[i].update(episode=episode, win_rate=r["win_rate"])
+            self.export(
+                i,
+                {self.sides[0]: d / BEST_POLICY},
+                extra={"eval": {**r, "episodes": spec.eval_episodes, "seed": spec.eval_seed}},
             )
-            best = self.best[i]["win_rate"]
-            improved = self.single and (best is None or r["win_rate"] > best)
-            if improved:
-                self.best[i].update(episode=self.episode, win_rate=r["win_rate"])
-                self.export(
-                    i,
-                    {self.sides[0]: d / BEST_POLICY},
-                    extra={"eval": {**r, "episodes": spec.eval_episodes, "seed": spec.eval_seed}},
-                )
-            self.eval_logs[i].write(
-                {
-                    "episode": self.episode,
-                    "env_steps": int(self.env_steps[i]),
-                    "win_rate": r["win_rate"],
-                    "ci95_lo": r["ci95_lo"],
-                    "ci95_hi": r["ci95_hi"],
-                    "mean_length": r["mean_length"],
-                    **r["outcomes"],
-                    "best": improved,
-                }
+        self.eval_logs[i].write(
+            {
+                "episode": episode,
+                "env_steps": int(self.env_steps[i]),
+                "win_rate": r["win_rate"],
+                "ci95_lo": r["ci95_lo"],
+                "ci95_hi": r["ci95_hi"],
+                "mean_length": r["mean_length"],
+                **r["outcomes"],
+                "best": improved,
+            }
+        )
+        if self.bar is not None:
+            self.bar.write(
+                f"[{self.label} seed {self.seeds[i]}] episode {episode}: "
+                f"{win_side(spec.stage)} wins {r['win_rate']:.2%} of {spec.eval_episodes} "
+                "noise-free episodes" + (" (best so far)" if improved else "")
             )
-            if self.bar is not None:
-                self.bar.write(
-                    f"[{self.label} seed {self.seeds[i]}] episode {self.episode}: "
-                    f"{win_side(spec.stage)} wins {r['win_rate']:.2%} of {spec.eval_episodes} "
-                    "noise-free episodes" + (" (best so far)" if improved else "")
-                )
 
     # ------------------------------------------------------------------------- files
-    def checkpoint_due(self) -> bool:
-        k = self.episode
-        return k % self.d.checkpoint_every == 0 or k == self.end_episode
-
     def checkpoint(self) -> None:
-        """Write the group's ``checkpoint.pt`` (after a non-finite check), then export."""
+        """Write the group's ``checkpoint.pt`` (after a non-finite check), then export.
+
+        At any lockstep step: with the batch's state (running worlds mid-episode) and the
+        per-seed episode counters and sums (``trainer``); ``episode`` is the slowest seed's."""
+        now = time.perf_counter()
+        self.wall_s += now - self._seg_t0
+        self._seg_t0 = now
         for name, m in self.agent.modules().items():
             for pname, p in m.named_parameters():
                 finite = torch.isfinite(p).flatten(1).all(1).view(self.k, -1).all(1)
@@ -624,6 +676,14 @@ class Trainer:
             {
                 **self.identity,
                 "episode": self.episode,
+                "trainer": {
+                    "done_eps": torch.from_numpy(self.done_eps.copy()),
+                    "ep_step": torch.from_numpy(self._ep_step.copy()),
+                    "ep_return": torch.from_numpy(self._ep_return.copy()),
+                    "ep_updates": torch.from_numpy(self._ep_updates.copy()),
+                    "loss_sum": {key: v.clone() for key, v in self._loss_sum.items()},
+                },
+                "env": {key: torch.from_numpy(v) for key, v in self.env.get_state().items()},
                 "env_steps": torch.from_numpy(self.env_steps.copy()),
                 "agent": {"stacked": self.agent.state_dict(), "nets": self._eager_actors()},
                 "buffer": self.buffer.state_dict(),
@@ -643,6 +703,7 @@ class Trainer:
         )
         for i in range(self.k):
             self.export(i)
+        self._dirty = False
 
     def _eager_actors(self) -> dict[str, dict]:
         """A one-seed run's current actor(s) as eager state dicts under the names
@@ -671,45 +732,28 @@ class Trainer:
                 stage=self.spec.stage,
                 algo=self.spec.algo,
                 config=self.cfg_dict,
-                episodes=self.episode,
+                episodes=int(self.done_eps[i]),
                 git=self.git,
                 extra=extra,
             )
 
     # ------------------------------------------------------------------------- the run
-    def barriers(self) -> list[int]:
-        """The episode counts where all seeds meet: checkpoints, evaluations, the end."""
-        d, every = self.d, self.spec.eval_every
-        out = set(range(d.checkpoint_every, self.end_episode, d.checkpoint_every))
-        if every:
-            out |= set(range(every, self.end_episode, every))
-        out.add(self.end_episode)
-        return sorted(b for b in out if b > self.start_episode)
-
     def run(self) -> RunResult:
-        """Build, start, run to each barrier (evaluate, checkpoint) up to the end, finish."""
+        """Build, start, run every seed to the end (evaluating, checkpointing), finish."""
         self.build()
         self.start()
         self.session_t0 = time.perf_counter()
         if self.spec.progress:
             self.bar = tqdm(
                 total=self.k * self.d.episodes,
-                initial=self.k * self.start_episode,
+                initial=int(self.done_eps.sum()),
                 desc=self.label + (f" ({self.k} seeds)" if self.k > 1 else ""),
                 unit="ep",
                 dynamic_ncols=True,
                 mininterval=0.5,
             )
         try:
-            for target in self.barriers():
-                t0 = time.perf_counter()
-                self.run_until(target)
-                self.wall_s += time.perf_counter() - t0
-                self.episode = target
-                if self.eval_due():
-                    self.evaluate()  # before the checkpoint, which records the best so far
-                if self.checkpoint_due():
-                    self.checkpoint()
+            self.run_loop()
         except NonFiniteError as e:
             for d in self.dirs:
                 update_run_info(d / "run.json", status=f"failed: {e}")
@@ -726,7 +770,8 @@ class Trainer:
 
     @property
     def idle_fraction(self) -> float:
-        """Idle world-steps (seeds waiting at a barrier) over all world-steps this session."""
+        """Idle world-steps (seeds done, waiting for the others at the end) over all
+        world-steps this session."""
         return self.idle_steps / self.world_steps if self.world_steps else 0.0
 
     def finish(self) -> RunResult:
@@ -744,7 +789,7 @@ class Trainer:
         for i, d in enumerate(self.dirs):
             r = RunResult(
                 out=d,
-                episodes=episode,
+                episodes=int(self.done_eps[i]),
                 env_steps=int(self.env_steps[i]),
                 updates=int(self.agent.updates[i]),
                 wall_s=self.wall_s,
@@ -823,6 +868,7 @@ def _row(
     sides: tuple[str, ...],
     *,
     returns: np.ndarray,
+    terms: dict[str, dict[str, float]],
     steps: int,
     outcome: str | None,
     success: bool,
@@ -842,6 +888,9 @@ def _row(
     row: dict[str, Any] = {"episode": k}
     for i, s in enumerate(sides):
         row[col("return", s)] = float(returns[i])
+    for s in sides:
+        for t, v in terms[s].items():
+            row[f"r_{t}" if single else f"r_{s}_{t}"] = v
     row.update(steps=steps, outcome=outcome, success=success)
     for s in sides:
         row["mean100_return" if single else f"mean100_{s}"] = float(np.mean(windows[0][s]))

@@ -26,6 +26,7 @@ from uavmj.agents.training import RunSpec, train
 from uavmj.sim.config import Config, apply_overrides
 from uavmj.sim.scenarios import episode_scenario, training_scenario
 
+TERMS = ("distance", "lidar", "speed", "heading", "sparse")
 SMALL = [
     "sim.max_steps=40",
     "ddpg.buffer_size=150",
@@ -62,16 +63,37 @@ def nets(path: Path, seed: int) -> dict[str, torch.Tensor]:
 
 @pytest.mark.parametrize("stage,algo", [("stage1", "ddpg"), ("duel", "maddpg")])
 def test_seed_k_does_not_depend_on_the_other_seeds(tmp_path, stage, algo):
-    """Seeds 2 and 3 trained beside {0, 1} and beside {4, 5}: identical logs, bitwise weights."""
+    """Seeds 2 and 3 trained beside {0, 1} and beside {4, 5}, each evaluated when its own
+    episode count reaches a multiple of ``eval_every``: identical episode and evaluation logs,
+    best policies and bitwise weights."""
     cfg = small(8) if algo == "ddpg" else small(6, "sim.max_steps=30")
     n = 8 if algo == "ddpg" else 6
-    a = train(RunSpec(stage, tmp_path / "a", cfg, algo=algo, seeds=(0, 1, 2, 3), progress=False))
-    b = train(RunSpec(stage, tmp_path / "b", cfg, algo=algo, seeds=(2, 3, 4, 5), progress=False))
+    ev = dict(eval_every=2 if algo == "ddpg" else 3, eval_episodes=4, eval_seed=9)
+    a = train(
+        RunSpec(stage, tmp_path / "a", cfg, algo=algo, seeds=(0, 1, 2, 3), progress=False, **ev)
+    )
+    b = train(
+        RunSpec(stage, tmp_path / "b", cfg, algo=algo, seeds=(2, 3, 4, 5), progress=False, **ev)
+    )
     assert a.done and b.done
     for seed in (2, 3):
         ra = rows(tmp_path / "a" / f"seed_{seed}" / "episodes.csv")
         rb = rows(tmp_path / "b" / f"seed_{seed}" / "episodes.csv")
         assert len(ra) == n and ra == rb
+        ea = rows(tmp_path / "a" / f"seed_{seed}" / "evals.csv")
+        assert ea == rows(tmp_path / "b" / f"seed_{seed}" / "evals.csv")
+        every = ev["eval_every"]
+        assert [int(r["episode"]) for r in ea] == list(range(every, n + 1, every))
+        if algo == "ddpg":
+            pa, pb = (load_policy(d / f"seed_{seed}" / "policy_best.pt") for d in (a.out, b.out))
+            assert pa.param_hash() == pb.param_hash()
+        # the reward parts of each episode add up to its return
+        for r in ra:
+            sides = [""] if algo == "ddpg" else ["attacker_", "defender_"]
+            for side in sides:
+                parts = [float(r[f"r_{side}{t}"]) for t in TERMS]
+                ret = float(r["return" if not side else f"return_{side[:-1]}"])
+                assert sum(parts) == pytest.approx(ret, abs=1e-4)  # float32 return
         wa = nets(tmp_path / "a" / "checkpoint.pt", seed)
         wb = nets(tmp_path / "b" / "checkpoint.pt", seed)
         for key in wa:
@@ -203,6 +225,56 @@ def test_kill_9_and_resume_k4_matches_uninterrupted_run(tmp_path):
         assert rows(full / "episodes.csv") == r
         assert load_policy(full).param_hash() == load_policy(res).param_hash()
     wf, wk = nets(tmp_path / "full" / "checkpoint.pt", 2), nets(out / "checkpoint.pt", 2)
+    assert all(torch.equal(wf[k], wk[k]) for k in wf)
+
+
+def test_kill_9_mid_episode_and_resume_matches_uninterrupted_run(tmp_path):
+    """stage 3 (both UAVs fly) with evaluations: the run is killed after a checkpoint that holds
+    running worlds mid-episode; the resumed run ends with the uninterrupted run's episode and
+    evaluation logs, policies and weights (no barrier: the batch state is in the checkpoint)."""
+    from uavmj.cli import main
+
+    episodes = 12
+    extra = ["--stage", "stage3", "--eval-every", "4", "--eval-episodes", "3"]
+    # started towards the left wall: episodes of 18 to 40 steps, so seeds end out of step
+    extra += ["--set", "attacker.start_heading_rad=2.0"]
+    assert main([*_cli(tmp_path / "full", episodes), *extra]) == 0
+    out = tmp_path / "killed"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "uavmj", *_cli(out, episodes), *extra],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    ck_path, seen, ck = out / "checkpoint.pt", None, None
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None:
+        mtime = ck_path.stat().st_mtime_ns if ck_path.exists() else None
+        if mtime is not None and mtime != seen:
+            seen = mtime
+            ck = load_checkpoint(ck_path)
+            running = ck["env"]["c/ids"].numpy()
+            if len(running) and (ck["trainer"]["ep_step"].numpy()[running] > 0).any():
+                proc.send_signal(signal.SIGKILL)  # after a mid-episode checkpoint
+                break
+        time.sleep(0.005)
+    killed_mid_run = proc.poll() is None or proc.wait() == -signal.SIGKILL
+    proc.kill()
+    proc.wait()
+    assert killed_mid_run and ck is not None, proc.stderr.read().decode()
+    assert ck["episode"] < episodes
+    assert main([*_cli(out, episodes), *extra, "--resume"]) == 0
+    for seed in range(4):
+        full, res = tmp_path / "full" / f"seed_{seed}", out / f"seed_{seed}"
+        r = rows(res / "episodes.csv")
+        assert [x["episode"] for x in r] == [str(k) for k in range(episodes)]
+        assert rows(full / "episodes.csv") == r
+        assert rows(full / "evals.csv") == rows(res / "evals.csv")
+        assert [int(x["episode"]) for x in rows(res / "evals.csv")] == [4, 8, 12]
+        for name in ("policy.pt", "policy_best.pt"):
+            assert load_policy(full / name).param_hash() == load_policy(res / name).param_hash()
+    wf, wk = nets(tmp_path / "full" / "checkpoint.pt", 1), nets(out / "checkpoint.pt", 1)
     assert all(torch.equal(wf[k], wk[k]) for k in wf)
 
 
