@@ -46,7 +46,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "sized to this machine)",
     )
     r.add_argument(
-        "--num-cpus", type=positive_int, help="CPUs of the local instance (default: this machine's)"
+        "--num-cpus",
+        type=positive_int,
+        help="CPUs of the local instance, one group of seeds each (default: this machine's)",
     )
     r.add_argument(
         "--no-ray", action="store_true", help="run the jobs one after another in this process"
