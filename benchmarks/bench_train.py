@@ -33,6 +33,13 @@ K=1 434, K=4 612, K=16 1509 seed-updates/s on 1 thread (1.12x, 1.58x, 3.90x the 
 the seeds' 20-episode totals differ widely); dynamic model K=16, wall per env step against
 kinematic: 0.98x (sim_dt_s 0.2), 1.07x (0.05). Targets 5x and 3,000 seed-updates/s: not met.
 
+After the barriers were removed (checkpoints mid-episode, per-seed evaluations; 2026-12-15,
+same machine under the load of another training run, one run): K=16 on 1 thread 1078
+seed-updates/s, idle 50.3% of world-steps -- all of it now at the end of the run, where seeds
+that finished their 20 episodes wait for the slowest (this benchmark has no evaluations and one
+checkpoint interval, so the barriers it had were the end barrier too). A 20-episode run cannot
+show the gain; runs with ``eval_every`` / many checkpoints, and long runs, do.
+
 ``python -m uavmj.benchmarks.bench_train [--seconds S] [--rounds R] [--no-compile] [--json P]
 [--end-to-end [--episodes N]]``
 """
