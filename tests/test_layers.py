@@ -55,7 +55,6 @@ HEAVY = frozenset({"torch", "ray", "matplotlib", "scipy", "trimesh"})
 PLATFORM = frozenset({"mujoco.egl", "mujoco.osmesa", "mujoco.glfw", "OpenGL"})
 
 
-
 @dataclass(frozen=True)
 class Import:
     module: str  # the importing module
