@@ -9,8 +9,11 @@ module             what it holds
 ``ddpg``           :class:`DDPG` (paper section 3.4)
 ``maddpg``         :class:`MADDPG`: ``ddpg`` with centralised critics
 ``training``       :func:`train` one stage into a run directory (:class:`RunSpec`)
-``trainer``        :class:`Trainer`: the steps of one run (build, resume, episode, update,
-                   evaluate, checkpoint, export) behind :func:`train`
+``trainer``        :class:`Trainer`: K seeds trained in lockstep in one batch (build, resume,
+                   step, update, evaluate, checkpoint, export) behind :func:`train`
+``stacked``        K learners as stacked weights: :class:`StackedDDPG`, ``StackedMADDPG``,
+                   ``StackedReplay``, ``SeedAdam`` (``ddpg`` / ``maddpg`` are the eager
+                   references they are tested against)
 ``curriculum``     the five runs of paper Table 1 plus MADDPG
 ``checkpoint``     atomic ``checkpoint.pt`` with everything needed to resume exactly
 ``policy``         ``policy.pt`` export and :func:`load_policy` (path, run dir, ``shipped:NAME``,

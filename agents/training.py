@@ -200,7 +200,7 @@ class RunResult:
     done: bool
     session_episodes: int = 0  # episodes run by this call (0: it was already finished)
     per_seed: list[RunResult] = field(default_factory=list)  # each seed's (K-seed runs)
-    idle_fraction: float = 0.0  # world-steps idle at barriers / all world-steps (this session)
+    idle_fraction: float = 0.0  # world-steps idle (seeds done, waiting for the slowest) / all
 
 
 def policy_paths(out: Path, algo: str, sides: tuple[str, ...]) -> dict[str, Path]:

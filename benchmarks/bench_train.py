@@ -40,6 +40,13 @@ that finished their 20 episodes wait for the slowest (this benchmark has no eval
 checkpoint interval, so the barriers it had were the end barrier too). A 20-episode run cannot
 show the gain; runs with ``eval_every`` / many checkpoints, and long runs, do.
 
+Later the same day, quiet machine (lead's run, ``--end-to-end --episodes 20``): K=16 on 1 thread
+1543 seed-updates/s over the whole run (3.99x the old trainer), 2267 while all 16 seeds fly
+(5.86x; the "all-seeds" column: updates until the first seed ends its last episode, over that
+time), 2 threads 1442 / 2329; dynamic K=16 at sim_dt_s 0.2: 1345 / 2142, wall per env step
+1.15x the kinematic run. 5x: met while all seeds fly, not over a 20-episode run whose tail
+idles; 3,000 seed-updates/s: not met.
+
 ``python -m uavmj.benchmarks.bench_train [--seconds S] [--rounds R] [--no-compile] [--json P]
 [--end-to-end [--episodes N]]``
 """
@@ -47,7 +54,9 @@ show the gain; runs with ``eval_every`` / many checkpoints, and long runs, do.
 from __future__ import annotations
 
 import argparse
+import csv
 import json
+import math
 import statistics
 import sys
 import tempfile
@@ -359,6 +368,7 @@ def bench_trainer(
         t0 = time.perf_counter()
         r = train(spec)
         wall = time.perf_counter() - t0
+        steady = _all_seeds_rate(Path(tmp) / "run", k)
     return {
         "wall_s": wall,
         "seed_updates": r.updates,
@@ -366,7 +376,28 @@ def bench_trainer(
         "seed_updates_per_s": r.updates / wall,
         "seed_env_steps_per_s": r.env_steps / wall,
         "idle_fraction": r.idle_fraction,
+        "steady_seed_updates_per_s": steady,
     }
+
+
+def _all_seeds_rate(out: Path, k: int) -> float:
+    """Seed-updates/s while every seed still flies: from the per-seed ``episodes.csv`` logs
+    (cumulative ``updates`` and ``wall_s``), the updates all seeds had made by the time the
+    first seed ended its last episode, over that time. This leaves out the run's tail, where
+    seeds that are done wait for the slowest (a 20-episode run's totals differ widely)."""
+    logs = []
+    for d in [out] if k == 1 else [out / f"seed_{i}" for i in range(k)]:
+        with open(d / "episodes.csv", newline="") as f:
+            rows = list(csv.DictReader(f))
+        logs.append(
+            (
+                np.array([float(x["wall_s"]) for x in rows]),
+                np.array([int(x["updates"]) for x in rows]),
+            )
+        )
+    t_first = min(w[-1] for w, _ in logs)
+    done = sum(int(u[np.searchsorted(w, t_first, side="right") - 1]) for w, u in logs)
+    return done / t_first if t_first > 0 else math.nan
 
 
 def run_end_to_end(episodes: int = 20, log=print) -> dict[str, object]:
@@ -414,14 +445,18 @@ def format_end_to_end(res: dict) -> str:
         f"trainer end to end: {res['episodes']}-episode stage-1 runs, learning from step 64; "
         f"today's single-seed trainer (before): {base:.0f} updates/s",
         f"{'run':32s} {'wall s':>7s} {'seed-upd/s':>10s} {'x before':>8s} {'env-st/s':>9s} "
-        f"{'idle':>6s}",
+        f"{'idle':>6s} {'all-seeds upd/s':>15s} {'x before':>8s}",
     ]
     for name, r in res["runs"].items():
+        steady = r.get("steady_seed_updates_per_s", math.nan)
         lines.append(
             f"{name:32s} {r['wall_s']:7.1f} {r['seed_updates_per_s']:10.0f} "
             f"{r['seed_updates_per_s'] / base:8.2f} {r['seed_env_steps_per_s']:9.0f} "
-            f"{r['idle_fraction']:6.1%}"
+            f"{r['idle_fraction']:6.1%} {steady:15.0f} {steady / base:8.2f}"
         )
+    lines.append(
+        "all-seeds upd/s: the rate until the first seed ends its last episode (no run tail)"
+    )
     runs = res["runs"]
     kin = runs["K=16 t1 kinematic"]
     for dt in (0.2, 0.05):
@@ -430,9 +465,11 @@ def format_end_to_end(res: dict) -> str:
         lines.append(
             f"dynamic (sim_dt_s {dt}) / kinematic wall time per env step, K=16: {per_step:.2f}x"
         )
+    st = kin.get("steady_seed_updates_per_s", math.nan)
     lines.append(
-        f"targets: 16 seeds >= 5x before -> {kin['seed_updates_per_s'] / base:.2f}x; "
-        f">= 3000 seed-updates/s -> {kin['seed_updates_per_s']:.0f}"
+        f"targets: 16 seeds >= 5x before -> {kin['seed_updates_per_s'] / base:.2f}x whole run, "
+        f"{st / base:.2f}x all seeds flying; >= 3000 seed-updates/s -> "
+        f"{kin['seed_updates_per_s']:.0f} whole run, {st:.0f} all seeds flying"
     )
     for length in (200, 350, 500):
         lines.append(

@@ -270,7 +270,7 @@ def report(result: RunResult) -> str:
         return f"{result.out}: already finished ({result.episodes} episodes)"
     means = ", ".join(f"{s} {v:.2f}" for s, v in result.mean100.items())
     k = len(result.per_seed)
-    group = f" ({k} seeds; idle at barriers {result.idle_fraction:.1%})" if k > 1 else ""
+    group = f" ({k} seeds; idle at the end {result.idle_fraction:.1%})" if k > 1 else ""
     return (
         f"{result.out}{group}: {result.episodes} episodes, {result.env_steps} env steps, "
         f"{result.updates} updates in {result.wall_s:.0f} s; mean of last 100 returns: {means}; "
