@@ -47,6 +47,10 @@ time), 2 threads 1442 / 2329; dynamic K=16 at sim_dt_s 0.2: 1345 / 2142, wall pe
 1.15x the kinematic run. 5x: met while all seeds fly, not over a 20-episode run whose tail
 idles; 3,000 seed-updates/s: not met.
 
+16 seeds as 2 processes of 8 (``bench_processes``, seeds 0-7 and 8-15, one thread each, same
+machine): 2049 seed-updates/s over the whole run (5.29x), 3172 while all seeds fly (8.20x):
+the best of the three layouts on 2 cores, and above 3,000 while all seeds fly.
+
 ``python -m uavmj.benchmarks.bench_train [--seconds S] [--rounds R] [--no-compile] [--json P]
 [--end-to-end [--episodes N]]``
 """
@@ -57,6 +61,7 @@ import argparse
 import csv
 import json
 import math
+import multiprocessing
 import statistics
 import sys
 import tempfile
@@ -351,24 +356,36 @@ def format_report(res: dict) -> str:
 
 # --------------------------------------------------------------------------------- end to end
 def bench_trainer(
-    k: int, threads: int = 1, *, episodes: int = 20, overrides: tuple[str, ...] = ()
+    k: int,
+    threads: int = 1,
+    *,
+    episodes: int = 20,
+    overrides: tuple[str, ...] = (),
+    first_seed: int = 0,
 ) -> dict[str, float]:
-    """One K-seed stage-1 training run end to end in a temporary directory (``seed=0`` for
-    K = 1, else seeds ``0..K-1``): wall seconds, seed-updates/s, seed env-steps/s."""
+    """One K-seed stage-1 training run end to end in a temporary directory (``seed=first_seed``
+    for K = 1, else seeds ``first_seed .. first_seed + K - 1``): wall seconds, seed-updates/s,
+    seed env-steps/s."""
     cfg = apply_overrides(
         Config(),
         [f"ddpg.episodes={episodes}", "ddpg.learning_starts=64", "ddpg.buffer_size=100000"]
         + list(overrides),
     )
     with tempfile.TemporaryDirectory() as tmp:
-        seeds = None if k == 1 else tuple(range(k))
+        seeds = None if k == 1 else tuple(range(first_seed, first_seed + k))
         spec = RunSpec(
-            "stage1", Path(tmp) / "run", cfg, seeds=seeds, threads=threads, progress=False
+            "stage1",
+            Path(tmp) / "run",
+            cfg,
+            seed=first_seed,
+            seeds=seeds,
+            threads=threads,
+            progress=False,
         )
         t0 = time.perf_counter()
         r = train(spec)
         wall = time.perf_counter() - t0
-        steady = _all_seeds_rate(Path(tmp) / "run", k)
+        steady = _all_seeds_rate(Path(tmp) / "run", seeds)
     return {
         "wall_s": wall,
         "seed_updates": r.updates,
@@ -380,13 +397,39 @@ def bench_trainer(
     }
 
 
-def _all_seeds_rate(out: Path, k: int) -> float:
+def _bench_group(args: tuple[int, int, int]) -> dict[str, float]:
+    k, episodes, first_seed = args
+    return bench_trainer(k, 1, episodes=episodes, first_seed=first_seed)
+
+
+def bench_processes(k: int, processes: int, episodes: int = 20) -> dict[str, float]:
+    """K seeds as ``processes`` concurrent processes of K / processes seeds each (one torch
+    thread each; what ``uavmj sweep`` does with one group per CPU). Rates are the sums of the
+    processes' rates; the wall time is the slowest process's."""
+    size = k // processes
+    jobs = [(size, episodes, p * size) for p in range(processes)]
+    with multiprocessing.get_context("spawn").Pool(processes) as pool:
+        parts = pool.map(_bench_group, jobs)
+    wall = max(r["wall_s"] for r in parts)
+    steps = sum(r["seed_env_steps"] for r in parts)
+    return {
+        "wall_s": wall,
+        "seed_updates": sum(r["seed_updates"] for r in parts),
+        "seed_env_steps": steps,
+        "seed_updates_per_s": sum(r["seed_updates"] for r in parts) / wall,
+        "seed_env_steps_per_s": steps / wall,
+        "idle_fraction": sum(r["idle_fraction"] * r["seed_env_steps"] for r in parts) / steps,
+        "steady_seed_updates_per_s": sum(r["steady_seed_updates_per_s"] for r in parts),
+    }
+
+
+def _all_seeds_rate(out: Path, seeds: tuple[int, ...] | None) -> float:
     """Seed-updates/s while every seed still flies: from the per-seed ``episodes.csv`` logs
     (cumulative ``updates`` and ``wall_s``), the updates all seeds had made by the time the
     first seed ended its last episode, over that time. This leaves out the run's tail, where
     seeds that are done wait for the slowest (a 20-episode run's totals differ widely)."""
     logs = []
-    for d in [out] if k == 1 else [out / f"seed_{i}" for i in range(k)]:
+    for d in [out] if seeds is None else [out / f"seed_{i}" for i in seeds]:
         with open(d / "episodes.csv", newline="") as f:
             rows = list(csv.DictReader(f))
         logs.append(
@@ -417,6 +460,13 @@ def run_end_to_end(episodes: int = 20, log=print) -> dict[str, object]:
             f"{name:28s} {r['wall_s']:6.1f} s  {r['seed_updates_per_s']:7.0f} seed-updates/s  "
             f"{r['seed_env_steps_per_s']:7.0f} seed-env-steps/s  idle {r['idle_fraction']:.1%}"
         )
+    name = "K=16 as 2 processes of 8"
+    runs[name] = bench_processes(16, 2, episodes)
+    r = runs[name]
+    log(
+        f"{name:28s} {r['wall_s']:6.1f} s  {r['seed_updates_per_s']:7.0f} seed-updates/s  "
+        f"{r['seed_env_steps_per_s']:7.0f} seed-env-steps/s  idle {r['idle_fraction']:.1%}"
+    )
     # warm-up rate (no updates: the paper fills 1e5 transitions first) for the estimate
     warm = bench_trainer(16, 1, episodes=episodes, overrides=("ddpg.learning_starts=100000",))
     runs["K=16 t1 kinematic no updates"] = warm
@@ -464,6 +514,13 @@ def format_end_to_end(res: dict) -> str:
         per_step = (dyn["wall_s"] / dyn["seed_env_steps"]) / (kin["wall_s"] / kin["seed_env_steps"])
         lines.append(
             f"dynamic (sim_dt_s {dt}) / kinematic wall time per env step, K=16: {per_step:.2f}x"
+        )
+    two = runs.get("K=16 as 2 processes of 8")
+    if two is not None:
+        lines.append(
+            f"2 processes of 8 seeds: {two['seed_updates_per_s']:.0f} seed-updates/s whole run "
+            f"({two['seed_updates_per_s'] / base:.2f}x), {two['steady_seed_updates_per_s']:.0f} "
+            f"while all fly ({two['steady_seed_updates_per_s'] / base:.2f}x)"
         )
     st = kin.get("steady_seed_updates_per_s", math.nan)
     lines.append(
