@@ -2,9 +2,11 @@
 
 With ``RunSpec.eval_every = N`` the trainer (:meth:`uavmj.agents.trainer.Trainer.evaluate`)
 stops every ``N`` episodes (at a checkpoint) and flies the current actor, without exploration
-noise, on ``eval_episodes`` held-out layouts drawn from ``(eval_seed, k)``
-(:func:`uavmj.sim.scenarios.episode_scenario`, the layouts ``uavmj eval --seed eval_seed``
-uses) against the run's frozen opponent, all worlds batched
+noise, on ``eval_episodes`` held-out layouts of the *selection* stream of ``eval_seed``
+(:func:`uavmj.sim.layouts.selection_scenario`: disjoint by construction from the training
+layouts and from the results layouts of ``uavmj eval`` / ``uavmj reproduce``, so that a
+selected actor is never judged on the layouts it was selected on) against the run's frozen
+opponent, all worlds batched
 (:func:`uavmj.batch.run_episodes`). Each evaluation is a row of ``evals.csv``::
 
     episode, env_steps, win_rate, ci95_lo, ci95_hi, mean_length, <outcome counts>, best
@@ -27,6 +29,7 @@ import torch
 
 from uavmj.batch import run_episodes
 from uavmj.sim.config import Config
+from uavmj.sim.layouts import selection_scenario
 from uavmj.sim.stats import summarize
 from uavmj.tasks.stages import stage_spec
 
@@ -65,8 +68,8 @@ def evaluate_actors(
         actors: the learners' actors.
         config: the run's config (its ``sim.model`` is used).
         opponent: the frozen opponent policy, or None for the task's scripted pilot.
-        episodes: number of episodes (layouts ``(seed, 0..episodes-1)``).
-        seed: layout seed.
+        episodes: number of episodes (selection layouts ``0 .. episodes - 1`` of ``seed``).
+        seed: selection-layout seed.
 
     Returns:
         ``{"win_rate", "ci95_lo", "ci95_hi", "mean_length", "outcomes": {label: count}}`` where
@@ -79,7 +82,7 @@ def evaluate_actors(
         int(episodes),
         model=None,
         config=config,
-        seed=int(seed),
+        scenarios=[selection_scenario(config, seed, k) for k in range(int(episodes))],
         opponent=opponent,
         progress=False,
     )

@@ -22,6 +22,8 @@ from uavmj.agents.checkpoint import CheckpointError, load_checkpoint
 from uavmj.agents.policy import load_policy, read_policy_file
 from uavmj.agents.training import RunSpec, train
 from uavmj.batch import run_episodes
+from uavmj.sim.layouts import selection_scenario
+from uavmj.sim.scenarios import episode_scenario
 
 EVAL_SEED = 77
 EVAL_EPISODES = 40
@@ -82,9 +84,20 @@ def test_evaluations_log_and_best_policy(tmp_path):
     best = read_policy_file(out / "policy_best.pt")
     assert best["episodes"] == int(rows[best_i]["episode"])
     assert best["eval"]["win_rate"] == pytest.approx(rates[best_i])
-    # the kept actor flown again, independently of the trainer, gives the logged win rate
+    # the kept actor flown again, independently of the trainer, on the selection layouts
+    # (not the results layouts of the same seed) gives the logged win rate
+    config = _spec(out).config
+    layouts = [selection_scenario(config, EVAL_SEED, k) for k in range(EVAL_EPISODES)]
+    assert not np.array_equal(
+        layouts[0].obstacles, episode_scenario(config, EVAL_SEED, 0).obstacles
+    )
     res = run_episodes(
-        "stage1", load_policy(out / "policy_best.pt"), EVAL_EPISODES, seed=EVAL_SEED, progress=False
+        "stage1",
+        load_policy(out / "policy_best.pt"),
+        EVAL_EPISODES,
+        scenarios=layouts,
+        config=config,
+        progress=False,
     )
     assert res["outcomes"]["target_reached"] / EVAL_EPISODES == pytest.approx(rates[best_i])
     ck = load_checkpoint(out / "checkpoint.pt")
@@ -192,8 +205,6 @@ def test_fine_tune_log_continues_the_source_curve_and_best_is_the_run_policy(tmp
     from uavmj.agents.policy import resolve_policy_path, run_policy
     from uavmj.agents.runlog import episode_rows
     from uavmj.experiments.plots import read_curve
-    from uavmj.experiments.reproduce import policy_specs
-
     cfg = tiny_config(episodes=5, checkpoint_every=5)
     src, ft = tmp_path / "src", tmp_path / "ft"
     train(RunSpec(stage="stage1", out=src, config=cfg, progress=False))
@@ -224,10 +235,6 @@ def test_fine_tune_log_continues_the_source_curve_and_best_is_the_run_policy(tmp
     (ft / "policy_best.pt").write_bytes((src / "policy.pt").read_bytes())
     assert run_policy(ft) == ft / "policy_best.pt" == resolve_policy_path(ft)
     assert run_policy(ft, "policy_attacker.pt") == ft / "policy_attacker.pt"
-    (tmp_path / "stage3_transfer").symlink_to(ft)
-    specs = policy_specs(tmp_path)
-    assert specs["stage3_transfer_attacker"] == str(tmp_path / "stage3_transfer/policy_best.pt")
-    assert specs["stage1_attacker"] == str(tmp_path / "stage1/policy.pt")
 
 
 def replace_episodes(cfg, n):
@@ -277,11 +284,11 @@ def test_prior_weight_pulls_the_actor_to_the_pilot():
         )
 
 
-def test_curriculum_finetune_runs_continue_and_are_what_reproduce_ships(tmp_path):
+def test_curriculum_finetune_runs_continue_their_source_runs(tmp_path):
     from tests.test_agents import _real_overrides
     from uavmj.agents.runlog import episode_rows
     from uavmj.cli import main
-    from uavmj.experiments.reproduce import policy_specs
+    from uavmj.experiments.protocol import policy_file
     from uavmj.sim.config import load_config
 
     args = [*_real_overrides(9), "--finetune", "--eval-episodes", "20"]
@@ -302,13 +309,12 @@ def test_curriculum_finetune_runs_continue_and_are_what_reproduce_ships(tmp_path
         assert (run / "policy_best.pt").is_file()
         assert len(episode_rows(run)) == 9 + n  # continues the source's curve
         assert Path(load_policy_meta(run)["init_agent"]) == tmp_path / source
-    specs = policy_specs(tmp_path)
-    assert specs["stage1_attacker"] == str(tmp_path / "stage1_finetune" / "policy_best.pt")
-    assert specs["stage2_defender"] == str(tmp_path / "stage2" / "policy.pt")
-    assert specs["stage3_scratch_attacker"] == str(
-        tmp_path / "stage3_scratch_finetune" / "policy_best.pt"
-    )
-    assert specs["maddpg_attacker"] == str(tmp_path / "maddpg" / "policy_attacker.pt")
+    # the paper rows fly the runs' last actors, the beyond-the-paper rows the selected ones
+    ft = policy_file(tmp_path, "stage1_finetune_attacker")
+    assert ft == tmp_path / "stage1_finetune" / "policy_best.pt" and ft.is_file()
+    assert policy_file(tmp_path, "stage1_attacker") == tmp_path / "stage1" / "policy.pt"
+    assert policy_file(tmp_path, "stage3_scratch_finetune_attacker").is_file()
+    assert policy_file(tmp_path, "maddpg_attacker") == tmp_path / "maddpg" / "policy_attacker.pt"
 
 
 def load_policy_meta(run: Path) -> dict:

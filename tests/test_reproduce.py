@@ -1,73 +1,189 @@
-"""uavmj reproduce on a small fake curriculum, and shipping its policies."""
+"""uavmj reproduce over training seeds (a tiny real 2-seed curriculum), the protocol's checks,
+and shipping one seed's policies with their provenance."""
 
 from __future__ import annotations
 
+import hashlib
 import json
+import math
+import shutil
 
+import numpy as np
 import pytest
-import torch
+from scipy import stats
 
-from uavmj.agents.networks import Actor
-from uavmj.agents.policy import export_policy, load_policy
+from uavmj.experiments import reproduce as rep
 from uavmj.experiments.evaluation import evaluate
-from uavmj.experiments.reproduce import ROWS, SHIPPED, reproduce, ship
-from uavmj.sim.config import Config, config_to_dict, dump_config
+from uavmj.experiments.protocol import POLICIES, ROWS, ProtocolError
+from uavmj.experiments.reproduce import representative_seed, reproduce, ship
+
+SEEDS = (0, 2)
+EPISODES = 12  # results layouts per row and seed
+SMALL = [
+    "sim.max_steps=40",
+    "ddpg.buffer_size=150",
+    "ddpg.learning_starts=60",
+    "ddpg.batch_size=16",
+    "ddpg.checkpoint_every=3",
+]
 
 
-@pytest.fixture()
-def curriculum(tmp_path):
-    """A curriculum directory with random actors in the agents' layout."""
-    runs = tmp_path / "runs"
-    torch.manual_seed(0)
-    cfg = Config()
-    for _name, (run, fname, side) in SHIPPED.items():
-        d = runs / run
-        d.mkdir(parents=True, exist_ok=True)
-        export_policy(
-            d / fname,
-            Actor(11, 2, (16, 8)),
-            side=side,
-            stage=run,
-            algo="ddpg",
-            config=config_to_dict(cfg),
-            episodes=3,
-        )
-        dump_config(cfg, d / "config.toml")
-        (d / "episodes.csv").write_text(
-            "episode,return,success,mean100_return\n0,-1,0,-1\n1,2,1,0.5\n"
-        )
+@pytest.fixture(scope="module")
+def curriculum(tmp_path_factory):
+    """The five curriculum runs of seeds 0 and 2, trained together (3 episodes a run)."""
+    from uavmj.cli import main
+
+    runs = tmp_path_factory.mktemp("curriculum")
+    sets = [x for kv in SMALL for x in ("--set", kv)]
+    args = ["curriculum", "--seeds", "0,2", "--out", str(runs), "--episodes", "3", *sets]
+    assert main([*args, "--no-progress"]) == 0
     return runs
 
 
-def test_reproduce_rows_match_direct_evaluations(curriculum, tmp_path):
-    out = tmp_path / "results"
-    result = reproduce(out, shipped=False, runs=curriculum, episodes=3, train=False, progress=False)
-    assert [r["id"] for r in result["rows"]] == [r[0] for r in ROWS]
-    row = next(r for r in result["rows"] if r["id"] == "stage2")
-    ref = evaluate(
-        "stage2",
-        attacker=str(curriculum / "stage1" / "policy.pt"),
-        defender=str(curriculum / "stage2" / "policy.pt"),
-        episodes=3,
+@pytest.fixture(scope="module")
+def result(curriculum, tmp_path_factory):
+    out = tmp_path_factory.mktemp("results")
+    return out, reproduce(
+        out, shipped=False, runs=curriculum, episodes=EPISODES, train=False, progress=False
     )
-    assert row["rate"] == ref["defender_win_rate"]
-    assert row["evaluation"]["outcomes"] == ref["outcomes"]
-    data = json.loads((out / "results.json").read_text())
-    assert data["rows"][0]["paper"] == 99.29
-    md = (out / "results.md").read_text()
-    assert "99.29%" in md and "86.05%" in md
-    for fig in ("outcomes.png", "curve_stage1.png", "curve_stage3.png"):
-        assert (out / fig).is_file()
 
 
-def test_ship_copies_loadable_policies(curriculum, tmp_path):
+def _sha(path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_rows_are_per_seed_evaluations_on_the_results_layouts(curriculum, result):
+    out, res = result
+    ids = [r["id"] for r in res["rows"]]
+    # the paper's rows and the baselines; no fine-tuning was trained: no beyond rows
+    assert ids == [r.id for r in ROWS if r.block != "beyond"]
+    assert res["seeds"] == list(SEEDS)
+    stage2 = next(r for r in res["rows"] if r["id"] == "stage2")
+    for cell in stage2["per_seed"]:
+        d = curriculum / f"seed_{cell['seed']}"
+        ref = evaluate(
+            "stage2",
+            attacker=str(d / "stage1" / "policy.pt"),
+            defender=str(d / "stage2" / "policy.pt"),
+            episodes=EPISODES,
+            seed=rep.RESULTS_SEED,
+        )
+        assert cell["rate"] == ref["defender_win_rate"]
+        assert cell["outcomes"] == ref["outcomes"]
+        assert cell["policies"] == {
+            "attacker": _sha(d / "stage1" / "policy.pt"),
+            "defender": _sha(d / "stage2" / "policy.pt"),
+        }
+    for row in res["rows"]:
+        rates = [c["rate"] for c in row["per_seed"]]
+        pooled = {k: sum(c["outcomes"][k] for c in row["per_seed"]) for k in row["outcomes"]}
+        assert row["outcomes"] == pooled
+        assert sum(pooled.values()) == EPISODES * len(row["per_seed"])
+        assert row["mean"] == pytest.approx(np.mean(rates))
+        if row["id"] == "stage1_scripted":  # no training seed: one evaluation, Wilson
+            assert row["seeds"] == [] and [c["seed"] for c in row["per_seed"]] == [None]
+            assert "Wilson" in row["ci_method"]
+            continue
+        assert row["seeds"] == list(SEEDS) and "Student t" in row["ci_method"]
+        half = stats.t.ppf(0.975, 1) * np.std(rates, ddof=1) / math.sqrt(2)
+        assert row["ci95"] == pytest.approx([np.mean(rates) - half, np.mean(rates) + half])
+    t = res["transfer"]
+    tr = {c["seed"]: c["rate"] for c in res["rows"][ids.index("stage3_transfer")]["per_seed"]}
+    sc = {c["seed"]: c["rate"] for c in res["rows"][ids.index("stage3_scratch")]["per_seed"]}
+    assert t["win_rate_difference"]["per_seed"] == {s: tr[s] - sc[s] for s in SEEDS}
+    on_disk = json.loads((out / "results.json").read_text())
+    assert [r["id"] for r in on_disk["rows"]] == ids
+    assert "### The paper's recipe" in (out / "results.md").read_text()
+
+
+def test_a_second_run_reads_every_cell_from_the_cache(curriculum, result, monkeypatch):
+    out, res = result
+
+    def no_evaluation(*a, **k):
+        raise AssertionError("evaluated again")
+
+    monkeypatch.setattr(rep, "evaluate", no_evaluation)
+    again = reproduce(
+        out, shipped=False, runs=curriculum, episodes=EPISODES, train=False, progress=False
+    )
+    assert again["rows"] == res["rows"]
+
+
+def test_stage2_row_must_fly_the_attacker_its_defender_trained_against(curriculum, tmp_path):
+    runs = tmp_path / "runs"
+    shutil.copytree(curriculum, runs)
+    # seed 0's stage-1 attacker swapped for seed 2's: the stage-2 defender never met it
+    shutil.copyfile(runs / "seed_2/stage1/policy.pt", runs / "seed_0/stage1/policy.pt")
+    with pytest.raises(ProtocolError, match="stage-2 defender of .*seed_0 trained against"):
+        reproduce(tmp_path / "r", shipped=False, runs=runs, episodes=2, train=False,
+                  progress=False)  # fmt: skip
+
+
+def test_cross_play_needs_equal_budgets(curriculum, tmp_path):
+    runs = tmp_path / "runs"
+    shutil.copytree(curriculum, runs)
+    cfg = runs / "seed_2/maddpg/config.toml"
+    cfg.write_text(cfg.read_text().replace("episodes = 3", "episodes = 4", 1))
+    with pytest.raises(ProtocolError, match="unequal training budgets .*seed_2"):
+        reproduce(tmp_path / "r", shipped=False, runs=runs, episodes=2, train=False,
+                  progress=False)  # fmt: skip
+
+
+def test_shipped_seed_rebuilds_its_entries_of_every_row(curriculum, result, tmp_path):
+    _, res = result
     dest = tmp_path / "policies"
-    written = ship(curriculum, dest, evaluations={"stage1_attacker": {"episodes": 1}})
-    assert len(written) == len(SHIPPED)
-    for name, (_, _, side) in SHIPPED.items():
-        p = load_policy(dest / f"{name}.pt", side=side)
-        assert p.side == side
-        assert (dest / f"{name}.toml").is_file()
-    assert json.loads((dest / "stage1_attacker.eval.json").read_text()) == {"episodes": 1}
-    with pytest.raises(FileNotFoundError, match="finish the curriculum"):
-        ship(tmp_path / "nothing", dest)
+    written = ship(curriculum, dest, seed=2)
+    assert sorted(p.stem for p in written) == sorted(
+        n for n, ref in POLICIES.items() if ref.block == "paper"
+    )
+    meta = {p.stem: json.loads((dest / f"{p.stem}.json").read_text()) for p in written}
+    for name, m in meta.items():
+        assert m["seed"] == 2 and m["sha256"] == _sha(dest / f"{name}.pt")
+        assert (
+            m["stage"]
+            == json.loads((curriculum / "seed_2" / POLICIES[name].run / "run.json").read_text())[
+                "stage"
+            ]
+        )
+    assert meta["stage1_attacker"]["opponent_sha256"] is None
+    assert meta["maddpg_attacker"]["opponent_sha256"] is None
+    assert meta["stage2_defender"]["opponent_sha256"] == _sha(dest / "stage1_attacker.pt")
+    for arm in ("stage3_transfer_attacker", "stage3_scratch_attacker"):
+        assert meta[arm]["opponent_sha256"] == _sha(dest / "stage2_defender.pt")
+    assert meta["stage2_defender"]["algo"] == "ddpg" and meta["maddpg_defender"]["algo"] == "maddpg"
+
+    shipped = reproduce(
+        tmp_path / "r",
+        shipped=True,
+        runs=curriculum,
+        episodes=EPISODES,
+        shipped_dir=dest,
+        progress=False,
+    )
+    assert shipped["seeds"] == [2]
+    for row in shipped["rows"]:
+        full = next(r for r in res["rows"] if r["id"] == row["id"])
+        want = [c for c in full["per_seed"] if c["seed"] in (2, None)]
+        assert row["per_seed"] == want
+        assert "Wilson" in row["ci_method"]
+
+
+def test_shipped_set_must_be_one_seed(curriculum, tmp_path):
+    dest = tmp_path / "policies"
+    ship(curriculum, dest, seed=2)
+    m = json.loads((dest / "stage2_defender.json").read_text())
+    (dest / "stage2_defender.json").write_text(json.dumps({**m, "seed": 0}))
+    with pytest.raises(ProtocolError, match="one seed's set"):
+        reproduce(tmp_path / "r", shipped=True, runs=curriculum, episodes=2, shipped_dir=dest,
+                  progress=False)  # fmt: skip
+
+
+def test_representative_seed_is_the_lower_median_of_stage3_transfer():
+    rates = {0: 0.9, 1: 0.5, 2: 0.7, 3: 0.8, 4: 0.7}
+    res = {"rows": [{"id": "stage3_transfer",
+                     "per_seed": [{"seed": s, "rate": r} for s, r in rates.items()]}]}  # fmt: skip
+    # sorted by rate (then seed): 1 (.5), 2 (.7), 4 (.7), 3 (.8), 0 (.9): the median is seed 4
+    assert representative_seed(res) == 4
+    del rates[0]  # four seeds: 1, 2, 4, 3: the lower median is seed 2
+    res["rows"][0]["per_seed"] = [{"seed": s, "rate": r} for s, r in rates.items()]
+    assert representative_seed(res) == 2

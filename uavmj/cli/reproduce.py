@@ -1,10 +1,13 @@
-"""``uavmj reproduce``: the paper's results table, rebuilt from our policies, beside the paper's.
+"""``uavmj reproduce``: the paper's results table over training seeds, beside the paper's.
 
-Without ``--shipped`` it first runs the whole curriculum into ``--runs``; with ``--shipped`` it
-uses the policies in ``uavmj/assets/policies``. Then it evaluates every row with ``--episodes``
-Monte Carlo episodes and writes ``results.json``, ``results.md`` and the figures into ``--out``.
-``--ship`` copies a finished curriculum's policies into the package's ``assets/policies``
-(:mod:`uavmj.experiments.reproduce`).
+Without ``--shipped`` it trains the curriculum for ``--seeds`` (default 0-9) into
+``--runs/seed_<k>/`` (or, with ``--no-train``, evaluates what is there); with ``--shipped`` it
+flies the policies in ``uavmj/assets/policies`` (one seed's). Every row is evaluated for every
+seed on the same ``--episodes`` results layouts; ``results.json``, ``results.md`` and the
+figures go to ``--out``. ``--ship`` then copies the representative seed's policies (the median
+seed of stage-3 transfer, or ``--ship-seed``) with their provenance into the package's
+``assets/policies`` (:mod:`uavmj.experiments.reproduce`, the protocol in
+:mod:`uavmj.experiments.protocol`).
 """
 
 from __future__ import annotations
@@ -14,40 +17,57 @@ import json
 from pathlib import Path
 
 from uavmj.cli.errors import check_out_dir, positive_int
-from uavmj.experiments.reproduce import SHIPPED, reproduce, ship
+from uavmj.cli.train import seed_range
+from uavmj.experiments.reproduce import representative_seed, reproduce, ship
 
 __all__ = ["add_arguments", "run"]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``uavmj reproduce``."""
-    p.add_argument("--shipped", action="store_true", help="reuse the shipped policies")
-    p.add_argument("--runs", default="runs/reproduce", help="curriculum directory (trained)")
+    p.add_argument("--shipped", action="store_true", help="fly the shipped policies (one seed)")
+    p.add_argument(
+        "--runs", default="runs/reproduce", help="multi-seed curriculum folder (seed_<k>/<run>/)"
+    )
     p.add_argument("--out", default="results", help="results directory")
     p.add_argument(
-        "--episodes", type=positive_int, default=10_000, help="Monte Carlo episodes per row"
+        "--seeds",
+        type=seed_range,
+        default=None,
+        metavar="RANGE",
+        help="training seeds (default 0-9 when training; all of --runs with --no-train)",
+    )
+    p.add_argument(
+        "--episodes",
+        type=positive_int,
+        default=10_000,
+        help="Monte Carlo episodes per row and seed",
     )
     p.add_argument(
         "--train-episodes", type=positive_int, default=None, help="episodes per training run"
     )
     p.add_argument("--preset", choices=("paper", "tuned"), default="paper")
     p.add_argument("--model", choices=("kinematic", "dynamic"), default=None)
-    p.add_argument("--seed", type=int, default=0)
     p.add_argument(
         "--no-train",
         action="store_true",
         help="evaluate the curriculum already in --runs without training",
     )
     p.add_argument(
-        "--ship",
+        "--finetune",
         action="store_true",
-        help="copy the trained policies of --runs into the package's assets/policies",
+        help="also train the fine-tuning runs (the 'beyond the paper' rows)",
     )
     p.add_argument(
-        "--no-finetune",
+        "--ship",
         action="store_true",
-        help="train the five curriculum runs only (the shipped policies were fine-tuned after "
-        "them: uavmj curriculum --finetune)",
+        help="copy one seed's policies of --runs, with provenance, into assets/policies",
+    )
+    p.add_argument(
+        "--ship-seed",
+        type=int,
+        default=None,
+        help="the seed --ship copies (default: the median seed of stage-3 transfer)",
     )
     p.add_argument("--quiet", action="store_true")
 
@@ -62,23 +82,18 @@ def run(args: argparse.Namespace) -> int:
         shipped=args.shipped,
         runs=Path(args.runs),
         episodes=args.episodes,
-        seed=args.seed,
+        seeds=args.seeds,
         model=args.model,
         preset=args.preset,
         train_episodes=args.train_episodes,
         train=not args.no_train,
-        finetune=not args.no_finetune,
+        finetune=args.finetune,
         progress=not args.quiet,
     )
     if args.ship and not args.shipped:
-        per_policy = {}
-        for row in result["rows"]:
-            for key in ("attacker", "defender"):
-                name = row[key]
-                if name in SHIPPED and SHIPPED[name][2] == row["side"]:
-                    per_policy.setdefault(name, row["evaluation"])
-        written = ship(Path(args.runs), evaluations=per_policy)
-        print(f"shipped {len(written)} policies to {written[0].parent}")
+        seed = args.ship_seed if args.ship_seed is not None else representative_seed(result)
+        written = ship(Path(args.runs), seed=seed)
+        print(f"shipped seed {seed}'s {len(written)} policies to {written[0].parent}")
     print(f"wrote {Path(args.out) / 'results.md'}")
-    print(json.dumps({r["id"]: round(100 * r["rate"], 2) for r in result["rows"]}))
+    print(json.dumps({r["id"]: round(100 * r["mean"], 2) for r in result["rows"]}))
     return 0

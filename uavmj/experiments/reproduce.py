@@ -1,18 +1,39 @@
-"""The paper's results table, rebuilt from our policies, beside the paper's (``uavmj reproduce``,
+"""The paper's results table over training seeds, beside the paper's (``uavmj reproduce``,
 :mod:`uavmj.cli.reproduce`).
 
-Unless ``shipped`` it first runs the whole curriculum (:mod:`uavmj.agents.curriculum`) into
-``runs``; with ``shipped`` it uses the policies in ``uavmj/assets/policies``. Then it
-evaluates every row with ``episodes`` Monte Carlo episodes (10,000 as in the paper), on layouts
-drawn from ``(seed, episode)``, and writes ``results.json``, ``results.md`` and the figures into
-``out``. :func:`ship` copies a finished curriculum's policies, configs, training logs and
-evaluation JSONs into the package's ``assets/policies``.
+Unless ``shipped`` it first trains the whole curriculum for every seed at once
+(:mod:`uavmj.agents.curriculum`, ``DIR/seed_<k>/<run>/``) into ``runs``, or evaluates the
+curriculum already there; with ``shipped`` it flies the policies in ``uavmj/assets/policies``
+(one representative seed's, see :func:`representative_seed`). Every row of
+:data:`~uavmj.experiments.protocol.ROWS` is evaluated for every seed on the same ``episodes``
+results layouts (10,000 as in the paper; :mod:`uavmj.sim.layouts`, never used for training or
+selection), and the rows are written to ``out/results.json``::
+
+    {"rows": [{"id", "block", "description", "stage", "side", "paper",
+               "seeds", "per_seed": [{"seed", "rate", "episodes", "ci95_wilson", "outcomes",
+                                      "policies": {"attacker": sha256, "defender": sha256}}],
+               "mean", "ci95", "ci_method", "outcomes"}, ...],
+     "transfer": {...}, "episodes", "results_seed", "model", "seeds", "shipped"}
+
+``rate`` is the attacker's win rate except where ``side`` is the defender (``stage2``, the
+defence rows). ``mean`` is over seeds with a two-sided 95% Student-t interval over seeds; with
+one seed (or a scripted pilot alone) the interval is Wilson's over episodes and ``ci_method``
+says so. ``outcomes`` are pooled over seeds. ``transfer`` pairs the transfer and non-transfer
+stage-3 arms by seed, for the win rate and for the training episodes to a success threshold.
+
+Each (row, seed) evaluation is cached in ``out/evals/<row>/seed_<k>.json`` under the SHA-256
+of its policy files, so an interrupted reproduce resumes and a re-run costs nothing.
+:func:`ship` copies one seed's policies with their provenance (``NAME.json``).
 """
 
 from __future__ import annotations
 
+import json
+import math
 import shutil
 from pathlib import Path
+
+from tqdm import tqdm
 
 from uavmj.agents.curriculum import run_curriculum
 from uavmj.agents.presets import build_config
@@ -20,111 +41,42 @@ from uavmj.agents.runlog import episode_rows, write_episode_rows
 from uavmj.assets import path as asset_path
 from uavmj.experiments.evaluation import evaluate
 from uavmj.experiments.plots import plot_curves, plot_outcomes
-from uavmj.sim.atomic import atomic_write_json, atomic_write_text
-
-#: shipped name -> (run directory, file in it, side)
-SHIPPED = {
-    "stage1_attacker": ("stage1", "policy.pt", "attacker"),
-    "stage2_defender": ("stage2", "policy.pt", "defender"),
-    "stage3_transfer_attacker": ("stage3_transfer", "policy.pt", "attacker"),
-    "stage3_scratch_attacker": ("stage3_scratch", "policy.pt", "attacker"),
-    "maddpg_attacker": ("maddpg", "policy_attacker.pt", "attacker"),
-    "maddpg_defender": ("maddpg", "policy_defender.pt", "defender"),
-}
-
-#: (row id, description, stage, attacker, defender, which rate, paper's value in %)
-ROWS = (
-    (
-        "stage1",
-        "stage 1: attacker reaches the target",
-        "stage1",
-        "stage1_attacker",
-        None,
-        "attacker",
-        99.29,
-    ),
-    (
-        "stage1_heuristic",
-        "stage 1: scripted optimal-heading attacker (baseline)",
-        "stage1",
-        "heuristic",
-        None,
-        "attacker",
-        None,
-    ),
-    (
-        "stage2",
-        "stage 2: defender wins against the stage-1 attacker",
-        "stage2",
-        "stage1_attacker",
-        "stage2_defender",
-        "defender",
-        55.54,
-    ),
-    (
-        "stage2_heuristic",
-        "stage 2: pure-pursuit defender vs the stage-1 attacker (baseline)",
-        "stage2",
-        "stage1_attacker",
-        "heuristic",
-        "defender",
-        None,
-    ),
-    (
-        "stage3_transfer",
-        "stage 3: attacker (transfer) beats the stage-2 defender",
-        "stage3",
-        "stage3_transfer_attacker",
-        "stage2_defender",
-        "attacker",
-        87.56,
-    ),
-    (
-        "stage3_scratch",
-        "stage 3: attacker (non-transfer) beats the stage-2 defender",
-        "stage3",
-        "stage3_scratch_attacker",
-        "stage2_defender",
-        "attacker",
-        86.05,
-    ),
-    (
-        "attack_ddpg_vs_maddpg",
-        "cross-play attack: DDPG-transfer attacker vs MADDPG defender",
-        "duel",
-        "stage3_transfer_attacker",
-        "maddpg_defender",
-        "attacker",
-        94.2,
-    ),
-    (
-        "attack_maddpg_vs_ddpg",
-        "cross-play attack: MADDPG attacker vs DDPG defender",
-        "duel",
-        "maddpg_attacker",
-        "stage2_defender",
-        "attacker",
-        45.2,
-    ),
-    (
-        "defence_ddpg_vs_maddpg",
-        "cross-play defence: DDPG defender vs MADDPG attacker",
-        "duel",
-        "maddpg_attacker",
-        "stage2_defender",
-        "defender",
-        54.8,
-    ),
-    (
-        "defence_maddpg_vs_ddpg",
-        "cross-play defence: MADDPG defender vs DDPG-transfer attacker",
-        "duel",
-        "stage3_transfer_attacker",
-        "maddpg_defender",
-        "defender",
-        6.8,
-    ),
+from uavmj.experiments.protocol import (
+    HEURISTIC,
+    POLICIES,
+    ROWS,
+    ProtocolError,
+    Row,
+    check_equal_budget,
+    check_layouts,
+    check_stage2_opponent,
+    policy_file,
+    seed_dirs,
+    sha256_file,
+    trained_against,
 )
+from uavmj.experiments.report import episodes_to_threshold, mean_ci, read_run
+from uavmj.experiments.report import plot_curves as plot_seed_bands
+from uavmj.sim.atomic import atomic_write_json, atomic_write_text
+from uavmj.sim.stats import wilson_interval
+
+__all__ = [
+    "RESULTS_SEED",
+    "ROWS",
+    "SHIPPED",
+    "policies_dir",
+    "representative_seed",
+    "reproduce",
+    "ship",
+]
+
+#: the results layouts' seed (results stream, :mod:`uavmj.sim.layouts`)
+RESULTS_SEED = 0
+#: the shipped policies: every policy of one seed's curriculum (the paper's and, where trained,
+#: the fine-tuned ones)
+SHIPPED = {name: (ref.run, ref.file, ref.side) for name, ref in POLICIES.items()}
+#: training success threshold of the episodes-to-threshold contrast
+THRESHOLD = 0.9
 
 
 def policies_dir() -> Path:
@@ -132,70 +84,191 @@ def policies_dir() -> Path:
     return asset_path("policies")
 
 
-def run_dir(runs: Path, run: str) -> Path:
-    """``runs/<run>_finetune`` if the curriculum fine-tuned ``run``, else ``runs/<run>``."""
-    ft = Path(runs) / f"{run}_finetune"
-    return ft if (ft / "episodes.csv").is_file() else Path(runs) / run
+# ----------------------------------------------------------------------------- sources
+class _Source:
+    """Where each seed's policies are: a curriculum folder, or the shipped files."""
+
+    def __init__(self, runs: Path | None, shipped_dir: Path | None = None):
+        self.shipped = runs is None
+        if self.shipped:
+            root = Path(shipped_dir or policies_dir())
+            meta = {}
+            for name in POLICIES:
+                p = root / f"{name}.json"
+                if (root / f"{name}.pt").is_file() and p.is_file():
+                    meta[name] = json.loads(p.read_text())
+            seeds = {m.get("seed") for m in meta.values()}
+            if len(seeds) != 1:
+                raise ProtocolError(
+                    f"the shipped policies in {root} come from seeds {sorted(map(str, seeds))}:"
+                    " one seed's set is needed (ship with uavmj reproduce --ship)"
+                )
+            self.root, self.meta = root, meta
+            self.seeds = {int(seeds.pop()): root}
+        else:
+            self.seeds = seed_dirs(runs)
+
+    def file(self, seed: int, name: str) -> Path:
+        if self.shipped:
+            return self.root / f"{name}.pt"
+        return policy_file(self.seeds[seed], name)
+
+    def has(self, seed: int, name: str) -> bool:
+        return self.file(seed, name).is_file()
 
 
-def policy_specs(runs: Path | None) -> dict[str, str]:
-    """Shipped name -> SPEC: files of a curriculum directory
-    (:func:`~uavmj.agents.policy.run_policy`), or ``shipped:NAME``."""
-    if runs is None:
-        return {name: f"shipped:{name}" for name in SHIPPED}
-    from uavmj.agents.policy import run_policy  # torch: only when policies are looked up
-
-    specs = {}
-    for name, (run, fname, _) in SHIPPED.items():
-        specs[name] = str(run_policy(run_dir(runs, run), fname))
-    return specs
+def _row_available(row: Row, src: _Source) -> bool:
+    return all(src.has(s, p) for s in src.seeds for p in row.policies)
 
 
-def ship(runs: Path, dest: Path | None = None, evaluations: dict | None = None) -> list[Path]:
-    """Copy a finished curriculum's policies (:func:`~uavmj.agents.policy.run_policy`), with
-    their config,
-    training log (continuing the log of the run a run fine-tuned), evaluations during training
-    and Monte Carlo evaluation, to ``dest``."""
-    from uavmj.agents.policy import run_policy  # torch: only when shipping
+def _check_protocol(rows: list[Row], src: _Source) -> None:
+    """The protocol's rules for the rows about to be evaluated (:mod:`.protocol`)."""
+    from uavmj.agents.policy import load_policy  # torch: only when rows are evaluated
 
-    dest = Path(dest or policies_dir())
-    dest.mkdir(parents=True, exist_ok=True)
-    written = []
-    for name, (run, fname, _) in SHIPPED.items():
-        src = run_dir(runs, run)
-        policy = run_policy(src, fname)
-        if not policy.is_file():
-            raise FileNotFoundError(f"{policy} is missing: finish the curriculum first")
-        shutil.copyfile(policy, dest / f"{name}.pt")
-        shutil.copyfile(src / "config.toml", dest / f"{name}.toml")
-        write_episode_rows(episode_rows(src), dest / f"{run}_episodes.csv")
-        if (src / "evals.csv").is_file():
-            shutil.copyfile(src / "evals.csv", dest / f"{run}_evals.csv")
-        written.append(dest / f"{name}.pt")
-        if evaluations and name in evaluations:
-            atomic_write_json(dest / f"{name}.eval.json", evaluations[name])
-    return written
+    check_layouts(RESULTS_SEED)
+    for seed, d in src.seeds.items():
+        for row in rows:
+            if row.id == "stage2":
+                attacker = load_policy(src.file(seed, "stage1_attacker"), side="attacker")
+                if src.shipped:
+                    want = src.meta["stage2_defender"].get("opponent_sha256")
+                    if want != sha256_file(src.file(seed, "stage1_attacker")):
+                        raise ProtocolError(
+                            "the shipped stage2_defender did not train against the shipped "
+                            "stage1_attacker (opponent_sha256 differs)"
+                        )
+                else:
+                    check_stage2_opponent(d, attacker.param_hash())
+            if row.stage == "duel" and not src.shipped:
+                check_equal_budget(d, row.policies)
 
 
-def _pct(x: float | None) -> str:
-    return "-" if x is None else f"{x:.2f}%"
+# ----------------------------------------------------------------------------- evaluation
+def _spec(src: _Source, seed: int, name: str | None) -> str | None:
+    if name is None:
+        return None
+    return HEURISTIC if name == HEURISTIC else str(src.file(seed, name))
 
 
-def results_markdown(rows: list[dict], episodes: int, model: str) -> str:
-    lines = [
-        f"Monte Carlo evaluation, {episodes} episodes per row, {model} model; layouts drawn "
-        "from (seed, episode), so every row meets the same layouts.",
-        "",
-        "| row | ours | 95% CI | paper |",
-        "|---|---|---|---|",
-    ]
-    for r in rows:
-        lo, hi = r["ci95"]
-        lines.append(
-            f"| {r['description']} | {_pct(100 * r['rate'])} | "
-            f"{100 * lo:.2f}-{100 * hi:.2f}% | {_pct(r['paper'])} |"
+def _evaluate_cell(
+    row: Row, seed: int | None, src: _Source, out: Path, episodes: int, model: str | None
+) -> dict:
+    """One (row, seed) evaluation, from the cache when its policies and settings match."""
+    s = next(iter(src.seeds)) if seed is None else seed
+    policies = {
+        side: (None if name is None else HEURISTIC if name == HEURISTIC else
+               sha256_file(src.file(s, name)))
+        for side, name in (("attacker", row.attacker), ("defender", row.defender))
+    }  # fmt: skip
+    key = {
+        "row": row.id,
+        "policies": policies,
+        "episodes": episodes,
+        "results_seed": RESULTS_SEED,
+        "model": model,
+    }
+    cache = out / "evals" / row.id / f"seed_{'none' if seed is None else seed}.json"
+    if cache.is_file():
+        data = json.loads(cache.read_text())
+        if data.get("key") == key:
+            return data
+    r = evaluate(
+        row.stage,
+        attacker=_spec(src, s, row.attacker),
+        defender=_spec(src, s, row.defender),
+        episodes=episodes,
+        model=model,
+        seed=RESULTS_SEED,
+    )
+    r.pop("episode_outcomes", None)
+    data = {
+        "key": key,
+        "seed": seed,
+        "rate": r[f"{row.side}_win_rate"],
+        "episodes": episodes,
+        "ci95_wilson": r[f"{row.side}_win_ci95"],
+        "outcomes": r["outcomes"],
+        "policies": policies,
+        "model": r["model"],
+    }
+    atomic_write_json(cache, data)
+    return data
+
+
+def _aggregate(row: Row, cells: list[dict], seeds: list[int]) -> dict:
+    pooled: dict[str, int] = {}
+    for c in cells:
+        for k, v in c["outcomes"].items():
+            pooled[k] = pooled.get(k, 0) + int(v)
+    rates = [c["rate"] for c in cells]
+    stat = mean_ci(rates)
+    if stat["ci95"] is not None:
+        ci, method = stat["ci95"], f"Student t over {len(cells)} seeds"
+    else:
+        wins = round(rates[0] * cells[0]["episodes"])
+        ci = list(wilson_interval(wins, cells[0]["episodes"]))
+        method = (
+            "Wilson over episodes (a scripted pilot: no training seed)"
+            if not row.policies
+            else "Wilson over episodes (one seed: evaluation noise only)"
         )
-    return "\n".join(lines) + "\n"
+    per_seed = [
+        {k: c[k] for k in ("seed", "rate", "episodes", "ci95_wilson", "outcomes", "policies")}
+        for c in cells
+    ]
+    return {
+        "id": row.id,
+        "block": row.block,
+        "description": row.description,
+        "stage": row.stage,
+        "attacker": row.attacker,
+        "defender": row.defender,
+        "side": row.side,
+        "paper": row.paper,
+        "seeds": [] if not row.policies else list(seeds),
+        "per_seed": per_seed,
+        "mean": stat["mean"],
+        "std": stat["std"],
+        "ci95": ci,
+        "ci_method": method,
+        "outcomes": pooled,
+    }
+
+
+def _transfer(rows: dict[str, dict], src: _Source) -> dict | None:
+    """The transfer claim, paired by seed: win-rate difference and episodes to threshold."""
+    if "stage3_transfer" not in rows or "stage3_scratch" not in rows:
+        return None
+    tr = {c["seed"]: c["rate"] for c in rows["stage3_transfer"]["per_seed"]}
+    sc = {c["seed"]: c["rate"] for c in rows["stage3_scratch"]["per_seed"]}
+    seeds = sorted(set(tr) & set(sc))
+    diff = mean_ci([tr[s] - sc[s] for s in seeds])
+    out = {
+        "seeds": seeds,
+        "win_rate_difference": {**diff, "per_seed": {s: tr[s] - sc[s] for s in seeds}},
+        "transfer_better_seeds": sum(tr[s] > sc[s] for s in seeds),
+    }
+    if src.shipped:
+        return out
+    ett = {}
+    for arm in ("stage3_transfer", "stage3_scratch"):
+        ett[arm] = {}
+        for s in seeds:
+            run = read_run(src.seeds[s] / arm)
+            ett[arm][s] = (
+                None if run is None else episodes_to_threshold(run["successes"], THRESHOLD)
+            )
+    both = [s for s in seeds if ett["stage3_transfer"][s] is not None
+            and ett["stage3_scratch"][s] is not None]  # fmt: skip
+    out["episodes_to_threshold"] = {
+        "threshold": THRESHOLD,
+        "window": 100,
+        "per_seed": ett,
+        "reached": {arm: sum(v is not None for v in ett[arm].values()) for arm in ett},
+        "paired_seeds": both,
+        "difference": mean_ci([ett["stage3_transfer"][s] - ett["stage3_scratch"][s] for s in both]),
+    }
+    return out
 
 
 def reproduce(
@@ -204,82 +277,248 @@ def reproduce(
     shipped: bool,
     runs: Path,
     episodes: int = 10_000,
-    seed: int = 0,
+    seeds: tuple[int, ...] | None = None,
     model: str | None = None,
     preset: str = "paper",
     train_episodes: int | None = None,
     train: bool = True,
-    finetune: bool = True,
+    finetune: bool = False,
     progress: bool = True,
+    shipped_dir: Path | None = None,
+    train_fn=None,
 ) -> dict:
-    """Train (unless ``shipped`` or not ``train``), evaluate every row of :data:`ROWS`, write
-    ``out``. With ``train=False`` the curriculum already in ``runs`` is evaluated as it is."""
+    """Train (unless ``shipped`` or not ``train``), evaluate every available row for every seed,
+    write ``out`` (see the module docstring).
+
+    Args:
+        seeds: the training seeds (default 0-9); the curriculum goes to ``runs/seed_<k>/``.
+        finetune: also train the fine-tuning runs (the ``beyond`` rows).
+        train_fn: how each curriculum run is trained (default :func:`uavmj.agents.training
+            .train`; the command line passes its process-group runner).
+    """
     out = Path(out)
     if not shipped and train:
         config = build_config(preset, episodes=train_episodes)
-        run_curriculum(Path(runs), config, seed=seed, finetune=finetune)
-    specs = policy_specs(None if shipped else Path(runs))
-    specs["heuristic"] = "heuristic"
-    from uavmj.agents.policy import resolve_policy  # torch: only when the rows are evaluated
-
-    for _row_id, _desc, _stage, att, dfd, _side, _paper in ROWS:  # every file, before any row
-        resolve_policy(specs[att], "attacker")
-        if dfd:
-            resolve_policy(specs[dfd], "defender")
-    rows, evals = [], {}
-    for row_id, desc, stage, att, dfd, side, paper in ROWS:
-        r = evaluate(
-            stage,
-            attacker=specs[att],
-            defender=specs[dfd] if dfd else None,
-            episodes=episodes,
-            model=model,
-            seed=seed,
+        kwargs = {} if train_fn is None else {"train_fn": train_fn}
+        run_curriculum(
+            Path(runs),
+            config,
+            seeds=tuple(seeds if seeds is not None else range(10)),
+            finetune=finetune,
             progress=progress,
+            preset=preset,
+            **kwargs,
         )
-        r.pop("episode_outcomes", None)
-        rate = r[f"{side}_win_rate"]
-        rows.append(
-            {
-                "id": row_id,
-                "description": desc,
-                "stage": stage,
-                "attacker": att,
-                "defender": dfd,
-                "side": side,
-                "rate": rate,
-                "ci95": r[f"{side}_win_ci95"],
-                "paper": paper,
-                "evaluation": r,
-            }
-        )
-        evals[row_id] = r
-        print(f"{desc}: {100 * rate:.2f}% (paper {_pct(paper)})")
-    model_name = rows[0]["evaluation"]["model"]
+    src = _Source(None if shipped else Path(runs), shipped_dir)
+    if seeds is not None and not shipped:
+        missing = sorted(set(seeds) - set(src.seeds))
+        if missing:
+            raise FileNotFoundError(f"{runs} holds no seed_{missing[0]}/: train it first")
+        src.seeds = {s: d for s, d in src.seeds.items() if s in seeds}
+    rows = [r for r in ROWS if _row_available(r, src)]
+    if not any(r.block == "paper" for r in rows):
+        raise FileNotFoundError(f"{runs} holds none of the paper-recipe policies: train first")
+    _check_protocol(rows, src)
+    seed_list = list(src.seeds)
+    cells = [(r, s) for r in rows for s in (seed_list if r.policies else [None])]
+    bar = tqdm(total=len(cells), desc="reproduce", unit="eval", disable=not progress)
+    results: dict[str, list[dict]] = {}
+    for row, s in cells:
+        bar.set_postfix_str(f"{row.id} seed {s}")
+        results.setdefault(row.id, []).append(_evaluate_cell(row, s, src, out, episodes, model))
+        bar.update()
+    bar.close()
+    table = {r.id: _aggregate(r, results[r.id], seed_list) for r in rows}
+    model_name = next(iter(results.values()))[0]["model"]
     result = {
+        "format": "uavmj-results",
+        "version": 2,
         "episodes": episodes,
-        "seed": seed,
+        "results_seed": RESULTS_SEED,
         "model": model_name,
+        "seeds": seed_list,
         "shipped": shipped,
-        "rows": rows,
+        "rows": list(table.values()),
+        "transfer": _transfer(table, src),
     }
     atomic_write_json(out / "results.json", result)
-    atomic_write_text(out / "results.md", results_markdown(rows, episodes, model_name))
-    _figures(out, rows, None if shipped else Path(runs))
+    atomic_write_text(out / "results.md", results_markdown(result))
+    for row in result["rows"]:
+        print(f"{row['id']}: {_pct(row['mean'])} [{_ci(row)}] (paper {_pct(row['paper'], 1)})")
+    _figures(out, result, None if shipped else src)
     return result
 
 
-def _figures(out: Path, rows: list[dict], runs: Path | None) -> None:
+# ----------------------------------------------------------------------------- shipping
+def representative_seed(results: dict) -> int:
+    """The median seed of stage-3 transfer: the seed whose win rate is the lower median of the
+    seeds' rates (ties: the smaller seed)."""
+    row = next(r for r in results["rows"] if r["id"] == "stage3_transfer")
+    cells = sorted(row["per_seed"], key=lambda c: (c["rate"], c["seed"]))
+    return int(cells[(len(cells) - 1) // 2]["seed"])
+
+
+def _provenance(name: str, seed: int, seed_dir: Path, shipped_file: Path) -> dict:
+    ref = POLICIES[name]
+    run = seed_dir / ref.run
+    info = json.loads((run / "run.json").read_text())
+    opp = trained_against(run)
+    opp_path = opp["path"]
+    opp_sha = None
+    if opp_path and Path(opp_path).is_file():
+        opp_sha = sha256_file(Path(opp_path))
+    return {
+        "name": name,
+        "seed": seed,
+        "algo": info.get("algo"),
+        "stage": info.get("stage"),
+        "side": ref.side,
+        "block": ref.block,
+        "sha256": sha256_file(shipped_file),
+        "opponent": None if not opp_sha else opp_path,
+        "opponent_sha256": opp_sha,
+        "opponent_param_hash": opp["param_hash"],
+        "init_actor": info.get("init_actor"),
+        "init_agent": info.get("init_agent"),
+        "episodes": info.get("episodes"),
+        "preset": info.get("preset"),
+        "git": info.get("git"),
+    }
+
+
+def ship(runs: Path, dest: Path | None = None, *, seed: int | None = None) -> list[Path]:
+    """Copy one seed's policies (default: the only seed) of a curriculum to ``dest`` (default the
+    package's ``assets/policies``), each with its config (``NAME.toml``), provenance
+    (``NAME.json``: seed, algo, stage, sha256, opponent_sha256, ...) and its run's training log
+    (``<run>_episodes.csv``, ``<run>_evals.csv``). Older shipped files are replaced."""
+    src = seed_dirs(Path(runs))
+    if seed is None:
+        if len(src) != 1:
+            raise ProtocolError(f"{runs} holds seeds {sorted(src)}: say which one to ship")
+        seed = next(iter(src))
+    if seed not in src:
+        raise FileNotFoundError(f"{runs} holds no seed_{seed}/")
+    d = src[seed]
+    dest = Path(dest or policies_dir())
+    dest.mkdir(parents=True, exist_ok=True)
+    names = [n for n, ref in POLICIES.items() if ref.block == "paper"]
+    names += [
+        n for n, ref in POLICIES.items() if ref.block == "beyond" and policy_file(d, n).is_file()
+    ]
+    for name in names:
+        if not policy_file(d, name).is_file():
+            raise FileNotFoundError(
+                f"{policy_file(d, name)} is missing: finish the curriculum first"
+            )
+    for old in dest.glob("*"):
+        if old.suffix in (".pt", ".json", ".toml", ".csv") and old.is_file():
+            old.unlink()
+    written = []
+    for name in names:
+        ref = POLICIES[name]
+        run = d / ref.run
+        target = dest / f"{name}.pt"
+        shutil.copyfile(policy_file(d, name), target)
+        shutil.copyfile(run / "config.toml", dest / f"{name}.toml")
+        atomic_write_json(dest / f"{name}.json", _provenance(name, seed, d, target))
+        write_episode_rows(episode_rows(run), dest / f"{ref.run}_episodes.csv")
+        if (run / "evals.csv").is_file():
+            shutil.copyfile(run / "evals.csv", dest / f"{ref.run}_evals.csv")
+        written.append(target)
+    return written
+
+
+# ----------------------------------------------------------------------------- writing
+def _pct(x: float | None, scale: float = 100.0) -> str:
+    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{scale * x:.2f}%"
+
+
+def _ci(row: dict) -> str:
+    lo, hi = row["ci95"]
+    return f"{100 * lo:.2f}, {100 * hi:.2f}"
+
+
+BLOCK_TITLES = {
+    "paper": "The paper's recipe (Table 5, 1500 episodes a run, last actors; no fine-tuning)",
+    "baseline": "Scripted pilots under the same protocol",
+    "beyond": "Beyond the paper: fine-tuned with the pilot prior and best-actor selection",
+}
+
+
+def results_markdown(result: dict) -> str:
+    """The results as Markdown: a table per block, then the transfer contrast."""
+    seeds = result["seeds"]
+    lines = [
+        f"{result['model']} model; every row evaluated on the same {result['episodes']:,} "
+        f"results layouts (seed {result['results_seed']}) for each training seed "
+        f"({', '.join(map(str, seeds))}){' (shipped policies)' if result['shipped'] else ''}. "
+        "Mean over seeds with its 95% interval (see the interval column's method); "
+        "per-seed values in results.json.",
+        "",
+    ]
+    for block, title in BLOCK_TITLES.items():
+        rows = [r for r in result["rows"] if r["block"] == block]
+        if not rows:
+            continue
+        lines += [f"### {title}", "", "| row | ours | 95% interval | per seed | paper |",
+                  "|---|---|---|---|---|"]  # fmt: skip
+        for r in rows:
+            per = " ".join(f"{100 * c['rate']:.1f}" for c in r["per_seed"])
+            lines.append(
+                f"| {r['description']} | {_pct(r['mean'])} | [{_ci(r)}] ({r['ci_method']}) | "
+                f"{per} | {_pct(r['paper'], 1)} |"
+            )
+        lines.append("")
+    t = result.get("transfer")
+    if t and t["win_rate_difference"]["mean"] is not None:
+        d = t["win_rate_difference"]
+        ci = d["ci95"]
+        lines.append(
+            f"Transfer minus non-transfer (stage-3 win rate, paired by seed, {len(t['seeds'])} "
+            f"seeds): {100 * d['mean']:+.2f} points"
+            + (f" [{100 * ci[0]:+.2f}, {100 * ci[1]:+.2f}]" if ci else "")
+            + f"; transfer better on {t['transfer_better_seeds']} of {len(t['seeds'])} seeds."
+        )
+        e = t.get("episodes_to_threshold")
+        if e:
+            dd = e["difference"]
+            lines.append("")
+            lines.append(
+                f"Training episodes to a {e['threshold']:.0%} success share over {e['window']} "
+                f"episodes: reached by {e['reached']['stage3_transfer']} transfer and "
+                f"{e['reached']['stage3_scratch']} non-transfer seeds"
+                + (
+                    f"; transfer minus non-transfer over the {dd['n']} seeds that reached it "
+                    f"in both: {dd['mean']:+.0f} episodes"
+                    + (f" [{dd['ci95'][0]:+.0f}, {dd['ci95'][1]:+.0f}]" if dd["ci95"] else "")
+                    if dd["n"]
+                    else ""
+                )
+                + "."
+            )
+    return "\n".join(lines) + "\n"
+
+
+def _figures(out: Path, result: dict, src: _Source | None) -> None:
     plot_outcomes(
-        [(r["id"], r["evaluation"]) for r in rows],
+        [
+            (r["id"], {"outcomes": r["outcomes"], "episodes": sum(r["outcomes"].values())})
+            for r in result["rows"]
+        ],  # fmt: skip
         out / "outcomes.png",
-        title="outcomes per row (paper Fig. 12)",
+        title="outcomes per row, pooled over seeds (paper Fig. 12)",
     )
-    logs = {}
-    for run in ("stage1", "stage2", "stage3_transfer", "stage3_scratch"):
-        path = run_dir(runs, run) if runs else policies_dir() / f"{run}_episodes.csv"
-        if path.exists():
-            logs[run] = path
+    folders = list(src.seeds.values()) if src is not None else []
+    if folders and all(f.name.startswith("seed_") for f in folders):
+        plot_seed_bands(folders[0].parent, out)  # curves_<stage>.png: mean and 95% t-band
+        return
+    root = folders[0] if folders else None
+
+    def log(run: str) -> Path:
+        return root / run if root else policies_dir() / f"{run}_episodes.csv"
+
+    logs = {r: log(r) for r in ("stage1", "stage2", "stage3_transfer", "stage3_scratch")}
+    logs = {k: v for k, v in logs.items() if v.exists()}
     for run, fig in (("stage1", "curve_stage1.png"), ("stage2", "curve_stage2.png")):
         if run in logs:
             plot_curves([(run, logs[run])], out / fig, title=f"{run} training")

@@ -1,0 +1,83 @@
+"""The three layout streams (training, selection, results) are disjoint by construction, and the
+trainer's evaluations fly the selection layouts."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from uavmj.agents.monitor import evaluate_actors
+from uavmj.agents.policy import load_policy
+from uavmj.batch import run_episodes
+from uavmj.experiments.protocol import check_layouts
+from uavmj.sim.config import Config
+from uavmj.sim.layouts import (
+    PURPOSES,
+    STREAM_WORD,
+    assert_disjoint,
+    layout,
+    layout_entropy,
+    padded_entropy,
+    selection_scenario,
+)
+from uavmj.sim.scenarios import episode_scenario, training_scenario
+
+
+def test_each_purpose_has_its_own_last_entropy_word():
+    assert_disjoint()
+    check_layouts(0)
+    pools = {p: {padded_entropy(p, s, k) for s in range(5) for k in range(50)} for p in PURPOSES}
+    for p in PURPOSES:
+        assert {pool[-1] for pool in pools[p]} == {STREAM_WORD[p]}
+        for q in PURPOSES:
+            if p != q:
+                assert not pools[p] & pools[q]
+    # numpy really pads: [seed, episode] is the stream [seed, episode, 0, 0]
+    a = np.random.default_rng(layout_entropy("results", 3, 7)).random(4)
+    b = np.random.default_rng([3, 7, 0, 0]).random(4)
+    assert np.array_equal(a, b)
+
+
+def test_streams_are_the_ones_training_and_evaluation_use():
+    cfg = Config()
+    for s, k in ((0, 0), (4, 17)):
+        assert np.array_equal(layout(cfg, "results", s, k).obstacles,
+                              episode_scenario(cfg, s, k).obstacles)  # fmt: skip
+        assert np.array_equal(layout(cfg, "training", s, k).obstacles,
+                              training_scenario(cfg, s, k).obstacles)  # fmt: skip
+    # 300 layouts of each stream of one seed: no layout appears in two streams
+    keys = {
+        p: {layout(cfg, p, 5, k).obstacles.round(9).tobytes() for k in range(300)} for p in PURPOSES
+    }
+    assert all(len(v) == 300 for v in keys.values())
+    assert not keys["results"] & keys["selection"]
+    assert not keys["results"] & keys["training"]
+    assert not keys["selection"] & keys["training"]
+
+
+@pytest.mark.parametrize("bad", [-1, 2**32])
+def test_seeds_outside_32_bits_are_refused(bad):
+    with pytest.raises(ValueError, match=r"seed = .* is not allowed: an integer in \[0, 2\*\*32\)"):
+        layout_entropy("selection", bad, 0)
+    with pytest.raises(ValueError, match="purpose = 'test' is not allowed"):
+        layout_entropy("test", 0, 0)
+
+
+def test_evaluations_during_training_fly_the_selection_layouts():
+    cfg = Config()
+    policy = load_policy("shipped:stage1_attacker", side="attacker")
+    n, seed = 60, 11
+    got = evaluate_actors(
+        "stage1", {"attacker": policy.actor}, config=cfg, opponent=None, episodes=n, seed=seed
+    )
+    sel = run_episodes(
+        "stage1",
+        policy,
+        n,
+        config=cfg,
+        scenarios=[selection_scenario(cfg, seed, k) for k in range(n)],
+        progress=False,
+    )
+    res = run_episodes("stage1", policy, n, config=cfg, seed=seed, progress=False)
+    assert got["outcomes"] == sel["outcomes"]
+    assert sel["lengths"].tolist() != res["lengths"].tolist()  # not the results layouts

@@ -1,0 +1,241 @@
+"""The results protocol: which policies each row flies, and the checks that make a row fair.
+
+One seed's curriculum (:mod:`uavmj.agents.curriculum`) holds the policies of :data:`POLICIES`;
+a multi-seed curriculum holds one such set per seed in ``DIR/seed_<k>/<run>/`` (``uavmj
+curriculum --seeds``, ``uavmj sweep``). Every row of :data:`ROWS` is evaluated for every seed
+on the same results layouts, and the rows fall in three labelled blocks:
+
+- ``paper``: the paper's recipe alone (Table 5, 1500 episodes a run, the last actor of each run;
+  no fine-tuning, no selection). Stage 2 is evaluated against the stage-1 attacker it trained
+  against (checked by weight hash, :func:`check_stage2_opponent`); the DDPG-against-MADDPG rows
+  pit last actors of runs with the same budget against each other (:func:`check_equal_budget`).
+- ``baseline``: the scripted pilots (the optimal-heading attacker, the pure-pursuit defender)
+  under the same protocol: against each seed's trained policies, on the same layouts.
+- ``beyond``: our additions (the fine-tuning runs with the pilot prior and best-actor selection
+  on the selection layouts), only where they were trained.
+
+Layouts: training, selection and results layouts come from disjoint streams by construction
+(:mod:`uavmj.sim.layouts`, asserted by :func:`check_layouts`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+from uavmj.sim.config import load_config
+from uavmj.sim.layouts import PURPOSES, assert_disjoint, padded_entropy
+
+__all__ = [
+    "BLOCKS",
+    "HEURISTIC",
+    "POLICIES",
+    "ROWS",
+    "PolicyRef",
+    "ProtocolError",
+    "Row",
+    "check_equal_budget",
+    "check_layouts",
+    "check_stage2_opponent",
+    "policy_file",
+    "seed_dirs",
+    "sha256_file",
+]
+
+HEURISTIC = "heuristic"
+SEED_DIR = re.compile(r"^seed_(\d+)$")
+
+
+class ProtocolError(ValueError):
+    """A row cannot be evaluated under the protocol (the message says which rule broke)."""
+
+
+@dataclass(frozen=True)
+class PolicyRef:
+    """Where one seed's curriculum keeps a policy: ``<run>/<file>``, flying ``side``."""
+
+    run: str
+    file: str
+    side: str
+    block: str  # "paper" or "beyond"
+
+
+#: policy name -> where it lives in one seed's curriculum (also the shipped names)
+POLICIES: dict[str, PolicyRef] = {
+    "stage1_attacker": PolicyRef("stage1", "policy.pt", "attacker", "paper"),
+    "stage2_defender": PolicyRef("stage2", "policy.pt", "defender", "paper"),
+    "stage3_transfer_attacker": PolicyRef("stage3_transfer", "policy.pt", "attacker", "paper"),
+    "stage3_scratch_attacker": PolicyRef("stage3_scratch", "policy.pt", "attacker", "paper"),
+    "maddpg_attacker": PolicyRef("maddpg", "policy_attacker.pt", "attacker", "paper"),
+    "maddpg_defender": PolicyRef("maddpg", "policy_defender.pt", "defender", "paper"),
+    "stage1_finetune_attacker": PolicyRef(
+        "stage1_finetune", "policy_best.pt", "attacker", "beyond"
+    ),
+    "stage3_transfer_finetune_attacker": PolicyRef(
+        "stage3_transfer_finetune", "policy_best.pt", "attacker", "beyond"
+    ),
+    "stage3_scratch_finetune_attacker": PolicyRef(
+        "stage3_scratch_finetune", "policy_best.pt", "attacker", "beyond"
+    ),
+}
+
+
+@dataclass(frozen=True)
+class Row:
+    """One row of the results table: ``attacker`` / ``defender`` are :data:`POLICIES` names or
+    :data:`HEURISTIC` (the scripted pilot); ``side`` is whose win rate the row reports."""
+
+    id: str
+    block: str
+    description: str
+    stage: str
+    attacker: str
+    defender: str | None
+    side: str
+    paper: float | None  # the paper's value in %, None where it has none
+
+    @property
+    def policies(self) -> tuple[str, ...]:
+        """The trained policies the row flies (no heuristics)."""
+        return tuple(p for p in (self.attacker, self.defender) if p not in (None, HEURISTIC))
+
+
+BLOCKS = ("paper", "baseline", "beyond")
+ROWS: tuple[Row, ...] = (
+    # the paper's recipe
+    Row("stage1", "paper", "stage 1: the attacker reaches the target", "stage1",
+        "stage1_attacker", None, "attacker", 99.29),
+    Row("stage2", "paper", "stage 2: the defender wins against the stage-1 attacker it "
+        "trained against", "stage2", "stage1_attacker", "stage2_defender", "defender", 55.54),
+    Row("stage3_transfer", "paper", "stage 3: the transfer attacker beats the stage-2 defender",
+        "stage3", "stage3_transfer_attacker", "stage2_defender", "attacker", 87.56),
+    Row("stage3_scratch", "paper", "stage 3: the non-transfer attacker beats the stage-2 "
+        "defender", "stage3", "stage3_scratch_attacker", "stage2_defender", "attacker", 86.05),
+    Row("maddpg_attacker_vs_ddpg_defender", "paper", "cross-play: the MADDPG attacker beats the "
+        "DDPG (stage-2) defender", "duel", "maddpg_attacker", "stage2_defender", "attacker",
+        45.2),
+    Row("ddpg_attacker_vs_maddpg_defender", "paper", "cross-play: the DDPG (stage-3 transfer) "
+        "attacker beats the MADDPG defender", "duel", "stage3_transfer_attacker",
+        "maddpg_defender", "attacker", 94.2),
+    Row("ddpg_defender_vs_maddpg_attacker", "paper", "cross-play: the DDPG (stage-2) defender "
+        "wins against the MADDPG attacker", "duel", "maddpg_attacker", "stage2_defender",
+        "defender", 54.8),
+    Row("maddpg_defender_vs_ddpg_attacker", "paper", "cross-play: the MADDPG defender wins "
+        "against the DDPG (stage-3 transfer) attacker", "duel", "stage3_transfer_attacker",
+        "maddpg_defender", "defender", 6.8),
+    # the scripted pilots under the same protocol
+    Row("stage1_scripted", "baseline", "stage 1: the scripted optimal-heading attacker",
+        "stage1", HEURISTIC, None, "attacker", None),
+    Row("stage2_pursuit", "baseline", "stage 2: the pure-pursuit defender against the stage-1 "
+        "attacker", "stage2", "stage1_attacker", HEURISTIC, "defender", None),
+    Row("stage3_scripted_vs_ddpg_defender", "baseline", "stage 3: the scripted attacker beats "
+        "the stage-2 defender", "stage3", HEURISTIC, "stage2_defender", "attacker", None),
+    Row("stage3_transfer_vs_pursuit", "baseline", "stage 3: the transfer attacker beats the "
+        "pure-pursuit defender", "stage3", "stage3_transfer_attacker", HEURISTIC, "attacker",
+        None),
+    # beyond the paper: fine-tuned, with the pilot prior (stage 1) and best-actor selection
+    Row("stage1_finetune", "beyond", "stage 1, fine-tuned with the pilot prior and selected: "
+        "the attacker reaches the target", "stage1", "stage1_finetune_attacker", None,
+        "attacker", None),
+    Row("stage3_transfer_finetune", "beyond", "stage 3, fine-tuned and selected: the transfer "
+        "attacker beats the stage-2 defender", "stage3", "stage3_transfer_finetune_attacker",
+        "stage2_defender", "attacker", None),
+    Row("stage3_scratch_finetune", "beyond", "stage 3, fine-tuned and selected: the "
+        "non-transfer attacker beats the stage-2 defender", "stage3",
+        "stage3_scratch_finetune_attacker", "stage2_defender", "attacker", None),
+)  # fmt: skip
+
+
+def seed_dirs(runs: Path) -> dict[int, Path]:
+    """``{seed: folder}`` of a curriculum: its ``seed_<k>/`` folders, or the folder itself as
+    one seed (the seed its ``stage1/run.json`` records, else 0)."""
+    runs = Path(runs)
+    found = {
+        int(m.group(1)): d
+        for d in sorted(runs.iterdir()) if runs.is_dir()
+        for m in [SEED_DIR.match(d.name)] if m and d.is_dir()
+    } if runs.is_dir() else {}  # fmt: skip
+    if found:
+        return dict(sorted(found.items()))
+    info = runs / "stage1" / "run.json"
+    seed = json.loads(info.read_text()).get("seed", 0) if info.is_file() else 0
+    return {int(seed or 0): runs}
+
+
+def policy_file(seed_dir: Path, name: str) -> Path:
+    """The file of policy ``name`` in one seed's curriculum folder."""
+    ref = POLICIES[name]
+    return Path(seed_dir) / ref.run / ref.file
+
+
+def sha256_file(path: Path) -> str:
+    """SHA-256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _run_info(run_dir: Path) -> dict:
+    path = Path(run_dir) / "run.json"
+    if not path.is_file():
+        raise ProtocolError(f"{path} is missing: the run has not started")
+    return json.loads(path.read_text())
+
+
+def trained_against(run_dir: Path) -> dict:
+    """``{"path", "param_hash"}`` of the frozen opponent a run trained against, from its
+    ``run.json`` (the weight hash is the trainer's record, one per seed of its group)."""
+    info = _run_info(run_dir)
+    hashes = info.get("opponent_hash")
+    if isinstance(hashes, list):
+        seeds = (info.get("group") or {}).get("seeds") or [info.get("seed")]
+        hashes = hashes[seeds.index(info.get("seed"))] if info.get("seed") in seeds else None
+    return {"path": info.get("opponent"), "param_hash": hashes}
+
+
+def check_stage2_opponent(seed_dir: Path, attacker_param_hash: str) -> None:
+    """Raise :class:`ProtocolError` unless the stage-2 defender of ``seed_dir`` trained against
+    the attacker whose weights hash to ``attacker_param_hash`` (the stage-2 row's attacker)."""
+    opp = trained_against(Path(seed_dir) / POLICIES["stage2_defender"].run)
+    if opp["param_hash"] is None:
+        raise ProtocolError(
+            f"{seed_dir}/stage2/run.json records no opponent weights: cannot check that the "
+            "stage-2 row flies the attacker its defender trained against"
+        )
+    if opp["param_hash"] != attacker_param_hash:
+        raise ProtocolError(
+            f"the stage-2 defender of {seed_dir} trained against {opp['path']}, not against "
+            "the stage-1 attacker the stage-2 row would fly (their weights differ)"
+        )
+
+
+def check_equal_budget(seed_dir: Path, names: tuple[str, ...]) -> None:
+    """Raise :class:`ProtocolError` unless the runs of policies ``names`` had the same training
+    episodes and none of them was fine-tuned or selected (the cross-play rule)."""
+    budgets = {}
+    for name in names:
+        ref = POLICIES[name]
+        run = Path(seed_dir) / ref.run
+        info = _run_info(run)
+        if info.get("init_agent") or ref.file == "policy_best.pt":
+            raise ProtocolError(f"{name} of {seed_dir} was fine-tuned or selected")
+        budgets[name] = load_config(run / "config.toml").ddpg.episodes
+    if len(set(budgets.values())) > 1:
+        raise ProtocolError(
+            f"unequal training budgets in {seed_dir}: "
+            + ", ".join(f"{n} {e} episodes" for n, e in budgets.items())
+        )
+
+
+def check_layouts(results_seed: int) -> None:
+    """Assert the three layout streams are disjoint (:func:`uavmj.sim.layouts.assert_disjoint`)
+    and that the results layouts of ``results_seed`` are drawn from the results stream."""
+    assert_disjoint()
+    word = padded_entropy("results", results_seed, 0)[-1]
+    others = {p: padded_entropy(p, 0, 0)[-1] for p in PURPOSES if p != "results"}
+    assert word not in others.values(), f"results layouts share a stream with {others}"
