@@ -179,6 +179,7 @@ def run_curriculum(
     on_result: Callable[[str, RunResult], None] | None = None,
     finetune: bool = False,
     seeds: tuple[int, ...] | None = None,
+    train_fn: Callable[[RunSpec], RunResult] = train,
     **run_options,
 ) -> dict[str, RunResult]:
     """Run (or resume, or skip when finished) each curriculum run in order.
@@ -191,6 +192,10 @@ def run_curriculum(
         only: run just these names (their inputs must already exist), default all five (all
             eight with ``finetune``).
         on_result: called after each run with its name and result.
+        train_fn: what trains each run's :class:`RunSpec` (default :func:`train`, one process;
+            ``uavmj curriculum --procs`` passes :class:`uavmj.experiments.groups.GroupRunner`,
+            which keeps the group checkpoints in folders of its own and checks that a
+            fine-tuning run's ``init_agent`` exists itself).
         finetune: also run :data:`FINETUNE` after the five.
         run_options: further :class:`RunSpec` fields (threads, progress, ...;
             ``extend=True`` lets the runs resume with a changed ``ddpg.episodes``).
@@ -210,7 +215,7 @@ def run_curriculum(
         if only is not None and step.name not in only:
             continue
         needs = [spec.opponent, spec.init_actor]
-        if spec.init_agent is not None:
+        if spec.init_agent is not None and train_fn is train:
             needs.append(Path(spec.init_agent) / "checkpoint.pt")
         for need in [n for x in needs for n in spec.per_seed(x if x is None else str(x))]:
             if need is not None and not Path(need).is_file():
@@ -218,7 +223,7 @@ def run_curriculum(
                     f"curriculum run {step.name} needs {need}: run "
                     f"{Path(need).parent.name} first (it has not finished)"
                 )
-        result = train(replace(spec))
+        result = train_fn(replace(spec))
         results[step.name] = result
         if on_result is not None:
             on_result(step.name, result)

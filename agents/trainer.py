@@ -595,6 +595,7 @@ class Trainer:
                 f"win100={np.mean([np.mean(x) for x in self.successes if x]):.0%} "
                 f"steps/s={self.session_steps / el:.0f} seed-upd/s={self.session_updates / el:.0f}"
             )
+        self.report_progress()
         if self.eval_due(k + 1):
             t0 = time.perf_counter()
             self.evaluate(i)
@@ -644,12 +645,33 @@ class Trainer:
                 "best": improved,
             }
         )
+        line = (
+            f"[{self.label} seed {self.seeds[i]}] episode {episode}: "
+            f"{win_side(spec.stage)} wins {r['win_rate']:.2%} of {spec.eval_episodes} "
+            "noise-free episodes" + (" (best so far)" if improved else "")
+        )
         if self.bar is not None:
-            self.bar.write(
-                f"[{self.label} seed {self.seeds[i]}] episode {episode}: "
-                f"{win_side(spec.stage)} wins {r['win_rate']:.2%} of {spec.eval_episodes} "
-                "noise-free episodes" + (" (best so far)" if improved else "")
-            )
+            self.bar.write(line)
+        else:
+            self.report_progress(note=line)
+
+    def report_progress(self, note: str | None = None) -> None:
+        """Pass the run's counters to ``RunSpec.on_progress`` (if set; see its docstring)."""
+        hook = self.spec.on_progress
+        if hook is None:
+            return
+        wins = [np.mean(x) for x in self.successes if x]
+        hook(
+            {
+                "episodes": int(self.done_eps.sum()),
+                "updates": self.session_updates,
+                "env_steps": self.session_steps,
+                "world_steps": self.world_steps,
+                "idle_steps": self.idle_steps,
+                "success": float(np.mean(wins)) if wins else math.nan,
+                "note": note,
+            }
+        )
 
     # ------------------------------------------------------------------------- files
     def checkpoint(self) -> None:
@@ -752,6 +774,7 @@ class Trainer:
                 dynamic_ncols=True,
                 mininterval=0.5,
             )
+        self.report_progress()  # started (or resumed): the episodes already done
         try:
             self.run_loop()
         except NonFiniteError as e:

@@ -23,6 +23,7 @@ The run itself is :class:`uavmj.agents.trainer.Trainer`: K seeds in lockstep (K 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -92,6 +93,13 @@ class RunSpec:
         extend: with ``resume``, accept a ``config.ddpg.episodes`` other than the checkpoint's
             (``--extend``): epsilon and sigma then decay over the new length from the resumed
             episode on (the new schedule is printed). Without it such a resume is refused.
+        on_progress: called with a dict of the run's counters after it has started (resumed)
+            and after every episode: ``episodes`` (completed, all seeds, all sessions),
+            ``updates`` and ``env_steps`` (seed-updates and seed env-steps this session),
+            ``world_steps`` and ``idle_steps`` (for the idle fraction), ``success`` (the
+            seeds' mean last-100 success, NaN before any episode) and ``note`` (an evaluation's
+            line when there is no progress bar to write it to, else None). How
+            :mod:`uavmj.experiments.groups` shows one bar for several processes.
     """
 
     stage: str
@@ -116,6 +124,7 @@ class RunSpec:
     extend: bool = False
     seeds: tuple[int, ...] | None = None
     seed_out: str | None = None
+    on_progress: Callable[[dict[str, Any]], None] | None = None
 
     def seed_list(self) -> tuple[int, ...]:
         """The run's seeds: ``seeds``, or ``(seed,)``."""
@@ -201,6 +210,7 @@ class RunResult:
     session_episodes: int = 0  # episodes run by this call (0: it was already finished)
     per_seed: list[RunResult] = field(default_factory=list)  # each seed's (K-seed runs)
     idle_fraction: float = 0.0  # world-steps idle (seeds done, waiting for the slowest) / all
+    processes: int = 1  # OS processes that trained the seeds (uavmj.experiments.groups)
 
 
 def policy_paths(out: Path, algo: str, sides: tuple[str, ...]) -> dict[str, Path]:

@@ -10,16 +10,12 @@ from __future__ import annotations
 import copy
 import csv
 import math
-import os
-import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from helpers import kill_9_when, start_uavmj
 
 from uavmj.agents.buffer import Batch, ReplayBuffer
 from uavmj.agents.checkpoint import CheckpointError, load_checkpoint
@@ -521,21 +517,10 @@ def test_kill_9_and_resume_matches_uninterrupted_run(tmp_path):
     assert main(["train", "--stage", "stage1", "--out", str(tmp_path / "full"), *args]) == 0
 
     out = tmp_path / "killed"
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    cmd = [sys.executable, "-m", "uavmj", "train", "--stage", "stage1", "--out", str(out), *args]
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = start_uavmj("train", "--stage", "stage1", "--out", str(out), *args)
     log = out / "episodes.csv"
-    deadline = time.time() + 60
-    rows = 0
-    while time.time() < deadline and proc.poll() is None:
-        rows = len(log.read_text().splitlines()) - 1 if log.exists() else 0
-        if rows >= 5:  # past the checkpoint of episode 3, before the end
-            break
-        time.sleep(0.01)
-    killed_mid_run = proc.poll() is None
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    assert killed_mid_run, proc.stderr.read().decode()
+    # past the checkpoint of episode 3, before the end
+    kill_9_when(proc, lambda: log.exists() and len(log.read_text().splitlines()) - 1 >= 5, 60)
     assert load_checkpoint(out / "checkpoint.pt")["episode"] < episodes
 
     assert main(["train", "--stage", "stage1", "--out", str(out), *args, "--resume"]) == 0

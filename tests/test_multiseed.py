@@ -8,16 +8,12 @@ learning, so a few hundred updates take seconds.
 from __future__ import annotations
 
 import csv
-import os
-import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from helpers import kill_9_when, start_uavmj
 
 from uavmj.agents.checkpoint import load_checkpoint
 from uavmj.agents.exploration import StackedNoise, schedule, schedule_arrays
@@ -188,6 +184,8 @@ def _cli(out: Path, episodes: int, *extra: str) -> list[str]:
         str(episodes),
         *sets,
         "--no-progress",
+        "--procs",
+        "1",  # one process: the group checkpoint is OUT/checkpoint.pt (test_groups.py: more)
         *extra,
     ]
 
@@ -198,24 +196,10 @@ def test_kill_9_and_resume_k4_matches_uninterrupted_run(tmp_path):
     episodes = 15
     assert main(_cli(tmp_path / "full", episodes)) == 0
     out = tmp_path / "killed"
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "uavmj", *_cli(out, episodes)],
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-    )
+    proc = start_uavmj(*_cli(out, episodes))
     log = out / "seed_3" / "episodes.csv"
-    deadline = time.time() + 90
-    while time.time() < deadline and proc.poll() is None:
-        n = len(log.read_text().splitlines()) - 1 if log.exists() else 0
-        if n >= 5:  # past the checkpoint of episode 3, before the end
-            break
-        time.sleep(0.01)
-    killed_mid_run = proc.poll() is None
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    assert killed_mid_run, proc.stderr.read().decode()
+    # past the checkpoint of episode 3, before the end
+    kill_9_when(proc, lambda: log.exists() and len(log.read_text().splitlines()) - 1 >= 5, 90)
     assert load_checkpoint(out / "checkpoint.pt")["episode"] < episodes
     assert main([*_cli(out, episodes), "--resume"]) == 0
     for seed in range(4):
@@ -240,29 +224,20 @@ def test_kill_9_mid_episode_and_resume_matches_uninterrupted_run(tmp_path):
     extra += ["--set", "attacker.start_heading_rad=2.0"]
     assert main([*_cli(tmp_path / "full", episodes), *extra]) == 0
     out = tmp_path / "killed"
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "uavmj", *_cli(out, episodes), *extra],
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-    )
-    ck_path, seen, ck = out / "checkpoint.pt", None, None
-    deadline = time.time() + 120
-    while time.time() < deadline and proc.poll() is None:
+    proc = start_uavmj(*_cli(out, episodes), *extra)
+    ck_path, seen = out / "checkpoint.pt", {"mtime": None, "ck": None}
+
+    def mid_episode_checkpoint() -> bool:
         mtime = ck_path.stat().st_mtime_ns if ck_path.exists() else None
-        if mtime is not None and mtime != seen:
-            seen = mtime
-            ck = load_checkpoint(ck_path)
-            running = ck["env"]["c/ids"].numpy()
-            if len(running) and (ck["trainer"]["ep_step"].numpy()[running] > 0).any():
-                proc.send_signal(signal.SIGKILL)  # after a mid-episode checkpoint
-                break
-        time.sleep(0.005)
-    killed_mid_run = proc.poll() is None or proc.wait() == -signal.SIGKILL
-    proc.kill()
-    proc.wait()
-    assert killed_mid_run and ck is not None, proc.stderr.read().decode()
+        if mtime is None or mtime == seen["mtime"]:
+            return False
+        seen["mtime"] = mtime
+        ck = seen["ck"] = load_checkpoint(ck_path)
+        running = ck["env"]["c/ids"].numpy()
+        return bool(len(running) and (ck["trainer"]["ep_step"].numpy()[running] > 0).any())
+
+    kill_9_when(proc, mid_episode_checkpoint, 120, poll=0.005)
+    ck = seen["ck"]
     assert ck["episode"] < episodes
     assert main([*_cli(out, episodes), *extra, "--resume"]) == 0
     for seed in range(4):
@@ -340,6 +315,8 @@ def test_curriculum_with_seeds(tmp_path):
         "2",
         *sets,
         "--no-progress",
+        "--procs",
+        "1",  # one process: the group checkpoints are OUT/groups/<run>/
     ]
     assert main(args) == 0
     for k in (0, 2):

@@ -7,8 +7,11 @@ Example::
 Runs ``stage1``, ``stage2``, ``stage3_transfer``, ``stage3_scratch`` and ``maddpg`` in order
 (see :mod:`uavmj.agents.curriculum`); each resumes from its checkpoint if present and is skipped
 if finished, so the same command continues an interrupted curriculum. ``--seeds 0-9`` trains
-every run for all seeds at once into ``OUT/seed_<k>/<run>/`` (group checkpoints in
-``OUT/groups/<run>/``).
+every run for all seeds into ``OUT/seed_<k>/<run>/``, as one group of seeds per CPU (``--procs
+N``: N groups), each group one process (:mod:`uavmj.experiments.groups`): the group checkpoints
+in ``OUT/groups/<group>/<run>/``, the grouping in ``OUT/groups.json``. With one group
+(``--procs 1``) the checkpoints are ``OUT/groups/<run>/``; a curriculum keeps the grouping it
+was begun with.
 """
 
 from __future__ import annotations
@@ -18,7 +21,14 @@ from pathlib import Path
 
 from uavmj.agents.curriculum import ALL_RUN_NAMES, RUN_NAMES, run_curriculum
 from uavmj.cli.errors import UsageError, check_out_dir
-from uavmj.cli.train import add_common_arguments, config_from_args, eval_options, report
+from uavmj.cli.train import (
+    add_common_arguments,
+    config_from_args,
+    eval_options,
+    report,
+    seed_groups_of,
+)
+from uavmj.experiments.groups import GroupRunner
 
 __all__ = ["RUN_NAMES_HELP", "add_arguments", "run"]
 
@@ -64,6 +74,8 @@ def run(args: argparse.Namespace) -> int:
             )
     check_out_dir(args.out, "--out")
     config = config_from_args(args)
+    one_process = [Path(args.out) / "groups" / name / "checkpoint.pt" for name in ALL_RUN_NAMES]
+    groups = seed_groups_of(args, one_process)
     run_curriculum(
         args.out,
         config,
@@ -71,6 +83,7 @@ def run(args: argparse.Namespace) -> int:
         seeds=args.seeds,
         only=only,
         finetune=args.finetune,
+        train_fn=GroupRunner(args.out, groups),
         on_result=lambda name, result: print(f"[{name}] " + report(result), flush=True),
         threads=args.threads,
         progress=not args.no_progress,

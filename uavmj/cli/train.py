@@ -10,12 +10,16 @@ Examples::
     uavmj train --stage stage1 --init-agent runs/stage1 --episodes 300 \\
         --eval-every 25 --out runs/stage1_finetune
     uavmj train --stage stage1 --seeds 0-15 --out runs/s1x16     # runs/s1x16/seed_<k>/
+    uavmj train --stage stage1 --seeds 0-15 --procs 4 --out runs/s1x16p4   # 4 groups of 4
     uavmj train --stage stage2 --seeds 0-15 --attacker 'runs/s1x16/seed_{seed}' --out runs/s2x16
 
-``--seed k`` trains one seed into OUT itself; ``--seeds`` trains K seeds in one process
-(:mod:`uavmj.agents.trainer`), each into ``OUT/seed_<k>/`` (a run directory, usable as a policy
-SPEC or ``--init-agent``), with the group's checkpoint in ``OUT/checkpoint.pt``. A policy SPEC
-with ``{seed}`` gives each seed its own opponent / initial actor.
+``--seed k`` trains one seed into OUT itself; ``--seeds`` trains K seeds, each into
+``OUT/seed_<k>/`` (a run directory, usable as a policy SPEC or ``--init-agent``), as one group
+of seeds per CPU, each group one process of the K-seed trainer (:mod:`uavmj.agents.trainer`,
+:mod:`uavmj.experiments.groups`): the group checkpoints in ``OUT/groups/<group>/checkpoint.pt``
+and the grouping in ``OUT/groups.json``. ``--procs 1`` trains all seeds in this process, with
+the checkpoint in ``OUT/checkpoint.pt``. A policy SPEC with ``{seed}`` gives each seed its own
+opponent / initial actor.
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ from uavmj.cli.errors import (
     nonnegative_int,
     positive_int,
 )
+from uavmj.experiments.groups import plan_groups, train_groups
 from uavmj.experiments.sweep import SweepError, parse_seeds
 from uavmj.sim.config import Config
 from uavmj.tasks.stages import ALL_TASKS, STAGES
@@ -84,8 +89,16 @@ def add_common_arguments(parser: argparse.ArgumentParser, *, resume: bool = True
         "--seeds",
         type=seed_range,
         metavar="RANGE",
-        help="train these seeds together in one process, e.g. 0-15, 0,3,5 or 0-3,8: each "
-        "into OUT/seed_<k>/ (curriculum: OUT/seed_<k>/<run>/)",
+        help="train these seeds, e.g. 0-15, 0,3,5 or 0-3,8, each into OUT/seed_<k>/ "
+        "(curriculum: OUT/seed_<k>/<run>/), in --procs processes",
+    )
+    r.add_argument(
+        "--procs",
+        type=positive_int,
+        metavar="N",
+        help="with --seeds: cut the seeds into N groups, each trained by its own process "
+        "(default: one per CPU, at most one per seed; 1: all in this process); a resume keeps "
+        "the grouping it was begun with (OUT/groups.json)",
     )
     if resume:
         r.add_argument("--resume", action="store_true", help="continue from OUT's checkpoint.pt")
@@ -269,8 +282,9 @@ def report(result: RunResult) -> str:
     if result.session_episodes == 0:
         return f"{result.out}: already finished ({result.episodes} episodes)"
     means = ", ".join(f"{s} {v:.2f}" for s, v in result.mean100.items())
-    k = len(result.per_seed)
-    group = f" ({k} seeds; idle at the end {result.idle_fraction:.1%})" if k > 1 else ""
+    k, procs = len(result.per_seed), result.processes
+    where = f" in {procs} processes" if procs > 1 else ""
+    group = f" ({k} seeds{where}; idle at the end {result.idle_fraction:.1%})" if k > 1 else ""
     return (
         f"{result.out}{group}: {result.episodes} episodes, {result.env_steps} env steps, "
         f"{result.updates} updates in {result.wall_s:.0f} s; mean of last 100 returns: {means}; "
@@ -279,11 +293,23 @@ def report(result: RunResult) -> str:
     )
 
 
+def seed_groups_of(args: argparse.Namespace, one_process: list[Path]) -> list[tuple[int, ...]]:
+    """The groups of seeds ``--seeds`` / ``--procs`` give for the run in ``--out``
+    (:func:`uavmj.experiments.groups.plan_groups`; ``one_process``: the files of a run begun
+    in one process); ``--seed`` is one group."""
+    if args.seeds is None:
+        if args.procs not in (None, 1):
+            raise UsageError(f"--procs {args.procs} needs --seeds: --seed trains one seed")
+        return [(args.seed,)]
+    return plan_groups(args.out, args.seeds, args.procs, one_process=one_process)
+
+
 def run(args: argparse.Namespace) -> int:
     """Train one run; errors are reported by :func:`uavmj.cli.main` (one line, exit 2 / 1)."""
     check_out_dir(args.out, "--out")
     spec = spec_from_args(args)
+    groups = seed_groups_of(args, [Path(args.out) / "checkpoint.pt"])
     check_policies(spec)
-    result = train(spec)
+    result = train(spec) if args.seeds is None else train_groups(spec, groups)
     print(report(result))
     return 0
