@@ -165,6 +165,10 @@ ROWS: list[tuple[str, int, tuple[str, ...]]] = [
     ("scenarios --n 0 --out {d}/s.jsonl", 2, ("--n",)),
     ("plot outcomes {d}/plain.txt --out {d}/o.png", 2, ("plain.txt", "not a JSON file")),
     ("reproduce --episodes 0", 2, ("--episodes",)),
+    ("reproduce --seeds 3-1", 2, ("--seeds", "backwards")),
+    ("reproduce --no-train --runs {d}/none --out {d}/r", 2, ("none", "paper-recipe")),
+    ("robustness --runs {d} --conditions fast", 2, ("--conditions", "lidar_noise_100m")),
+    ("robustness --shipped --dynamic-runs {d}", 2, ("--dynamic-runs", "--runs")),
 ]
 
 

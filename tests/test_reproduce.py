@@ -187,3 +187,44 @@ def test_representative_seed_is_the_lower_median_of_stage3_transfer():
     del rates[0]  # four seeds: 1, 2, 4, 3: the lower median is seed 2
     res["rows"][0]["per_seed"] = [{"seed": s, "rate": r} for s, r in rates.items()]
     assert representative_seed(res) == 2
+
+
+def test_robustness_cells_are_evaluations_under_their_condition(curriculum, tmp_path):
+    from uavmj.experiments.robustness import CONDITIONS, gain_overrides, robustness, sim_to_sim
+    from uavmj.sim.config import Config, apply_overrides
+
+    cfg = apply_overrides(Config(), list(gain_overrides(0.3)))
+    base = Config().dynamics
+    assert cfg.sim.model == "dynamic"
+    assert cfg.dynamics.speed_gain_per_s == pytest.approx(0.3 * base.speed_gain_per_s)
+    assert cfg.dynamics.yaw_gain_per_s == pytest.approx(0.3 * base.yaw_gain_per_s)
+    assert cfg.dynamics.side_slip_damping_per_s == pytest.approx(0.3 * base.side_slip_damping_per_s)
+    chosen = tuple(c for c in CONDITIONS if c.name in ("dynamic_gains_x0.1", "lidar_dropout_0.3"))
+    res = robustness(
+        tmp_path, runs=curriculum, episodes=6, conditions=chosen, rows=("stage3_transfer",),
+        progress=False,
+    )  # fmt: skip
+    for c in chosen:
+        (row,) = res["table"][c.name]
+        for cell in row["per_seed"]:
+            d = curriculum / f"seed_{cell['seed']}"
+            ref = evaluate(
+                "stage3",
+                attacker=str(d / "stage3_transfer" / "policy.pt"),
+                defender=str(d / "stage2" / "policy.pt"),
+                episodes=6,
+                config=apply_overrides(Config(), list(c.overrides)),
+            )
+            assert cell["outcomes"] == ref["outcomes"]
+    assert "dynamic model, gains x0.1" in (tmp_path / "robustness.md").read_text()
+    s2s = sim_to_sim(
+        tmp_path, kinematic_runs=curriculum, dynamic_runs=curriculum, episodes=4,
+        rows=("stage1",), progress=False,
+    )  # fmt: skip
+    assert set(s2s["table"]) == {f"{a}->{b}" for a in ("kinematic", "dynamic")
+                                 for b in ("kinematic", "dynamic")}  # fmt: skip
+    (on_dyn,) = s2s["table"]["kinematic->dynamic"]
+    assert on_dyn["model"] == "dynamic"
+    ref = evaluate("stage1", attacker=str(curriculum / "seed_0/stage1/policy.pt"), episodes=4,
+                   model="dynamic")  # fmt: skip
+    assert on_dyn["per_seed"][0]["outcomes"] == ref["outcomes"]

@@ -31,6 +31,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("uavmj.benchmarks.__main__", "run the benchmark suite"),
     "plot": ("uavmj.cli.plot", "plot training curves and win rates"),
     "sweep": ("uavmj.cli.sweep", "the curriculum over many seeds as Ray tasks (or in-process)"),
+    "robustness": (
+        "uavmj.cli.robustness",
+        "win rates under slower actuators, lidar noise and dropout; sim-to-sim",
+    ),
     "report": (
         "uavmj.cli.report",
         "means and t-intervals over the seeds of a sweep: tables, curves",

@@ -58,10 +58,13 @@ from uavmj.experiments.protocol import (
 from uavmj.experiments.report import episodes_to_threshold, mean_ci, read_run
 from uavmj.experiments.report import plot_curves as plot_seed_bands
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
+from uavmj.sim.config import Config, apply_overrides
 from uavmj.sim.stats import wilson_interval
 
 __all__ = [
     "RESULTS_SEED",
+    "Source",
+    "evaluate_rows",
     "ROWS",
     "SHIPPED",
     "policies_dir",
@@ -85,7 +88,7 @@ def policies_dir() -> Path:
 
 
 # ----------------------------------------------------------------------------- sources
-class _Source:
+class Source:
     """Where each seed's policies are: a curriculum folder, or the shipped files."""
 
     def __init__(self, runs: Path | None, shipped_dir: Path | None = None):
@@ -117,11 +120,11 @@ class _Source:
         return self.file(seed, name).is_file()
 
 
-def _row_available(row: Row, src: _Source) -> bool:
+def _row_available(row: Row, src: Source) -> bool:
     return all(src.has(s, p) for s in src.seeds for p in row.policies)
 
 
-def _check_protocol(rows: list[Row], src: _Source) -> None:
+def _check_protocol(rows: list[Row], src: Source) -> None:
     """The protocol's rules for the rows about to be evaluated (:mod:`.protocol`)."""
     from uavmj.agents.policy import load_policy  # torch: only when rows are evaluated
 
@@ -144,16 +147,25 @@ def _check_protocol(rows: list[Row], src: _Source) -> None:
 
 
 # ----------------------------------------------------------------------------- evaluation
-def _spec(src: _Source, seed: int, name: str | None) -> str | None:
+def _spec(src: Source, seed: int, name: str | None) -> str | None:
     if name is None:
         return None
     return HEURISTIC if name == HEURISTIC else str(src.file(seed, name))
 
 
 def _evaluate_cell(
-    row: Row, seed: int | None, src: _Source, out: Path, episodes: int, model: str | None
+    row: Row,
+    seed: int | None,
+    src: Source,
+    out: Path,
+    episodes: int,
+    model: str | None,
+    overrides: tuple[str, ...] = (),
+    tag: str = "evals",
 ) -> dict:
-    """One (row, seed) evaluation, from the cache when its policies and settings match."""
+    """One (row, seed) evaluation, from the cache ``out/<tag>/<row>/seed_<k>.json`` when its
+    policies and settings match. ``overrides`` (``section.key=value``) change the evaluation
+    world (robustness conditions)."""
     s = next(iter(src.seeds)) if seed is None else seed
     policies = {
         side: (None if name is None else HEURISTIC if name == HEURISTIC else
@@ -167,11 +179,14 @@ def _evaluate_cell(
         "results_seed": RESULTS_SEED,
         "model": model,
     }
-    cache = out / "evals" / row.id / f"seed_{'none' if seed is None else seed}.json"
+    if overrides:
+        key["overrides"] = list(overrides)
+    cache = out / tag / row.id / f"seed_{'none' if seed is None else seed}.json"
     if cache.is_file():
         data = json.loads(cache.read_text())
         if data.get("key") == key:
             return data
+    config = apply_overrides(Config(), list(overrides)) if overrides else None
     r = evaluate(
         row.stage,
         attacker=_spec(src, s, row.attacker),
@@ -179,6 +194,7 @@ def _evaluate_cell(
         episodes=episodes,
         model=model,
         seed=RESULTS_SEED,
+        config=config,
     )
     r.pop("episode_outcomes", None)
     data = {
@@ -193,6 +209,34 @@ def _evaluate_cell(
     }
     atomic_write_json(cache, data)
     return data
+
+
+def evaluate_rows(
+    rows: list[Row],
+    src: Source,
+    out: Path,
+    *,
+    episodes: int,
+    model: str | None = None,
+    overrides: tuple[str, ...] = (),
+    tag: str = "evals",
+    progress: bool = True,
+    desc: str = "reproduce",
+) -> dict[str, dict]:
+    """Every (row, seed) cell of ``rows`` (a scripted-only row once), aggregated per row:
+    ``{row id: row dict}`` (see the module docstring for a row's fields)."""
+    seed_list = list(src.seeds)
+    cells = [(r, s) for r in rows for s in (seed_list if r.policies else [None])]
+    bar = tqdm(total=len(cells), desc=desc, unit="eval", disable=not progress)
+    results: dict[str, list[dict]] = {}
+    for row, s in cells:
+        bar.set_postfix_str(f"{row.id} seed {s}")
+        results.setdefault(row.id, []).append(
+            _evaluate_cell(row, s, src, out, episodes, model, overrides, tag)
+        )
+        bar.update()
+    bar.close()
+    return {r.id: _aggregate(r, results[r.id], seed_list) for r in rows}
 
 
 def _aggregate(row: Row, cells: list[dict], seeds: list[int]) -> dict:
@@ -232,10 +276,11 @@ def _aggregate(row: Row, cells: list[dict], seeds: list[int]) -> dict:
         "ci95": ci,
         "ci_method": method,
         "outcomes": pooled,
+        "model": cells[0]["model"],
     }
 
 
-def _transfer(rows: dict[str, dict], src: _Source) -> dict | None:
+def _transfer(rows: dict[str, dict], src: Source) -> dict | None:
     """The transfer claim, paired by seed: win-rate difference and episodes to threshold."""
     if "stage3_transfer" not in rows or "stage3_scratch" not in rows:
         return None
@@ -309,7 +354,7 @@ def reproduce(
             preset=preset,
             **kwargs,
         )
-    src = _Source(None if shipped else Path(runs), shipped_dir)
+    src = Source(None if shipped else Path(runs), shipped_dir)
     if seeds is not None and not shipped:
         missing = sorted(set(seeds) - set(src.seeds))
         if missing:
@@ -320,16 +365,8 @@ def reproduce(
         raise FileNotFoundError(f"{runs} holds none of the paper-recipe policies: train first")
     _check_protocol(rows, src)
     seed_list = list(src.seeds)
-    cells = [(r, s) for r in rows for s in (seed_list if r.policies else [None])]
-    bar = tqdm(total=len(cells), desc="reproduce", unit="eval", disable=not progress)
-    results: dict[str, list[dict]] = {}
-    for row, s in cells:
-        bar.set_postfix_str(f"{row.id} seed {s}")
-        results.setdefault(row.id, []).append(_evaluate_cell(row, s, src, out, episodes, model))
-        bar.update()
-    bar.close()
-    table = {r.id: _aggregate(r, results[r.id], seed_list) for r in rows}
-    model_name = next(iter(results.values()))[0]["model"]
+    table = evaluate_rows(rows, src, out, episodes=episodes, model=model, progress=progress)
+    model_name = next(iter(table.values()))["model"]
     result = {
         "format": "uavmj-results",
         "version": 2,
@@ -499,7 +536,7 @@ def results_markdown(result: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _figures(out: Path, result: dict, src: _Source | None) -> None:
+def _figures(out: Path, result: dict, src: Source | None) -> None:
     plot_outcomes(
         [
             (r["id"], {"outcomes": r["outcomes"], "episodes": sum(r["outcomes"].values())})

@@ -1,0 +1,79 @@
+"""``uavmj robustness``: the policies under slower actuators and a noisy lidar, and sim-to-sim.
+
+Examples::
+
+    uavmj robustness --shipped --out results/robustness
+    uavmj robustness --runs sweeps/paper16 --episodes 2000 --out results/robustness
+    uavmj robustness --runs sweeps/paper16 --dynamic-runs sweeps/dynamic5 --out results/s2s
+
+The conditions and rows are those of :mod:`uavmj.experiments.robustness`; every cell flies the
+results layouts of ``uavmj reproduce`` and is cached under ``--out``, so an interrupted call
+resumes.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from uavmj.cli.errors import UsageError, check_out_dir, positive_int
+from uavmj.experiments.robustness import CONDITIONS, robustness, sim_to_sim
+
+__all__ = ["add_arguments", "run"]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of ``uavmj robustness``."""
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--shipped", action="store_true", help="the shipped policies (one seed)")
+    src.add_argument("--runs", type=Path, help="a multi-seed curriculum folder (seed_<k>/<run>/)")
+    p.add_argument(
+        "--dynamic-runs",
+        type=Path,
+        help="with --runs (trained on the kinematic model): a curriculum trained on the dynamic "
+        "model; writes the sim-to-sim table too",
+    )
+    p.add_argument("--out", type=Path, default=Path("results/robustness"))
+    p.add_argument("--episodes", type=positive_int, default=2000, help="episodes per cell, seed")
+    p.add_argument(
+        "--conditions",
+        metavar="NAMES",
+        help="comma-separated subset of " + ", ".join(c.name for c in CONDITIONS),
+    )
+    p.add_argument("--quiet", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``uavmj robustness``; errors are reported by :func:`uavmj.cli.main`."""
+    check_out_dir(args.out, "--out")
+    conditions = CONDITIONS
+    if args.conditions:
+        names = [x.strip() for x in args.conditions.split(",") if x.strip()]
+        known = {c.name: c for c in CONDITIONS}
+        unknown = [n for n in names if n not in known]
+        if unknown or not names:
+            raise UsageError(
+                f"--conditions {args.conditions}: unknown {', '.join(unknown) or '(none given)'};"
+                f" one of {', '.join(known)}"
+            )
+        conditions = tuple(known[n] for n in names)
+    if args.dynamic_runs is not None and args.runs is None:
+        raise UsageError("--dynamic-runs needs --runs (the kinematic-trained curriculum)")
+    robustness(
+        args.out,
+        runs=args.runs,
+        episodes=args.episodes,
+        conditions=conditions,
+        progress=not args.quiet,
+    )
+    print(f"wrote {args.out / 'robustness.md'}")
+    if args.dynamic_runs is not None:
+        sim_to_sim(
+            args.out,
+            kinematic_runs=args.runs,
+            dynamic_runs=args.dynamic_runs,
+            episodes=args.episodes,
+            progress=not args.quiet,
+        )
+        print(f"wrote {args.out / 'sim_to_sim.md'}")
+    return 0
