@@ -110,6 +110,51 @@ FINETUNE = (
 ALL_RUNS = CURRICULUM + FINETUNE
 RUN_NAMES = tuple(s.name for s in CURRICULUM)
 ALL_RUN_NAMES = tuple(s.name for s in ALL_RUNS)
+#: the most alternating rounds ``--rounds`` accepts
+MAX_ROUNDS = 12
+
+
+def round_name(r: int) -> str:
+    """The run of alternating round ``r``: rounds 1-3 are the paper's ``stage1``, ``stage2``
+    and ``stage3_transfer``; then ``round4_defender``, ``round5_attacker``, ..."""
+    if r < 1:
+        raise ValueError(f"round = {r} is not allowed: an integer >= 1")
+    paper = {1: "stage1", 2: "stage2", 3: "stage3_transfer"}
+    return paper.get(r) or f"round{r}_{round_side(r)}"
+
+
+def round_side(r: int) -> str:
+    """Who learns in round ``r``: the attacker in odd rounds, the defender in even ones."""
+    return "attacker" if r % 2 else "defender"
+
+
+def round_steps(rounds: int) -> tuple[CurriculumStep, ...]:
+    """The runs past stage 3 of ``rounds`` alternating rounds (none for ``rounds <= 3``).
+
+    Round ``r >= 4`` retrains round ``r - 2``'s side (its actor transfers from round ``r - 2``)
+    against round ``r - 1``'s policy, frozen: an even round is the defender against the last
+    attacker in ``stage4`` (the attacker's lidar sees the defender, as in stage 3, where that
+    attacker learned), an odd round the attacker against the last defender in ``stage3``."""
+    if not 0 <= rounds <= MAX_ROUNDS:
+        raise ValueError(f"rounds = {rounds} is not allowed: an integer in [0, {MAX_ROUNDS}]")
+    return tuple(
+        CurriculumStep(
+            round_name(r),
+            "stage4" if round_side(r) == "defender" else "stage3",
+            opponent_from=round_name(r - 1),
+            init_from=round_name(r - 2),
+        )
+        for r in range(4, rounds + 1)
+    )
+
+
+def run_names(*, finetune: bool = False, rounds: int = 3) -> tuple[str, ...]:
+    """The names of the runs a curriculum with these options trains, in order."""
+    return tuple(s.name for s in _steps(finetune, rounds))
+
+
+def _steps(finetune: bool, rounds: int) -> tuple[CurriculumStep, ...]:
+    return (ALL_RUNS if finetune else CURRICULUM) + round_steps(rounds)
 
 
 def curriculum_specs(
@@ -119,17 +164,19 @@ def curriculum_specs(
     seed: int = 0,
     finetune: bool = False,
     seeds: tuple[int, ...] | None = None,
+    rounds: int = 3,
     **run_options,
 ) -> list[RunSpec]:
     """The :class:`RunSpec` of each curriculum run (policies of earlier runs as file paths):
-    :data:`CURRICULUM`, then :data:`FINETUNE` if ``finetune``.
+    :data:`CURRICULUM`, then :data:`FINETUNE` if ``finetune``, then the alternating rounds past
+    stage 3 (:func:`round_steps`) up to ``rounds``.
 
     With ``seeds`` each run trains all seeds at once: seed ``k`` of run ``name`` writes
     ``out/seed_<k>/name/`` and faces seed ``k``'s own earlier policies (``{seed}`` paths); the
     group's checkpoint is ``out/groups/name/checkpoint.pt``."""
     out = Path(out)
     specs = []
-    for step in ALL_RUNS if finetune else CURRICULUM:
+    for step in _steps(finetune, rounds):
 
         def run_dir(name: str) -> Path:
             return out / "seed_{seed}" / name if seeds is not None else out / name
@@ -180,6 +227,7 @@ def run_curriculum(
     finetune: bool = False,
     seeds: tuple[int, ...] | None = None,
     train_fn: Callable[[RunSpec], RunResult] = train,
+    rounds: int = 3,
     **run_options,
 ) -> dict[str, RunResult]:
     """Run (or resume, or skip when finished) each curriculum run in order.
@@ -197,11 +245,14 @@ def run_curriculum(
             which keeps the group checkpoints in folders of its own and checks that a
             fine-tuning run's ``init_agent`` exists itself).
         finetune: also run :data:`FINETUNE` after the five.
+        rounds: alternating rounds (:func:`round_steps`): with ``rounds > 3`` the runs
+            ``round4_defender``, ``round5_attacker``, ... follow.
         run_options: further :class:`RunSpec` fields (threads, progress, ...;
             ``extend=True`` lets the runs resume with a changed ``ddpg.episodes``).
     """
+    steps = _steps(finetune, rounds)
     if only is not None:
-        names = ALL_RUN_NAMES if finetune else RUN_NAMES
+        names = tuple(s.name for s in steps)
         unknown = [n for n in only if n not in names]
         if unknown:
             raise ValueError(
@@ -209,8 +260,9 @@ def run_curriculum(
                 + ("" if finetune else " (the *_finetune runs need finetune)")
             )
     results = {}
-    specs = curriculum_specs(out, config, seed=seed, finetune=finetune, seeds=seeds, **run_options)
-    steps = ALL_RUNS if finetune else CURRICULUM
+    specs = curriculum_specs(
+        out, config, seed=seed, finetune=finetune, seeds=seeds, rounds=rounds, **run_options
+    )
     for step, spec in zip(steps, specs, strict=True):
         if only is not None and step.name not in only:
             continue

@@ -112,6 +112,19 @@ STAGES: dict[str, StageSpec] = {
             description="the attacker learns against a frozen defender its lidar sees",
         ),
         StageSpec(
+            name="stage4",
+            learners=("defender",),
+            opponent="attacker",
+            attacker_sees_defender=True,
+            early_end=True,
+            judged_side="defender",
+            wins=DEFENDER_WINS,
+            algo="ddpg",
+            init_from_opponent=False,
+            description="the defender learns against a frozen attacker whose lidar sees it "
+            "(alternating rounds 4, 6, ...)",
+        ),
+        StageSpec(
             name="duel",
             learners=("attacker", "defender"),
             opponent=None,

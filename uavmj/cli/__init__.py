@@ -31,6 +31,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("uavmj.benchmarks.__main__", "run the benchmark suite"),
     "plot": ("uavmj.cli.plot", "plot training curves and win rates"),
     "sweep": ("uavmj.cli.sweep", "the curriculum over many seeds as Ray tasks (or in-process)"),
+    "rounds": ("uavmj.cli.rounds", "round x round win-rate matrix of alternating rounds"),
     "robustness": (
         "uavmj.cli.robustness",
         "win rates under slower actuators, lidar noise and dropout; sim-to-sim",

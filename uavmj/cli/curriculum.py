@@ -19,7 +19,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from uavmj.agents.curriculum import ALL_RUN_NAMES, RUN_NAMES, run_curriculum
+from uavmj.agents.curriculum import (
+    ALL_RUN_NAMES,
+    MAX_ROUNDS,
+    run_curriculum,
+    run_names,
+)
 from uavmj.cli.errors import UsageError, check_out_dir
 from uavmj.cli.train import (
     add_common_arguments,
@@ -51,6 +56,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="after the five runs, fine-tune stage1 and both stage3 runs (how the shipped "
         "policies were made; see uavmj.agents.curriculum)",
     )
+    parser.add_argument(
+        "--rounds",
+        type=_rounds,
+        default=3,
+        metavar="R",
+        help="alternating rounds (paper abstract): past stage 3 (round 3), round 4 retrains the "
+        "defender against the stage-3 attacker (from the stage-2 defender), round 5 the "
+        "attacker against that defender, ...: runs round4_defender, round5_attacker, ... "
+        f"(default 3: the paper's curriculum; at most {MAX_ROUNDS})",
+    )
     add_common_arguments(parser, resume=False)
     parser.add_argument(
         "--extend",
@@ -60,11 +75,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _rounds(text: str) -> int:
+    """argparse ``type=`` of ``--rounds``: an integer in [3, MAX_ROUNDS]."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 3 <= value <= MAX_ROUNDS:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not allowed: an integer in [3, {MAX_ROUNDS}]"
+        )
+    return value
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the curriculum; errors are reported by :func:`uavmj.cli.main` (one line, exit 2 / 1)."""
     only = tuple(x.strip() for x in args.only.split(",") if x.strip()) if args.only else None
     if only is not None:
-        names = ALL_RUN_NAMES if args.finetune else RUN_NAMES
+        names = run_names(finetune=args.finetune, rounds=args.rounds)
         unknown = [n for n in only if n not in names]
         if unknown or not only:
             raise UsageError(
@@ -74,7 +102,8 @@ def run(args: argparse.Namespace) -> int:
             )
     check_out_dir(args.out, "--out")
     config = config_from_args(args)
-    one_process = [Path(args.out) / "groups" / name / "checkpoint.pt" for name in ALL_RUN_NAMES]
+    all_names = ALL_RUN_NAMES + run_names(rounds=args.rounds)
+    one_process = [Path(args.out) / "groups" / name / "checkpoint.pt" for name in all_names]
     groups = seed_groups_of(args, one_process)
     run_curriculum(
         args.out,
@@ -83,6 +112,7 @@ def run(args: argparse.Namespace) -> int:
         seeds=args.seeds,
         only=only,
         finetune=args.finetune,
+        rounds=args.rounds,
         train_fn=GroupRunner(args.out, groups),
         on_result=lambda name, result: print(f"[{name}] " + report(result), flush=True),
         threads=args.threads,

@@ -166,7 +166,10 @@ def seed_dirs(runs: Path) -> dict[int, Path]:
 
 
 def policy_file(seed_dir: Path, name: str) -> Path:
-    """The file of policy ``name`` in one seed's curriculum folder."""
+    """The file of policy ``name`` in one seed's curriculum folder: a :data:`POLICIES` name, or
+    ``run:<run>`` for the single learner's ``policy.pt`` of any run (the alternating rounds)."""
+    if name.startswith("run:"):
+        return Path(seed_dir) / name[len("run:") :] / "policy.pt"
     ref = POLICIES[name]
     return Path(seed_dir) / ref.run / ref.file
 

@@ -1,0 +1,56 @@
+"""``uavmj rounds``: the round x round win-rate matrix of alternating rounds.
+
+Example::
+
+    uavmj curriculum --seeds 0-9 --rounds 6 --out runs/rounds
+    uavmj rounds --runs runs/rounds --rounds 6 --out results/rounds
+
+Every round's policy against every round of the other side, for every seed, on the results
+layouts (:mod:`uavmj.experiments.rounds`); cells are cached under ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from uavmj.agents.curriculum import MAX_ROUNDS
+from uavmj.cli.errors import check_out_dir, positive_int
+from uavmj.experiments.rounds import round_matrix
+
+__all__ = ["add_arguments", "run"]
+
+
+def _rounds(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 2 <= value <= MAX_ROUNDS:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not allowed: an integer in [2, {MAX_ROUNDS}]"
+        )
+    return value
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of ``uavmj rounds``."""
+    p.add_argument("--runs", type=Path, required=True, help="curriculum folder of the rounds")
+    p.add_argument("--rounds", type=_rounds, required=True, metavar="R", help="rounds to compare")
+    p.add_argument("--out", type=Path, default=Path("results/rounds"))
+    p.add_argument("--episodes", type=positive_int, default=2000, help="episodes per cell, seed")
+    p.add_argument("--quiet", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``uavmj rounds``; errors are reported by :func:`uavmj.cli.main`."""
+    check_out_dir(args.out, "--out")
+    round_matrix(
+        args.out,
+        runs=args.runs,
+        rounds=args.rounds,
+        episodes=args.episodes,
+        progress=not args.quiet,
+    )
+    print(f"wrote {args.out / 'rounds.md'} and {args.out / 'rounds.png'}")
+    return 0
