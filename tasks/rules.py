@@ -6,6 +6,8 @@ these functions only:
 
 * :func:`scale_action`: normalised action -> (acceleration, turn rate), clipped;
 * :func:`wrap_heading`: heading to [0, 2 pi);
+* :func:`measured_fractions`: true ray distances -> the free fractions the lidar reports, with
+  the lidar noise of docs/design.md §3.9 when it is on (keyed by :func:`stream_key`);
 * :func:`observe`: readings (positions, headings, speeds, free fractions) -> goal lookup,
   optimal ray, the 11-number states (paper eq. 4) and the goal distances;
 * :func:`event_code`: the outcome code per world in the fixed order of
@@ -14,9 +16,9 @@ these functions only:
 * :func:`reward`: the guided terms (paper eq. 7-8), the sparse reward (eq. 9) and their weighted
   sum in :data:`REWARD_TERMS` order.
 
-The plane geometry (distances, boundary, obstacle circles, heading wrap) and the action scaling
-live in :mod:`uavmj.sim` (``geometry`` and ``models``), which the physics reads out too; they
-are re-exported here.
+The plane geometry (distances, boundary, obstacle circles, heading wrap), the lidar
+measurement and the action scaling live in :mod:`uavmj.sim` (``geometry``, ``lidar`` and
+``models``), which the physics reads out too; they are re-exported here.
 """
 
 from __future__ import annotations
@@ -29,7 +31,14 @@ import numpy as np
 
 from uavmj.sim.config import Config, RewardConfig
 from uavmj.sim.geometry import distance, hit_obstacle, out_of_bounds, wrap_heading
-from uavmj.sim.lidar import TWO_PI, mark_optimal, optimal_ray, wrap_angle
+from uavmj.sim.lidar import (
+    TWO_PI,
+    mark_optimal,
+    measured_fractions,
+    optimal_ray,
+    stream_key,
+    wrap_angle,
+)
 from uavmj.sim.models import scale_action
 from uavmj.sim.outcomes import CODE, RUNNING, classify
 
@@ -43,11 +52,13 @@ __all__ = [
     "goal_position",
     "guided_terms",
     "hit_obstacle",
+    "measured_fractions",
     "observe",
     "out_of_bounds",
     "reward",
     "scale_action",
     "sparse_rewards",
+    "stream_key",
     "target_position",
     "terminal_discount",
     "uav_state",

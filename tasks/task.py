@@ -97,6 +97,7 @@ class UavTask(base.Task):
         self.rewards: dict[str, float] = {}
         self._states: dict[str, np.ndarray] = {}
         self._goal_distance: dict[str, float] = {}
+        self._noise_episode = 0
         self._fresh = False
 
     # ------------------------------------------------------------------ specs
@@ -142,6 +143,11 @@ class UavTask(base.Task):
         self.steps = 0
         self.outcome = None
         self.reward_terms, self.raw_terms, self.rewards = {}, {}, {}
+        # the episode's lidar noise stream (docs/design.md §3.9): drawn only when the lidar is
+        # noisy, so that a noise-free run's layouts use the random state exactly as before
+        self._noise_episode = (
+            int(self.random.randint(0, 2**62, dtype=np.int64)) if self.config.lidar.noisy else 0
+        )
         pos = self._positions(physics)
         target = rules.target_position(self.config)
         self._goal_distance = {
@@ -153,11 +159,22 @@ class UavTask(base.Task):
     def _refresh(self, physics: UavPhysics) -> tuple[dict[str, Any], dict[str, rules.Observed]]:
         """Read every active UAV and compute its state: ``(readings, rules.observe(...))``."""
         au = self.active_uavs
+        lidar = self.config.lidar
+        key = rules.stream_key(self._noise_episode, self.steps) if lidar.noisy else None
         readings = {
             "pos": self._positions(physics),
             "heading": {u: physics.heading(u) for u in au},
             "speed": {u: physics.speed(u) for u in au},
-            "frac": {u: physics.rays(u) for u in au},
+            "frac": {
+                u: rules.measured_fractions(
+                    physics.ray_distances(u),
+                    self.config.uav(u).lidar_range_km,
+                    lidar,
+                    key,
+                    names.uav_index(u),
+                )
+                for u in au
+            },
         }
         observed = rules.observe(
             readings["pos"],

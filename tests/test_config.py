@@ -82,6 +82,8 @@ INVALID = [
     ("arena.x_min_km=nan", "arena.x_min_km", "[-10000, 10000]"),
     ("arena.y_max_km=inf", "arena.y_max_km", "[-10000, 10000]"),
     ("obstacles.radii_km=[4, -1]", "obstacles.radii_km[1]", "[0.01, 1000]"),
+    ("lidar.range_noise_std_m=-1", "lidar.range_noise_std_m", "[0, 100000]"),
+    ("lidar.dropout_prob=1.5", "lidar.dropout_prob", "[0, 1]"),
     # wrong types
     ('attacker.max_speed_kmps="fast"', "attacker.max_speed_kmps", "(0, 10]"),
     ("attacker.max_speed_kmps=true", "attacker.max_speed_kmps", "(0, 10]"),
@@ -117,7 +119,7 @@ def test_invalid_value_names_key_and_range(override, key, allowed):
     assert allowed in msg, msg
 
 
-@pytest.mark.parametrize("override", [i[0] for i in INVALID[:20]])
+@pytest.mark.parametrize("override", [i[0] for i in INVALID[:22]])
 def test_invalid_value_in_toml_file(tmp_path, override):
     # The same errors come from a TOML file, e.g. "[attacker]\nmax_speed_kmps = 0".
     key, _, value = override.partition("=")

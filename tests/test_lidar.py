@@ -8,8 +8,15 @@ import math
 import numpy as np
 import pytest
 
-from uavmj.sim.config import Config
-from uavmj.sim.lidar import mark_optimal, optimal_ray, ray_fractions
+from uavmj.sim.config import Config, replace
+from uavmj.sim.lidar import (
+    mark_optimal,
+    measured_distances,
+    measured_fractions,
+    optimal_ray,
+    ray_fractions,
+    stream_key,
+)
 from uavmj.sim.physics import make_physics
 from uavmj.sim.scenarios import sample_obstacles
 
@@ -302,3 +309,97 @@ def test_mark_optimal():
     out = mark_optimal(f, np.array([2, 0]))
     assert out.tolist() == [[0.1, 0.2, 2.0], [2.0, 0.5, 0.6]]
     assert f[0, 2] == 0.3  # a copy
+
+
+# ------------------------------------------------------------------ noise (docs/design.md §3.9)
+
+
+def _noisy(std_m: float = 0.0, p: float = 0.0) -> Config:
+    return replace(CFG, lidar={"range_noise_std_m": std_m, "dropout_prob": p})
+
+
+def test_noise_off_is_exactly_ray_fractions():
+    rng = np.random.default_rng(0)
+    d = np.where(rng.random((50, 7)) < 0.3, -1.0, rng.uniform(0, 14, (50, 7)))
+    assert not CFG.lidar.noisy
+    out = measured_fractions(d, 12.0, CFG.lidar)  # no key needed
+    np.testing.assert_array_equal(out, ray_fractions(d, 12.0))
+    with pytest.raises(ValueError, match="noise key"):
+        measured_fractions(d, 12.0, _noisy(10.0).lidar)
+
+
+def test_range_noise_has_the_configured_mean_and_std_and_is_clipped():
+    n = 40_000
+    keys = stream_key(7, np.arange(n))  # 40,000 worlds of one step
+    d = np.full((n, 7), 4.0)
+    out = measured_distances(d, 8.0, 0.05, 0.0, keys, uav_index=1)
+    err = out - d
+    assert abs(err.mean()) < 3 * 0.05 / math.sqrt(err.size)
+    assert err.std() == pytest.approx(0.05, rel=0.01)
+    # rays of one reading are independent, and so are the UAVs of one key
+    assert abs(np.corrcoef(err[:, 0], err[:, 1])[0, 1]) < 0.02
+    other = measured_distances(d, 8.0, 0.05, 0.0, keys, uav_index=0)
+    assert abs(np.corrcoef(err[:, 0], (other - d)[:, 0])[0, 1]) < 0.02
+    # a large noise is clipped to [0, range]; misses have no echo and stay misses
+    big = measured_distances(np.full((n, 7), 7.5), 8.0, 3.0, 0.0, keys, uav_index=1)
+    assert big.min() == 0.0 and big.max() == 8.0
+    assert ((big > 0) & (big < 8)).mean() > 0.5
+    miss = measured_distances(np.full((n, 7), -1.0), 8.0, 3.0, 0.0, keys, uav_index=1)
+    np.testing.assert_array_equal(miss, -1.0)
+
+
+def test_dropout_reads_max_range_with_the_configured_probability():
+    n = 20_000
+    keys = stream_key(3, np.arange(n), 11)
+    d = np.full((n, 7), 2.0)
+    frac = measured_fractions(d, 8.0, _noisy(0.0, 0.2).lidar, keys, uav_index=2)
+    dropped = frac == 1.0
+    assert dropped.mean() == pytest.approx(0.2, abs=4 * math.sqrt(0.2 * 0.8 / dropped.size))
+    np.testing.assert_array_equal(frac[~dropped], 0.25)  # the others read the true distance
+    assert measured_fractions(d, 8.0, _noisy(0.0, 1.0).lidar, keys).min() == 1.0
+
+
+def test_the_stream_is_a_function_of_its_key():
+    lidar = _noisy(200.0, 0.1).lidar
+    d = np.full((4, 7), 5.0)
+    keys = stream_key(1, np.arange(4), 9)
+    a = measured_fractions(d, 12.0, lidar, keys, 0)
+    np.testing.assert_array_equal(a, measured_fractions(d, 12.0, lidar, keys, 0))
+    # one world alone reads what it reads among others (no shared random state)
+    np.testing.assert_array_equal(a[2], measured_fractions(d[2], 12.0, lidar, keys[2], 0))
+    assert not np.array_equal(a, measured_fractions(d, 12.0, lidar, stream_key(2, np.arange(4), 9)))
+
+
+def test_noise_enters_the_task_and_batch_observations_reproducibly():
+    from uavmj.batch import BatchEnv, run_episodes
+    from uavmj.tasks import load
+    from uavmj.tasks.heuristics import optimal_heading_attacker
+
+    cfg = replace(_noisy(300.0, 0.2), sim={"max_steps": 40})
+    plain = replace(CFG, sim={"max_steps": 40})
+
+    def states(config, seed):
+        env = load("stage3", config=config, seed=seed)
+        pilot = optimal_heading_attacker(config)
+        ts = env.reset()
+        out = [ts.observation["attacker_state"], ts.observation["defender_state"]]
+        while not ts.last():
+            ts = env.step(pilot(ts.observation["state"]))
+            out += [ts.observation["attacker_state"], ts.observation["defender_state"]]
+        return np.array(out)
+
+    noisy, clean = states(cfg, 5), states(plain, 5)
+    np.testing.assert_array_equal(noisy, states(cfg, 5))  # the task's seed decides the noise
+    assert not np.array_equal(noisy, states(cfg, 6)[: len(noisy)])
+    np.testing.assert_array_equal(noisy[0, :4], clean[0, :4])  # the same start, other readings
+    assert not np.array_equal(noisy[:, 4:], clean[: len(noisy), 4:])
+    # the batch: readings differ from the clean ones, do not depend on the batch size
+    env = BatchEnv("stage3", 3, config=cfg, seed=2)
+    obs, ref = env.reset(), BatchEnv("stage3", 3, config=plain, seed=2).reset()
+    np.testing.assert_array_equal(obs["attacker"][:, :4], ref["attacker"][:, :4])
+    assert not np.array_equal(obs["attacker"][:, 4:], ref["attacker"][:, 4:])
+    pilot = optimal_heading_attacker(cfg)
+    a = run_episodes("stage3", pilot, 12, config=cfg, seed=2, batch_size=12, progress=False)
+    b = run_episodes("stage3", pilot, 12, config=cfg, seed=2, batch_size=5, progress=False)
+    np.testing.assert_array_equal(a["outcome_codes"], b["outcome_codes"])
+    np.testing.assert_array_equal(a["returns"]["attacker"], b["returns"]["attacker"])

@@ -42,7 +42,6 @@ import numpy as np
 from uavmj.batch.models import packed_dynamics_model, sensing_model
 from uavmj.sim import names
 from uavmj.sim.config import Config, replace
-from uavmj.sim.lidar import ray_fractions
 from uavmj.sim.models import kinematic_step
 from uavmj.sim.outcomes import RUNNING
 from uavmj.sim.scenarios import Scenario, episode_scenario, scenario_list
@@ -259,6 +258,11 @@ class BatchEnv:
         #: add up to :attr:`returns`. Recorded like ``returns``: final once a world is done.
         self.term_returns = {u: {t: np.zeros(n) for t in REWARD_TERMS} for u in self.active_uavs}
         self.episode = np.full(n, -1, dtype=np.int64)
+        #: ``(N,)`` the first word of each world's lidar noise stream (docs/design.md §3.9),
+        #: ``seed`` for every world; the stream of a step is (this, the episode label, step),
+        #: so give restarted worlds episode labels, and several seeds sharing one batch their
+        #: own words here. Unused while the lidar is noise-free.
+        self.noise_seeds = np.full(n, self.seed, dtype=np.int64)
         self._ids = np.zeros(0, dtype=np.int32)
         self.obstacles = np.zeros((n, m.nmocap, 3))
         self._clear()  # no world running until reset() or restart()
@@ -685,12 +689,19 @@ class BatchEnv:
         """Rays, readouts and 11-number states of the active worlds (:func:`rules.observe`)."""
         dist = self._cast()
         self._pos, self._heading, self._speed, self._frac = {}, {}, {}, {}
+        lidar = self.config.lidar
+        key = None
+        if lidar.noisy:  # each world's stream: (noise seed, episode label, step), §3.9
+            ids = self._ids
+            key = rules.stream_key(self.noise_seeds[ids], self.episode[ids], self._steps_c)
         for u in self.active_uavs:
             q, qv = self._qpos[u], self._qvel[u]
             self._pos[u] = q[:, :2]
             self._heading[u] = rules.wrap_heading(q[:, 2])
             self._speed[u] = np.hypot(qv[:, 0], qv[:, 1])
-            self._frac[u] = ray_fractions(dist[u], self._limits[u].lidar_range)
+            self._frac[u] = rules.measured_fractions(
+                dist[u], self._limits[u].lidar_range, lidar, key, names.uav_index(u)
+            )
         self._observed = rules.observe(
             self._pos, self._heading, self._speed, self._frac, self._offsets, self.config
         )

@@ -258,8 +258,23 @@ class LidarConfig(_Validated):
     defender_visible_in_duel: bool = _f(
         True, doc="in the duel, the attacker's lidar sees the defender's hull (docs/design.md §3.7)"
     )
+    range_noise_std_m: float = _f(
+        0.0,
+        0.0,
+        1e5,
+        doc="Gaussian noise (std, metres) on each hit ray's measured distance; 0: off "
+        "(docs/design.md §3.9)",
+    )
+    dropout_prob: float = _f(
+        0.0, 0.0, 1.0, doc="probability that a ray reads 'nothing hit' (max range); 0: off"
+    )
 
     _prefix = "lidar."
+
+    @property
+    def noisy(self) -> bool:
+        """Whether the lidar readings carry noise or dropouts (docs/design.md §3.9)."""
+        return self.range_noise_std_m > 0.0 or self.dropout_prob > 0.0
 
 
 @dataclass(frozen=True)

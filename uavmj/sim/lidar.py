@@ -1,13 +1,22 @@
-"""Lidar post-processing: range fractions and the optimal-heading rule of paper Fig. 4.
+"""Lidar post-processing: measurement noise, range fractions and the optimal-heading rule of
+paper Fig. 4.
 
 The rays themselves come from MuJoCo rangefinder sensors (see :mod:`uavmj.sim.world`); these
 functions turn distances into the observation entries. All accept leading batch dimensions:
 ``distances`` of shape ``(..., n_rays)``.
+
+:func:`measured_fractions` is the one path from true distances to what a UAV's lidar reports:
+with ``lidar.range_noise_std_m`` or ``lidar.dropout_prob`` set it perturbs the readings
+(:func:`measured_distances`, docs/design.md §3.9) from a counter-based stream keyed by
+:func:`stream_key`, so that the single task and the batch draw noise without any random state
+that a snapshot would have to carry.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from uavmj.sim.config import LidarConfig
 
 TWO_PI = 2.0 * np.pi
 #: Fractions within this of the largest count as tied for "largest free fraction".
@@ -70,3 +79,94 @@ def mark_optimal(fractions: np.ndarray, index: np.ndarray) -> np.ndarray:
     out = np.array(fractions, dtype=float, copy=True)
     np.put_along_axis(out, np.asarray(index)[..., None], OPTIMAL_MARK, axis=-1)
     return out
+
+
+#: first word of every lidar noise key (docs/design.md §3.9)
+NOISE_STREAM = 0x6C696461
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_DRAWS = 3  # uniforms per ray: two for the Gaussian (Box-Muller), one for the dropout
+
+
+def _mix64(z: np.ndarray) -> np.ndarray:
+    """SplitMix64's finaliser on uint64 arrays (wrapping arithmetic)."""
+    z = z ^ (z >> np.uint64(30))
+    z = z * np.uint64(0xBF58476D1CE4E5B9)
+    z = z ^ (z >> np.uint64(27))
+    z = z * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+def stream_key(*words: np.ndarray | int) -> np.ndarray:
+    """A 64-bit noise key from integer words (scalars or arrays, broadcast; negatives wrap).
+
+    The single task keys a step's noise by (its episode's key, step), the batch by (noise seed,
+    episode label, step): a pure function of counters, like the rest of uavmj's streams.
+    """
+    with np.errstate(over="ignore"):
+        k = np.asarray(np.uint64(NOISE_STREAM))
+        for w in words:
+            word = np.asarray(w).astype(np.int64).astype(np.uint64)
+            k = _mix64(k + _GOLDEN) ^ word
+        return np.asarray(_mix64(k), dtype=np.uint64)
+
+
+def stream_uniforms(key: np.ndarray, uav_index: int, n_rays: int) -> np.ndarray:
+    """``(..., n_rays, 3)`` uniforms in [0, 1) for the rays of UAV ``uav_index`` under ``key``
+    ``(...)``; different UAVs and rays of one key draw different numbers."""
+    key = np.asarray(key, dtype=np.uint64)
+    base = (np.arange(n_rays, dtype=np.uint64) + np.uint64(uav_index * n_rays)) * np.uint64(_DRAWS)
+    ctr = base[:, None] + np.arange(1, _DRAWS + 1, dtype=np.uint64)
+    with np.errstate(over="ignore"):
+        bits = _mix64(key[..., None, None] + ctr * _GOLDEN)
+    return (bits >> np.uint64(11)).astype(float) * 2.0**-53
+
+
+def measured_distances(
+    distances_km: np.ndarray,
+    range_km: float,
+    noise_std_km: float,
+    dropout_prob: float,
+    key: np.ndarray,
+    uav_index: int,
+) -> np.ndarray:
+    """What a noisy lidar reads for true distances ``(..., n_rays)`` (docs/design.md §3.9).
+
+    A hit (``0 <= d < range``) gets Gaussian noise of ``noise_std_km``, clipped to
+    ``[0, range]``; a miss has no echo to perturb and stays as it is. Then each ray, hit or not,
+    reads "nothing hit" (the range) with probability ``dropout_prob``. The draws come from
+    :func:`stream_uniforms` of ``key`` ``(...)`` (one key per world and step).
+    """
+    d = np.asarray(distances_km, dtype=float)
+    u = stream_uniforms(key, uav_index, d.shape[-1])
+    out = d
+    if noise_std_km > 0.0:
+        z = np.sqrt(-2.0 * np.log1p(-u[..., 0])) * np.cos(TWO_PI * u[..., 1])
+        hit = (d >= 0.0) & (d < range_km)
+        out = np.where(hit, np.clip(d + noise_std_km * z, 0.0, range_km), d)
+    if dropout_prob > 0.0:
+        out = np.where(u[..., 2] < dropout_prob, range_km, out)
+    return out
+
+
+def measured_fractions(
+    distances_km: np.ndarray,
+    range_km: float,
+    lidar: LidarConfig,
+    key: np.ndarray | None = None,
+    uav_index: int = 0,
+) -> np.ndarray:
+    """Free fractions ``(..., n_rays)`` as the UAV's lidar reports them: the true distances
+    through :func:`measured_distances` when ``lidar`` is noisy (then ``key`` is required), then
+    :func:`ray_fractions`. With noise off this is exactly :func:`ray_fractions`."""
+    if lidar.noisy:
+        if key is None:
+            raise ValueError("a noisy lidar needs a noise key (uavmj.sim.lidar.stream_key)")
+        distances_km = measured_distances(
+            distances_km,
+            range_km,
+            lidar.range_noise_std_m / 1000.0,
+            lidar.dropout_prob,
+            key,
+            uav_index,
+        )
+    return ray_fractions(distances_km, range_km)

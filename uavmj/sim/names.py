@@ -15,6 +15,11 @@ TOP_CAMERA = "top"
 LIGHT = "sun"
 
 
+def uav_index(uav: str) -> int:
+    """A UAV's stable index in a world: the attacker 0, the defender 1."""
+    return UAVS.index(uav)
+
+
 def obstacle_body(k: int) -> str:
     """Mocap body of obstacle ``k``."""
     return f"obstacle_{k}"
