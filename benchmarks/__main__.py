@@ -17,10 +17,35 @@ from uavmj.sim.atomic import atomic_write_text
 
 from .bench_batch import format_report, run_suite
 
+MODELS = ("kinematic", "dynamic")
+
+
+def _positive(text: str) -> int:
+    """argparse ``type=``: an integer >= 1 (a bad value is argparse's one-line error)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be at least 1")
+    return value
+
+
+def model_list(text: str) -> tuple[str, ...]:
+    """argparse ``type=``: ``kinematic,dynamic`` -> the UAV models, each one of :data:`MODELS`."""
+    models = tuple(m.strip() for m in text.split(",") if m.strip())
+    bad = [m for m in models if m not in MODELS]
+    if bad or not models:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: unknown model(s) {', '.join(map(repr, bad)) or '(none given)'}; a comma "
+            f"list of {', '.join(MODELS)}"
+        )
+    return models
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--n", type=int, default=None, help="episodes per path (default 10000; --quick: 500)"
+        "--n", type=_positive, default=None, help="episodes per path (default 10000; --quick: 500)"
     )
     parser.add_argument(
         "--quick", action="store_true", help="small run: 500 episodes, 1 single-env episode"
@@ -29,7 +54,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the layouts")
     parser.add_argument(
         "--models",
-        default="kinematic,dynamic",
+        type=model_list,
+        default=MODELS,
         help="comma-separated UAV models for the batch and single-env paths",
     )
     parser.add_argument(
@@ -53,14 +79,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     n = args.n if args.n is not None else (500 if args.quick else 10_000)
-    if n < 1:
-        print("--n must be >= 1", file=sys.stderr)
-        return 2
-    models = tuple(m.strip() for m in args.models.split(",") if m.strip())
-    bad = [m for m in models if m not in ("kinematic", "dynamic")]
-    if bad or not models:
-        print(f"--models: unknown {bad}; use kinematic, dynamic", file=sys.stderr)
-        return 2
+    models = args.models  # checked by argparse (model_list)
     results = run_suite(
         n,
         quick=args.quick,
