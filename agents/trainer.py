@@ -465,14 +465,15 @@ class Trainer:
             cs = env.step_compact(act[self.sides[0]] if self.single else act)
             code = cs.outcome
             alive = code == RUNNING
-            if alive.all():
-                nxt = env.states()
+            nxt = env.states()  # the worlds still running (ids[alive]), after the step
+            for j, s in enumerate(self.sides):
+                self._next[ids[alive], j] = nxt[s]
+            if not alive.all():
+                # the worlds that ended: their final state (after step_compact, observation()
+                # holds it for them only; its rows of running worlds are stale)
+                ended, full = ids[~alive], env.observation()
                 for j, s in enumerate(self.sides):
-                    self._next[ids, j] = nxt[s]
-            else:
-                full = env.observation()
-                for j, s in enumerate(self.sides):
-                    self._next[ids, j] = full[s][ids]
+                    self._next[ended, j] = full[s][ended]
             for j, s in enumerate(self.sides):
                 self._rew[ids, j] = cs.reward[s]
             self._disc[ids] = np.where(alive | (code == _TIMEOUT), 1.0, 0.0)

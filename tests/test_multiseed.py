@@ -106,6 +106,29 @@ def test_seed_k_does_not_depend_on_the_other_seeds(tmp_path, stage, algo):
     )
 
 
+def test_each_transition_continues_into_the_next_when_other_seeds_end(tmp_path):
+    """A seed's stored ``next_obs`` is the state its next transition starts from, also at a
+    step where another seed's episode ends (episodes of 18 to 40 steps end out of step): the
+    running worlds' next states come from ``BatchEnv.states()``, not from ``observation()``,
+    whose rows of running worlds ``step_compact`` leaves stale."""
+    cfg = small(4, "ddpg.learning_starts=1000", "ddpg.buffer_size=1000")
+    cfg = apply_overrides(cfg, ["attacker.start_heading_rad=2.0"])
+    train(RunSpec("stage3", tmp_path / "r", cfg, seeds=(0, 1, 2, 3), progress=False))
+    buf = load_checkpoint(tmp_path / "r" / "checkpoint.pt")["buffer"]
+    data, size = buf["data"].numpy(), buf["size"].numpy()
+    obs, nxt = slice(0, 11), slice(15, 26)  # obs, action (2), reward, discount, next_obs
+    lengths = set()
+    for i in range(4):
+        steps = [int(r["steps"]) for r in rows(tmp_path / "r" / f"seed_{i}" / "episodes.csv")]
+        lengths.update(steps)
+        assert sum(steps) == size[i]
+        last = set(np.cumsum(steps) - 1)  # each episode's last transition
+        for t in range(int(size[i]) - 1):
+            if t not in last:
+                assert np.array_equal(data[i, t, nxt], data[i, t + 1, obs]), (i, t)
+    assert len(lengths) > 2  # the seeds' episodes did end at different steps
+
+
 def test_one_seed_run_is_the_k1_case_of_the_same_trainer(tmp_path):
     """``seed=k`` writes into ``out`` itself; its episodes equal seed k's in a group up to the
     last bits of a 1-member stack (the critic's 64 -> 1 layer, docs in agents/stacked.py)."""
