@@ -7,7 +7,8 @@ than seeds: ``--seeds 0-15`` on 2 CPUs gives ``seeds_0-7`` and ``seeds_8-15``). 
 one ``spawn``-ed process running the same :func:`uavmj.agents.training.train` on its seeds (the
 K-seed trainer, one torch thread by default). The trainer is seed-independent, so the grouping
 changes no seed's results; two processes of K/2 seeds ran 16 seeds 1.3x faster than one
-process on 2 cores (docs/performance.md).
+process on 2 quiet cores, but slower where other work takes the CPUs (docs/performance.md:
+then ``--procs 1``).
 
 Layout of ``train`` with several groups (each seed's files as in one process)::
 
