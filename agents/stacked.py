@@ -26,9 +26,12 @@ The members never mix:
 
 Numerics (``tests/test_stacked.py``, torch 2.13 CPU with MKL): a 1-seed stack with the fused Adam
 reproduces the eager :class:`DDPG` / :class:`MADDPG` updates bit for bit; a seed's trajectory is
-bitwise the same in any stack of 2 or more members, whatever the other seeds and its position;
-a 1-member stack differs from that in the last bit of the critic's 64 -> 1 layer (MKL takes
-another path for a batch-1 ``bmm`` with one output column).
+bitwise the same in any stack of the same size, whatever the other seeds and its position.
+Across stack sizes it may differ in the last bits: torch's fused CPU Adam treats a tensor's
+elements in blocks whose rounding depends on the tensor's length, and the output biases hold
+only 1-2 numbers per seed (2 groups of 8 equal 1 stack of 16 bitwise; 2 x 2 and 1 x 4 do not,
+docs/design.md §10); a 1-member stack also differs in the last bit of the critic's 64 -> 1
+layer (MKL takes another path for a batch-1 ``bmm`` with one output column).
 
 :class:`StackedDDPG` and :class:`StackedMADDPG` share everything in :class:`_StackedLearner` and
 differ only in ``_critic_loss`` / ``_actor_loss`` (own obs and action vs. both sides'), as
