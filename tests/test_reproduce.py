@@ -228,3 +228,13 @@ def test_robustness_cells_are_evaluations_under_their_condition(curriculum, tmp_
     ref = evaluate("stage1", attacker=str(curriculum / "seed_0/stage1/policy.pt"), episodes=4,
                    model="dynamic")  # fmt: skip
     assert on_dyn["per_seed"][0]["outcomes"] == ref["outcomes"]
+
+
+def test_shipped_set_without_provenance_is_refused(tmp_path):
+    from uavmj.cli.errors import exit_status
+
+    (tmp_path / "stage1_attacker.pt").write_bytes(b"old")
+    with pytest.raises(ProtocolError, match="carry no provenance"):
+        reproduce(tmp_path / "r", shipped=True, runs=tmp_path, episodes=2,
+                  shipped_dir=tmp_path, progress=False)  # fmt: skip
+    assert exit_status(ProtocolError("x")) == 2  # on the command line: one line, exit 2

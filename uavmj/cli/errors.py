@@ -50,6 +50,7 @@ _BAD_INPUT = frozenset(
         "uavmj.agents.networks.ShapeMismatchError",
         "uavmj.experiments.sweep.SweepError",
         "uavmj.experiments.report.ReportError",
+        "uavmj.experiments.protocol.ProtocolError",
         "uavmj.experiments.distributed.RayUnavailableError",
         "uavmj.cli.render.RenderCommandError",
     }

@@ -101,6 +101,12 @@ class Source:
                 if (root / f"{name}.pt").is_file() and p.is_file():
                     meta[name] = json.loads(p.read_text())
             seeds = {m.get("seed") for m in meta.values()}
+            if not meta:
+                raise ProtocolError(
+                    f"the shipped policies in {root} carry no provenance (NAME.json): they "
+                    "predate the multi-seed protocol; train and ship a set with uavmj reproduce "
+                    "--seeds 0-9 --ship"
+                )
             if len(seeds) != 1:
                 raise ProtocolError(
                     f"the shipped policies in {root} come from seeds {sorted(map(str, seeds))}:"
