@@ -10,11 +10,15 @@ these functions only:
   the lidar noise of docs/design.md §3.9 when it is on (keyed by :func:`stream_key`);
 * :func:`observe`: readings (positions, headings, speeds, free fractions) -> goal lookup,
   optimal ray, the 11-number states (paper eq. 4) and the goal distances;
-* :func:`event_code`: the outcome code per world in the fixed order of
-  :data:`uavmj.sim.outcomes.OUTCOMES` (crashes, interception, target, early end), then the
-  timeout; :func:`terminal_discount` for a finished episode;
-* :func:`reward`: the guided terms (paper eq. 7-8), the sparse reward (eq. 9) and their weighted
-  sum in :data:`REWARD_TERMS` order.
+* :func:`events` (and its code, :func:`event_code`): the outcome code per world in the fixed
+  order of :data:`uavmj.sim.outcomes.OUTCOMES` (crashes, interception, target, early end), then
+  the timeout; with several defenders also which defender intercepted and which crashed and
+  leave the episode (docs/design.md §12); :func:`terminal_discount` for a finished episode;
+* :func:`reward`: the guided terms (paper eq. 7-8), the sparse reward (eq. 9,
+  :func:`sparse_rewards`, per defender :func:`team_sparse_rewards`) and their weighted sum in
+  :data:`REWARD_TERMS` order;
+* :func:`observations`: each UAV's observation, a defender's own state followed by its
+  team-mates' part (:func:`team_part`, §12); :func:`observation_size`.
 
 The plane geometry (distances, boundary, obstacle circles, heading wrap), the lidar
 measurement and the action scaling live in :mod:`uavmj.sim` (``geometry``, ``lidar`` and
@@ -29,6 +33,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from uavmj.sim import names
 from uavmj.sim.config import Config, RewardConfig
 from uavmj.sim.geometry import distance, hit_obstacle, out_of_bounds, wrap_heading
 from uavmj.sim.lidar import (
@@ -44,22 +49,32 @@ from uavmj.sim.outcomes import CODE, RUNNING, classify
 
 __all__ = [
     "REWARD_TERMS",
+    "TEAM_FIELDS",
+    "Events",
     "Observed",
     "Reward",
     "RewardParts",
+    "defender_observations",
     "distance",
     "event_code",
+    "events",
     "goal_position",
     "guided_terms",
     "hit_obstacle",
     "measured_fractions",
+    "observation_size",
+    "observations",
     "observe",
+    "observe_uavs",
     "out_of_bounds",
     "reward",
     "scale_action",
     "sparse_rewards",
     "stream_key",
     "target_position",
+    "team_fields",
+    "team_part",
+    "team_sparse_rewards",
     "terminal_discount",
     "uav_state",
     "wrap_heading",
@@ -77,7 +92,7 @@ def uav_state(
     optimal_index: np.ndarray,
     x_max_km: float,
     y_max_km: float,
-    max_speed_kmps: float,
+    max_speed_kmps: float | np.ndarray,
 ) -> np.ndarray:
     """The 11-number state of paper eq. 4 (docs/design.md §3.1-3.2).
 
@@ -205,7 +220,7 @@ def target_position(config: Config) -> np.ndarray:
 
 
 def goal_position(uav: str, positions_km: Mapping[str, np.ndarray], target_km: np.ndarray):
-    """A UAV's goal: the attacker's is the target, the defender's the attacker's position."""
+    """A UAV's goal: the attacker's is the target, every defender's the attacker's position."""
     if uav == "attacker":
         return target_km
     return positions_km["attacker"]
@@ -219,6 +234,31 @@ class Observed(NamedTuple):
     goal_distance: np.ndarray  # (...) distance to the goal, km
 
 
+def observe_uavs(
+    position_km: np.ndarray,
+    heading_rad: np.ndarray,
+    speed_kmps: np.ndarray,
+    fractions: np.ndarray,
+    goal_km: np.ndarray,
+    max_speed_kmps: float | np.ndarray,
+    offsets_rad: np.ndarray,
+    config: Config,
+) -> Observed:
+    """The state refresh of UAVs from their readings and goals: the optimal ray (§3.2), the
+    11-number state (§3.1) and the goal distance, on arrays of any leading shape.
+
+    Position and goal ``(..., 2)``, heading ``(...)`` in [0, 2 pi), speed ``(...)``, free
+    fractions ``(..., n_rays)``; ``max_speed_kmps`` broadcasts against ``(...)`` (the batch
+    stacks its UAVs on the last leading axis with a ``(U,)`` array of their v_max).
+    """
+    opt = optimal_ray(fractions, heading_rad, position_km, goal_km, offsets_rad)
+    a = config.arena
+    state = uav_state(
+        position_km, heading_rad, speed_kmps, fractions, opt, a.x_max_km, a.y_max_km, max_speed_kmps
+    )
+    return Observed(state, offsets_rad[opt], distance(position_km, goal_km))
+
+
 def observe(
     positions_km: Mapping[str, np.ndarray],
     headings_rad: Mapping[str, np.ndarray],
@@ -227,61 +267,79 @@ def observe(
     offsets_rad: np.ndarray,
     config: Config,
 ) -> dict[str, Observed]:
-    """The state refresh of every flying UAV (the keys of ``positions_km``).
+    """The state refresh of every flying UAV (the keys of ``positions_km``): its goal
+    (:func:`goal_position`), then :func:`observe_uavs`.
 
     Readings per UAV: position ``(..., 2)``, heading ``(...)`` in [0, 2 pi) (see
     :func:`wrap_heading`), speed ``(...)``, free fractions ``(..., n_rays)``; ``offsets_rad``
     ``(n_rays,)`` the ray angles relative to the heading.
     """
-    arena = config.arena
     target = target_position(config)
     out = {}
     for uav, pos in positions_km.items():
         goal = goal_position(uav, positions_km, target)
-        frac = fractions[uav]
-        opt = optimal_ray(frac, headings_rad[uav], pos, goal, offsets_rad)
-        state = uav_state(
+        out[uav] = observe_uavs(
             pos,
             headings_rad[uav],
             speeds_kmps[uav],
-            frac,
-            opt,
-            arena.x_max_km,
-            arena.y_max_km,
+            fractions[uav],
+            goal,
             config.uav(uav).max_speed_kmps,
+            offsets_rad,
+            config,
         )
-        out[uav] = Observed(state, offsets_rad[opt], distance(pos, goal))
     return out
 
 
-def event_code(
+class Events(NamedTuple):
+    """What :func:`events` finds after a step; arrays of the batch shape ``(...)``."""
+
+    code: np.ndarray  # int: outcome code of OUTCOMES, RUNNING (-1) while the episode goes on
+    interceptor: np.ndarray  # int: index of the defender that intercepted, -1 otherwise
+    crashed: dict[str, np.ndarray]  # defender -> bool: crashed on this step, leaves the episode
+
+
+def events(
     positions_km: Mapping[str, np.ndarray],
     obstacles_km: np.ndarray,
     config: Config,
     early_end: bool,
     steps: np.ndarray | int,
     maybe_hit: Mapping[str, np.ndarray] | None = None,
-) -> np.ndarray:
-    """Outcome code per world after a step: the first event in OUTCOMES order, else timeout.
+    alive: Mapping[str, np.ndarray] | None = None,
+) -> Events:
+    """The events of a step: the first in OUTCOMES order, else the timeout (docs/design.md §4,
+    §12).
 
     Args:
-      positions_km: ``{uav: (..., 2)}`` the flying UAVs (absent UAVs fire no event).
+      positions_km: ``{uav: (..., 2)}`` the UAVs of the stage (absent UAVs fire no event);
+        defenders in their world order (``defender_0`` first).
       obstacles_km: ``(..., n, 3)`` obstacle rows (x, y, r).
       config: arena, target and ``sim.max_steps``.
-      early_end: the stage ends when the attacker is closer to the target than the defender.
+      early_end: the stage ends when the attacker is closer to the target than every flying
+        defender.
       steps: ``(...)`` control steps taken so far; at ``sim.max_steps`` a running world times
         out.
       maybe_hit: optional ``{uav: (B,) bool}`` broadphase: the rows where an obstacle hit is
         possible at all (a superset of the hits; see :func:`hit_obstacle`).
+      alive: optional ``{defender: (...) bool}``: the defenders still flying before the step
+        (default all); a crashed one fires nothing and counts for nothing.
 
-    Returns:
-      ``(...)`` int codes of :data:`uavmj.sim.outcomes.OUTCOMES`, RUNNING (-1) where none.
+    The order, with several defenders: the attacker's crash ends the episode first (a
+    defender's crash on that step does not count). Each other flying defender that leaves the
+    arena or touches an obstacle crashes and leaves the episode; when that was the last one,
+    the episode ends ``defender_out_of_bounds`` (if any of them left the arena) or
+    ``defender_hit_obstacle``. Then the interception by any defender still flying (the
+    interceptor is the closest, ties to the lowest index), the target, and the early end
+    (closer to the target than every flying defender). One defender gives exactly the rules of
+    §4.
     """
     a = positions_km.get("attacker")
-    d = positions_km.get("defender")
+    defenders = [u for u in positions_km if names.side(u) == "defender"]
     shape = np.shape(next(iter(positions_km.values())))[:-1]
     false = np.zeros(shape, dtype=bool)
     maybe = maybe_hit or {}
+    alive = alive or {}
     target = target_position(config)
     tc = config.target
 
@@ -291,18 +349,161 @@ def event_code(
         return out_of_bounds(p, config.arena), hit_obstacle(p, obstacles_km, maybe.get(uav))
 
     a_out, a_hit = crashed("attacker", a)
-    d_out, d_hit = crashed("defender", d)
+    a_crash = a_out | a_hit
+    crash, flying = {}, {}
+    any_live = any_flying = d_out = d_hit = false
+    for u in defenders:
+        live = np.asarray(alive.get(u, True), dtype=bool)
+        out, hit = crashed(u, positions_km[u])
+        out, hit = out & live & ~a_crash, hit & live & ~a_crash
+        crash[u] = out | hit
+        flying[u] = live & ~crash[u]
+        any_live, any_flying = any_live | live, any_flying | flying[u]
+        d_out, d_hit = d_out | out, d_hit | hit
+    none_left = any_live & ~any_flying
+    d_out, d_hit = d_out & none_left, d_hit & none_left
     intercepted = reached = passed = false
+    interceptor = np.full(shape, -1, dtype=np.int64)
     if a is not None:
         a_target = distance(a, target)
         reached = a_target <= tc.radius_km
-    if a is not None and d is not None:
-        intercepted = distance(a, d) <= tc.kill_radius_km
+    if a is not None and defenders:
+        nearest = np.full(shape, np.inf)
+        nearest_target = np.full(shape, np.inf)
+        for i, u in enumerate(defenders):
+            d = positions_km[u]
+            gap = np.where(flying[u], distance(a, d), np.inf)
+            closer = gap < nearest
+            interceptor = np.where(closer, i, interceptor)
+            nearest = np.where(closer, gap, nearest)
+            if early_end:
+                nearest_target = np.minimum(
+                    nearest_target, np.where(flying[u], distance(d, target), np.inf)
+                )
+        intercepted = nearest <= tc.kill_radius_km
         if early_end:
-            passed = a_target < distance(d, target)
+            passed = any_flying & (a_target < nearest_target)
     code = classify(a_out, a_hit, d_out, d_hit, intercepted, reached, passed)
     timeout = (code == RUNNING) & (np.asarray(steps) >= config.sim.max_steps)
-    return np.where(timeout, CODE["timeout"], code)
+    code = np.where(timeout, CODE["timeout"], code)
+    interceptor = np.where(code == CODE["intercepted"], interceptor, -1)
+    return Events(code, interceptor, crash)
+
+
+def event_code(
+    positions_km: Mapping[str, np.ndarray],
+    obstacles_km: np.ndarray,
+    config: Config,
+    early_end: bool,
+    steps: np.ndarray | int,
+    maybe_hit: Mapping[str, np.ndarray] | None = None,
+    alive: Mapping[str, np.ndarray] | None = None,
+) -> np.ndarray:
+    """Outcome code per world after a step: the first event in OUTCOMES order, else timeout.
+
+    The code of :func:`events` (same arguments).
+
+    Returns:
+      ``(...)`` int codes of :data:`uavmj.sim.outcomes.OUTCOMES`, RUNNING (-1) where none.
+    """
+    return events(positions_km, obstacles_km, config, early_end, steps, maybe_hit, alive).code
+
+
+def team_sparse_rewards(
+    ev: Events, alive: Mapping[str, np.ndarray], w: RewardConfig
+) -> dict[str, np.ndarray]:
+    """Sparse rewards of the attacker and of each defender after a step (docs/design.md §12).
+
+    The attacker's are those of :func:`sparse_rewards`. A defender that crashed on this step
+    gets ``collision_reward``; each defender still flying gets the team's: the defender share of
+    :func:`sparse_rewards` (+10 for an interception by any of them, -10 when the attacker
+    succeeds, 0 for the attacker's crash or a timeout); a defender that left earlier gets 0.
+    ``alive``: ``{defender: (...) bool}`` flying before the step. One defender gives exactly
+    :func:`sparse_rewards`.
+    """
+    att, dfd = sparse_rewards(ev.code, w)
+    out = {"attacker": att}
+    for u, c in ev.crashed.items():
+        live = np.asarray(alive.get(u, True), dtype=bool)
+        out[u] = np.where(c, w.collision_reward, np.where(live, dfd, 0.0))
+    return out
+
+
+#: Numbers per team-mate in a defender's observation: its position relative to the defender
+#: over the arena size (x / x_max, y / y_max) and a flag, 1 while it flies (all 0 once it left).
+TEAM_FIELDS = 3
+
+
+def team_part(
+    positions_km: Mapping[str, np.ndarray], flying: Mapping[str, np.ndarray], config: Config
+) -> dict[str, np.ndarray]:
+    """Each defender's view of its team-mates (docs/design.md §12): ``{defender: (..., 3 (N -
+    1))}``, the other defenders in world order, each ``[dx / x_max, dy / y_max, 1]`` while it
+    flies and zeros once it left. ``flying``: ``{defender: (...) bool}``. The dict form of
+    :func:`team_fields`."""
+    defenders = [u for u in positions_km if names.side(u) == "defender"]
+    p = np.stack([np.asarray(positions_km[u], dtype=float) for u in defenders], axis=-2)
+    live = np.stack([np.asarray(flying.get(u, True), dtype=bool) for u in defenders], axis=-1)
+    team = team_fields(p, np.broadcast_to(live, p.shape[:-1]), config)
+    return {u: team[..., i, :] for i, u in enumerate(defenders)}
+
+
+def team_fields(positions_km: np.ndarray, flying: np.ndarray, config: Config) -> np.ndarray:
+    """:func:`team_part` of N defenders stacked on an axis: positions ``(..., N, 2)``, flying
+    ``(..., N)`` bool -> ``(..., N, 3 (N - 1))``, row i defender i's team-mates in order."""
+    n = positions_km.shape[-2]
+    a = config.arena
+    rows, cols = _others(n)
+    rel = (positions_km[..., cols, :] - positions_km[..., rows, :]) / np.array(
+        [a.x_max_km, a.y_max_km]
+    )
+    live = flying[..., cols, None]
+    fields = np.concatenate([np.where(live, rel, 0.0), live.astype(float)], axis=-1)
+    return fields.reshape(positions_km.shape[:-2] + (n, TEAM_FIELDS * (n - 1)))
+
+
+def _others(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (i, j), j != i, row-major: defender i's team-mates in world order."""
+    rows = np.repeat(np.arange(n), n - 1)
+    cols = np.array([j for i in range(n) for j in range(n) if j != i], dtype=int)
+    return rows, cols
+
+
+def observation_size(uav: str, config: Config) -> int:
+    """Length of a UAV's observation: the 11-number state (``4 + lidar.n_rays``), a
+    defender's followed by :data:`TEAM_FIELDS` per team-mate when ``defender.team_obs`` and
+    there are several defenders (docs/design.md §12)."""
+    n = 4 + config.lidar.n_rays
+    if names.side(uav) == "defender" and config.defender.team_obs:
+        n += TEAM_FIELDS * (config.defender.count - 1)
+    return n
+
+
+def observations(
+    states: Mapping[str, np.ndarray],
+    positions_km: Mapping[str, np.ndarray],
+    flying: Mapping[str, np.ndarray],
+    config: Config,
+) -> dict[str, np.ndarray]:
+    """Each UAV's observation: its state (paper eq. 4, from :func:`observe`), a defender's
+    followed by :func:`team_part` when :func:`observation_size` says so; the first
+    ``4 + n_rays`` numbers are always the state, so a one-defender policy flies on them."""
+    defenders = [u for u in states if names.side(u) == "defender"]
+    if not (config.defender.team_obs and config.defender.count > 1 and defenders):
+        return dict(states)
+    team = team_part(positions_km, flying, config)
+    return {u: np.concatenate([s, team[u]], axis=-1) if u in team else s for u, s in states.items()}
+
+
+def defender_observations(
+    states: np.ndarray, positions_km: np.ndarray, flying: np.ndarray, config: Config
+) -> np.ndarray:
+    """:func:`observations` of N defenders stacked on an axis: states ``(..., N, k)``,
+    positions ``(..., N, 2)``, flying ``(..., N)`` -> ``(..., N, k + 3 (N - 1))`` (the states
+    alone without a team part)."""
+    if not (config.defender.team_obs and states.shape[-2] > 1):
+        return states
+    return np.concatenate([states, team_fields(positions_km, flying, config)], axis=-1)
 
 
 def terminal_discount(code: np.ndarray | int) -> np.ndarray:

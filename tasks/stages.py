@@ -24,9 +24,10 @@ class StageSpec:
 
     Attributes:
         name: the task's name (``stage1`` ... ``duel``).
-        learners: the UAVs whose actions come from the agent being trained, in
-            :data:`uavmj.sim.names.UAVS` order.
-        opponent: the frozen UAV (flown by a fixed policy), or None.
+        learners: the sides whose actions come from the agent being trained, in
+            :data:`uavmj.sim.names.UAVS` order (every UAV of a side: :meth:`learner_uavs`).
+        opponent: the frozen side (flown by a fixed policy; every defender in a world of
+            several, :meth:`opponent_uavs`), or None.
         attacker_sees_defender: the attacker's lidar sees the defender's hull; None: the
             setting ``lidar.defender_visible_in_duel`` decides (docs/design.md §3.7).
         early_end: the episode ends when the attacker is closer to the target than the
@@ -58,8 +59,21 @@ class StageSpec:
 
     @property
     def learner(self) -> str | None:
-        """The single learning UAV, or None when several learn (the duel)."""
+        """The single learning side, or None when both learn (the duel)."""
         return self.learners[0] if len(self.learners) == 1 else None
+
+    def flying_uavs(self, n_defenders: int = 1) -> tuple[str, ...]:
+        """The UAV names that fly in a world of ``n_defenders`` defenders (docs/design.md §12):
+        the attacker if it flies, then every defender if the defenders fly."""
+        return tuple(u for u in names.world_uavs(n_defenders) if names.side(u) in self.flying)
+
+    def learner_uavs(self, n_defenders: int = 1) -> tuple[str, ...]:
+        """The UAVs flown by the learning agent(s): every UAV of the learning sides."""
+        return tuple(u for u in self.flying_uavs(n_defenders) if names.side(u) in self.learners)
+
+    def opponent_uavs(self, n_defenders: int = 1) -> tuple[str, ...]:
+        """The UAVs flown by the frozen opponent policy (all N defenders in stage 3)."""
+        return tuple(u for u in self.flying_uavs(n_defenders) if names.side(u) == self.opponent)
 
     def sees_defender(self, defender_visible_in_duel: bool) -> bool:
         """Whether the attacker's lidar sees the defender, given the duel's setting."""

@@ -6,8 +6,11 @@
 * ``stage3``: the attacker learns against a frozen defender and its lidar sees the defender.
 * ``duel``: both act (dict actions), rewards per side, for MADDPG and cross-play.
 
-A frozen opponent is any callable from its 11-number observation to an action in [-1, 1]^2;
-the task only calls it (no noise, no training).
+A frozen opponent is any callable from its 11-number observation to an action in [-1, 1]^2
+(one with an ``obs_dim`` attribute gets that many numbers of its observation,
+:func:`frozen_action`); the task only calls it (no noise, no training). With several
+defenders (``defender.count``, docs/design.md §12) every defender of the frozen or learning side
+flies, each on its own observation.
 """
 
 from __future__ import annotations
@@ -60,13 +63,33 @@ class ScenarioSource:
         return sc
 
 
+def frozen_action(policy: Policy, observation: np.ndarray, state_size: int) -> np.ndarray:
+    """A frozen policy's action on a UAV's observation ``(..., n)`` (docs/design.md §12).
+
+    A policy that says how long its input is (an ``obs_dim`` attribute, as trained policies and
+    the scripted pilots have) gets the first ``obs_dim`` numbers; any other callable gets the
+    UAV's own ``state_size``-number state. The own state comes first in every observation, so a
+    one-defender policy flies each defender of a team on its own state.
+    """
+    n = getattr(policy, "obs_dim", state_size)
+    return policy(np.asarray(observation)[..., :n])
+
+
 class UavTask(base.Task):
     """One uavmj task: a row of the stage table (:mod:`uavmj.tasks.stages`) played in one world.
+
+    The world holds ``config.defender.count`` defenders (docs/design.md §12). Attributes:
+    ``learner`` is the learning side (None in the duel), ``learners`` the UAVs it flies (one,
+    or every defender of stage 2), ``opponents`` the frozen policy of each opponent UAV,
+    ``active_uavs`` every UAV that flies, ``alive`` which defenders still fly,
+    ``interceptor`` the index of the defender that intercepted (None otherwise) and
+    ``crash_steps`` the step at which each crashed defender left.
 
     Args:
       config: world and reward settings.
       stage: the stage's row: who learns, who is frozen, who sees whom, the early end.
-      opponents: frozen policies of the stage's opponent, keyed by UAV name.
+      opponents: frozen policies of the stage's opponent, keyed by side (every UAV of that side
+        flies it, each on its own observation) or by UAV name.
       scenarios: where layouts come from.
       random: seed or ``RandomState`` (dm_control convention).
     """
@@ -83,50 +106,75 @@ class UavTask(base.Task):
         super().__init__(random=random)
         self.config = config
         self.stage = stage
-        self.learners = stage.learners
-        self.opponents = dict(opponents or {})
-        self.active_uavs = stage.flying
+        n_def = config.defender.count
+        self.learner: str | None = stage.learner
+        self.learners = stage.learner_uavs(n_def)
+        given = dict(opponents or {})
+        self.opponents = {
+            u: given[u] if u in given else given[names.side(u)]
+            for u in stage.opponent_uavs(n_def)
+            if u in given or names.side(u) in given
+        }
+        self.active_uavs = stage.flying_uavs(n_def)
+        self.defenders = tuple(u for u in self.active_uavs if names.side(u) == "defender")
         self.attacker_sees_defender = stage.sees_defender(config.lidar.defender_visible_in_duel)
         self.early_end = stage.early_end
         self.scenarios = scenarios or ScenarioSource(None)
         self.scenario: Scenario | None = None
         self.steps = 0
         self.outcome: str | None = None
+        self.interceptor: int | None = None
+        self.alive: dict[str, bool] = dict.fromkeys(self.defenders, True)
+        self.crash_steps: dict[str, int] = {}
         self.reward_terms: dict[str, dict[str, float]] = {}
         self.raw_terms: dict[str, dict[str, float]] = {}
         self.rewards: dict[str, float] = {}
         self._states: dict[str, np.ndarray] = {}
+        self._obs: dict[str, np.ndarray] = {}
         self._goal_distance: dict[str, float] = {}
         self._noise_episode = 0
+        self._to_park: list[str] = []
         self._fresh = False
 
     # ------------------------------------------------------------------ specs
-    @property
-    def learner(self) -> str | None:
-        """The single learning UAV, or None in the duel."""
-        return self.learners[0] if len(self.learners) == 1 else None
-
     def _one_action_spec(self, uav: str) -> specs.BoundedArray:
         return specs.BoundedArray((2,), np.float64, -1.0, 1.0, name=f"{uav}_action")
 
     def action_spec(self, physics: UavPhysics):
+        """One learner UAV: ``(2,)``; every defender of stage 2: ``(N, 2)``, a row per defender
+        in world order; the duel: a dict per UAV."""
         if self.learner:
-            return self._one_action_spec(self.learner)
+            if len(self.learners) == 1:
+                return self._one_action_spec(self.learners[0])
+            n = len(self.learners)
+            return specs.BoundedArray((n, 2), np.float64, -1.0, 1.0, name=f"{self.learner}_action")
         return {u: self._one_action_spec(u) for u in self.learners}
 
     def reward_spec(self):
         if self.learner:
-            return specs.Array((), np.float64, name="reward")
+            shape = () if len(self.learners) == 1 else (len(self.learners),)
+            return specs.Array(shape, np.float64, name="reward")
         return {u: specs.Array((), np.float64, name=f"{u}_reward") for u in self.learners}
 
     def observation_spec(self, physics: UavPhysics):
-        shape = (4 + self.config.lidar.n_rays,)
-        keys = (["state"] if self.learner else []) + [f"{u}_state" for u in self.active_uavs]
-        return collections.OrderedDict((k, specs.Array(shape, np.float64, name=k)) for k in keys)
+        """``state`` (the learner's: ``(n,)``, or ``(N, n)`` for N learning defenders) and
+        ``<uav>_state`` for every flying UAV (:func:`uavmj.tasks.rules.observation_size`)."""
+        out = collections.OrderedDict()
+        if self.learner:
+            n = rules.observation_size(self.learners[0], self.config)
+            shape = (n,) if len(self.learners) == 1 else (len(self.learners), n)
+            out["state"] = specs.Array(shape, np.float64, name="state")
+        for u in self.active_uavs:
+            k = f"{u}_state"
+            out[k] = specs.Array((rules.observation_size(u, self.config),), np.float64, name=k)
+        return out
 
     # -------------------------------------------------------------- episodes
     def _positions(self, physics: UavPhysics) -> dict[str, np.ndarray]:
         return {u: physics.position(u) for u in self.active_uavs}
+
+    def _flying(self) -> tuple[str, ...]:
+        return tuple(u for u in self.active_uavs if self.alive.get(u, True))
 
     def initialize_episode(self, physics: UavPhysics) -> None:
         sc = self.scenarios.next(self.config, self.random)
@@ -137,12 +185,16 @@ class UavTask(base.Task):
             s = sc.start(uav, self.config)
             physics.set_pose(uav, s.x, s.y, s.heading, s.speed)
         physics.set_lidar_visible("attacker", False)
-        physics.set_lidar_visible(
-            "defender", self.attacker_sees_defender and "defender" in self.active_uavs
-        )
+        for d in physics.defenders:
+            physics.set_lidar_visible(d, self.attacker_sees_defender and d in self.active_uavs)
         self.steps = 0
         self.outcome = None
+        self.interceptor = None
+        self.alive = dict.fromkeys(self.defenders, True)
+        self.crash_steps = {}
+        self._to_park = []
         self.reward_terms, self.raw_terms, self.rewards = {}, {}, {}
+        self._states, self._obs = {}, {}
         # the episode's lidar noise stream (docs/design.md §3.9): drawn only when the lidar is
         # noisy, so that a noise-free run's layouts use the random state exactly as before
         self._noise_episode = (
@@ -156,13 +208,16 @@ class UavTask(base.Task):
         }
         self._fresh = False  # sensors are computed by after_reset, after this method
 
-    def _refresh(self, physics: UavPhysics) -> tuple[dict[str, Any], dict[str, rules.Observed]]:
-        """Read every active UAV and compute its state: ``(readings, rules.observe(...))``."""
-        au = self.active_uavs
+    def _read(self, physics: UavPhysics) -> tuple[dict[str, Any], dict[str, rules.Observed]]:
+        """Read the flying UAVs and compute their states: ``(readings, rules.observe(...))``;
+        ``readings["pos"]`` holds every active UAV (a crashed defender's is masked by
+        :attr:`alive` wherever it is used)."""
+        au = self._flying()
         lidar = self.config.lidar
         key = rules.stream_key(self._noise_episode, self.steps) if lidar.noisy else None
+        pos = self._positions(physics)
         readings = {
-            "pos": self._positions(physics),
+            "pos": pos,
             "heading": {u: physics.heading(u) for u in au},
             "speed": {u: physics.speed(u) for u in au},
             "frac": {
@@ -177,16 +232,28 @@ class UavTask(base.Task):
             },
         }
         observed = rules.observe(
-            readings["pos"],
+            {u: pos[u] for u in au},
             readings["heading"],
             readings["speed"],
             readings["frac"],
             physics.ray_offsets(),
             self.config,
         )
-        self._states = {u: o.state for u, o in observed.items()}
-        self._fresh = True
+        self._states.update({u: o.state for u, o in observed.items()})
         return readings, observed
+
+    def _compose(self, readings: dict[str, Any], uavs: tuple[str, ...]) -> None:
+        """The observations of ``uavs`` (their states, a defender's team part, §12)."""
+        flying = dict(self.alive)
+        obs = rules.observations(
+            {u: self._states[u] for u in uavs}, readings["pos"], flying, self.config
+        )
+        self._obs.update(obs)
+        self._fresh = True
+
+    def _refresh(self, physics: UavPhysics) -> None:
+        readings, _ = self._read(physics)
+        self._compose(readings, self._flying())
 
     def _command(self, physics: UavPhysics, uav: str, action) -> None:
         cfg = self.config.uav(uav)
@@ -197,26 +264,52 @@ class UavTask(base.Task):
     def before_step(self, action, physics: UavPhysics) -> None:
         if not self._fresh:
             self._refresh(physics)
+        for uav in self._to_park:  # crashed on the last step: it leaves the episode now
+            physics.park(uav)
+        self._to_park = []
+        flying = self._flying()
         if self.learner:
-            self._command(physics, self.learner, action)
+            rows = np.asarray(action, dtype=float).reshape(len(self.learners), 2)
+            for uav, row in zip(self.learners, rows, strict=True):
+                if uav in flying:
+                    self._command(physics, uav, row)
         else:
             for uav in self.learners:
-                self._command(physics, uav, action[uav])
+                if uav in flying:
+                    if uav not in action:
+                        raise ValueError(f"actions lack {uav!r}: need {list(flying)}")
+                    self._command(physics, uav, action[uav])
+        state_size = 4 + self.config.lidar.n_rays
         for uav, policy in self.opponents.items():
-            self._command(physics, uav, policy(self._states[uav].copy()))
+            if uav in flying:
+                obs = self._obs[uav].copy()
+                self._command(physics, uav, frozen_action(policy, obs, state_size))
 
     def after_step(self, physics: UavPhysics) -> None:
         self.steps += 1
-        readings, observed = self._refresh(physics)
-        code = int(
-            rules.event_code(
-                readings["pos"], physics.obstacles(), self.config, self.early_end, self.steps
-            )
+        before = self._flying()
+        readings, observed = self._read(physics)
+        alive_before = dict(self.alive)
+        ev = rules.events(
+            readings["pos"],
+            physics.obstacles(),
+            self.config,
+            self.early_end,
+            self.steps,
+            alive=alive_before,
         )
+        code = int(ev.code)
         self.outcome = OUTCOMES[code] if code != RUNNING else None
+        if self.outcome == "intercepted":
+            self.interceptor = int(ev.interceptor)
         w = self.config.reward
-        sparse = dict(zip(names.UAVS, rules.sparse_rewards(np.array(code), w), strict=True))
+        sparse = rules.team_sparse_rewards(ev, alive_before, w)
         for uav in self.active_uavs:
+            if uav not in before:  # left the episode earlier: nothing more
+                self.reward_terms[uav] = dict.fromkeys(rules.REWARD_TERMS, 0.0)
+                self.raw_terms[uav] = dict.fromkeys(("distance", "lidar", "speed", "heading"), 0.0)
+                self.rewards[uav] = 0.0
+                continue
             o = observed[uav]
             r = rules.reward(
                 self._goal_distance[uav],
@@ -234,20 +327,32 @@ class UavTask(base.Task):
                 k: float(getattr(r.raw, k)) for k in ("distance", "lidar", "speed", "heading")
             }
             self.rewards[uav] = float(r.total)
+        for uav, crashed in ev.crashed.items():
+            if bool(crashed):
+                self.alive[uav] = False
+                self.crash_steps[uav] = self.steps
+                if self.outcome is None:
+                    self._to_park.append(uav)
+        self._compose(readings, before)
 
     def get_observation(self, physics: UavPhysics) -> collections.OrderedDict:
         if not self._fresh:
             self._refresh(physics)
         obs = collections.OrderedDict()
         if self.learner:
-            obs["state"] = self._states[self.learner].copy()
+            if len(self.learners) == 1:
+                obs["state"] = self._obs[self.learners[0]].copy()
+            else:
+                obs["state"] = np.stack([self._obs[u] for u in self.learners])
         for uav in self.active_uavs:
-            obs[f"{uav}_state"] = self._states[uav].copy()
+            obs[f"{uav}_state"] = self._obs[uav].copy()
         return obs
 
     def get_reward(self, physics: UavPhysics):
         if self.learner:
-            return self.rewards.get(self.learner, 0.0)
+            if len(self.learners) == 1:
+                return self.rewards.get(self.learners[0], 0.0)
+            return np.array([self.rewards.get(u, 0.0) for u in self.learners])
         return {u: self.rewards.get(u, 0.0) for u in self.learners}
 
     def get_termination(self, physics: UavPhysics) -> float | None:

@@ -343,3 +343,45 @@ def test_backend_falls_back_to_osmesa_then_explains(monkeypatch):
     monkeypatch.setenv("MUJOCO_GL", "wgl")
     with pytest.raises(backend.RenderBackendError, match="MUJOCO_GL"):
         backend.backend_name()
+
+
+def test_every_defender_in_its_own_colour_and_a_crashed_one_keeps_its_trail():
+    """Three defenders (docs/design.md §12): each trail in its colour; defender_1 leaves the
+    arena at step 7, is parked off the map, and its trail up to the crash stays drawn."""
+    from uavmj import tasks
+    from uavmj.sim.config import Config, replace
+
+    cfg = replace(Config(), defender={"count": 3}, sim={"max_steps": 60})
+
+    def pose(x, y, heading):
+        return {"x": x, "y": y, "heading": heading, "speed": 0.3}
+
+    sc = {
+        "obstacles": [[50.0, 40.0, 4.0]],
+        "attacker": pose(10.0, 10.0, 0.0),
+        "defenders": [pose(70, 60, math.pi), pose(85, 78, math.pi / 2), pose(70, 20, math.pi)],
+    }
+    env = tasks.load("duel", config=cfg, scenario=sc)
+    env.reset()
+    trails = TrailRecorder(env.physics)
+    for _ in range(20):
+        env.step({u: np.zeros(2) for u in env.task.learners if env.task.alive.get(u, True)})
+        trails.record(env.physics)
+    assert not env.task.alive["defender_1"] and env.task.outcome is None
+    assert "defender_1" not in env.physics.present_uavs()
+    assert [len(trails.positions(u)) for u in trails.uavs] == [21, 21, 8, 21]
+    img = render.render_frame(env.physics, trails, width=640, height=480)
+    view = render.get_renderer(env.physics, 640, 480).top_view
+
+    def colour_near(uav, k):
+        row, col = view.to_pixel(trails.positions(uav)[k])
+        return img[row - 2 : row + 3, col - 2 : col + 3].reshape(-1, 3).astype(int)
+
+    red = colour_near("defender_0", 5)
+    assert ((red[:, 0] > 200) & (red[:, 1] < 110) & (red[:, 2] < 110)).any()
+    yellow = colour_near("defender_1", 5)  # orange, lit from above
+    assert ((yellow[:, 0] > 200) & (yellow[:, 1] > 150) & (yellow[:, 2] < 90)).any()
+    purple = colour_near("defender_2", 5)
+    assert ((purple[:, 2] > 200) & (purple[:, 0] > 150) & (purple[:, 1] < 130)).any()
+    hud = render.hud_text(env.physics, trails)
+    assert "defender 0" in hud and "defender 2" in hud and "defender 1" not in hud

@@ -499,7 +499,7 @@ def test_scenario_file_lines_cycle(tmp_path):
 
 def test_bad_task_and_opponent_errors():
     with pytest.raises(ValueError, match="one of stage1"):
-        tasks.load("stage4")
+        tasks.load("stage9")
     with pytest.raises(ValueError, match="no opponent"):
         tasks.load("stage1", opponent=lambda o: o)
 

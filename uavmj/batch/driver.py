@@ -20,7 +20,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from uavmj.batch.env import BatchEnv, Policy, default_threads
+from uavmj.batch.env import BatchEnv, Policy, default_threads, fly_policies
+from uavmj.sim import names
 from uavmj.sim.config import Config
 from uavmj.sim.outcomes import OUTCOMES, RUNNING
 from uavmj.sim.scenarios import Scenario
@@ -33,18 +34,20 @@ _MIN_WORKER_BATCH = 1000
 
 
 def _policies(env: BatchEnv, policy: Any) -> dict[str, Policy]:
+    """A policy per learner UAV: a dict may be keyed by UAV or by side (a side's policy flies
+    each of its UAVs, §12); a lone callable flies every UAV of the one learning side."""
     if isinstance(policy, Mapping):
-        missing = [u for u in env.learners if u not in policy]
+        missing = [u for u in env.learners if u not in policy and names.side(u) not in policy]
         if missing:
             raise ValueError(
                 f"policies lack {missing}: task {env.task_name!r} needs {list(env.learners)}"
             )
-        return {u: policy[u] for u in env.learners}
+        return {u: policy[u] if u in policy else policy[names.side(u)] for u in env.learners}
     if env.learner is None:
         raise ValueError(
             f"task {env.task_name!r} has learners {list(env.learners)}: pass a dict of policies"
         )
-    return {env.learner: policy}
+    return dict.fromkeys(env.learners, policy)
 
 
 def run_episodes(
@@ -72,7 +75,11 @@ def run_episodes(
 
     Args:
       policy: a callable ``(B, 11) -> (B, 2)`` for the learner, called once per step on the
-        active worlds of a worker's batch, or ``{uav: callable}`` (required in the duel).
+        active worlds of a worker's batch, or ``{uav or side: callable}`` (required in the
+        duel). Every UAV of a side flies its side's policy, one call on all their rows; a
+        policy gets the first ``obs_dim`` numbers of each observation when it has that
+        attribute, else the 11-number state (:func:`uavmj.batch.env.fly_policies`), so a
+        one-defender policy flies each of ``defender.count`` defenders (docs/design.md §12).
       batch_size: worlds stepped together, over all workers (default ``min(n_episodes, 10000)``).
       nthread: CPU threads in all (default: the CPUs this process may use).
       workers: Python threads, each stepping its own :class:`BatchEnv` of ``batch_size /
@@ -85,7 +92,8 @@ def run_episodes(
 
     Returns:
       dict with ``task``, ``model``, ``n_episodes``, ``outcomes`` (label -> count, every label of
-      :data:`uavmj.sim.outcomes.OUTCOMES`), ``outcome_codes`` ``(n,)``, ``lengths`` ``(n,)``,
+      :data:`uavmj.sim.outcomes.OUTCOMES`), ``outcome_codes`` ``(n,)``, ``interceptors``
+      ``(n,)`` (the intercepting defender's index, -1 otherwise), ``lengths`` ``(n,)``,
       ``returns`` (uav -> ``(n,)``), ``env_steps`` (sum of lengths), ``wall_seconds``,
       ``env_steps_per_s``, ``batch_size``, ``workers`` and ``mujoco_seconds`` (``physics`` and
       ``rays``: wall seconds inside MuJoCo's C calls, summed over the workers, whose threads
@@ -118,6 +126,7 @@ def run_episodes(
     ]
     policies = _policies(envs[0], policy)
     codes = np.full(n_episodes, RUNNING, dtype=np.int64)
+    interceptors = np.full(n_episodes, -1, dtype=np.int64)
     lengths = np.zeros(n_episodes, dtype=np.int64)
     returns = {u: np.zeros(n_episodes) for u in envs[0].active_uavs}
     chunks = [
@@ -130,19 +139,21 @@ def run_episodes(
 
     lock = threading.Lock()
 
+    state_size = 4 + envs[0].config.lidar.n_rays
+
     def work(w: int) -> None:
         env = envs[w]
         for eps in chunks[w::workers]:
             env.reset(eps)
             while env.n_active:
                 before = env.n_active
-                obs = env.states()
-                env.step_compact({u: p(obs[u]) for u, p in policies.items()})
+                env.step_compact(fly_policies(policies, env.states(), state_size))
                 if bar is not None:
                     with lock:
                         bar.update(before - env.n_active)
             nb = len(eps)
             codes[eps] = env.outcome[:nb]
+            interceptors[eps] = env.interceptor[:nb]
             lengths[eps] = env.steps[:nb]
             for u in env.active_uavs:
                 returns[u][eps] = env.returns[u][:nb]
@@ -163,6 +174,7 @@ def run_episodes(
         "n_episodes": int(n_episodes),
         "outcomes": {name: int(np.sum(codes == i)) for i, name in enumerate(OUTCOMES)},
         "outcome_codes": codes,
+        "interceptors": interceptors,
         "lengths": lengths,
         "returns": returns,
         "env_steps": env_steps,
@@ -189,10 +201,13 @@ def evaluate_batched(
 ) -> dict[str, Any]:
     """The batch backend of :func:`uavmj.experiments.evaluation.run_episodes`: episode ``k`` flies
     ``layouts[k]``; ``policies`` has a policy per UAV of the stage (in stage 2 the attacker's and
-    in stage 3 the defender's is the frozen opponent). The model is ``config.sim.model``.
+    in stage 3 the defender's is the frozen opponent). The model is ``config.sim.model``. A
+    side's policy flies every UAV of that side (all ``defender.count`` defenders, each on its
+    own observation, docs/design.md §12).
 
     Returns ``{"outcomes": [label, ...], "lengths": [steps, ...], "env_steps": int}`` in
-    episode order.
+    episode order (the shape of the single backend's result; :func:`run_episodes` also gives
+    the interceptors).
     """
     spec = stage_spec(stage)
     opponent = policies[spec.opponent] if spec.opponent else None

@@ -7,7 +7,10 @@ The rules are those of the single-environment task (:class:`uavmj.tasks.UavTask`
 :func:`uavmj.sim.models.kinematic_step`, the same MuJoCo ray casting, and the same functions of
 :mod:`uavmj.tasks.rules` (action scaling, state refresh, events, rewards) applied to arrays.
 World ``k`` reproduces the single-env episode with the same scenario and actions
-(``tests/test_batch.py``).
+(``tests/test_batch.py``; with several defenders ``tests/test_defenders.py``). A world holds
+``defender.count`` defenders (docs/design.md §12): a defender that crashes leaves its world's
+episode (masked in every later computation, its hull off the attacker's rays) while the others
+fly on.
 :func:`uavmj.batch.driver.run_episodes` drives whole evaluations (one policy call per step on a
 batch); the models are cut by :mod:`uavmj.batch.models`.
 
@@ -39,12 +42,18 @@ import mujoco
 import mujoco.batch
 import numpy as np
 
-from uavmj.batch.models import packed_dynamics_model, sensing_model
+from uavmj.batch.models import HULL_LIFT_KM, packed_dynamics_model, sensing_model
 from uavmj.sim import names
 from uavmj.sim.config import Config, replace
 from uavmj.sim.models import kinematic_step
-from uavmj.sim.outcomes import RUNNING
-from uavmj.sim.scenarios import Scenario, episode_scenario, scenario_list
+from uavmj.sim.outcomes import CODE, RUNNING
+from uavmj.sim.scenarios import (
+    Scenario,
+    UavStart,
+    default_start,
+    episode_scenario,
+    scenario_list,
+)
 from uavmj.sim.world import lidar_offsets_rad
 from uavmj.tasks import make_task, rules
 from uavmj.tasks.rules import REWARD_TERMS
@@ -69,8 +78,10 @@ _UAVS_PER_SIM = 12
 class BatchStep(NamedTuple):
     """What :meth:`BatchEnv.step` returns; every array has one row per world (``n_worlds``)."""
 
-    obs: dict[str, np.ndarray]  # uav -> (N, 11): state after the step (final state once done)
-    reward: np.ndarray | dict[str, np.ndarray]  # (N,) learner's, or uav -> (N,) in the duel
+    obs: dict[str, np.ndarray]  # uav -> (N, n): observation after the step (final once done)
+    # (N,) the learner's when one UAV learns, else uav -> (N,) (the duel, stage 2 with several
+    # defenders)
+    reward: np.ndarray | dict[str, np.ndarray]
     done: np.ndarray  # (N,) bool: the episode has ended (now or earlier)
     outcome: np.ndarray  # (N,) int: code of uavmj.sim.outcomes.OUTCOMES, RUNNING (-1) while running
 
@@ -79,8 +90,9 @@ class CompactStep(NamedTuple):
     """What :meth:`BatchEnv.step_compact` returns: rows of the worlds active before the step."""
 
     ids: np.ndarray  # (B,) world ids of the rows
-    reward: dict[str, np.ndarray]  # uav -> (B,) rewards of every flying UAV
+    reward: dict[str, np.ndarray]  # uav -> (B,) rewards of every UAV (0 for a crashed one)
     outcome: np.ndarray  # (B,) int: outcome code, RUNNING (-1) where the world goes on
+    interceptor: np.ndarray | None = None  # (B,) int: the intercepting defender's index, or -1
 
 
 class UavLimits(NamedTuple):
@@ -123,8 +135,10 @@ class BatchEnv:
         ``scenarios`` is given.
       scenarios: a scenario file path, a list of :class:`~uavmj.sim.scenarios.Scenario` or dicts,
         or one scenario: episode ``e`` plays scenario ``e % len(scenarios)``.
-      opponent: frozen policy of the other UAV in stage2 / stage3 (default the scripted pilot),
-        called once per step on the ``(B, 11)`` states of the active worlds.
+      opponent: frozen policy of the other side in stage2 / stage3 (default the scripted pilot),
+        called once per step on the observations of the active worlds (every defender's rows
+        stacked into one call; a policy gets its ``obs_dim`` first numbers, or the 11-number
+        states, :func:`uavmj.tasks.task.frozen_action`).
       nthread: MuJoCo threads (default: the CPUs this process may use).
       rays: ray backend, one of :data:`RAY_BACKENDS`.
       pack: worlds per MuJoCo simulation of the dynamic model (default: 12 UAVs per simulation,
@@ -132,7 +146,14 @@ class BatchEnv:
 
     Actions are ``(B, 2)`` arrays in [-1, 1] (one row per active world, in
     :attr:`active_ids` order; ``(n_worlds, 2)`` is accepted too) for the single learner, or a
-    dict ``{uav: array}`` (required in the duel).
+    dict ``{uav: array}`` (required in the duel); the N learning defenders of stage 2 take a
+    ``(B, N, 2)`` array or a dict. A crashed defender's actions are ignored.
+
+    Attributes (besides the arguments): ``learner`` the learning side (None in the duel),
+    ``learners`` the UAVs it flies, ``active_uavs`` every flying UAV, ``defenders`` the
+    defenders; per world ``done``, ``outcome``, ``steps``, ``episode``, ``returns``,
+    ``term_returns``, ``interceptor`` (the intercepting defender's index, -1 otherwise) and
+    ``alive`` (``{defender: (N,) bool}``, final once a world is done).
     """
 
     def __init__(
@@ -166,9 +187,11 @@ class BatchEnv:
         self.learners: tuple[str, ...] = task.learners
         self.opponents: dict[str, Policy] = dict(task.opponents)
         self.active_uavs: tuple[str, ...] = task.active_uavs
+        self.defenders: tuple[str, ...] = task.defenders
         self.early_end: bool = task.early_end
         self.attacker_sees_defender = task.attacker_sees_defender
         self.learner: str | None = task.learner
+        self._team = len(self.defenders) > 1
         self.nthread = int(nthread or default_threads())
         self._scenarios = scenario_list(scenarios, "batch", config)
         radii = (
@@ -179,9 +202,12 @@ class BatchEnv:
         self._radii_key = tuple(float(r) for r in radii)
 
         # The sensing model: obstacles as mocap bodies, one row of mocap_pos per world.
-        defender_visible = self.attacker_sees_defender and "defender" in self.active_uavs
+        defender_visible = self.attacker_sees_defender and bool(self.defenders)
+        # several defenders seen by the attacker: their hulls in a plane of the attacker's rays
+        # only (a defender's lidar sees no UAV, §12); the rangefinder backend casts twice
+        lift = HULL_LIFT_KM if self._team and defender_visible and rays == "ray" else None
         self.sense_model = sensing_model(
-            config, self._radii_key, self.active_uavs, defender_visible, rays
+            config, self._radii_key, self.active_uavs, defender_visible, rays, lift
         )
         m = self.sense_model
         self._sense = mujoco.batch.Batch(m, self.n_worlds, nthread=self.nthread)
@@ -217,6 +243,22 @@ class BatchEnv:
         self._nstep = config.sim.n_substeps
         self._dt = self._nstep * m.opt.timestep
         self._limits = {u: UavLimits.of(config, u) for u in self.active_uavs}
+        self._default_starts = {u: default_start(config, u) for u in self.active_uavs}
+        # the active UAVs are stacked on axis 1 of the per-step arrays, in active_uavs order:
+        # each rule is one array call for all of them (docs/design.md §12)
+        lims = [self._limits[u] for u in self.active_uavs]
+        self._accel_u = np.array([lim.accel_max for lim in lims])
+        self._turn_u = np.array([lim.turn_max for lim in lims])
+        self._vmax_u = np.array([lim.speed_max for lim in lims])
+        self._range_u = np.array([lim.lidar_range for lim in lims])[:, None]
+        self._uav_index = np.array([names.uav_index(u) for u in self.active_uavs])
+        self._defender_cols = np.array(
+            [self.active_uavs.index(d) for d in self.defenders], dtype=int
+        )
+        self._attacker_cols = np.array(
+            [i for i, u in enumerate(self.active_uavs) if u == "attacker"], dtype=int
+        )
+        self._n_uav = len(self.active_uavs)
         self._arange = np.arange(self.n_worlds, dtype=np.int32)
         # Broadphase: a geom that no ray of a world can reach within the lidar range is switched
         # off for that world (alpha 0, which rays skip). Every reading it could give is at or
@@ -227,18 +269,30 @@ class BatchEnv:
         )
         self._wall_geoms = _as_slice(np.array([m.geom(w).id for w in names.WALLS]))
         self._obstacle_geoms = _as_slice(self._obstacle_geoms)
-        self._hull = None
+        self._hulls = []  # (defender, geom, radius) of the hulls the attacker's rays may hit
         if defender_visible:
-            g = m.geom(names.hull_geom("defender")).id
-            self._hull = (g, float(m.geom_size[g, 0]))
+            for d in self.defenders:
+                g = m.geom(names.hull_geom(d)).id
+                self._hulls.append((d, g, float(m.geom_size[g, 0])))
+        # a defender's rays never hit a team-mate's hull (§12): with several defenders and
+        # visible hulls the rangefinders are evaluated twice (_cast_split)
+        self._split = self._team and bool(self._hulls) and rays == "sensor"
+        self._hull_geoms = np.array([g for _, g, _ in self._hulls], dtype=int)
         margin = _CULL_MARGIN_KM
         self._hit2 = (self._radii + margin) ** 2
         self._reach2 = {
             u: (self._limits[u].lidar_range + self._radii + margin) ** 2 for u in self.active_uavs
         }
+        self._reach2_u = np.stack([self._reach2[u] for u in self.active_uavs])  # (U, n_obst)
+        self._reach_u = np.array(
+            [self._limits[u].lidar_range + margin for u in self.active_uavs]
+        )  # (U,)
+
         nr = len(self.active_uavs) * n_rays
         self._pnt = np.zeros((self.n_worlds, nr, 3))
         self._pnt[:, :, 2] = h
+        if lift is not None:  # the attacker's rays, first, fly in the hulls' plane
+            self._pnt[:, :n_rays, 2] = h + lift
         self._vec = np.zeros((self.n_worlds, nr, 3))
         self._exclude = np.repeat(
             np.array([self._body[u] for u in self.active_uavs], dtype=np.int32), n_rays
@@ -248,7 +302,8 @@ class BatchEnv:
             self._setup_dynamics(pack)
 
         n = self.n_worlds
-        self._obs_full = {u: np.zeros((n, 4 + n_rays)) for u in self.active_uavs}
+        self._obs_size = {u: rules.observation_size(u, config) for u in self.active_uavs}
+        self._obs_full = {u: np.zeros((n, self._obs_size[u])) for u in self.active_uavs}
         self.done = np.ones(n, dtype=bool)
         self.outcome = np.full(n, RUNNING, dtype=np.int64)
         self.steps = np.zeros(n, dtype=np.int64)
@@ -258,6 +313,11 @@ class BatchEnv:
         #: add up to :attr:`returns`. Recorded like ``returns``: final once a world is done.
         self.term_returns = {u: {t: np.zeros(n) for t in REWARD_TERMS} for u in self.active_uavs}
         self.episode = np.full(n, -1, dtype=np.int64)
+        #: ``(N,)`` index of the defender that intercepted (docs/design.md §12), -1 otherwise
+        self.interceptor = np.full(n, -1, dtype=np.int64)
+        #: ``{defender: (N,) bool}`` whether each defender still flies: updated by step(), by
+        #: step_compact() when a world ends (final once done)
+        self.alive = {d: np.ones(n, dtype=bool) for d in self.defenders}
         #: ``(N,)`` the first word of each world's lidar noise stream (docs/design.md §3.9),
         #: ``seed`` for every world; the stream of a step is (this, the episode label, step),
         #: so give restarted worlds episode labels, and several seeds sharing one batch their
@@ -382,11 +442,12 @@ class BatchEnv:
         return len(self._ids)
 
     def active_obs(self) -> dict[str, np.ndarray]:
-        """``{uav: (B, 11)}`` current states of the active worlds, in :attr:`active_ids` order."""
-        return {u: s.copy() for u, s in self._state.items()}
+        """``{uav: (B, n)}`` current observations of the active worlds, in :attr:`active_ids`
+        order (the 11-number states; a defender's team part follows, §12)."""
+        return {u: s.copy() for u, s in self._obs.items()}
 
     def observation(self) -> dict[str, np.ndarray]:
-        """``{uav: (N, 11)}`` every world's latest state (finished worlds: the final one)."""
+        """``{uav: (N, n)}`` every world's latest observation (finished worlds: the final one)."""
         return {u: o.copy() for u, o in self._obs_full.items()}
 
     # --------------------------------------------------------------------------- snapshot
@@ -399,7 +460,9 @@ class BatchEnv:
         ``steps`` ``(B,)``, ``mocap`` / ``obstacles`` ``(B, n_obstacles, 3)``) and the
         full-width ones (``done``, ``outcome``, ``steps``, ``episode`` ``(N,)``, ``obstacles``
         ``(N, n_obstacles, 3)``, per UAV ``obs`` ``(N, 11)``, ``returns`` and ``term/<term>``
-        ``(N,)``), plus ``n_worlds`` and ``dynamic`` (0-d) to check the restoring env. Keys are
+        ``(N,)``), plus ``n_worlds`` and ``dynamic`` (0-d) to check the restoring env. With
+        several defenders also ``interceptor`` ``(N,)``, per defender ``alive`` (compact and
+        full) and its compact observation ``obs`` (a crashed defender's is frozen). Keys are
         ``"c/..."`` (compact) and ``"f/..."`` (full), a UAV's ``"<name>/<uav>"``.
 
         A :class:`BatchEnv` built with the same task, config, opponent and ray backend and
@@ -420,19 +483,25 @@ class BatchEnv:
             "f/episode": self.episode,
             "f/obstacles": self.obstacles,
         }
-        for u in self.active_uavs:
+        for i, u in enumerate(self.active_uavs):
             st[f"c/qpos/{u}"] = self._qpos[u]
             st[f"c/qvel/{u}"] = self._qvel[u]
-            st[f"c/return/{u}"] = self._ret_c[u]
-            st[f"c/goal_distance/{u}"] = self._goal_distance[u]
+            st[f"c/return/{u}"] = self._ret_c[:, i]
+            st[f"c/goal_distance/{u}"] = self._goal_distance_u[:, i]
             st[f"f/obs/{u}"] = self._obs_full[u]
             st[f"f/returns/{u}"] = self.returns[u]
             if self.model_name == "dynamic":
                 st[f"c/act/{u}"] = self._act[u]
                 st[f"c/warm/{u}"] = self._warm[u]
             for t in REWARD_TERMS:
-                st[f"c/term/{t}/{u}"] = self._terms_c[u][t]
+                st[f"c/term/{t}/{u}"] = self._terms_c[t][:, i]
                 st[f"f/term/{t}/{u}"] = self.term_returns[u][t]
+        if self._team:  # several defenders (§12); a one-defender snapshot keeps its old keys
+            st["f/interceptor"] = self.interceptor
+            for d in self.defenders:
+                st[f"c/alive/{d}"] = self._alive_c[d]
+                st[f"f/alive/{d}"] = self.alive[d]
+                st[f"c/obs/{d}"] = self._obs[d]
         return {key: np.array(v, copy=True) for key, v in st.items()}
 
     def set_state(self, state: Mapping[str, Any]) -> None:
@@ -468,30 +537,47 @@ class BatchEnv:
         self._steps_c = get("c/steps", np.int64)
         self._mocap = get("c/mocap")
         self._obstacles = get("c/obstacles")
+        uavs = self.active_uavs
+        self._ret_c = np.stack([get(f"c/return/{u}") for u in uavs], axis=1)
+        self._terms_c = {
+            t: np.stack([get(f"c/term/{t}/{u}") for u in uavs], axis=1) for t in REWARD_TERMS
+        }
         for u in self.active_uavs:
             self._qpos[u] = get(f"c/qpos/{u}")
             self._qvel[u] = get(f"c/qvel/{u}")
-            self._ret_c[u] = get(f"c/return/{u}")
             self._obs_full[u][:] = st[f"f/obs/{u}"]
             self.returns[u][:] = st[f"f/returns/{u}"]
             if self.model_name == "dynamic":
                 self._act[u] = get(f"c/act/{u}")
                 self._warm[u] = get(f"c/warm/{u}")
             for t in REWARD_TERMS:
-                self._terms_c[u][t] = get(f"c/term/{t}/{u}")
                 self.term_returns[u][t][:] = st[f"f/term/{t}/{u}"]
+        if self._team:
+            self.interceptor[:] = st["f/interceptor"]
+            for d in self.defenders:
+                self._alive_c[d] = get(f"c/alive/{d}", bool)
+                self.alive[d][:] = st[f"f/alive/{d}"]
+        else:  # one defender: an interception is by defender 0
+            self.interceptor[:] = np.where(self.outcome == CODE["intercepted"], 0, -1)
+            self._alive_c = {d: np.ones(len(self._ids), dtype=bool) for d in self.defenders}
         self._ox = np.ascontiguousarray(self._mocap[:, :, 0])
         self._oy = np.ascontiguousarray(self._mocap[:, :, 1])
         nb = len(self._ids)
         self._sense_mocap[:nb] = self._mocap
         if nb:
             self._refresh()
+            self._obs = self._compose()
+            if self._team:
+                for d in self.defenders:
+                    self._obs[d] = get(f"c/obs/{d}")
         else:
-            empty = np.zeros(0)
-            self._heading = {u: empty for u in self.active_uavs}
-            self._speed = {u: empty for u in self.active_uavs}
-            self._state = {u: np.zeros((0, self._obs_full[u].shape[1])) for u in self.active_uavs}
-        self._goal_distance = {u: get(f"c/goal_distance/{u}") for u in self.active_uavs}
+            self._poses = np.zeros((0, self._n_uav, 3))
+            self._heading_u = np.zeros((0, self._n_uav))
+            self._speed_u = np.zeros((0, self._n_uav))
+            n_state = 4 + self.config.lidar.n_rays
+            self._state = {u: np.zeros((0, n_state)) for u in self.active_uavs}
+            self._obs = {u: np.zeros((0, self._obs_size[u])) for u in self.active_uavs}
+        self._goal_distance_u = np.stack([get(f"c/goal_distance/{u}") for u in uavs], axis=1)
 
     # --------------------------------------------------------------------------- episodes
     def scenario(self, episode: int) -> Scenario:
@@ -525,16 +611,24 @@ class BatchEnv:
             self._obs_full[u][:] = 0.0
             for t in REWARD_TERMS:
                 self.term_returns[u][t][:] = 0.0
+        self.interceptor[:] = -1
+        for d in self.defenders:
+            self.alive[d][:] = True
         nm = self.sense_model.nmocap
         self._ids = np.zeros(0, dtype=np.int32)
         self._mocap = np.zeros((0, nm, 3))
         self._obstacles = np.zeros((0, nm, 3))
         self._steps_c = np.zeros(0, dtype=np.int64)
-        self._ret_c = {u: np.zeros(0) for u in self.active_uavs}
-        self._terms_c = {u: {t: np.zeros(0) for t in REWARD_TERMS} for u in self.active_uavs}
-        self._goal_distance = {u: np.zeros(0) for u in self.active_uavs}
+        n_uav = self._n_uav
+        self._ret_c = np.zeros((0, n_uav))  # (B, U) episode sums, active_uavs order
+        self._terms_c = {t: np.zeros((0, n_uav)) for t in REWARD_TERMS}
+        self._goal_distance_u = np.zeros((0, n_uav))
+        self._poses = np.zeros((0, n_uav, 3))
+        self._heading_u, self._speed_u = np.zeros((0, n_uav)), np.zeros((0, n_uav))
         self._qpos = {u: np.zeros((0, 3)) for u in self.active_uavs}
         self._qvel = {u: np.zeros((0, 3)) for u in self.active_uavs}
+        self._obs = {u: np.zeros((0, self._obs_size[u])) for u in self.active_uavs}
+        self._alive_c = {d: np.zeros(0, dtype=bool) for d in self.defenders}
         self._act, self._warm = {}, {}
         if self.model_name == "dynamic":
             self._act = {u: np.zeros(0) for u in self.active_uavs}
@@ -576,6 +670,9 @@ class BatchEnv:
         self.done[ids] = False
         self.outcome[ids] = RUNNING
         self.steps[ids] = 0
+        self.interceptor[ids] = -1
+        for d in self.defenders:
+            self.alive[d][ids] = True
         for u in self.active_uavs:
             self.returns[u][ids] = 0.0
             self._obs_full[u][ids] = 0.0
@@ -588,7 +685,10 @@ class BatchEnv:
         mocap[:, :, :2] = obstacles[:, :, :2]
         new: dict[str, dict[str, np.ndarray]] = {"qpos": {}, "qvel": {}, "act": {}, "warm": {}}
         for u in self.active_uavs:
-            st = np.array([[*_start_tuple(sc, u, cfg)] for sc in scs])  # (nb, 4) x y heading v
+            default = self._default_starts[u]
+            st = np.array(  # (nb, 4) x y heading v
+                [_start_tuple(sc.own_start(u, cfg) or default) for sc in scs]
+            )
             x, y, hd, v = st.T
             new["qpos"][u] = np.stack([x, y, hd], axis=-1)
             # as UavPhysics.write_state: velocity along the heading, turn rate 0
@@ -599,18 +699,22 @@ class BatchEnv:
                 new["warm"][u] = np.zeros((nb, 3))
         all_ids = np.concatenate([self._ids, ids.astype(np.int32)])
         order = np.argsort(all_ids, kind="stable")
+        n_old = len(self._ids)
         self._ids = all_ids[order]
 
         def merge(old: np.ndarray, add: np.ndarray) -> np.ndarray:
             return np.concatenate([old, add])[order]
 
+        is_new = merge(np.zeros(n_old, dtype=bool), np.ones(nb, dtype=bool))
+        old_obs = {u: merge(o, np.zeros((nb, o.shape[1]))) for u, o in self._obs.items()}
+        for d in self.defenders:
+            self._alive_c[d] = merge(self._alive_c[d], np.ones(nb, dtype=bool))
         self._mocap = merge(self._mocap, mocap)
         self._obstacles = merge(self._obstacles, self.obstacles[ids])
         self._steps_c = merge(self._steps_c, np.zeros(nb, dtype=np.int64))
+        self._ret_c = merge(self._ret_c, np.zeros((nb, self._n_uav)))
+        self._terms_c = {t: merge(v, np.zeros((nb, self._n_uav))) for t, v in self._terms_c.items()}
         for u in self.active_uavs:
-            self._ret_c[u] = merge(self._ret_c[u], np.zeros(nb))
-            for t in REWARD_TERMS:
-                self._terms_c[u][t] = merge(self._terms_c[u][t], np.zeros(nb))
             for name, store in (("qpos", self._qpos), ("qvel", self._qvel)):
                 store[u] = merge(store[u], new[name][u])
             if self.model_name == "dynamic":
@@ -620,92 +724,165 @@ class BatchEnv:
         self._oy = np.ascontiguousarray(self._mocap[:, :, 1])
         # keep active world i in sensing simulation i
         self._sense_mocap[: len(self._ids)] = self._mocap
-        # the running worlds' poses are unchanged, so their readouts come out as they were
+        # the running worlds' poses are unchanged, so their readouts come out as they were; their
+        # observations are kept (a crashed defender's is frozen, §12)
         self._refresh()
-        self._goal_distance = {u: o.goal_distance for u, o in self._observed.items()}
+        self._goal_distance_u = self._observed_u.goal_distance
+        fresh = self._compose()
+        self._obs = {u: np.where(is_new[:, None], fresh[u], old_obs[u]) for u in fresh}
         for u in self.active_uavs:
-            self._obs_full[u][ids] = self._state[u][np.searchsorted(self._ids, ids)]
+            self._obs_full[u][ids] = self._obs[u][np.searchsorted(self._ids, ids)]
 
     # ------------------------------------------------------------------------------ step
-    def _cast(self) -> dict[str, np.ndarray]:
-        """Rangefinder distances ``{uav: (B, n_rays)}`` at the current poses (km; -1: miss).
+    def _cast(self) -> np.ndarray:
+        """Rangefinder distances ``(B, U, n_rays)`` at the current poses (km; -1: miss), the
+        UAVs in :attr:`active_uavs` order.
 
-        Active world ``i`` (compact row) lives in sensing simulation ``i``.
+        Active world ``i`` (compact row) lives in sensing simulation ``i``. With several
+        defenders only the attacker's rays see the defender hulls (a defender's lidar sees no
+        UAV, §12): the ray backend casts them in the hulls' lifted plane
+        (:func:`~uavmj.batch.models.sensing_model`), the rangefinders are evaluated twice.
         """
         nb = len(self._ids)
         call_ids = None if nb == self.n_worlds else self._arange[:nb]
         for u, a in self._qadr.items():
             self._sense_qpos[:nb, a : a + 3] = self._qpos[u]
-        self._cull()
+        poses = np.stack([self._qpos[u] for u in self.active_uavs], axis=1)  # (B, U, 3)
+        self._poses = poses
+        self._cull(poses)
         if self.rays == "sensor":
+            self._show(slice(None), hulls=True)
+            if self._split:
+                return self._cast_split(nb, call_ids)
             with self._in_mujoco("rays"):
                 self._sense.forward(call_ids, stage=_STAGE_POS)
             sd = self._sensordata[:nb]
-            return {u: sd[:, self._sensor_adr[u]] for u in self.active_uavs}
+            return np.stack([sd[:, self._sensor_adr[u]] for u in self.active_uavs], axis=1)
         n_rays = len(self._offsets)
         pnt, vec = self._pnt[:nb], self._vec[:nb]
         co, so = self._cos_off, self._sin_off
-        for i, u in enumerate(self.active_uavs):
-            sl = slice(i * n_rays, (i + 1) * n_rays)
-            q = self._qpos[u]
-            pnt[:, sl, :2] = q[:, None, :2]
-            # direction yaw + offset, by the angle-sum rule (2 trig calls a UAV, not 2 a ray)
-            c, s_ = np.cos(q[:, 2:3]), np.sin(q[:, 2:3])
-            np.subtract(c * co, s_ * so, out=vec[:, sl, 0])
-            np.add(s_ * co, c * so, out=vec[:, sl, 1])
+        n_uav = poses.shape[1]
+        # every UAV's rays at once: (B, U, n_rays, 3) views of the ray buffers
+        pnt_u, vec_u = pnt.reshape(nb, n_uav, n_rays, 3), vec.reshape(nb, n_uav, n_rays, 3)
+        pnt_u[..., :2] = poses[:, :, None, :2]
+        # direction yaw + offset, by the angle-sum rule (2 trig calls a UAV, not 2 a ray)
+        yaw = np.ascontiguousarray(poses[:, :, 2:3])
+        c, s_ = np.cos(yaw), np.sin(yaw)
+        np.subtract(c * co, s_ * so, out=vec_u[..., 0])
+        np.add(s_ * co, c * so, out=vec_u[..., 1])
+        self._show(slice(None), hulls=True)
         with self._in_mujoco("rays"):
             dist, _ = self._sense.ray(pnt, vec, bodyexclude=self._exclude, ids=call_ids)
-        return {u: dist[:, i * n_rays : (i + 1) * n_rays] for i, u in enumerate(self.active_uavs)}
+        return dist.reshape(nb, n_uav, n_rays)
 
-    def _cull(self) -> None:
-        """Switch off, per world, the geoms beyond every active UAV's lidar range."""
-        nb = len(self._ids)
+    def _cast_split(self, nb: int, call_ids: np.ndarray | None) -> np.ndarray:
+        """The rangefinders where several defenders fly: the attacker's readings from a pass
+        with the defender hulls it may see, the defenders' from one without (a defender's
+        lidar sees no UAV, §12), as the single env does."""
+        with self._in_mujoco("rays"):
+            self._sense.forward(call_ids, stage=_STAGE_POS)
+        sd = self._sensordata[:nb]
+        out = {"attacker": sd[:, self._sensor_adr["attacker"]].copy()}
+        self._show(slice(None), hulls=False)
+        with self._in_mujoco("rays"):
+            self._sense.forward(call_ids, stage=_STAGE_POS)
+        sd = self._sensordata[:nb]
+        out.update({u: sd[:, self._sensor_adr[u]] for u in self.active_uavs[1:]})
+        return np.stack([out[u] for u in self.active_uavs], axis=1)
+
+    def _cull(self, poses: np.ndarray) -> None:
+        """Which geoms each active UAV's rays can reach within its lidar range, per world.
+
+        ``poses``: ``(B, U, 3)`` the active UAVs' (x, y, yaw), in :attr:`active_uavs` order.
+        Sets ``_near`` ``(B, U, n_obstacles)``, ``_near_walls`` ``(B, U, 4)`` and
+        ``_near_hulls`` ``(B, n_hulls)`` (a hull in the attacker's reach, of a defender still
+        flying); :meth:`_show` switches the geoms on for a call.
+        """
         a = self.config.arena
-        near = np.zeros((nb, len(self._radii)), dtype=bool)
-        walls = np.zeros((nb, 4), dtype=bool)
-        self._d2 = {}
-        for u in self.active_uavs:
-            q = self._qpos[u]
-            dx = self._ox - q[:, 0:1]
-            dy = self._oy - q[:, 1:2]
-            d2 = dx * dx + dy * dy
-            self._d2[u] = d2
-            near |= d2 <= self._reach2[u]
-            reach = self._limits[u].lidar_range + _CULL_MARGIN_KM
-            walls[:, 0] |= q[:, 0] - a.x_min_km <= reach
-            walls[:, 1] |= a.x_max_km - q[:, 0] <= reach
-            walls[:, 2] |= q[:, 1] - a.y_min_km <= reach
-            walls[:, 3] |= a.y_max_km - q[:, 1] <= reach
+        x, y = poses[:, :, 0:1], poses[:, :, 1:2]
+        dx = self._ox[:, None, :] - x
+        dy = self._oy[:, None, :] - y
+        d2 = dx * dx + dy * dy  # (B, U, n_obstacles)
+        self._d2 = d2
+        self._near = d2 <= self._reach2_u
+        reach = self._reach_u
+        x, y = x[:, :, 0], y[:, :, 0]
+        self._near_walls = np.stack(
+            [
+                x - a.x_min_km <= reach,
+                a.x_max_km - x <= reach,
+                y - a.y_min_km <= reach,
+                a.y_max_km - y <= reach,
+            ],
+            axis=2,
+        )
+        hulls = []
+        for u, _, r in self._hulls:  # a crashed defender's hull is gone (§12)
+            reach_h = self._limits["attacker"].lidar_range + r + _CULL_MARGIN_KM
+            d = self._qpos["attacker"][:, :2] - self._qpos[u][:, :2]
+            near_hull = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] <= reach_h * reach_h
+            hulls.append(near_hull & self._alive_c[u] if self._team else near_hull)
+        self._near_hulls = np.stack(hulls, axis=1) if hulls else None
+
+    def _show(self, cols: slice | np.ndarray, hulls: bool) -> None:
+        """Switch on, per world, the geoms in reach of the UAVs ``cols`` (columns of
+        :attr:`active_uavs`), the rest off (alpha 0, which rays skip); the defender hulls in
+        the attacker's reach when ``hulls``, else none. Every reading a switched-off geom
+        could give is at or beyond the range, i.e. "free", so the free fractions are exactly
+        unchanged."""
+        nb = len(self._ids)
         alpha = self._rgba[:nb, :, 3]
-        alpha[:, self._obstacle_geoms] = near
-        alpha[:, self._wall_geoms] = walls
-        if self._hull is not None:
-            g, r = self._hull
-            reach = self._limits["attacker"].lidar_range + r + _CULL_MARGIN_KM
-            d = self._qpos["attacker"][:, :2] - self._qpos["defender"][:, :2]
-            alpha[:, g] = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] <= reach * reach
+        alpha[:, self._obstacle_geoms] = np.any(self._near[:, cols], axis=1)
+        alpha[:, self._wall_geoms] = np.any(self._near_walls[:, cols], axis=1)
+        if self._near_hulls is not None:
+            alpha[:, self._hull_geoms] = self._near_hulls if hulls else False
 
     def _refresh(self) -> None:
-        """Rays, readouts and 11-number states of the active worlds (:func:`rules.observe`)."""
+        """Rays, readouts and 11-number states of the active worlds (:func:`rules.observe_uavs`
+        on every UAV at once: arrays ``(B, U, ...)``)."""
         dist = self._cast()
-        self._pos, self._heading, self._speed, self._frac = {}, {}, {}, {}
+        uavs = self.active_uavs
+        poses = self._poses
+        vel = np.stack([self._qvel[u] for u in uavs], axis=1)
         lidar = self.config.lidar
         key = None
         if lidar.noisy:  # each world's stream: (noise seed, episode label, step), §3.9
             ids = self._ids
             key = rules.stream_key(self.noise_seeds[ids], self.episode[ids], self._steps_c)
-        for u in self.active_uavs:
-            q, qv = self._qpos[u], self._qvel[u]
-            self._pos[u] = q[:, :2]
-            self._heading[u] = rules.wrap_heading(q[:, 2])
-            self._speed[u] = np.hypot(qv[:, 0], qv[:, 1])
-            self._frac[u] = rules.measured_fractions(
-                dist[u], self._limits[u].lidar_range, lidar, key, names.uav_index(u)
-            )
-        self._observed = rules.observe(
-            self._pos, self._heading, self._speed, self._frac, self._offsets, self.config
+        pos = poses[:, :, :2]
+        self._heading_u = rules.wrap_heading(poses[:, :, 2])
+        self._speed_u = np.hypot(vel[:, :, 0], vel[:, :, 1])
+        self._frac_u = rules.measured_fractions(dist, self._range_u, lidar, key, self._uav_index)
+        self._pos = {u: pos[:, i] for i, u in enumerate(uavs)}
+        target = rules.target_position(self.config)
+        goals = np.empty_like(pos)
+        for i, u in enumerate(uavs):
+            goals[:, i] = rules.goal_position(u, self._pos, target)
+        self._observed_u = rules.observe_uavs(
+            pos,
+            self._heading_u,
+            self._speed_u,
+            self._frac_u,
+            goals,
+            self._vmax_u,
+            self._offsets,
+            self.config,
         )
-        self._state = {u: o.state for u, o in self._observed.items()}
+        state = self._observed_u.state
+        self._state = {u: state[:, i] for i, u in enumerate(uavs)}
+
+    def _compose(self) -> dict[str, np.ndarray]:
+        """The observations of the current states (:func:`rules.defender_observations`: a
+        defender's team part masks the crashed team-mates, §12), compact rows."""
+        out = dict(self._state)
+        if self._team:
+            cols = self._defender_cols
+            flying = np.stack([self._alive_c[d] for d in self.defenders], axis=1)
+            obs = rules.defender_observations(
+                self._observed_u.state[:, cols], self._poses[:, cols, :2], flying, self.config
+            )
+            out.update({d: obs[:, i] for i, d in enumerate(self.defenders)})
+        return out
 
     def _actions(self, actions: Any) -> dict[str, np.ndarray]:
         nb = len(self._ids)
@@ -716,6 +893,15 @@ class BatchEnv:
                     "pass actions as a dict {uav: (B, 2) array}"
                 )
             actions = {self.learner: actions}
+        if len(self.learners) > 1 and self.learner in actions:  # (B, N, 2): every defender
+            rows = np.asarray(actions[self.learner], dtype=float)
+            n = len(self.learners)
+            if rows.shape[1:] != (n, 2):
+                raise ValueError(
+                    f"{self.learner} actions have shape {rows.shape}: expected ({nb}, {n}, 2) "
+                    f"or ({self.n_worlds}, {n}, 2), a row per defender"
+                )
+            actions = {u: rows[:, i] for i, u in enumerate(self.learners)}
         out = {}
         for u in self.learners:
             if u not in actions:
@@ -731,8 +917,7 @@ class BatchEnv:
                     f"worlds or ({self.n_worlds}, 2)"
                 )
             out[u] = a
-        for u, policy in self.opponents.items():
-            out[u] = np.asarray(policy(self._state[u].copy()), dtype=float).reshape(nb, 2)
+        out.update(fly_policies(self.opponents, self._obs, 4 + self.config.lidar.n_rays))
         for u, a in out.items():
             if not np.isfinite(a).all():
                 rows = self._ids[~np.isfinite(a).all(axis=1)]
@@ -745,20 +930,23 @@ class BatchEnv:
         ``actions``: ``(B, 2)`` rows for :attr:`active_ids` (or ``(N, 2)``), or ``{uav: ...}``.
         """
         ids = self._ids
-        rewards, code = self._advance(actions)
+        rewards, code, interceptor = self._advance(actions)
+        for d in self.defenders:
+            self.alive[d][ids] = self._alive_c[d]
         for u in self.active_uavs:
-            self._obs_full[u][ids] = self._state[u]
-            self.returns[u][ids] = self._ret_c[u]
+            self._obs_full[u][ids] = self._obs[u]
+        for i, u in enumerate(self.active_uavs):
+            self.returns[u][ids] = self._ret_c[:, i]
             for t in REWARD_TERMS:
-                self.term_returns[u][t][ids] = self._terms_c[u][t]
+                self.term_returns[u][t][ids] = self._terms_c[t][:, i]
         self.steps[ids] = self._steps_c
         reward_full = {}
         for u in self.learners:
             full = np.zeros(self.n_worlds)
             full[ids] = rewards[u]
             reward_full[u] = full
-        self._finish(code)
-        reward = reward_full[self.learner] if self.learner else reward_full
+        self._finish(code, interceptor)
+        reward = reward_full[self.learners[0]] if len(self.learners) == 1 else reward_full
         return BatchStep(self.observation(), reward, self.done.copy(), self.outcome.copy())
 
     def step_compact(self, actions: Any) -> CompactStep:
@@ -769,83 +957,106 @@ class BatchEnv:
         ``actions`` as :meth:`step`. Returns the rows of the worlds active before the step.
         """
         ids = self._ids
-        rewards, code = self._advance(actions)
-        self._finish(code)
-        return CompactStep(ids, rewards, code)
+        rewards, code, interceptor = self._advance(actions)
+        self._finish(code, interceptor)
+        return CompactStep(ids, rewards, code, interceptor)
 
     def states(self) -> dict[str, np.ndarray]:
-        """``{uav: (B, 11)}`` read-only views of the active worlds' states (no copy)."""
+        """``{uav: (B, n)}`` read-only views of the active worlds' observations (no copy)."""
         out = {}
-        for u, s in self._state.items():
+        for u, s in self._obs.items():
             v = s.view()
             v.flags.writeable = False
             out[u] = v
         return out
 
-    def _advance(self, actions: Any) -> tuple[dict[str, np.ndarray], np.ndarray]:
-        """Step the active worlds; returns their rewards and outcome codes (compact rows)."""
+    def _advance(self, actions: Any) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+        """Step the active worlds; returns their rewards, outcome codes and interceptors
+        (compact rows)."""
         if len(self._ids) == 0:
             raise RuntimeError("every world is done: call reset()")
         acts = self._actions(actions)
-        accel, turn = {}, {}
-        for u in self.active_uavs:
-            lim = self._limits[u]
-            accel[u], turn[u] = rules.scale_action(acts[u], lim.accel_max, lim.turn_max)
+        uavs = self.active_uavs
+        u_all = np.stack([acts[u] for u in uavs], axis=1)  # (B, U, 2)
+        accel, turn = rules.scale_action(u_all, self._accel_u, self._turn_u)
         if self.model_name == "dynamic":
-            self._dyn_advance(accel, turn)
+            self._dyn_advance(
+                {u: accel[:, i] for i, u in enumerate(uavs)},
+                {u: turn[:, i] for i, u in enumerate(uavs)},
+            )
         else:
-            for u in self.active_uavs:
-                lim = self._limits[u]
-                # as KinematicModel.advance and UavPhysics.write_state
-                x, y, hd, v = kinematic_step(
-                    self._qpos[u][:, 0],
-                    self._qpos[u][:, 1],
-                    self._heading[u],
-                    self._speed[u],
-                    accel[u],
-                    turn[u],
-                    self._dt,
-                    lim.speed_max,
-                    lim.accel_max,
-                    lim.turn_max,
-                )
-                q = np.empty((len(x), 3))
-                q[:, 0], q[:, 1], q[:, 2] = x, y, hd
-                qv = np.empty((len(x), 3))
-                qv[:, 0], qv[:, 1] = v * np.cos(hd), v * np.sin(hd)
-                qv[:, 2] = turn[u]
-                self._qpos[u], self._qvel[u] = q, qv
+            # as KinematicModel.advance and UavPhysics.write_state
+            poses = self._poses
+            x, y, hd, v = kinematic_step(
+                poses[:, :, 0],
+                poses[:, :, 1],
+                self._heading_u,
+                self._speed_u,
+                accel,
+                turn,
+                self._dt,
+                self._vmax_u,
+                self._accel_u,
+                self._turn_u,
+            )
+            q = np.stack([x, y, hd], axis=-1)
+            qv = np.stack([v * np.cos(hd), v * np.sin(hd), turn], axis=-1)
+            for i, u in enumerate(uavs):
+                self._qpos[u], self._qvel[u] = q[:, i], qv[:, i]
         self._steps_c += 1
         self._refresh()
         # broadphase of the obstacle test: the rows with a centre within radius + margin
-        maybe_hit = {u: np.any(self._d2[u] <= self._hit2, axis=1) for u in self.active_uavs}
-        code = rules.event_code(
-            self._pos, self._obstacles, self.config, self.early_end, self._steps_c, maybe_hit
+        maybe = np.any(self._d2 <= self._hit2, axis=2)
+        maybe_hit = {u: maybe[:, i] for i, u in enumerate(uavs)}
+        alive = self._alive_c  # the defenders flying before this step
+        ev = rules.events(
+            self._pos,
+            self._obstacles,
+            self.config,
+            self.early_end,
+            self._steps_c,
+            maybe_hit,
+            alive if self._team else None,
         )
+        code = ev.code
         w = self.config.reward
-        sparse = dict(zip(names.UAVS, rules.sparse_rewards(code, w), strict=True))
-        rewards = {}
-        for u in self.active_uavs:
-            o = self._observed[u]
-            rr = rules.reward(
-                self._goal_distance[u],
-                o.goal_distance,
-                self._frac[u],
-                self._speed[u],
-                self._limits[u].speed_max,
-                o.optimal_offset,
-                sparse[u],
-                w,
-            )
-            self._goal_distance[u] = o.goal_distance
-            rewards[u] = rr.total
-            self._ret_c[u] += rr.total
-            terms = self._terms_c[u]
-            for t in REWARD_TERMS:
-                terms[t] += rr.parts[t]
-        return rewards, code
+        sparse = rules.team_sparse_rewards(ev, alive, w)
+        o = self._observed_u
+        rr = rules.reward(
+            self._goal_distance_u,
+            o.goal_distance,
+            self._frac_u,
+            self._speed_u,
+            self._vmax_u,
+            o.optimal_offset,
+            np.stack([sparse[u] for u in uavs], axis=1),
+            w,
+        )
+        self._goal_distance_u = o.goal_distance
+        total, parts = rr.total, rr.parts
+        all_alive = not self._team or all(a.all() for a in alive.values())
+        if not all_alive:  # a crashed defender earns nothing more (§12)
+            live = np.stack([alive.get(u, np.ones(len(code), bool)) for u in uavs], axis=1)
+            total = np.where(live, total, 0.0)
+            parts = {t: np.where(live, p, 0.0) for t, p in parts.items()}
+        self._ret_c += total
+        for t in REWARD_TERMS:
+            self._terms_c[t] += parts[t]
+        rewards = {u: total[:, i] for i, u in enumerate(uavs)}
+        if self._team:
+            self._alive_c = {d: alive[d] & ~ev.crashed[d] for d in self.defenders}
+            new = self._compose()
+            if not all_alive:  # a crashed defender's observation stays its last
+                new = {
+                    u: np.where(alive[u][:, None], o, self._obs[u]) if u in alive else o
+                    for u, o in new.items()
+                }
+            self._obs = new
+        else:
+            self._obs = dict(self._state)
+        return rewards, code, ev.interceptor
 
-    def _finish(self, code: np.ndarray) -> None:
+    def _finish(self, code: np.ndarray, interceptor: np.ndarray) -> None:
         """Record the worlds that ended in the full arrays and drop them from the compact ones."""
         finished = code != RUNNING
         if not finished.any():
@@ -854,13 +1065,21 @@ class BatchEnv:
         self.outcome[ids] = code[finished]
         self.done[ids] = True
         self.steps[ids] = self._steps_c[finished]
-        for u in self.active_uavs:
-            self.returns[u][ids] = self._ret_c[u][finished]
-            self._obs_full[u][ids] = self._state[u][finished]
+        self.interceptor[ids] = interceptor[finished]
+        if self._team:
+            for d in self.defenders:
+                self.alive[d][ids] = self._alive_c[d][finished]
+        for i, u in enumerate(self.active_uavs):
+            self.returns[u][ids] = self._ret_c[finished, i]
+            self._obs_full[u][ids] = self._obs[u][finished]
             for t in REWARD_TERMS:
-                self.term_returns[u][t][ids] = self._terms_c[u][t][finished]
-                self._terms_c[u][t] = self._terms_c[u][t][~finished]
+                self.term_returns[u][t][ids] = self._terms_c[t][finished, i]
         keep = ~finished
+        self._ret_c = self._ret_c[keep]
+        self._terms_c = {t: v[keep] for t, v in self._terms_c.items()}
+        self._goal_distance_u = self._goal_distance_u[keep]
+        self._heading_u, self._speed_u = self._heading_u[keep], self._speed_u[keep]
+        self._poses = self._poses[keep]
         self._ids = self._ids[keep]
         self._obstacles = self._obstacles[keep]
         self._mocap = self._mocap[keep]
@@ -873,16 +1092,39 @@ class BatchEnv:
             self._qvel,
             self._act,
             self._warm,
-            self._goal_distance,
-            self._heading,
-            self._speed,
             self._state,
-            self._ret_c,
+            self._obs,
+            self._alive_c,
         ):
             for u in list(store):
                 store[u] = store[u][keep]
         # keep active world i in sensing simulation i
         self._sense_mocap[: len(self._ids)] = self._mocap
+
+
+def fly_policies(
+    policies: Mapping[str, Policy], obs: Mapping[str, np.ndarray], state_size: int
+) -> dict[str, np.ndarray]:
+    """Actions ``{uav: (B, 2)}`` of frozen policies on the UAVs' observations ``{uav: (B, n)}``.
+
+    UAVs that share a policy (the N defenders of a side) are flown by one call on their rows
+    stacked; each policy gets its ``obs_dim`` first numbers of an observation, or the
+    ``state_size``-number state (:func:`uavmj.tasks.task.frozen_action`).
+    """
+    groups: dict[int, list[str]] = {}
+    for u, p in policies.items():
+        groups.setdefault(id(p), []).append(u)
+    out = {}
+    for uavs in groups.values():
+        policy = policies[uavs[0]]
+        n = getattr(policy, "obs_dim", state_size)
+        rows = [np.ascontiguousarray(obs[u][:, :n]) for u in uavs]
+        x = rows[0] if len(rows) == 1 else np.concatenate(rows)
+        a = np.asarray(policy(x), dtype=float).reshape(len(x), 2)
+        nb = len(rows[0])
+        for i, u in enumerate(uavs):
+            out[u] = a[i * nb : (i + 1) * nb]
+    return out
 
 
 def _as_slice(ids: np.ndarray) -> slice | np.ndarray:
@@ -892,6 +1134,5 @@ def _as_slice(ids: np.ndarray) -> slice | np.ndarray:
     return ids
 
 
-def _start_tuple(sc: Scenario, uav: str, config: Config) -> tuple[float, float, float, float]:
-    s = sc.start(uav, config)
+def _start_tuple(s: UavStart) -> tuple[float, float, float, float]:
     return (s.x, s.y, s.heading, s.speed)

@@ -27,27 +27,40 @@ DYN_DISABLE = (
 )
 
 
+#: With several defenders and ``rays="ray"``, the height (km) above the lidar plane of the
+#: plane where the sensing model holds the defender hulls and the attacker's rays fly.
+HULL_LIFT_KM = 2.0
+
+
 def sensing_model(
     config: Config,
     radii: tuple[float, ...],
     active: tuple[str, ...],
     defender_visible: bool,
     rays: str,
+    hull_lift_km: float | None = None,
 ) -> mujoco.MjModel:
     """The world MJCF with only what the rays can see (and, for ``"sensor"``, the rangefinders).
 
     Removed: inactive UAVs (parked and invisible in the single env), actuators, cameras,
     lights, the ground plane (parallel to the rays), the UAV visuals (above the ray plane) and
     the attacker's hull (never visible, docs/design.md §3.7); with ``rays="ray"`` also every UAV
-    body but a visible defender's hull, and all sites and sensors (rays are cast from the poses).
+    body but the visible defenders' hulls, and all sites and sensors (rays are cast from the
+    poses).
     Rays never hit any of these, so readings are those of the full model.
+
+    ``hull_lift_km`` (several defenders, ``rays="ray"``; docs/design.md §12): the defender hulls
+    are lifted by this much, and the obstacles and walls reach above them, so that rays cast
+    in the lifted plane (the attacker's) see obstacles, walls and hulls and rays in the lidar
+    plane (the defenders') obstacles and walls only. The geoms are vertical prisms and the rays
+    horizontal, so every distance is the one in the lidar plane.
     """
     spec = mujoco.MjSpec.from_string(world_xml(config, radii))
     keep = set(active)
     if rays == "ray":
-        keep = {"defender"} if defender_visible and "defender" in active else set()
+        keep = {u for u in active if names.side(u) == "defender"} if defender_visible else set()
     for body in list(spec.worldbody.bodies):
-        if body.name in names.UAVS and body.name not in keep:
+        if names.is_uav(body.name) and body.name not in keep:
             spec.delete(body)
     for actuator in list(spec.actuators):
         spec.delete(actuator)
@@ -67,6 +80,16 @@ def sensing_model(
             spec.delete(spec.geom(names.hull_geom(uav)))
         else:
             spec.geom(names.hull_geom(uav)).rgba[3] = 1.0 if defender_visible else 0.0
+    if hull_lift_km is not None:
+        top = config.lidar.height_km + hull_lift_km + 1.0
+        walls = [spec.geom(w) for w in names.WALLS]
+        obstacles = [spec.geom(names.obstacle_geom(k)) for k in range(len(radii))]
+        for geom in walls + obstacles:
+            half = 1 if geom.type == mujoco.mjtGeom.mjGEOM_CYLINDER else 2
+            geom.size[half] = top / 2
+            geom.pos[2] = top / 2
+        for uav in keep:
+            spec.geom(names.hull_geom(uav)).pos[2] = hull_lift_km
     # Rays read a geom's alpha from its material when it has one: drop the materials so that
     # per-world geom_rgba can switch far geoms off (BatchEnv._cull).
     for geom in spec.geoms:

@@ -9,6 +9,8 @@ Examples::
     uavmj render --stage stage1 --out renders/stage1.gif --size 320x240
     uavmj render --stage stage3 --attacker heuristic --defender shipped:stage2_defender \\
         --only-outcome intercepted --episodes 2 --split --out renders/duel.mp4 --still duel.png
+    uavmj render --stage stage3 --set defender.count=3 --defender shipped:stage2_defender \
+        --out renders/three.mp4   # each defender in its own colour (docs/design.md §12)
 """
 
 from __future__ import annotations
@@ -129,7 +131,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     o.add_argument(
         "--camera",
         default="top",
-        help="top (whole arena, orthographic) or chase:attacker / chase:defender",
+        help="top (whole arena, orthographic) or chase:attacker / chase:defender "
+        "(chase:defender_<i> with --set defender.count=N)",
     )
     o.add_argument("--no-hud", action="store_true", help="no HUD line")
     o.add_argument("--no-rays", action="store_true", help="do not draw the lidar rays")
@@ -177,8 +180,6 @@ def run(args: argparse.Namespace) -> int:
         raise RenderCommandError(f"--fps {args.fps} must be > 0")
     kind, chased = parse_camera(args.camera)
     flying = stage_spec(args.stage).flying
-    if kind == "chase" and chased not in flying:
-        raise RenderCommandError(f"--camera {args.camera}: no {chased} flies in {args.stage}")
     out = Path(args.out) if args.out else None
     if out is None and args.still is None:
         out = Path("renders") / f"{args.stage}.mp4"
@@ -191,6 +192,12 @@ def run(args: argparse.Namespace) -> int:
     if args.still is not None:
         check_out_file(args.still, "--still")
     config = _config(args)
+    uavs = stage_spec(args.stage).flying_uavs(config.defender.count)
+    if kind == "chase" and chased not in uavs:
+        raise RenderCommandError(
+            f"--camera {args.camera}: no {chased} flies in {args.stage} "
+            f"(its UAVs: {', '.join(uavs)})"
+        )
     scenario = _scenario(args, config)
     specs = {"attacker": args.attacker, "defender": args.defender}
     policies = {u: resolve_policy(specs[u], u, config) for u in flying}

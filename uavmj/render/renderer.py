@@ -9,8 +9,14 @@ it lives only in the picture, never in the model, so no ray can hit it.
 Cameras:
   ``top``: orthographic, straight down, framing the whole arena and its walls at any aspect ratio
   with a HUD band above it (the paper's Figs. 9-11).
-  ``chase:attacker`` / ``chase:defender``: perspective, behind and above one UAV, along its heading.
+  ``chase:attacker`` / ``chase:defender`` (``chase:defender_<i>`` with several defenders):
+  perspective, behind and above one UAV, along its heading.
   Any other name: that fixed camera of the model.
+
+Every UAV on the map (:meth:`~uavmj.sim.physics.UavPhysics.present_uavs`) is drawn with its
+trail, rays and, for a defender, its kill circle; each defender has its own colour
+(:func:`uavmj.sim.world.uav_rgba`). A defender that crashed and left the episode keeps its
+trail up to the crash (docs/design.md §12).
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ import numpy as np
 from uavmj.render.backend import gl_context
 from uavmj.render.trails import TrailRecorder
 from uavmj.sim import names
+from uavmj.sim.world import uav_rgba
 
 __all__ = [
     "COLORS",
@@ -141,8 +148,10 @@ def parse_camera(camera: str) -> tuple[str, str | None]:
     if camera.startswith("chase"):
         _, _, uav = camera.partition(":")
         uav = uav or "attacker"
-        if uav not in names.UAVS:
-            raise ValueError(f"camera {camera!r}: chase needs one of {', '.join(names.UAVS)}")
+        if not names.is_uav(uav):
+            raise ValueError(
+                f"camera {camera!r}: chase needs one of {', '.join(names.UAVS)} or defender_<i>"
+            )
         return "chase", uav
     return "fixed", camera
 
@@ -165,7 +174,7 @@ def _hud_fields(physics, trails: TrailRecorder | None, level: int) -> list[str]:
     parts = [f"t {t:3.0f} s"]
     if level >= 3:
         return parts
-    active = tuple(physics.active_uavs)
+    active = _shown(physics)
     if "attacker" in active:
         v, d = physics.speed("attacker") * 1000, physics.distance_to_target("attacker")
         parts.append(
@@ -175,15 +184,26 @@ def _hud_fields(physics, trails: TrailRecorder | None, level: int) -> list[str]:
                 f"A {d:4.1f} km",
             )[level]
         )
-    if "defender" in active:
-        v = physics.speed("defender") * 1000
-        text = (f"defender {v:3.0f} m/s", f"D {v:3.0f} m/s", "D")[level]
+    for uav in active:
+        if names.side(uav) != "defender":
+            continue
+        v = physics.speed(uav) * 1000
+        tag = "" if uav == "defender" else str(names.defender_index(uav))
+        full = "defender" if not tag else f"defender {tag}"
+        text = (f"{full} {v:3.0f} m/s", f"D{tag} {v:3.0f} m/s", f"D{tag}")[level]
         if "attacker" in active:
-            d = physics.distance_between_uavs()
+            d = physics.distance_between_uavs("attacker", uav)
             text += (f", {d:4.1f} km to attacker", f" {d:4.1f} km", f" {d:4.1f} km")[level]
         if level < 2 or "attacker" in active:
             parts.append(text)
     return parts
+
+
+def _shown(physics) -> tuple[str, ...]:
+    """The UAVs drawn: those on the map (a parked UAV is absent or has left, §12)."""
+    if hasattr(physics, "present_uavs"):
+        return physics.present_uavs()
+    return tuple(physics.active_uavs)
 
 
 def _outcome_label(outcome: str | None) -> str:
@@ -424,7 +444,7 @@ class SceneRenderer:
         position, its dot and every ``style.every`` steps a larger mark); returns the next step."""
         width, tick, dot = style.width_km, style.tick_km, style.dot_km
         every, z = style.every, style.z_km
-        tracks = [(self._rgba[u], trails.positions(u)) for u in trails.uavs]
+        tracks = [(self._uav_rgba(u), trails.positions(u)) for u in trails.uavs]
         n = max((len(xy) for _, xy in tracks), default=0)
         for i in range(start, n):
             for rgba, xy in tracks:
@@ -490,9 +510,17 @@ class SceneRenderer:
             self._persist_steps = self._trail_steps(drawn, self._persist_steps, style)
         self._persist_end = scene.ngeom
 
+    def _uav_rgba(self, uav: str) -> np.ndarray:
+        """A UAV's trail colour (its side's for the attacker and a lone defender)."""
+        if uav in self._rgba:
+            return self._rgba[uav]
+        rgba = np.array(uav_rgba(uav), dtype=np.float32)
+        self._rgba[uav] = rgba
+        return rgba
+
     def _draw_rays(self, physics, z: float, width_km: float) -> None:
         offsets = physics.ray_offsets()
-        for uav in physics.active_uavs:
+        for uav in _shown(physics):
             x, y = physics.position(uav)
             psi = physics.heading(uav)
             rng = physics.config.uav(uav).lidar_range_km
@@ -538,7 +566,7 @@ class SceneRenderer:
         h_ray = cfg.lidar.height_km
         cam = self._camera
         if kind == "chase":
-            if arg not in physics.active_uavs:
+            if arg not in _shown(physics):
                 raise ValueError(f"camera {camera!r}: the {arg} is not active in this episode")
             cam.type = mujoco.mjtCamera.mjCAMERA_FREE
             x, y = physics.position(arg)
@@ -595,11 +623,13 @@ class SceneRenderer:
         self._draw_persistent(physics, trails, kind, style, n_model)
         if o.rays:
             self._draw_rays(physics, z_ray, ray_w)
-        if o.kill_circle and "defender" in physics.active_uavs:
+        if o.kill_circle:
             r = cfg.target.kill_radius_km
-            self._ring(
-                physics.position("defender"), r, z_ring, ring_w, self._rgba["kill_circle"], 24
-            )
+            for uav in _shown(physics):
+                if names.side(uav) == "defender":
+                    self._ring(
+                        physics.position(uav), r, z_ring, ring_w, self._rgba["kill_circle"], 24
+                    )
         mujoco.mjr_render(self._rect, self._scene, self._con)
         if rows:
             self._draw_hud(rows, band=kind == "top")

@@ -43,7 +43,7 @@ class TrailRecorder:
 
     Args:
       physics: if given, :meth:`reset` on it at once (records the initial state).
-      uavs: record only these UAVs (default: the physics' active UAVs at each record).
+      uavs: record only these UAVs (default: the physics' UAVs on the map at each record).
 
     Attributes:
       outcome: the episode's outcome label once :meth:`finish` was called, else None.
@@ -72,8 +72,13 @@ class TrailRecorder:
         self.record(physics)
 
     def record(self, physics) -> None:
-        """Append the current pose of each active UAV (call after every control step)."""
-        for uav in physics.active_uavs:
+        """Append the current pose of each UAV on the map (call after every control step).
+
+        The UAVs on the map are those not parked (:meth:`UavPhysics.present_uavs`): a
+        defender that crashed and left the episode keeps the trail up to its crash.
+        """
+        present = physics.present_uavs() if hasattr(physics, "present_uavs") else None
+        for uav in present if present is not None else physics.active_uavs:
             if self._only is not None and uav not in self._only:
                 continue
             x, y = physics.position(uav)
@@ -87,8 +92,8 @@ class TrailRecorder:
 
     @property
     def uavs(self) -> tuple[str, ...]:
-        """The UAVs with a trail, in :data:`uavmj.sim.names.UAVS` order."""
-        return tuple(u for u in names.UAVS if u in self._tracks)
+        """The UAVs with a trail, the attacker first, then the defenders in order."""
+        return tuple(sorted(self._tracks, key=names.uav_index))
 
     @property
     def time_s(self) -> float:

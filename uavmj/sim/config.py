@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from uavmj.sim import names
 from uavmj.sim.atomic import atomic_write_text
 
 __all__ = [
@@ -23,6 +24,7 @@ __all__ = [
     "ConfigError",
     "Config",
     "DDPGConfig",
+    "DefenderConfig",
     "DynamicsConfig",
     "LidarConfig",
     "ObstacleConfig",
@@ -233,12 +235,36 @@ class UavConfig(_Validated):
     _prefix = "uav."
 
 
+@dataclass(frozen=True)
+class DefenderConfig(UavConfig):
+    """The defenders' limits, lidar range, start and size (Table 3), and how many fly
+    (docs/design.md §12); every defender has the same limits."""
+
+    count: int = _f(
+        1, 1, names.MAX_DEFENDERS, doc="defenders in the world (the paper: 1; docs/design.md §12)"
+    )
+    spread_deg: float = _f(
+        30.0,
+        0.0,
+        180.0,
+        doc="with several defenders: angle between neighbours' starts on the arc through the "
+        "start around the target centre",
+    )
+    team_obs: bool = _f(
+        True,
+        doc="with several defenders: each one's observation appends its team-mates' relative "
+        "positions to its own 11 numbers",
+    )
+
+    _prefix = "defender."
+
+
 def _attacker() -> UavConfig:
     return UavConfig()
 
 
-def _defender() -> UavConfig:
-    return UavConfig(
+def _defender() -> DefenderConfig:
+    return DefenderConfig(
         max_speed_kmps=0.30,
         max_turn_rate_radps=math.pi / 22.6,
         lidar_range_km=8.0,
@@ -404,7 +430,7 @@ class Config(_Validated):
     arena: ArenaConfig = field(default_factory=ArenaConfig)
     obstacles: ObstacleConfig = field(default_factory=ObstacleConfig)
     attacker: UavConfig = field(default_factory=_attacker)
-    defender: UavConfig = field(default_factory=_defender)
+    defender: DefenderConfig = field(default_factory=_defender)
     lidar: LidarConfig = field(default_factory=LidarConfig)
     target: TargetConfig = field(default_factory=TargetConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
@@ -413,21 +439,56 @@ class Config(_Validated):
     ddpg: DDPGConfig = field(default_factory=DDPGConfig)
 
     def uav(self, name: str) -> UavConfig:
-        """The :class:`UavConfig` of ``"attacker"`` or ``"defender"``."""
-        if name not in UAV_NAMES:
-            raise ConfigError(f"uav = {name!r} is not allowed: one of 'attacker', 'defender'")
-        return getattr(self, name)
+        """The :class:`UavConfig` of a UAV: ``"attacker"``, or any defender (``"defender"``,
+        ``"defender_<i>"``: they share the ``defender`` section)."""
+        try:
+            return getattr(self, names.side(name))
+        except (ValueError, AttributeError):
+            raise ConfigError(
+                f"uav = {name!r} is not allowed: one of 'attacker', 'defender', 'defender_<i>'"
+            ) from None
+
+    @property
+    def uavs(self) -> tuple[str, ...]:
+        """Every UAV of this config's world: the attacker, then ``defender.count`` defenders."""
+        return names.world_uavs(self.defender.count)
+
+    @property
+    def defenders(self) -> tuple[str, ...]:
+        """The defender names of this config's world (``names.defenders(defender.count)``)."""
+        return names.defenders(self.defender.count)
+
+    def defender_start(self, index: int) -> tuple[float, float, float]:
+        """The default start ``(x_km, y_km, heading_rad)`` of defender ``index`` (§12).
+
+        One defender starts at ``defender.start_x_km, start_y_km``. N defenders stand on the
+        arc through that point around the target centre, ``defender.spread_deg`` apart and
+        centred on it (defender i turned by ``(i - (N - 1) / 2) * spread_deg``, counter-
+        clockwise), all with the configured heading; an odd count keeps the middle one on the
+        configured start exactly.
+        """
+        d = self.defender
+        turn = math.radians((index - (d.count - 1) / 2) * d.spread_deg)
+        if turn == 0.0:
+            return d.start_x_km, d.start_y_km, d.start_heading_rad
+        tx, ty = self.target.x_km, self.target.y_km
+        rx, ry = d.start_x_km - tx, d.start_y_km - ty
+        c, s = math.cos(turn), math.sin(turn)
+        return tx + c * rx - s * ry, ty + s * rx + c * ry, d.start_heading_rad
 
     def _check_relations(self) -> None:
         a = self.arena
-        for name in UAV_NAMES:
-            u = self.uav(name)
-            if not (
-                a.x_min_km < u.start_x_km < a.x_max_km and a.y_min_km < u.start_y_km < a.y_max_km
-            ):
+        starts = [("attacker", (self.attacker.start_x_km, self.attacker.start_y_km), "")]
+        for i in range(self.defender.count):
+            x, y, _ = self.defender_start(i)
+            how = f" (defender {i} of defender.count = {self.defender.count} on the arc of "
+            how += f"defender.spread_deg = {self.defender.spread_deg:g})"
+            starts.append(("defender", (x, y), how if self.defender.count > 1 else ""))
+        for name, (x, y), how in starts:
+            if not (a.x_min_km < x < a.x_max_km and a.y_min_km < y < a.y_max_km):
                 raise ConfigError(
-                    f"{name}.start_x_km/start_y_km = ({u.start_x_km}, {u.start_y_km}) must lie "
-                    f"inside the arena ({a.x_min_km}, {a.x_max_km}) x ({a.y_min_km}, {a.y_max_km})"
+                    f"{name}.start_x_km/start_y_km = ({x}, {y}){how} must lie inside the "
+                    f"arena ({a.x_min_km}, {a.x_max_km}) x ({a.y_min_km}, {a.y_max_km})"
                 )
 
 
@@ -439,7 +500,7 @@ def _section_type(name: str) -> type:
         "arena": ArenaConfig,
         "obstacles": ObstacleConfig,
         "attacker": UavConfig,
-        "defender": UavConfig,
+        "defender": DefenderConfig,
         "lidar": LidarConfig,
         "target": TargetConfig,
         "reward": RewardConfig,

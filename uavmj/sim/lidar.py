@@ -110,31 +110,35 @@ def stream_key(*words: np.ndarray | int) -> np.ndarray:
         return np.asarray(_mix64(k), dtype=np.uint64)
 
 
-def stream_uniforms(key: np.ndarray, uav_index: int, n_rays: int) -> np.ndarray:
+def stream_uniforms(key: np.ndarray, uav_index: int | np.ndarray, n_rays: int) -> np.ndarray:
     """``(..., n_rays, 3)`` uniforms in [0, 1) for the rays of UAV ``uav_index`` under ``key``
-    ``(...)``; different UAVs and rays of one key draw different numbers."""
+    ``(...)``; different UAVs and rays of one key draw different numbers. With ``uav_index``
+    an ``(U,)`` array (UAVs stacked on an axis), ``(..., U, n_rays, 3)``."""
     key = np.asarray(key, dtype=np.uint64)
-    base = (np.arange(n_rays, dtype=np.uint64) + np.uint64(uav_index * n_rays)) * np.uint64(_DRAWS)
-    ctr = base[:, None] + np.arange(1, _DRAWS + 1, dtype=np.uint64)
+    idx = np.asarray(uav_index, dtype=np.uint64)
+    rays = np.arange(n_rays, dtype=np.uint64)
+    base = (rays + idx[..., None] * np.uint64(n_rays)) * np.uint64(_DRAWS)
+    ctr = base[..., None] + np.arange(1, _DRAWS + 1, dtype=np.uint64)
     with np.errstate(over="ignore"):
-        bits = _mix64(key[..., None, None] + ctr * _GOLDEN)
+        bits = _mix64(key.reshape(key.shape + (1,) * ctr.ndim) + ctr * _GOLDEN)
     return (bits >> np.uint64(11)).astype(float) * 2.0**-53
 
 
 def measured_distances(
     distances_km: np.ndarray,
-    range_km: float,
+    range_km: float | np.ndarray,
     noise_std_km: float,
     dropout_prob: float,
     key: np.ndarray,
-    uav_index: int,
+    uav_index: int | np.ndarray,
 ) -> np.ndarray:
     """What a noisy lidar reads for true distances ``(..., n_rays)`` (docs/design.md §3.9).
 
     A hit (``0 <= d < range``) gets Gaussian noise of ``noise_std_km``, clipped to
     ``[0, range]``; a miss has no echo to perturb and stays as it is. Then each ray, hit or not,
     reads "nothing hit" (the range) with probability ``dropout_prob``. The draws come from
-    :func:`stream_uniforms` of ``key`` ``(...)`` (one key per world and step).
+    :func:`stream_uniforms` of ``key`` ``(...)`` (one key per world and step); with UAVs
+    stacked (``(..., U, n_rays)``), ``uav_index`` and ``range_km`` are ``(U,)`` and ``(U, 1)``.
     """
     d = np.asarray(distances_km, dtype=float)
     u = stream_uniforms(key, uav_index, d.shape[-1])
@@ -150,10 +154,10 @@ def measured_distances(
 
 def measured_fractions(
     distances_km: np.ndarray,
-    range_km: float,
+    range_km: float | np.ndarray,
     lidar: LidarConfig,
     key: np.ndarray | None = None,
-    uav_index: int = 0,
+    uav_index: int | np.ndarray = 0,
 ) -> np.ndarray:
     """Free fractions ``(..., n_rays)`` as the UAV's lidar reports them: the true distances
     through :func:`measured_distances` when ``lidar`` is noisy (then ``key`` is required), then

@@ -1,9 +1,11 @@
 """A dm_control ``Physics`` with named UAV readouts; the only code that knows qpos indices.
 
-Readouts take ``uav`` = ``"attacker"`` or ``"defender"``: :meth:`UavPhysics.position` (km),
+Readouts take a UAV name of the world (``"attacker"``, ``"defender"``, or ``"defender_<i>"`` with
+several defenders, :attr:`UavPhysics.uavs`): :meth:`UavPhysics.position` (km),
 :meth:`~UavPhysics.heading` (rad in [0, 2 pi)), :meth:`~UavPhysics.speed` (km/s),
 :meth:`~UavPhysics.rays` (fractions of the lidar range). ``physics.step()`` advances the active
-UAVs with the configured :class:`~uavmj.sim.models.UavModel`.
+UAVs with the configured :class:`~uavmj.sim.models.UavModel`; a crashed defender is
+:meth:`~UavPhysics.park`-ed (docs/design.md §12).
 """
 
 from __future__ import annotations
@@ -24,6 +26,11 @@ from uavmj.sim.models import UavModel, make_model, scale_action
 from uavmj.sim.world import lidar_offsets_rad, world_xml
 
 __all__ = ["UavPhysics", "make_physics"]
+
+#: Parked UAVs wait this far beyond the arena's top-right corner (km), each in its own slot.
+_PARK_KM = 50.0
+#: A UAV within this of the arena (km) is on the map (:meth:`UavPhysics.present_uavs`).
+_PRESENT_MARGIN_KM = 10.0
 
 
 @dataclass(frozen=True)
@@ -66,8 +73,16 @@ class UavPhysics(dm_mujoco.Physics):
     def _reload_from_data(self, data) -> None:
         super()._reload_from_data(data)
         model = self.model.ptr
-        n_rays = model.nsensor // len(names.UAVS)
-        self._uav_index = {u: _index(model, u, n_rays) for u in names.UAVS}
+        found = [model.body(i).name for i in range(model.nbody)]
+        #: every UAV of this world, the attacker first (names.world_uavs)
+        self.uavs = tuple(sorted((b for b in found if names.is_uav(b)), key=names.uav_index))
+        self.defenders = tuple(u for u in self.uavs if names.side(u) == "defender")
+        n_rays = model.nsensor // len(self.uavs)
+        self._uav_index = {u: _index(model, u, n_rays) for u in self.uavs}
+        self._hull_ids = np.array([self._uav_index[u].hull for u in self.defenders], dtype=int)
+        self._attacker_sensors = self._uav_index["attacker"].sensors
+        # whether another lidar may see each hull (set_lidar_visible); a parked UAV is hidden
+        self._seen = {u: bool(model.geom_rgba[self._uav_index[u].hull, 3] > 0) for u in self.uavs}
         self._obstacle_geoms = np.array(
             [model.geom(names.obstacle_geom(k)).id for k in range(model.nmocap)], dtype=int
         )
@@ -76,6 +91,7 @@ class UavPhysics(dm_mujoco.Physics):
     def copy(self, share_model: bool = False) -> UavPhysics:
         new = super().copy(share_model=share_model)
         new.config, new.uav_model, new.active_uavs = self.config, self.uav_model, self.active_uavs
+        new._seen = dict(self._seen)
         return new
 
     # ----------------------------------------------------------------- readouts
@@ -131,9 +147,23 @@ class UavPhysics(dm_mujoco.Physics):
         """Distance from the UAV to the target centre, km."""
         return float(geometry.distance(self.position(uav), self.target_km()))
 
-    def distance_between_uavs(self) -> float:
-        """Distance between attacker and defender, km."""
-        return float(geometry.distance(self.position("attacker"), self.position("defender")))
+    def distance_between_uavs(self, a: str = "attacker", b: str | None = None) -> float:
+        """Distance between two UAVs (default: the attacker and the first defender), km."""
+        b = b or self.defenders[0]
+        return float(geometry.distance(self.position(a), self.position(b)))
+
+    def present_uavs(self) -> tuple[str, ...]:
+        """The UAVs on the map (within 10 km of the arena): not parked (absent from the stage, or
+        a defender that crashed and left, docs/design.md §12). Read from the pose alone, so that
+        a replayed state shows who was flying then."""
+        a = self.config.arena
+        m = _PRESENT_MARGIN_KM
+        out = []
+        for u in self.uavs:
+            x, y = self.data.qpos[self._uav_index[u].qpos[:2]]
+            if a.x_min_km - m <= x <= a.x_max_km + m and a.y_min_km - m <= y <= a.y_max_km + m:
+                out.append(u)
+        return tuple(out)
 
     def out_of_bounds(self, uav: str) -> bool:
         """Paper eq. 9, R_1: on or beyond the arena boundary."""
@@ -189,7 +219,11 @@ class UavPhysics(dm_mujoco.Physics):
         self.set_command(uav, *scale_action(u, cfg.max_accel_kmps2, cfg.max_turn_rate_radps))
 
     def set_lidar_visible(self, uav: str, visible: bool) -> None:
-        """Whether the other UAV's lidar sees this UAV's hull (rays skip alpha-0 geoms)."""
+        """Whether the other UAV's lidar sees this UAV's hull (rays skip alpha-0 geoms).
+
+        A parked UAV's hull is hidden whatever this says (:meth:`update_sensors`).
+        """
+        self._seen[uav] = bool(visible)
         self.model.geom_rgba[self._uav_index[uav].hull, 3] = 1.0 if visible else 0.0
 
     def lidar_visible(self, uav: str) -> bool:
@@ -197,17 +231,28 @@ class UavPhysics(dm_mujoco.Physics):
 
     def set_active(self, uavs: tuple[str, ...]) -> None:
         """Only these UAVs fly; the others are parked outside the arena, hidden from rays."""
-        self.active_uavs = tuple(u for u in names.UAVS if u in uavs)
-        a = self.config.arena
-        for k, uav in enumerate(names.UAVS):
+        self.active_uavs = tuple(u for u in self.uavs if u in uavs)
+        for uav in self.uavs:
             if uav not in self.active_uavs:
-                self.set_pose(uav, a.x_max_km + 50.0 + 10.0 * k, a.y_max_km + 50.0, 0.0, 0.0)
+                self._park_pose(uav)
                 self.set_lidar_visible(uav, False)
+
+    def _park_pose(self, uav: str) -> None:
+        a = self.config.arena
+        k = names.uav_index(uav)
+        self.set_pose(uav, a.x_max_km + _PARK_KM + 10.0 * k, a.y_max_km + _PARK_KM, 0.0, 0.0)
+
+    def park(self, uav: str) -> None:
+        """Take a UAV out of the episode (a crashed defender, docs/design.md §12): it stops, is
+        parked outside the arena, no lidar sees its hull and the model no longer moves it."""
+        self._park_pose(uav)
+        self.active_uavs = tuple(u for u in self.active_uavs if u != uav)
+        self.model.geom_rgba[self._uav_index[uav].hull, 3] = 0.0
 
     def parked_state(self) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """qpos/qvel/act of the parked UAVs, for restoring after a dynamic step."""
         out = []
-        for uav in names.UAVS:
+        for uav in self.uavs:
             if uav not in self.active_uavs:
                 idx = self._uav_index[uav]
                 out.append((idx.qpos, self.data.qpos[idx.qpos].copy(), idx.qvel))
@@ -219,9 +264,36 @@ class UavPhysics(dm_mujoco.Physics):
             self.data.qvel[qvel_idx] = 0.0
 
     def update_sensors(self) -> None:
-        """Recompute kinematics and rangefinders at the current state (cheap: no dynamics)."""
-        mujoco.mj_kinematics(self.model.ptr, self.data.ptr)
-        mujoco.mj_sensorPos(self.model.ptr, self.data.ptr)
+        """Recompute kinematics and rangefinders at the current state (cheap: no dynamics).
+
+        With several defenders each lidar sees what docs/design.md §12 says: the attacker's the
+        hulls of the flying defenders allowed by :meth:`set_lidar_visible`, a defender's none
+        (not its team-mates'): where a hull is visible the rangefinders are evaluated twice,
+        the defenders' readings from a pass with every defender hull hidden.
+        """
+        m, d = self.model.ptr, self.data.ptr
+        mujoco.mj_kinematics(m, d)
+        if len(self.defenders) > 1:
+            present = self.present_uavs()
+            alpha = np.array([self._seen[u] and u in present for u in self.defenders], float)
+            m.geom_rgba[self._hull_ids, 3] = alpha
+            mujoco.mj_sensorPos(m, d)
+            if alpha.any():
+                keep = d.sensordata[self._attacker_sensors].copy()
+                m.geom_rgba[self._hull_ids, 3] = 0.0
+                mujoco.mj_sensorPos(m, d)
+                m.geom_rgba[self._hull_ids, 3] = alpha
+                d.sensordata[self._attacker_sensors] = keep
+            return
+        mujoco.mj_sensorPos(m, d)
+
+    def after_reset(self) -> None:
+        """dm_control's ``mj_forward`` after a reset; with several defenders the rays again by
+        :meth:`update_sensors` (a defender's lidar sees no team-mate)."""
+        super().after_reset()
+        # (dm_control also calls this while loading the model, before the readouts exist)
+        if len(getattr(self, "defenders", ())) > 1 and hasattr(self, "config"):
+            self.update_sensors()
 
     def step(self, nstep: int = 1) -> None:
         """One control step of ``nstep`` physics timesteps with the configured UAV model."""
@@ -249,7 +321,7 @@ def make_physics(
     physics = UavPhysics.from_model(dm_mujoco.wrapper.MjModel(_copy_model(compiled)))
     physics.config = config
     physics.uav_model = make_model(model or config.sim.model)
-    physics.active_uavs = names.UAVS
+    physics.active_uavs = physics.uavs
     return physics
 
 

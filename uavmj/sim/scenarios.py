@@ -6,7 +6,10 @@ A scenario file is JSON lines, one episode per line::
      "attacker": {"x": 2.5, "y": 2.5, "heading": 0.785, "speed": 0.17},   # optional
      "defender": {"x": 97.5, "y": 77.5, "heading": 3.93, "speed": 0.15}}  # optional
 
-Units km, rad, km/s. Missing UAV entries take the config's start. Malformed lines raise
+Units km, rad, km/s. Missing UAV entries take the config's start. With several defenders
+(``defender.count = N``, docs/design.md §12) a line gives their starts as ``"defenders": [{...},
+...]``, one per defender in order; the single ``"defender"`` key is for one defender, and a list
+of another length than N is an error naming the field. Malformed lines raise
 :class:`ScenarioError` with the line number and the field; an empty file is an error.
 
 Given the run's :class:`~uavmj.sim.config.Config` (``load_scenarios(path, config)``,
@@ -30,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from uavmj.sim import names
 from uavmj.sim.atomic import atomic_write_text
 from uavmj.sim.config import Config
 
@@ -69,12 +73,17 @@ class UavStart:
 
 @dataclass(frozen=True)
 class Scenario:
-    """One episode's layout: obstacles ``(n, 3)`` rows (x_km, y_km, r_km) and optional starts."""
+    """One episode's layout: obstacles ``(n, 3)`` rows (x_km, y_km, r_km) and optional starts.
+
+    ``defender`` is the start of a world's one defender, ``defenders`` those of its N
+    defenders in order (at most one of the two is set).
+    """
 
     obstacles: np.ndarray
     attacker: UavStart | None = None
     defender: UavStart | None = None
     extra: dict = field(default_factory=dict, compare=False)
+    defenders: tuple[UavStart, ...] | None = None
 
     @property
     def radii_km(self) -> tuple[float, ...]:
@@ -86,9 +95,34 @@ class Scenario:
         order = np.argsort(self.obstacles[:, 2], kind="stable")
         return self.obstacles[order]
 
+    def own_start(self, uav: str, config: Config, where: str = "scenario") -> UavStart | None:
+        """This scenario's own start for ``uav`` (None: the config's applies).
+
+        Raises :class:`ScenarioError` where the scenario's defender starts do not fit
+        ``defender.count``: a ``defenders`` list of another length, or the one-defender
+        ``defender`` field in a world of several.
+        """
+        if names.side(uav) == "attacker":
+            return self.attacker
+        n = config.defender.count
+        if self.defenders is not None:
+            if len(self.defenders) != n:
+                raise ScenarioError(
+                    f"{where}: field 'defenders' has {len(self.defenders)} start(s) but "
+                    f"defender.count = {n}: give one start per defender"
+                )
+            return self.defenders[names.defender_index(uav)]
+        if self.defender is not None and n != 1:
+            raise ScenarioError(
+                f"{where}: field 'defender' is one defender's start but defender.count = {n}: "
+                f"give 'defenders', a list of {n} starts"
+            )
+        return self.defender
+
     def start(self, uav: str, config: Config) -> UavStart:
-        """This scenario's start for ``uav``, else the config's."""
-        own = getattr(self, uav)
+        """This scenario's start for ``uav`` (any UAV name of the config's world), else the
+        config's (:func:`default_start`)."""
+        own = self.own_start(uav, config)
         return own if own is not None else default_start(config, uav)
 
     def to_dict(self) -> dict[str, Any]:
@@ -96,18 +130,19 @@ class Scenario:
         for uav in ("attacker", "defender"):
             if getattr(self, uav) is not None:
                 out[uav] = getattr(self, uav).to_dict()
+        if self.defenders is not None:
+            out["defenders"] = [s.to_dict() for s in self.defenders]
         return out
 
 
 def default_start(config: Config, uav: str) -> UavStart:
-    """Table 3 start of ``uav``, at ``start_speed_fraction`` of v_max (docs/design.md §3.8)."""
+    """Table 3 start of ``uav``, at ``start_speed_fraction`` of v_max (docs/design.md §3.8);
+    several defenders stand on the arc of :meth:`Config.defender_start` (§12)."""
     u = config.uav(uav)
-    return UavStart(
-        u.start_x_km,
-        u.start_y_km,
-        u.start_heading_rad % (2 * math.pi),
-        u.start_speed_fraction * u.max_speed_kmps,
-    )
+    x, y, heading = u.start_x_km, u.start_y_km, u.start_heading_rad
+    if names.side(uav) == "defender":
+        x, y, heading = config.defender_start(names.defender_index(uav))
+    return UavStart(x, y, heading % (2 * math.pi), u.start_speed_fraction * u.max_speed_kmps)
 
 
 def sample_obstacles(config: Config, rng: np.random.Generator) -> np.ndarray:
@@ -123,10 +158,8 @@ def sample_obstacles(config: Config, rng: np.random.Generator) -> np.ndarray:
     oc = config.obstacles
     radii = np.asarray(oc.radii_km, dtype=float)
     starts = np.array(
-        [
-            [config.attacker.start_x_km, config.attacker.start_y_km],
-            [config.defender.start_x_km, config.defender.start_y_km],
-        ]
+        [[config.attacker.start_x_km, config.attacker.start_y_km]]
+        + [config.defender_start(i)[:2] for i in range(config.defender.count)]
     )
     target = np.array([config.target.x_km, config.target.y_km])
     out = np.zeros((len(radii), 3))
@@ -234,13 +267,13 @@ def parse_scenario(data: Any, where: str = "scenario", config: Config | None = N
     """
     if not isinstance(data, dict):
         raise ScenarioError(f"{where}: must be a JSON object with an 'obstacles' list")
-    allowed = ("obstacles", "attacker", "defender")
+    allowed = ("obstacles", "attacker", "defender", "defenders")
     unknown = set(data) - set(allowed)
     if unknown:
         first = sorted(unknown)[0]
         raise ScenarioError(
             f"{where}: unknown field(s) {sorted(unknown)}{_close(first, allowed)}: allowed "
-            "obstacles, attacker, defender"
+            "obstacles, attacker, defender, defenders"
         )
     if "obstacles" not in data:
         raise ScenarioError(f"{where}: field 'obstacles' is missing")
@@ -255,10 +288,25 @@ def parse_scenario(data: Any, where: str = "scenario", config: Config | None = N
         if r <= 0:
             raise ScenarioError(f"{where}: field 'obstacles[{i}]' radius {r} must be > 0 km")
         rows.append((x, y, r))
-    starts = {}
+    starts: dict[str, Any] = {}
     for uav in ("attacker", "defender"):
         if uav in data:
             starts[uav] = _parse_start(data[uav], f"{where}: field '{uav}'")
+    if "defenders" in data:
+        if "defender" in data:
+            raise ScenarioError(
+                f"{where}: fields 'defender' and 'defenders' both given: 'defender' is the start "
+                "of one defender, 'defenders' the list of several"
+            )
+        listed = data["defenders"]
+        if not isinstance(listed, list) or not 1 <= len(listed) <= names.MAX_DEFENDERS:
+            raise ScenarioError(
+                f"{where}: field 'defenders' must be a list of 1 to {names.MAX_DEFENDERS} starts "
+                "{x, y, heading, speed}, one per defender"
+            )
+        starts["defenders"] = tuple(
+            _parse_start(v, f"{where}: field 'defenders[{i}]'") for i, v in enumerate(listed)
+        )
     sc = Scenario(obstacles=np.array(rows, dtype=float).reshape(-1, 3), **starts)
     return sc if config is None else validate_scenario(sc, config, where)
 
@@ -300,10 +348,16 @@ def validate_scenario(sc: Scenario, config: Config, where: str = "scenario") -> 
                 f"{d[i, j]:.3g} km apart, radii {_fmt(obs[i, 2])} + {_fmt(obs[j, 2])} km) while "
                 "obstacles.allow_overlap = false"
             )
-    for uav in ("attacker", "defender"):
-        own = getattr(sc, uav)
+    for uav in config.uavs:
+        own = sc.own_start(uav, config, where)
         st = own if own is not None else default_start(config, uav)
-        field_name = f"field '{uav}'" if own is not None else f"the config's {uav} start"
+        if own is None:
+            field_name = f"the config's {uav} start"
+        elif sc.defenders is not None and names.side(uav) == "defender":
+            field_name = f"field 'defenders[{names.defender_index(uav)}]'"
+        else:
+            field_name = f"field '{uav}'"
+        side = names.side(uav)
         u = config.uav(uav)
         # the UAV's hull (radius hull_radius_km) must start wholly inside the arena and clear
         # of every obstacle: a start across a wall or an obstacle edge is no layout to fly
@@ -314,7 +368,7 @@ def validate_scenario(sc: Scenario, config: Config, where: str = "scenario") -> 
         if not inside:
             raise ScenarioError(
                 f"{where}: {field_name} at ({_fmt(st.x)}, {_fmt(st.y)}) is not inside the arena "
-                f"{box} km with its hull ({uav}.hull_radius_km = {_fmt(h)})"
+                f"{box} km with its hull ({side}.hull_radius_km = {_fmt(h)})"
             )
         if len(obs):
             gaps = np.hypot(obs[:, 0] - st.x, obs[:, 1] - st.y) - obs[:, 2] - h
@@ -323,12 +377,12 @@ def validate_scenario(sc: Scenario, config: Config, where: str = "scenario") -> 
                 raise ScenarioError(
                     f"{where}: {field_name} at ({_fmt(st.x)}, {_fmt(st.y)}) is inside "
                     f"'obstacles[{i}]' = [{_fmt(obs[i, 0])}, {_fmt(obs[i, 1])}, {_fmt(obs[i, 2])}] "
-                    f"with its hull ({uav}.hull_radius_km = {_fmt(h)})"
+                    f"with its hull ({side}.hull_radius_km = {_fmt(h)})"
                 )
         if own is not None and not 0 <= own.speed <= u.max_speed_kmps * (1 + 1e-9):
             raise ScenarioError(
-                f"{where}: field '{uav}'.speed = {_fmt(own.speed)} km/s is outside "
-                f"[0, {_fmt(u.max_speed_kmps)}] ({uav}.max_speed_kmps)"
+                f"{where}: {field_name}.speed = {_fmt(own.speed)} km/s is outside "
+                f"[0, {_fmt(u.max_speed_kmps)}] ({side}.max_speed_kmps)"
             )
     return sc
 

@@ -6,10 +6,11 @@ same obstacle radii: each obstacle is a mocap body, so a new layout is new ``moc
 
 Layout (units km): the arena ``[x_min, x_max] x [y_min, y_max]`` lies on the ground plane, four
 wall boxes stand just outside it so that rays hit the boundary, the target zone is a *site*
-(sites are never hit by rays), each UAV body flies at ``lidar.height_km`` on slide-x, slide-y and
+(sites are never hit by rays), each UAV body (the attacker and ``defender.count`` defenders,
+:func:`uavmj.sim.names.world_uavs`) flies at ``lidar.height_km`` on slide-x, slide-y and
 hinge-yaw joints, carries a cylinder hull of ``hull_radius_km`` at the ray plane, ``n_rays``
 rangefinder sites whose z-axes point along the rays, and a visual geom drawn above the obstacles
-so that no ray can hit it.
+so that no ray can hit it. Each defender has its own colour (:data:`DEFENDER_RGBA`).
 """
 
 from __future__ import annotations
@@ -22,7 +23,25 @@ from uavmj.assets import path as asset_path
 from uavmj.sim import names
 from uavmj.sim.config import Config
 
-__all__ = ["lidar_offsets_rad", "world_xml", "visual_height_km"]
+__all__ = ["DEFENDER_RGBA", "lidar_offsets_rad", "uav_rgba", "world_xml", "visual_height_km"]
+
+#: The attacker's colour (its material in ``assets/world_base.xml``).
+ATTACKER_RGBA = (0.10, 0.35, 0.95, 1.0)
+#: Defender i's colour, i = 0..3: red (the one defender's, ``defender_material``), orange,
+#: purple, magenta.
+DEFENDER_RGBA = (
+    (0.90, 0.12, 0.10, 1.0),
+    (0.95, 0.50, 0.05, 1.0),
+    (0.50, 0.20, 0.85, 1.0),
+    (0.90, 0.25, 0.70, 1.0),
+)
+
+
+def uav_rgba(uav: str) -> tuple[float, float, float, float]:
+    """The colour of a UAV (its material; the renderer draws its trail in it)."""
+    if names.side(uav) == "attacker":
+        return ATTACKER_RGBA
+    return DEFENDER_RGBA[names.defender_index(uav)]
 
 
 def lidar_offsets_rad(n_rays: int, fov_deg: float) -> tuple[float, ...]:
@@ -187,7 +206,12 @@ def world_xml(config: Config, radii_km: tuple[float, ...] | None = None) -> str:
     radii = tuple(config.obstacles.radii_km if radii_km is None else radii_km)
     root = ET.parse(asset_path("world_base.xml")).getroot()
     root.find("option").set("timestep", _fmt(config.sim.sim_dt_s))
-    _sub(root.find("asset"), "mesh", name=UAV_MESH, **_uav_mesh_attrs())
+    asset = root.find("asset")
+    _sub(asset, "mesh", name=UAV_MESH, **_uav_mesh_attrs())
+    known = {m.get("name") for m in asset.iter("material")}
+    for uav in config.uavs:  # the base file has the attacker's and the one defender's
+        if f"{uav}_material" not in known:
+            _sub(asset, "material", name=f"{uav}_material", rgba=_fmt(*uav_rgba(uav)))
     world = root.find("worldbody")
     a = config.arena
     cx, cy = (a.x_min_km + a.x_max_km) / 2, (a.y_min_km + a.y_max_km) / 2
@@ -263,7 +287,7 @@ def world_xml(config: Config, radii_km: tuple[float, ...] | None = None) -> str:
         )
     actuators = _sub(root, "actuator")
     sensors = _sub(root, "sensor")
-    for uav in names.UAVS:
+    for uav in config.uavs:
         _add_uav(world, actuators, sensors, config, uav)
     root.find("visual/map").set("zfar", _fmt(4 * cam_z))
     ET.indent(root)
