@@ -606,3 +606,28 @@ def test_eval_command_flies_three_defenders_with_one_policy(capsys):
     )
     assert rc == 0
     assert "stage3" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("rays", ["ray", "sensor"])
+def test_a_defenders_lidar_sees_no_team_mate_the_attackers_sees_them_all(rays):
+    """Three in a row along +x: the attacker at x = 25 looks east at defender_0 (x = 30), whose
+    middle ray points at defender_1 (x = 34): the attacker reads defender_0's hull at 4.5 km,
+    defender_0 reads past its team-mate (the obstacle at x = 46 is 16 km away: free)."""
+    cfg = _cfg(2)
+    sc = {
+        "obstacles": [[50.0, 20.0, 4.0]],
+        "attacker": pose(25.0, 20.0, 0.0, 0.0),
+        "defenders": [pose(30.0, 20.0, 0.0, 0.0), pose(34.0, 20.0, 0.0, 0.0)],
+    }
+    single = load("duel", config=cfg, scenario=sc)
+    ts = single.reset()
+    mid = 4 + 3
+    assert single.physics.ray_distances("attacker")[3] == pytest.approx(4.5, abs=1e-9)
+    assert ts.observation["attacker_state"][mid] == pytest.approx(4.5 / 12, abs=1e-9)
+    # defender_0 reads nothing within its 8 km, its team-mate 3.5 km ahead included
+    np.testing.assert_array_equal(single.physics.rays("defender_0"), 1.0)
+    assert ts.observation["defender_0_state"][4:11].min() == 1.0
+    batch = BatchEnv("duel", 1, config=cfg, scenarios=[sc], rays=rays)
+    obs = batch.reset()
+    for u in batch.active_uavs:
+        np.testing.assert_allclose(obs[u][0], ts.observation[f"{u}_state"], atol=1e-9)

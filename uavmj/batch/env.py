@@ -259,6 +259,7 @@ class BatchEnv:
             [i for i, u in enumerate(self.active_uavs) if u == "attacker"], dtype=int
         )
         self._n_uav = len(self.active_uavs)
+        self._qadr_cols = [(self.active_uavs.index(u), a) for u, a in self._qadr.items()]
         self._arange = np.arange(self.n_worlds, dtype=np.int32)
         # Broadphase: a geom that no ray of a world can reach within the lidar range is switched
         # off for that world (alpha 0, which rays skip). Every reading it could give is at or
@@ -405,9 +406,9 @@ class BatchEnv:
         act = np.zeros((rows, nu_))
         warm = np.zeros((rows, nu_, 3))
         ctrl = np.zeros((rows, nu_, self._n_act))
+        qpos[:nb] = self._q
+        qvel[:nb] = self._qv
         for i, u in enumerate(active):
-            qpos[:nb, i] = self._qpos[u]
-            qvel[:nb, i] = self._qvel[u]
             act[:nb, i] = self._act[u]
             warm[:nb, i] = self._warm[u]
             ctrl[:nb, i, 0] = accel[u]
@@ -425,9 +426,8 @@ class BatchEnv:
         qvel = v["qvel"][:nsim].reshape(rows, nu_, 3)
         act = v["act"][:nsim].reshape(rows, nu_)
         warm = v["qacc_warmstart"][:nsim].reshape(rows, nu_, 3)
+        self._q, self._qv = qpos[:nb].copy(), qvel[:nb].copy()
         for i, u in enumerate(active):
-            self._qpos[u] = qpos[:nb, i].copy()
-            self._qvel[u] = qvel[:nb, i].copy()
             self._act[u] = act[:nb, i].copy()
             self._warm[u] = warm[:nb, i].copy()
 
@@ -484,8 +484,8 @@ class BatchEnv:
             "f/obstacles": self.obstacles,
         }
         for i, u in enumerate(self.active_uavs):
-            st[f"c/qpos/{u}"] = self._qpos[u]
-            st[f"c/qvel/{u}"] = self._qvel[u]
+            st[f"c/qpos/{u}"] = self._q[:, i]
+            st[f"c/qvel/{u}"] = self._qv[:, i]
             st[f"c/return/{u}"] = self._ret_c[:, i]
             st[f"c/goal_distance/{u}"] = self._goal_distance_u[:, i]
             st[f"f/obs/{u}"] = self._obs_full[u]
@@ -542,9 +542,9 @@ class BatchEnv:
         self._terms_c = {
             t: np.stack([get(f"c/term/{t}/{u}") for u in uavs], axis=1) for t in REWARD_TERMS
         }
+        self._q = np.stack([get(f"c/qpos/{u}") for u in uavs], axis=1)
+        self._qv = np.stack([get(f"c/qvel/{u}") for u in uavs], axis=1)
         for u in self.active_uavs:
-            self._qpos[u] = get(f"c/qpos/{u}")
-            self._qvel[u] = get(f"c/qvel/{u}")
             self._obs_full[u][:] = st[f"f/obs/{u}"]
             self.returns[u][:] = st[f"f/returns/{u}"]
             if self.model_name == "dynamic":
@@ -571,7 +571,6 @@ class BatchEnv:
                 for d in self.defenders:
                     self._obs[d] = get(f"c/obs/{d}")
         else:
-            self._poses = np.zeros((0, self._n_uav, 3))
             self._heading_u = np.zeros((0, self._n_uav))
             self._speed_u = np.zeros((0, self._n_uav))
             n_state = 4 + self.config.lidar.n_rays
@@ -623,10 +622,9 @@ class BatchEnv:
         self._ret_c = np.zeros((0, n_uav))  # (B, U) episode sums, active_uavs order
         self._terms_c = {t: np.zeros((0, n_uav)) for t in REWARD_TERMS}
         self._goal_distance_u = np.zeros((0, n_uav))
-        self._poses = np.zeros((0, n_uav, 3))
         self._heading_u, self._speed_u = np.zeros((0, n_uav)), np.zeros((0, n_uav))
-        self._qpos = {u: np.zeros((0, 3)) for u in self.active_uavs}
-        self._qvel = {u: np.zeros((0, 3)) for u in self.active_uavs}
+        # (B, U, 3) x, y, yaw and their rates of the active UAVs (qpos / qvel of each)
+        self._q, self._qv = np.zeros((0, n_uav, 3)), np.zeros((0, n_uav, 3))
         self._obs = {u: np.zeros((0, self._obs_size[u])) for u in self.active_uavs}
         self._alive_c = {d: np.zeros(0, dtype=bool) for d in self.defenders}
         self._act, self._warm = {}, {}
@@ -714,9 +712,10 @@ class BatchEnv:
         self._steps_c = merge(self._steps_c, np.zeros(nb, dtype=np.int64))
         self._ret_c = merge(self._ret_c, np.zeros((nb, self._n_uav)))
         self._terms_c = {t: merge(v, np.zeros((nb, self._n_uav))) for t, v in self._terms_c.items()}
+        uavs = self.active_uavs
+        self._q = merge(self._q, np.stack([new["qpos"][u] for u in uavs], axis=1))
+        self._qv = merge(self._qv, np.stack([new["qvel"][u] for u in uavs], axis=1))
         for u in self.active_uavs:
-            for name, store in (("qpos", self._qpos), ("qvel", self._qvel)):
-                store[u] = merge(store[u], new[name][u])
             if self.model_name == "dynamic":
                 self._act[u] = merge(self._act[u], new["act"][u])
                 self._warm[u] = merge(self._warm[u], new["warm"][u])
@@ -745,10 +744,9 @@ class BatchEnv:
         """
         nb = len(self._ids)
         call_ids = None if nb == self.n_worlds else self._arange[:nb]
-        for u, a in self._qadr.items():
-            self._sense_qpos[:nb, a : a + 3] = self._qpos[u]
-        poses = np.stack([self._qpos[u] for u in self.active_uavs], axis=1)  # (B, U, 3)
-        self._poses = poses
+        for i, a in self._qadr_cols:
+            self._sense_qpos[:nb, a : a + 3] = self._q[:, i]
+        poses = self._q
         self._cull(poses)
         if self.rays == "sensor":
             self._show(slice(None), hulls=True)
@@ -794,18 +792,21 @@ class BatchEnv:
         """Which geoms each active UAV's rays can reach within its lidar range, per world.
 
         ``poses``: ``(B, U, 3)`` the active UAVs' (x, y, yaw), in :attr:`active_uavs` order.
-        Sets ``_near`` ``(B, U, n_obstacles)``, ``_near_walls`` ``(B, U, 4)`` and
-        ``_near_hulls`` ``(B, n_hulls)`` (a hull in the attacker's reach, of a defender still
-        flying); :meth:`_show` switches the geoms on for a call.
+        Sets ``_d2`` and ``_near`` ``(U, B, n_obstacles)`` (squared distances to the obstacle
+        centres, and which are in reach), ``_near_walls`` ``(U, B, 4)`` and ``_near_hulls``
+        ``(B, n_hulls)`` (a hull in the attacker's reach, of a defender still flying);
+        :meth:`_show` switches the geoms on for a call. (UAV-major, so that the union over
+        UAVs is an element-wise or.)
         """
         a = self.config.arena
-        x, y = poses[:, :, 0:1], poses[:, :, 1:2]
-        dx = self._ox[:, None, :] - x
-        dy = self._oy[:, None, :] - y
-        d2 = dx * dx + dy * dy  # (B, U, n_obstacles)
+        by_uav = poses.transpose(1, 0, 2)  # (U, B, 3)
+        x, y = by_uav[:, :, 0:1], by_uav[:, :, 1:2]
+        dx = self._ox - x
+        dy = self._oy - y
+        d2 = dx * dx + dy * dy  # (U, B, n_obstacles)
         self._d2 = d2
-        self._near = d2 <= self._reach2_u
-        reach = self._reach_u
+        self._near = d2 <= self._reach2_u[:, None, :]
+        reach = self._reach_u[:, None]
         x, y = x[:, :, 0], y[:, :, 0]
         self._near_walls = np.stack(
             [
@@ -819,7 +820,7 @@ class BatchEnv:
         hulls = []
         for u, _, r in self._hulls:  # a crashed defender's hull is gone (§12)
             reach_h = self._limits["attacker"].lidar_range + r + _CULL_MARGIN_KM
-            d = self._qpos["attacker"][:, :2] - self._qpos[u][:, :2]
+            d = poses[:, 0, :2] - poses[:, self.active_uavs.index(u), :2]
             near_hull = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] <= reach_h * reach_h
             hulls.append(near_hull & self._alive_c[u] if self._team else near_hull)
         self._near_hulls = np.stack(hulls, axis=1) if hulls else None
@@ -832,8 +833,8 @@ class BatchEnv:
         unchanged."""
         nb = len(self._ids)
         alpha = self._rgba[:nb, :, 3]
-        alpha[:, self._obstacle_geoms] = np.any(self._near[:, cols], axis=1)
-        alpha[:, self._wall_geoms] = np.any(self._near_walls[:, cols], axis=1)
+        alpha[:, self._obstacle_geoms] = np.any(self._near[cols], axis=0)
+        alpha[:, self._wall_geoms] = np.any(self._near_walls[cols], axis=0)
         if self._near_hulls is not None:
             alpha[:, self._hull_geoms] = self._near_hulls if hulls else False
 
@@ -842,8 +843,7 @@ class BatchEnv:
         on every UAV at once: arrays ``(B, U, ...)``)."""
         dist = self._cast()
         uavs = self.active_uavs
-        poses = self._poses
-        vel = np.stack([self._qvel[u] for u in uavs], axis=1)
+        poses, vel = self._q, self._qv
         lidar = self.config.lidar
         key = None
         if lidar.noisy:  # each world's stream: (noise seed, episode label, step), §3.9
@@ -879,7 +879,7 @@ class BatchEnv:
             cols = self._defender_cols
             flying = np.stack([self._alive_c[d] for d in self.defenders], axis=1)
             obs = rules.defender_observations(
-                self._observed_u.state[:, cols], self._poses[:, cols, :2], flying, self.config
+                self._observed_u.state[:, cols], self._q[:, cols, :2], flying, self.config
             )
             out.update({d: obs[:, i] for i, d in enumerate(self.defenders)})
         return out
@@ -986,7 +986,7 @@ class BatchEnv:
             )
         else:
             # as KinematicModel.advance and UavPhysics.write_state
-            poses = self._poses
+            poses = self._q
             x, y, hd, v = kinematic_step(
                 poses[:, :, 0],
                 poses[:, :, 1],
@@ -999,15 +999,13 @@ class BatchEnv:
                 self._accel_u,
                 self._turn_u,
             )
-            q = np.stack([x, y, hd], axis=-1)
-            qv = np.stack([v * np.cos(hd), v * np.sin(hd), turn], axis=-1)
-            for i, u in enumerate(uavs):
-                self._qpos[u], self._qvel[u] = q[:, i], qv[:, i]
+            self._q = np.stack([x, y, hd], axis=-1)
+            self._qv = np.stack([v * np.cos(hd), v * np.sin(hd), turn], axis=-1)
         self._steps_c += 1
         self._refresh()
         # broadphase of the obstacle test: the rows with a centre within radius + margin
-        maybe = np.any(self._d2 <= self._hit2, axis=2)
-        maybe_hit = {u: maybe[:, i] for i, u in enumerate(uavs)}
+        maybe = np.any(self._d2 <= self._hit2, axis=2)  # (U, B)
+        maybe_hit = {u: maybe[i] for i, u in enumerate(uavs)}
         alive = self._alive_c  # the defenders flying before this step
         ev = rules.events(
             self._pos,
@@ -1079,7 +1077,7 @@ class BatchEnv:
         self._terms_c = {t: v[keep] for t, v in self._terms_c.items()}
         self._goal_distance_u = self._goal_distance_u[keep]
         self._heading_u, self._speed_u = self._heading_u[keep], self._speed_u[keep]
-        self._poses = self._poses[keep]
+        self._q, self._qv = self._q[keep], self._qv[keep]
         self._ids = self._ids[keep]
         self._obstacles = self._obstacles[keep]
         self._mocap = self._mocap[keep]
@@ -1088,8 +1086,6 @@ class BatchEnv:
         # the other readouts of _refresh are recomputed before their next use; heading and
         # speed are inputs of the kinematic step
         for store in (
-            self._qpos,
-            self._qvel,
             self._act,
             self._warm,
             self._state,
