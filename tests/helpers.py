@@ -14,6 +14,21 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+#: tiny real-task settings (``section.key=value``): short episodes, a small buffer and early
+#: learning, so that a few hundred updates take seconds
+SMALL = (
+    "sim.max_steps=40",
+    "ddpg.buffer_size=150",
+    "ddpg.learning_starts=60",
+    "ddpg.batch_size=16",
+    "ddpg.checkpoint_every=3",
+)
+
+
+def set_flags(overrides=SMALL) -> list[str]:
+    """``--set KEY=VALUE`` flags of ``overrides`` for the command line."""
+    return [x for kv in overrides for x in ("--set", kv)]
+
 
 def start_uavmj(*argv: str, new_session: bool = False) -> subprocess.Popen:
     """``python -m uavmj ARGV`` in the background, its stderr kept for the failure message.

@@ -205,6 +205,7 @@ def test_fine_tune_log_continues_the_source_curve_and_best_is_the_run_policy(tmp
     from uavmj.agents.policy import resolve_policy_path, run_policy
     from uavmj.agents.runlog import episode_rows
     from uavmj.experiments.plots import read_curve
+
     cfg = tiny_config(episodes=5, checkpoint_every=5)
     src, ft = tmp_path / "src", tmp_path / "ft"
     train(RunSpec(stage="stage1", out=src, config=cfg, progress=False))

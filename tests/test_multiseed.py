@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers import kill_9_when, start_uavmj
+from helpers import SMALL, kill_9_when, start_uavmj
 
 from uavmj.agents.checkpoint import load_checkpoint
 from uavmj.agents.exploration import StackedNoise, schedule, schedule_arrays
@@ -23,13 +23,6 @@ from uavmj.sim.config import Config, apply_overrides
 from uavmj.sim.scenarios import episode_scenario, training_scenario
 
 TERMS = ("distance", "lidar", "speed", "heading", "sparse")
-SMALL = [
-    "sim.max_steps=40",
-    "ddpg.buffer_size=150",
-    "ddpg.learning_starts=60",
-    "ddpg.batch_size=16",
-    "ddpg.checkpoint_every=3",
-]
 
 
 def small(episodes: int = 6, *extra: str) -> Config:

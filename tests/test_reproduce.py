@@ -10,6 +10,7 @@ import shutil
 
 import numpy as np
 import pytest
+from helpers import set_flags
 from scipy import stats
 
 from uavmj.experiments import reproduce as rep
@@ -19,13 +20,6 @@ from uavmj.experiments.reproduce import representative_seed, reproduce, ship
 
 SEEDS = (0, 2)
 EPISODES = 12  # results layouts per row and seed
-SMALL = [
-    "sim.max_steps=40",
-    "ddpg.buffer_size=150",
-    "ddpg.learning_starts=60",
-    "ddpg.batch_size=16",
-    "ddpg.checkpoint_every=3",
-]
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +28,7 @@ def curriculum(tmp_path_factory):
     from uavmj.cli import main
 
     runs = tmp_path_factory.mktemp("curriculum")
-    sets = [x for kv in SMALL for x in ("--set", kv)]
+    sets = set_flags()
     args = ["curriculum", "--seeds", "0,2", "--out", str(runs), "--episodes", "3", *sets]
     assert main([*args, "--no-progress"]) == 0
     return runs

@@ -5,18 +5,12 @@ from __future__ import annotations
 import json
 
 import pytest
+from helpers import set_flags
 
 from uavmj.agents.curriculum import round_name, round_side, round_steps
 from uavmj.experiments.evaluation import evaluate
 from uavmj.experiments.rounds import round_matrix
 
-SMALL = [
-    "sim.max_steps=40",
-    "ddpg.buffer_size=150",
-    "ddpg.learning_starts=60",
-    "ddpg.batch_size=16",
-    "ddpg.checkpoint_every=3",
-]
 ROUNDS = 6
 
 
@@ -41,7 +35,7 @@ def rounds_runs(tmp_path_factory):
     from uavmj.cli import main
 
     runs = tmp_path_factory.mktemp("rounds")
-    sets = [x for kv in SMALL for x in ("--set", kv)]
+    sets = set_flags()
     args = ["curriculum", "--seeds", "0,1", "--out", str(runs), "--episodes", "3", *sets]
     assert main([*args, "--rounds", str(ROUNDS), "--procs", "1", "--no-progress"]) == 0
     return runs

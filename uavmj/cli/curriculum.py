@@ -25,7 +25,7 @@ from uavmj.agents.curriculum import (
     run_curriculum,
     run_names,
 )
-from uavmj.cli.errors import UsageError, check_out_dir
+from uavmj.cli.errors import UsageError, check_out_dir, int_in_range
 from uavmj.cli.train import (
     add_common_arguments,
     config_from_args,
@@ -58,7 +58,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--rounds",
-        type=_rounds,
+        type=int_in_range(3, MAX_ROUNDS),
         default=3,
         metavar="R",
         help="alternating rounds (paper abstract): past stage 3 (round 3), round 4 retrains the "
@@ -73,19 +73,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="accept a changed ddpg.episodes (--episodes) for runs that resume: epsilon and "
         "sigma then decay over the new length (each new schedule is printed)",
     )
-
-
-def _rounds(text: str) -> int:
-    """argparse ``type=`` of ``--rounds``: an integer in [3, MAX_ROUNDS]."""
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if not 3 <= value <= MAX_ROUNDS:
-        raise argparse.ArgumentTypeError(
-            f"{text!r} is not allowed: an integer in [3, {MAX_ROUNDS}]"
-        )
-    return value
 
 
 def run(args: argparse.Namespace) -> int:

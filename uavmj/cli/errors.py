@@ -129,6 +129,22 @@ def nonnegative_int(text: str) -> int:
     return _int_at_least(0, text)
 
 
+def int_in_range(lo: int, hi: int):
+    """argparse ``type=``: an integer in ``[lo, hi]``, else "'X' is not allowed: an integer in
+    [lo, hi]"."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = lo - 1
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"{text!r} is not allowed: an integer in [{lo}, {hi}]")
+        return value
+
+    return parse
+
+
 def _writable_ancestor(path: Path) -> Path | None:
     """The nearest existing ancestor of ``path`` if it is a writable directory, else None."""
     p = path.absolute().parent

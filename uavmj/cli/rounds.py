@@ -15,28 +15,22 @@ import argparse
 from pathlib import Path
 
 from uavmj.agents.curriculum import MAX_ROUNDS
-from uavmj.cli.errors import check_out_dir, positive_int
+from uavmj.cli.errors import check_out_dir, int_in_range, positive_int
 from uavmj.experiments.rounds import round_matrix
 
 __all__ = ["add_arguments", "run"]
 
 
-def _rounds(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if not 2 <= value <= MAX_ROUNDS:
-        raise argparse.ArgumentTypeError(
-            f"{text!r} is not allowed: an integer in [2, {MAX_ROUNDS}]"
-        )
-    return value
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``uavmj rounds``."""
     p.add_argument("--runs", type=Path, required=True, help="curriculum folder of the rounds")
-    p.add_argument("--rounds", type=_rounds, required=True, metavar="R", help="rounds to compare")
+    p.add_argument(
+        "--rounds",
+        type=int_in_range(2, MAX_ROUNDS),
+        required=True,
+        metavar="R",
+        help="rounds to compare",
+    )
     p.add_argument("--out", type=Path, default=Path("results/rounds"))
     p.add_argument("--episodes", type=positive_int, default=2000, help="episodes per cell, seed")
     p.add_argument("--quiet", action="store_true")
