@@ -1,11 +1,12 @@
 """K independent DDPG / MADDPG learners as one set of stacked weights, for K-seed training.
 
 Every network, optimiser state and replay buffer of ``K`` seeds lives in one tensor with a leading
-*member* axis: ``M = K`` members for DDPG (one learner per seed) and ``M = 2 K`` for MADDPG (one
-learner per seed and side, member ``m = 2 k + i`` for side ``i`` of seed ``k``). A linear layer
-is ``torch.baddbmm(b, x, W)`` with ``W (M, in, out)``, ``b (M, 1, out)``, ``x (M, B, in)``, so
-one update of all members costs a handful of batched matrix products instead of ``K`` Python
-updates (``benchmarks/bench_train.py`` measures it against :class:`uavmj.agents.ddpg.DDPG`).
+*member* axis: ``M = K`` members for DDPG (one learner per seed) and ``M = n K`` for MADDPG with
+``n`` agents (one learner per seed and agent, member ``m = n k + i`` for agent ``i`` of seed ``k``;
+the duel has ``n = 2``, attacker and defender). A linear layer is ``torch.baddbmm(b, x, W)``
+with ``W (M, in, out)``, ``b (M, 1, out)``, ``x (M, B, in)``, so one update of all members costs
+a handful of batched matrix products instead of ``K`` Python updates
+(``benchmarks/bench_train.py`` measures it against :class:`uavmj.agents.ddpg.DDPG`).
 
 The members never mix:
 
@@ -24,17 +25,25 @@ The members never mix:
 - :class:`StackedReplay` draws seed ``k``'s minibatch indices from a counter-based generator keyed
   by ``SeedSequence([k, 2])`` and by how many indices seed ``k`` itself has drawn.
 
-Numerics (``tests/test_stacked.py``, torch 2.13 CPU with MKL): a 1-seed stack with the fused Adam
-reproduces the eager :class:`DDPG` / :class:`MADDPG` updates bit for bit; a seed's trajectory is
-bitwise the same in any stack of the same size, whatever the other seeds and its position.
+The agents of one seed (MADDPG) do not mix either, within an update: agent ``i``'s losses read
+its own networks, the batch and the target actions of all agents (computed before any step), as
+in the eager :class:`MADDPG`.
+
+Numerics (``tests/test_stacked.py``, ``tests/test_team_learners.py``, torch 2.13 CPU with MKL):
+a 1-seed stack with the fused Adam reproduces the eager :class:`DDPG` updates bit for bit, and
+the eager :class:`MADDPG` ones (the duel or a team) to float32 rounding, not bit for bit on an
+AVX-512 machine (about 1e-7 after a few updates): a MADDPG stack has ``n >= 2`` members, and the
+critic's 64 -> 1 layer as a ``bmm`` of several members rounds differently from the eager
+``addmm``, which the 1-member ``bmm`` matches. A seed's trajectory is bitwise the same in any
+stack of the same size, whatever the other seeds and its position (teams included).
 Across stack sizes it may differ in the last bits: torch's fused CPU Adam treats a tensor's
 elements in blocks whose rounding depends on the tensor's length, and the output biases hold
-only 1-2 numbers per seed (2 groups of 8 equal 1 stack of 16 bitwise; 2 x 2 and 1 x 4 do not,
-docs/design.md §10); a 1-member stack also differs in the last bit of the critic's 64 -> 1
-layer (MKL takes another path for a batch-1 ``bmm`` with one output column).
+only ``act_dim`` and 1 numbers per member (2 groups of 8 equal 1 stack of 16 bitwise; 2 x 2 and
+1 x 4 do not, docs/design.md §10); a 1-member stack also differs in the last bit of the critic's
+64 -> 1 layer from a member of a larger one (the same ``bmm`` paths).
 
 :class:`StackedDDPG` and :class:`StackedMADDPG` share everything in :class:`_StackedLearner` and
-differ only in ``_critic_loss`` / ``_actor_loss`` (own obs and action vs. both sides'), as
+differ only in ``_critic_loss`` / ``_actor_loss`` (own obs and action vs. every agent's), as
 ``ddpg.py`` and ``maddpg.py`` do. Hyperparameters come from :class:`DDPGConfig`; the episode loop
 that fills :class:`StackedReplay` and calls :meth:`~_StackedLearner.update` every env step (and
 :meth:`~_StackedLearner.update_targets` every ``cfg.target_update_every``) lives elsewhere.
@@ -51,7 +60,7 @@ from torch import nn
 
 from uavmj.agents.buffer import Batch
 from uavmj.agents.ddpg import DDPG
-from uavmj.agents.maddpg import MADDPG, SIDES
+from uavmj.agents.maddpg import MADDPG, SIDES, check_sides
 from uavmj.agents.networks import Actor, Critic
 from uavmj.sim.config import DDPGConfig
 
@@ -291,8 +300,10 @@ class StackedReplay:
         seeds: one per buffer.
         capacity: transitions kept per seed (``cfg.buffer_size``).
         obs_shape, action_shape, reward_shape: one transition's shapes, as in
-            :class:`uavmj.agents.buffer.ReplayBuffer` (MADDPG: ``(2, obs_dim)``, ``(2, act_dim)``,
-            ``(2,)``).
+            :class:`uavmj.agents.buffer.ReplayBuffer` (MADDPG with ``n`` agents:
+            ``(n, obs_dim)``, ``(n, act_dim)``, ``(n,)``).
+        discount_shape: ``()`` (default): one discount per transition, shared by its agents;
+            ``(n,)``: one per agent (an agent out of the episode has 0 while the others go on).
         learning_starts: a seed is :attr:`ready` once it holds this many transitions (clamped to
             ``[1, capacity]``, as in ``training.py``: the paper's "buffer full" by default).
     """
@@ -305,6 +316,7 @@ class StackedReplay:
         action_shape: tuple[int, ...],
         *,
         reward_shape: tuple[int, ...] = (),
+        discount_shape: tuple[int, ...] = (),
         learning_starts: int | None = None,
     ) -> None:
         if capacity < 1:
@@ -315,7 +327,7 @@ class StackedReplay:
             "obs": tuple(obs_shape),
             "action": tuple(action_shape),
             "reward": tuple(reward_shape),
-            "discount": (),
+            "discount": tuple(discount_shape),
             "next_obs": tuple(obs_shape),
         }
         widths = [int(np.prod(s, dtype=np.int64)) for s in self.shapes.values()]
@@ -345,11 +357,12 @@ class StackedReplay:
         return self._size >= self.learning_starts
 
     def add(self, obs, action, reward, discount, next_obs, mask: np.ndarray | None = None) -> None:
-        """Store one transition per seed: arrays ``(K, *shape)``; ``mask (K,)`` picks seeds."""
+        """Store one transition per seed: arrays ``(K, *shape)``, the discount
+        ``(K, *discount_shape)``; ``mask (K,)`` picks seeds."""
         k = self.k
         row = np.concatenate(
             [np.reshape(np.asarray(x, np.float32), (k, -1)) for x in (obs, action, reward)]
-            + [np.reshape(np.asarray(discount, np.float32), (k, 1))]
+            + [np.reshape(np.asarray(discount, np.float32), (k, self._width["discount"]))]
             + [np.reshape(np.asarray(next_obs, np.float32), (k, -1))],
             axis=1,
         )
@@ -428,7 +441,9 @@ class StackedReplay:
 class _StackedLearner:
     """What :class:`StackedDDPG` and :class:`StackedMADDPG` share: all but the two losses.
 
-    ``sides`` learners per seed (1 for DDPG, 2 for MADDPG) make ``M = K * sides`` members.
+    ``n = len(sides)`` learners per seed (1 for DDPG, ``n`` agents for MADDPG: 2 in the duel)
+    make ``M = K n`` members. A subclass sets ``sides`` (class or instance attribute) before
+    calling ``__init__``.
     """
 
     algo = ""
@@ -468,6 +483,8 @@ class _StackedLearner:
         self.actor_opt = SeedAdam(self.actor_params, cfg.actor_lr, self.members, fused=fused)
         self.critic_opt = SeedAdam(self.critic_params, cfg.critic_lr, self.members, fused=fused)
         self.updates = np.zeros(self.k, np.int64)  # (K,) updates each seed has taken
+        n = len(self.sides)
+        self._act_shape = (self.k, n, self.act_dim) if n > 1 else (self.k, self.act_dim)
 
     # the two methods each algorithm defines: per-member losses (M,) on a (K, B, ...) batch
     def _critic_loss(self, batch: Batch) -> torch.Tensor:
@@ -489,7 +506,7 @@ class _StackedLearner:
         """One critic and one actor step for every ready seed (default: all) on ``batch``.
 
         Seeds not ``ready`` contribute nothing and stay exactly as they are. Returns the
-        per-seed losses, ``(K,)`` for DDPG and ``(K, 2)`` for MADDPG, as tensors (no sync: check
+        per-seed losses, ``(K,)`` for DDPG and ``(K, n)`` for MADDPG, as tensors (no sync: check
         them with ``torch.isfinite`` when logging).
         """
         active = self._member_mask(ready)
@@ -558,10 +575,21 @@ class _StackedLearner:
 
     @torch.no_grad()
     def act(self, obs: np.ndarray) -> np.ndarray:
-        """Every seed's deterministic action: ``(K, *obs_shape) -> (K, *act_shape)`` float32."""
-        x = torch.as_tensor(obs, dtype=torch.float32).reshape(self.members, 1, self.obs_dim)
-        mu = self.actor(x)
-        return mu.reshape(self.k, *([len(self.sides)] if len(self.sides) > 1 else []), -1).numpy()
+        """Every seed's deterministic actions, float32.
+
+        DDPG: ``(K, obs_dim) -> (K, act_dim)``, or ``(K, N, obs_dim) -> (K, N, act_dim)``: seed
+        ``k``'s one actor on each of ``N`` rows (shared parameters, e.g. N defenders flown by one
+        policy). MADDPG: ``(K, n, obs_dim) -> (K, n, act_dim)``, agent ``i``'s own actor on
+        row ``i``.
+        """
+        x = torch.as_tensor(obs, dtype=torch.float32)
+        if x.dim() == 3 and self.members == self.k:  # DDPG, N rows per seed
+            if x.shape[0] != self.k or x.shape[2] != self.obs_dim:
+                need = f"({self.k}, {self.obs_dim}) or ({self.k}, N, {self.obs_dim})"
+                raise ValueError(f"act on observations of shape {tuple(x.shape)}, need {need}")
+            return self.actor(x).numpy()
+        mu = self.actor(x.reshape(self.members, 1, self.obs_dim))
+        return mu.reshape(self._act_shape).numpy()
 
     def export_actor(self, k: int, side: str = "") -> Actor:
         """An eager :class:`Actor` holding seed index ``k``'s (and ``side``'s) actor weights."""
@@ -717,15 +745,24 @@ class StackedDDPG(_StackedLearner):
 
 
 class StackedMADDPG(_StackedLearner):
-    """``K`` :class:`MADDPG` pairs, one per seed: ``M = 2 K`` members, ``m = 2 k + side``.
+    """``K`` :class:`MADDPG` teams of ``n = len(sides)`` agents, one per seed: ``M = n K``
+    members, ``m = n k + i`` for agent ``i`` of seed ``k`` (the duel: ``n = 2``, attacker and
+    defender).
 
-    Batches come from :class:`StackedReplay` with ``obs_shape = (2, obs_dim)``,
-    ``action_shape = (2, act_dim)``, ``reward_shape = (2,)``. Each member's critic sees both
-    sides' observations and actions (``[2 obs + 2 act, 128, 64, 1]``).
+    Batches come from :class:`StackedReplay` with ``obs_shape = (n, obs_dim)``,
+    ``action_shape = (n, act_dim)``, ``reward_shape = (n,)`` and ``discount_shape`` ``()``
+    (shared, discount ``(K, B)``) or ``(n,)`` (per agent, ``(K, B, n)``). Each member's critic
+    sees every agent's observation and action (``[n obs + n act, 128, 64, 1]``).
+
+    Args:
+        seeds: seed ``k`` starts from ``MADDPG(..., sides=sides)`` built after
+            ``torch.manual_seed(seeds[k])``.
+        obs_dim, act_dim, cfg, sides: as for :class:`MADDPG` (default: the duel's :data:`SIDES`).
+        optimizer: one of :data:`OPTIMIZERS`.
     """
 
     algo = "maddpg"
-    sides = SIDES
+    sides = SIDES  # the default; each instance holds its own
 
     def __init__(
         self,
@@ -734,41 +771,47 @@ class StackedMADDPG(_StackedLearner):
         act_dim: int,
         cfg: DDPGConfig,
         *,
+        sides: Sequence[str] = SIDES,
         optimizer: str = "fused",
     ) -> None:
-        eager = [_eager(s, lambda: MADDPG(obs_dim, act_dim, cfg)) for s in seeds]
+        self.sides = check_sides(sides)  # read by the base class
+        eager = [_eager(s, lambda: MADDPG(obs_dim, act_dim, cfg, sides=self.sides)) for s in seeds]
         super().__init__(seeds, eager, lambda a: a.actors, lambda a: a.critics, cfg, optimizer)
-        n = len(SIDES)
-        # (1, n, 1, n, 1): side i's actor action replaces slot i of the joint action
+        n = len(self.sides)
+        # (1, n, 1, n, 1): agent i's actor action replaces slot i of the joint action
         self._own = torch.eye(n, dtype=torch.bool).view(1, n, 1, n, 1)
 
     def _per_side(self, x: torch.Tensor) -> torch.Tensor:
-        """``(K, B, 2, d) -> (2K, B, d)``: each member's own slice (member ``2k + i``)."""
+        """``(K, B, n, d) -> (n K, B, d)``: each member's own slice (member ``n k + i``)."""
         k, b, n, d = x.shape
         return x.transpose(1, 2).reshape(k * n, b, d)
 
     def _joint(self, x: torch.Tensor) -> torch.Tensor:
-        """``(K, B, 2, d) -> (2K, B, 2d)``: both sides' slices, the same for both members."""
+        """``(K, B, n, d) -> (n K, B, n d)``: every agent's slice, the same for the n members."""
         k, b, n, d = x.shape
         return x.reshape(k, 1, b, n * d).expand(k, n, b, n * d).reshape(k * n, b, n * d)
 
     def _critic_loss(self, batch: Batch) -> torch.Tensor:
-        """``(2K,)``: ``mean_B (y_i - Q_i(s, a))^2``, ``y_i = r_i + gamma d Q_i'(s', mu'(s'))``."""
+        """``(n K,)``: ``mean_B (y_i - Q_i(s, a))^2``, ``y_i = r_i + gamma d_i Q_i'(s', mu'(s'))``
+        with ``d_i`` the shared discount ``(K, B)`` or agent ``i``'s of ``(K, B, n)``."""
         k, b, n, _ = batch.obs.shape
         with torch.no_grad():
-            next_act = self.actor_target(self._per_side(batch.next_obs))  # (2K, B, act)
-            next_act = next_act.view(k, n, b, -1).transpose(1, 2)  # (K, B, 2, act)
+            next_act = self.actor_target(self._per_side(batch.next_obs))  # (nK, B, act)
+            next_act = next_act.view(k, n, b, -1).transpose(1, 2)  # (K, B, n, act)
             next_q = self.critic_target(self._joint(batch.next_obs), self._joint(next_act))
             reward = batch.reward.transpose(1, 2).reshape(k * n, b)
-            discount = batch.discount.repeat_interleave(n, dim=0)
+            if batch.discount.dim() == 3:  # per agent, (K, B, n): member order, as the reward
+                discount = batch.discount.transpose(1, 2).reshape(k * n, b)
+            else:  # shared, (K, B)
+                discount = batch.discount.repeat_interleave(n, dim=0)
             y = reward + self.cfg.gamma * discount * next_q
         q = self.critic(self._joint(batch.obs), self._joint(batch.action))
         return (q - y).square().mean(1)
 
     def _actor_loss(self, batch: Batch) -> torch.Tensor:
-        """``(2K,)``: ``-mean_B Q_i(s, a with a_i replaced by mu_i(s_i))``."""
+        """``(n K,)``: ``-mean_B Q_i(s, a with a_i replaced by mu_i(s_i))``."""
         k, b, n, _ = batch.obs.shape
-        mu = self.actor(self._per_side(batch.obs)).view(k, n, b, 1, -1)  # side i's own action
-        stored = batch.action.unsqueeze(1)  # (K, 1, B, 2, act)
-        joint = torch.where(self._own, mu, stored).reshape(k * n, b, -1)  # (2K, B, 2 act)
+        mu = self.actor(self._per_side(batch.obs)).view(k, n, b, 1, -1)  # agent i's own action
+        stored = batch.action.unsqueeze(1)  # (K, 1, B, n, act)
+        joint = torch.where(self._own, mu, stored).reshape(k * n, b, -1)  # (nK, B, n act)
         return -self.critic(self._joint(batch.obs), joint).mean(1)
