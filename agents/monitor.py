@@ -44,6 +44,7 @@ def actor_policy(actor: torch.nn.Module):
             x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
             return actor(x).numpy().astype(np.float64)
 
+    policy.obs_dim = actor.obs_dim  # a team learner reads its team-mates' numbers too
     return policy
 
 

@@ -24,6 +24,7 @@ __all__ = [
     "mlp",
     "param_hash",
     "soft_update",
+    "widen_inputs",
 ]
 
 
@@ -117,3 +118,23 @@ def load_matching(module: nn.Module, state: dict[str, torch.Tensor], *, what: st
     if problems:
         raise ShapeMismatchError(f"cannot load {what}: " + "; ".join(problems))
     module.load_state_dict(state)
+
+
+@torch.no_grad()
+def widen_inputs(actor: Actor, obs_dim: int) -> Actor:
+    """``actor`` taking ``obs_dim >= actor.obs_dim`` inputs: the same weights on the first
+    ``actor.obs_dim`` numbers and zero weights on the rest, so it acts exactly as ``actor``
+    whatever the extra numbers are (a one-defender policy starting a team learner whose
+    observation adds its team-mates, docs/design.md §12)."""
+    if obs_dim < actor.obs_dim:
+        raise ShapeMismatchError(
+            f"an actor of {actor.obs_dim} inputs cannot start one of {obs_dim} (fewer inputs)"
+        )
+    wide = Actor(obs_dim, actor.act_dim, actor.hidden)
+    state = {k: v.clone() for k, v in actor.state_dict().items()}
+    first = "net.0.weight"
+    w = torch.zeros(state[first].shape[0], obs_dim, dtype=state[first].dtype)
+    w[:, : actor.obs_dim] = state[first]
+    state[first] = w
+    wide.load_state_dict(state)
+    return wide

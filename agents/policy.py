@@ -28,7 +28,8 @@ config) and checks that a trained policy flies this side and takes this run's ob
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import hashlib
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -42,11 +43,13 @@ from uavmj.assets import path as asset_path
 from uavmj.sim.atomic import atomic_write
 from uavmj.sim.config import Config
 from uavmj.tasks.heuristics import HEURISTICS
+from uavmj.tasks.rules import observation_size
 
 __all__ = [
     "POLICY_FORMAT",
     "Policy",
     "PolicyError",
+    "TeamPolicy",
     "export_policy",
     "load_policy",
     "read_policy_file",
@@ -123,6 +126,53 @@ class Policy:
             f"Policy(side={self.side!r}, stage={self.stage!r}, algo={self.algo!r}, "
             f"obs_dim={self.obs_dim}, act_dim={self.act_dim}, source={self.source!r})"
         )
+
+
+class TeamPolicy(dict):
+    """A defender team trained with MADDPG: ``{uav: Policy}``, one actor per defender.
+
+    A MADDPG team's run directory holds ``policy_defender_<i>.pt``; :func:`load_policy` of the
+    directory gives this mapping. Given as the defenders' opponent (stage 3), each defender
+    flies its own member (:func:`uavmj.tasks.make_task` takes a mapping by UAV name).
+    """
+
+    side = "defender"
+
+    def __init__(self, members: Mapping[str, Policy], source: str = "") -> None:
+        super().__init__(members)
+        self.source = source
+        self.obs_dim = next(iter(self.values())).obs_dim
+
+    def param_hash(self) -> str:
+        """SHA-256 over the members' names and weight hashes, in order."""
+        h = hashlib.sha256()
+        for uav, p in self.items():
+            h.update(f"{uav}:{p.param_hash()};".encode())
+        return h.hexdigest()
+
+    def __repr__(self) -> str:
+        return f"TeamPolicy({list(self)}, obs_dim={self.obs_dim}, source={self.source!r})"
+
+
+def _team_files(path: Path) -> list[Path]:
+    """A MADDPG team run directory's member files ``policy_defender_<i>.pt``, in order."""
+    files = []
+    while (path / f"policy_defender_{len(files)}.pt").is_file():
+        files.append(path / f"policy_defender_{len(files)}.pt")
+    return files
+
+
+def load_team(path: str | Path) -> TeamPolicy:
+    """The defender team of a MADDPG team run directory (:class:`TeamPolicy`)."""
+    path = Path(path)
+    files = _team_files(path)
+    if not files:
+        raise PolicyError(f"{path} holds no team policies (policy_defender_0.pt, ...)")
+    members = {}
+    for i, f in enumerate(files):
+        p = load_policy(f, side="defender")
+        members[f"defender_{i}"] = p
+    return TeamPolicy(members, source=str(path))
 
 
 def export_policy(
@@ -218,6 +268,9 @@ def resolve_policy(
     flag = flag or f"--{side}"
     if spec is None:
         spec = "heuristic"
+    if isinstance(spec, Mapping):
+        _check_team(spec, side, config, f"{flag} {getattr(spec, 'source', '') or 'team'}")
+        return spec
     if callable(spec) and not isinstance(spec, (str, Path)):
         return spec
     text = str(spec).strip()
@@ -243,6 +296,12 @@ def resolve_policy(
         raise PolicyError(f"{flag}: {e}" if text in str(e) else f"{flag} {text}: {e}") from None
     want = _obs_size(config)
     obs_dim = getattr(policy, "obs_dim", want)
+    if isinstance(policy, Mapping):
+        _check_team(policy, side, config, f"{flag} {text}")
+    # a defender's policy may also read its team-mates' numbers (docs/design.md §12)
+    team = observation_size("defender_0", config) if side == "defender" else want
+    if obs_dim == team:
+        return policy
     if obs_dim != want:
         trained = (
             policy.config.get("lidar", {}).get("n_rays") if hasattr(policy, "config") else None
@@ -251,8 +310,19 @@ def resolve_policy(
         raise PolicyError(
             f"{flag} {text}: the policy takes observations of length {obs_dim}{how}, but this "
             f"run's are of length {want} (lidar.n_rays = {config.lidar.n_rays})"
+            + (f" or {team} with the team-mates' numbers" if team != want else "")
         )
     return policy
+
+
+def _check_team(team: Mapping, side: str, config, where: str) -> None:
+    """A team of defenders must fly the defenders of this run's world, one member each."""
+    n = config.defender.count
+    if side != "defender" or len(team) != n:
+        raise PolicyError(
+            f"{where}: a team of {len(team)} defenders, but this run needs "
+            + (f"a policy for the {side}" if side != "defender" else f"{n} (defender.count)")
+        )
 
 
 def _heuristic(name: str, config=None) -> Callable[[np.ndarray], np.ndarray]:
@@ -341,9 +411,15 @@ def load_policy(
         PolicyError: unknown spec, missing, truncated or foreign file, wrong side, or weights
             that do not fit the stated sizes.
     """
-    if callable(spec) and not isinstance(spec, (str, Path)):
+    if isinstance(spec, Mapping) or (callable(spec) and not isinstance(spec, (str, Path))):
         return spec
     text = str(spec)
+    if Path(text).is_dir() and not (Path(text) / "policy.pt").is_file() and _team_files(Path(text)):
+        if side not in (None, "defender"):
+            raise PolicyError(
+                f"{text} holds a defender team, but a policy for the {side} is needed"
+            )
+        return load_team(text)
     if text.startswith("heuristic:"):
         name = text[len("heuristic:") :]
         if side is not None and name != side:

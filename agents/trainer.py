@@ -5,7 +5,7 @@ the K learners are one :class:`~uavmj.agents.stacked.StackedDDPG` (or
 :class:`~uavmj.agents.stacked.StackedMADDPG`), the K replay buffers one
 :class:`~uavmj.agents.stacked.StackedReplay`. One env step of the batch is::
 
-    mu = agent.act(obs)                         # (K, [2,] act): every seed's actor
+    mu = agent.act(obs)                         # (K, [n,] act): every seed's actor(s)
     a = noise(rows, mu, episode, step, eps, sigma)   # counter-based per-seed streams
     env.step_compact(a)                         # the running worlds only
     buffer.add(..., mask=stepped)               # one transition per stepped seed
@@ -35,6 +35,18 @@ done its episodes; there are no barriers:
 * the only idle world-steps are at the end, where seeds that are done wait for the others
   (``idle_fraction`` in ``run.json`` and :class:`RunResult`).
 
+A defender team (``defender.count = N > 1`` in stage 2 / 4, docs/design.md §12) has N rows
+of UAVs per seed. Shared-parameter DDPG (``algo = "ddpg"``): one actor and critic per seed fly
+every defender on its own observation, and each flying defender's transition is its own row of
+the seed's one buffer (N per env step, so it fills N times faster; still one update per env
+step); a defender that crashes stores its crash step with discount 0 and nothing after it.
+MADDPG (``algo = "maddpg"``): an actor per defender and centralised critics over the N
+defenders' observations and actions, one joint transition per env step with a discount per
+defender (0 from its crash on, where its reward is 0 and its stored action 0). The returns
+logged for shared DDPG are the team's sums. An actor transferred into a team (``init_actor``,
+one defender's policy) starts with zero weights on the team-mates' numbers
+(:func:`uavmj.agents.networks.widen_inputs`): the team starts flying as that policy flies alone.
+
 ``episodes.csv`` has the reward parts' episode sums (``r_<term>``, the duel ``r_<side>_<term>``,
 from :attr:`BatchEnv.term_returns`).
 
@@ -51,6 +63,7 @@ import math
 import sys
 import time
 from collections import deque
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -62,17 +75,18 @@ from uavmj.agents.checkpoint import CheckpointError, load_checkpoint, save_check
 from uavmj.agents.ddpg import NonFiniteError
 from uavmj.agents.exploration import StackedNoise, schedule_arrays, schedule_summary
 from uavmj.agents.monitor import evaluate_actors, win_side
-from uavmj.agents.networks import load_matching
+from uavmj.agents.networks import load_matching, widen_inputs
 from uavmj.agents.policy import export_policy, load_policy, resolve_policy
 from uavmj.agents.runlog import EpisodeLog, git_revision, update_run_info
 from uavmj.agents.stacked import StackedDDPG, StackedMADDPG, StackedPolicy, StackedReplay
 from uavmj.agents.training import BEST_POLICY, WINDOW, RunResult, RunSpec, policy_paths
 from uavmj.batch import BatchEnv
+from uavmj.sim import names
 from uavmj.sim.config import Config, config_diff, config_to_dict, dump_config
 from uavmj.sim.outcomes import OUTCOMES, RUNNING
 from uavmj.sim.scenarios import scenario_list, training_scenario
 from uavmj.tasks.heuristics import HEURISTICS
-from uavmj.tasks.rules import REWARD_TERMS
+from uavmj.tasks.rules import REWARD_TERMS, observation_size
 from uavmj.tasks.stages import stage_spec
 
 __all__ = ["Trainer"]
@@ -96,9 +110,14 @@ class Trainer:
         self.ckpt_path = self.out / "checkpoint.pt"
         stage = stage_spec(spec.stage)
         self.stage = stage
-        self.sides: tuple[str, ...] = stage.learners
-        self.opp_side: str | None = stage.opponent
         self.single = spec.algo == "ddpg"
+        #: the UAVs the learner(s) fly, a row each of the step arrays (the N defenders of a team)
+        self.uavs: tuple[str, ...] = stage.learner_uavs(spec.config.defender.count)
+        #: shared-parameter DDPG: one actor (and critic) per seed flies every defender
+        self.team = self.single and len(self.uavs) > 1
+        #: the learners' names: the side for DDPG, every UAV for MADDPG (an actor each)
+        self.sides: tuple[str, ...] = stage.learners if self.single else self.uavs
+        self.opp_side: str | None = stage.opponent
         self.cfg_dict = config_to_dict(self.cfg)
         self.label = spec.name or spec.stage
         self.paths = [policy_paths(d, spec.algo, self.sides) for d in self.dirs]
@@ -152,32 +171,50 @@ class Trainer:
             nthread=spec.threads,
             rays="ray",
         )
+        self.team_world = len(self.env.defenders) > 1  # defenders may leave mid-episode
         self.scenarios = scenario_list(spec.scenario, "training run", cfg)
-        obs_dim, act_dim = 4 + cfg.lidar.n_rays, 2
-        n = len(self.sides)
+        dims = {observation_size(u, cfg) for u in self.uavs}
+        if len(dims) > 1:
+            raise ValueError(
+                f"MADDPG needs one observation length for every UAV, these have {sorted(dims)}: "
+                f"set defender.team_obs = false to train {spec.stage} with "
+                f"defender.count = {cfg.defender.count}"
+            )
+        obs_dim, act_dim = dims.pop(), 2
+        n = len(self.uavs)
+        # MADDPG over a team: each defender's discount is its own (0 from its crash on)
+        self.own_discount = not self.single and any(names.side(u) != u for u in self.uavs)
         if self.single:
             prior = HEURISTICS[self.sides[0]](cfg) if d.prior_weight > 0 else None
             self.agent: StackedDDPG | StackedMADDPG = StackedDDPG(
                 self.seeds, obs_dim, act_dim, d, prior=prior
             )
         else:
-            self.agent = StackedMADDPG(self.seeds, obs_dim, act_dim, d)
+            self.agent = StackedMADDPG(self.seeds, obs_dim, act_dim, d, sides=self.sides)
         self.buffer = StackedReplay(
             self.seeds,
             d.buffer_size,
             (obs_dim,) if self.single else (n, obs_dim),
             (act_dim,) if self.single else (n, act_dim),
             reward_shape=() if self.single else (n,),
+            discount_shape=(n,) if self.own_discount else (),
             learning_starts=d.learning_starts,
         )
         self.noise = StackedNoise(self.seeds, n)
-        self.uav_cfgs = [cfg.uav(s) for s in self.sides]
+        self.uav_cfgs = [cfg.uav(u) for u in self.uavs]
+        #: each learner's rows of the step arrays: the team's N rows for shared DDPG
+        self.side_rows = (
+            {self.sides[0]: list(range(n))}
+            if self.single
+            else {s: [j] for j, s in enumerate(self.sides)}
+        )
         # per-seed step arrays, reused every step: (K, L, obs), (K, L, act), (K, L)
         self._obs = np.zeros((k, n, obs_dim), np.float32)
         self._next = np.zeros((k, n, obs_dim), np.float32)
         self._act = np.zeros((k, n, act_dim), np.float32)
         self._rew = np.zeros((k, n), np.float32)
-        self._disc = np.ones(k, np.float32)
+        self._disc = np.ones((k, n), np.float32)
+        self._fly = np.ones((k, n), bool)  # which of the learner's UAVs fly (before the step)
         self._ep_step = np.zeros(k, np.int64)
         self._ep_return = np.zeros((k, n))
         self._ep_updates = np.zeros(k, np.int64)
@@ -196,6 +233,8 @@ class Trainer:
         }
         if k == 1:
             self.identity["seed"] = self.seeds[0]
+        if cfg.defender.count > 1:
+            self.identity["uavs"] = list(self.uavs)
 
     def _resolve_opponents(self) -> list[Any]:
         """Seed ``k``'s frozen opponent (``RunSpec.opponent``: one SPEC, K SPECs, a ``{seed}``
@@ -221,10 +260,16 @@ class Trainer:
             return None
         if all(o is opps[0] for o in opps):
             return opps[0]
+        if all(isinstance(o, Mapping) for o in opps):  # MADDPG teams: {uav: policy} per seed
+            uavs = list(opps[0])
+            if not all(
+                list(o) == uavs and all(hasattr(p, "actor") for p in o.values()) for o in opps
+            ):
+                raise ValueError("per-seed opponent teams must fly the same defenders")
+            return {u: _SeedRows(StackedPolicy([o[u].actor for o in opps]), self) for u in uavs}
         if not all(hasattr(o, "actor") for o in opps):
             raise ValueError("per-seed opponents must all be trained policies (or one SPEC)")
-        stacked = StackedPolicy([o.actor for o in opps])
-        return lambda obs: stacked(obs, self.env.active_ids)
+        return _SeedRows(StackedPolicy([o.actor for o in opps]), self)
 
     # ------------------------------------------------------------------------- start
     def start(self) -> None:
@@ -351,15 +396,20 @@ class Trainer:
         for i, init in enumerate(inits):
             if init is None:
                 continue
-            source = load_policy(init)
-            if not hasattr(source, "actor"):
-                raise ValueError(f"init_actor {init!r} is not a trained policy file")
+            team = load_policy(init)
+            members = team if isinstance(team, Mapping) else {}
             for s in self.sides:
+                source = members.get(s, team)  # a team's member starts the same defender
+                if not hasattr(source, "actor"):
+                    raise ValueError(f"init_actor {init!r} is not a trained policy file")
                 what = f"{source.source} into the {s} actor of seed {self.seeds[i]}"
+                src = source.actor
+                if len(self.uavs) > 1 and src.obs_dim < self.agent.obs_dim:
+                    src = widen_inputs(src, self.agent.obs_dim)  # team-mates' numbers: 0 weights
                 eager = type(source.actor)(
                     self.agent.obs_dim, self.agent.act_dim, self.d.actor_hidden
                 )
-                load_matching(eager, source.actor.state_dict(), what=what)
+                load_matching(eager, src.state_dict(), what=what)
                 self.agent.init_actor(i, eager.net, s if not self.single else "")
         for i, d in enumerate(self.dirs):
             dump_config(self.cfg, d / "config.toml")
@@ -448,35 +498,47 @@ class Trainer:
         self._seg_t0 = time.perf_counter()
         # worlds restored running go on; the other seeds with episodes left start one
         self._begin(np.flatnonzero(env.done & (self.done_eps < target)))
-        n = len(self.sides)
+        n = len(self.uavs)
+        lone = n == 1  # one learning UAV: the paper's single learner
         stepped = np.zeros(k, bool)
         while env.n_active:
             ids = env.active_ids  # (B,) seed indices of the running worlds
             states = env.states()
-            for j, s in enumerate(self.sides):
-                self._obs[ids, j] = states[s]
-            mu = self.agent.act(self._obs[:, 0] if self.single else self._obs)
+            for j, u in enumerate(self.uavs):
+                self._obs[ids, j] = states[u]
+            if self.team_world:
+                fly = env.flying()
+                for j, u in enumerate(self.uavs):
+                    if u in fly:
+                        self._fly[ids, j] = fly[u]
+            mu = self.agent.act(self._obs[:, 0] if lone else self._obs)
             mu = mu.reshape(k, n, -1)[ids]
             eps_sig = [schedule_arrays(d, self.done_eps[ids], u) for u in self.uav_cfgs]
             eps = np.stack([e for e, _ in eps_sig], axis=1)
             sig = np.stack([s_ for _, s_ in eps_sig], axis=1)
             a = self.noise(ids, mu, self.done_eps[ids], self._ep_step[ids], eps, sig)
-            act = {s: a[:, j].astype(np.float64) for j, s in enumerate(self.sides)}
-            cs = env.step_compact(act[self.sides[0]] if self.single else act)
+            act = {u: a[:, j].astype(np.float64) for j, u in enumerate(self.uavs)}
+            cs = env.step_compact(act[self.uavs[0]] if lone else act)
             code = cs.outcome
             alive = code == RUNNING
             nxt = env.states()  # the worlds still running (ids[alive]), after the step
-            for j, s in enumerate(self.sides):
-                self._next[ids[alive], j] = nxt[s]
+            for j, u in enumerate(self.uavs):
+                self._next[ids[alive], j] = nxt[u]
             if not alive.all():
                 # the worlds that ended: their final state (after step_compact, observation()
                 # holds it for them only; its rows of running worlds are stale)
                 ended, full = ids[~alive], env.observation()
-                for j, s in enumerate(self.sides):
-                    self._next[ended, j] = full[s][ended]
-            for j, s in enumerate(self.sides):
-                self._rew[ids, j] = cs.reward[s]
-            self._disc[ids] = np.where(alive | (code == _TIMEOUT), 1.0, 0.0)
+                for j, u in enumerate(self.uavs):
+                    self._next[ended, j] = full[u][ended]
+            for j, u in enumerate(self.uavs):
+                self._rew[ids, j] = cs.reward[u]
+            # a timeout is not a termination; a defender that crashed ends alone (discount 0 on
+            # its crash step and, in MADDPG's joint transitions, after it: reward 0, absorbing)
+            self._disc[ids] = np.where(alive | (code == _TIMEOUT), 1.0, 0.0)[:, None]
+            if cs.flying is not None:
+                for j, u in enumerate(self.uavs):
+                    if u in cs.flying:
+                        self._disc[ids[~cs.flying[u]], j] = 0.0
             if not (np.isfinite(self._rew[ids]).all() and np.isfinite(self._next[ids]).all()):
                 bad = ids[
                     ~(np.isfinite(self._rew[ids]).all(1) & np.isfinite(self._next[ids]).all((1, 2)))
@@ -488,18 +550,28 @@ class Trainer:
             self._act[ids] = a
             stepped[:] = False
             stepped[ids] = True
-            obs, nxt_obs = (
-                (self._obs[:, 0], self._next[:, 0]) if self.single else (self._obs, self._next)
-            )
-            rew = self._rew[:, 0] if self.single else self._rew
-            self.buffer.add(
-                obs,
-                self._act[:, 0] if self.single else self._act,
-                rew,
-                self._disc,
-                nxt_obs,
-                mask=stepped,
-            )
+            if self.single:
+                # one transition per flying UAV: the team's defenders share the one buffer
+                for j in range(n):
+                    self.buffer.add(
+                        self._obs[:, j],
+                        self._act[:, j],
+                        self._rew[:, j],
+                        self._disc[:, j],
+                        self._next[:, j],
+                        mask=stepped if lone else stepped & self._fly[:, j],
+                    )
+            else:
+                if self.team_world:  # a crashed defender's action did nothing: stored as 0
+                    self._act[ids] = np.where(self._fly[ids, :, None], a, 0.0)
+                self.buffer.add(
+                    self._obs,
+                    self._act,
+                    self._rew,
+                    self._disc if self.own_discount else self._disc[:, 0],
+                    self._next,
+                    mask=stepped,
+                )
             self.env_steps[ids] += 1
             self._ep_step[ids] += 1
             self._ep_return[ids] += self._rew[ids]
@@ -561,8 +633,10 @@ class Trainer:
                     losses.update({f"{s}_{key}": float(v[j]) for j, s in enumerate(self.sides)})
         outcome = OUTCOMES[code]
         success = outcome in self.stage.wins
+        # a learner's return: the sum over its UAVs (the team's, for shared DDPG)
+        returns = np.array([self._ep_return[i, r].sum() for r in self.side_rows.values()])
         for j, s in enumerate(self.sides):
-            self.returns[i][s].append(float(self._ep_return[i, j]))
+            self.returns[i][s].append(float(returns[j]))
         self.successes[i].append(success)
         eps_sigma = [
             tuple(float(x[0]) for x in schedule_arrays(self.d, np.array([k]), u))
@@ -571,12 +645,15 @@ class Trainer:
         wall = time.perf_counter() - self._seg_t0  # seconds since the last checkpoint
         self.done_eps[i] = k + 1
         tr = self.env.term_returns
-        terms = {s: {t: float(tr[s][t][i]) for t in REWARD_TERMS} for s in self.sides}
+        terms = {
+            s: {t: float(sum(tr[self.uavs[j]][t][i] for j in rows)) for t in REWARD_TERMS}
+            for s, rows in self.side_rows.items()
+        }
         self.logs[i].write(
             _row(
                 k,
                 self.sides,
-                returns=self._ep_return[i],
+                returns=returns,
                 terms=terms,
                 steps=int(self._ep_step[i]),
                 outcome=outcome,
@@ -748,16 +825,17 @@ class Trainer:
     ) -> None:
         """Export seed index ``i``'s actor(s) to ``targets[side]`` (default: its policy files)."""
         for side, actor in self.actors(i).items():
+            uav = {} if names.side(side) == side else {"uav": side}  # a team member's own actor
             export_policy(
                 (targets or self.paths[i])[side],
                 actor,
-                side=side,
+                side=names.side(side),
                 stage=self.spec.stage,
                 algo=self.spec.algo,
                 config=self.cfg_dict,
                 episodes=int(self.done_eps[i]),
                 git=self.git,
-                extra=extra,
+                extra={**(extra or {}), **uav} or None,
             )
 
     # ------------------------------------------------------------------------- the run
@@ -871,6 +949,23 @@ class Trainer:
 
 
 # ----------------------------------------------------------------------------- helpers
+class _SeedRows:
+    """Per-seed frozen actors as the batch's opponent: rows of the running worlds go to their
+    seed's actor. The batch calls a policy flying several defenders on their rows stacked
+    (``(U B, obs)``, defender-major), so the world ids repeat per block."""
+
+    def __init__(self, stacked: StackedPolicy, trainer: Trainer) -> None:
+        self.stacked, self.trainer = stacked, trainer
+        self.obs_dim = stacked.obs_dim
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        ids = self.trainer.env.active_ids
+        nb = len(ids)
+        if len(obs) == nb:
+            return self.stacked(obs, ids)
+        return np.concatenate([self.stacked(obs[j : j + nb], ids) for j in range(0, len(obs), nb)])
+
+
 def _mean(values: deque) -> float:
     return float(np.mean(values)) if values else math.nan
 

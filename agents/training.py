@@ -60,7 +60,9 @@ class RunSpec:
         stage: ``stage1``, ``stage2``, ``stage3`` or ``duel``.
         out: the run directory.
         config: the full config (``config.ddpg`` holds the hyperparameters).
-        algo: ``ddpg`` (stages 1-3) or ``maddpg`` (duel).
+        algo: ``ddpg`` (stages 1-4; with ``defender.count > 1`` the defenders of stage 2 / 4
+            share one actor and critic) or ``maddpg`` (the duel, or a defender team of stage 2 /
+            4: an actor per defender and centralised critics, docs/design.md §12).
         seed: the one seed of a single run (written into ``out`` itself): it seeds the
             networks, the replay sampling, the noise and the training layouts.
         seeds: K seeds trained together in one batch (:mod:`uavmj.agents.trainer`); seed ``k``
@@ -153,10 +155,13 @@ class RunSpec:
         stage_spec(self.stage)  # a StageError names the allowed stages
         if self.algo not in ("ddpg", "maddpg"):
             raise ValueError(f"algo = {self.algo!r} is not allowed: one of 'ddpg', 'maddpg'")
-        if self.algo != stage_spec(self.stage).algo:
+        st = stage_spec(self.stage)
+        team = st.learner == "defender" and self.config.defender.count > 1
+        if self.algo != st.algo and not (team and self.algo == "maddpg"):
             raise ValueError(
                 f"algo = {self.algo!r} does not fit stage = {self.stage!r}: maddpg trains the "
-                "duel (both sides), ddpg trains stage1, stage2 or stage3"
+                "duel (both sides) or a defender team (stage2 / stage4 with defender.count > 1), "
+                "ddpg trains stage1 to stage4 (a defender team with one shared actor)"
             )
         if self.opponent is not None and stage_spec(self.stage).opponent is None:
             raise ValueError(f"stage {self.stage} has no frozen opponent, but one was given")

@@ -8,7 +8,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 from dm_control.rl import control
@@ -43,7 +43,16 @@ def make_task(
     """The :class:`UavTask` of ``name`` (see :func:`load`)."""
     spec = stage_spec(name)
     opponents = {}
-    if spec.opponent is not None:
+    if spec.opponent is not None and isinstance(opponent, Mapping):
+        # one policy per opponent UAV (the defenders of a MADDPG team, docs/design.md §12)
+        need = spec.opponent_uavs(config.defender.count)
+        if sorted(opponent) != sorted(need):
+            raise ValueError(
+                f"the {spec.opponent} team flies {sorted(opponent)}, this world has "
+                f"{list(need)} (defender.count = {config.defender.count})"
+            )
+        opponents.update(opponent)
+    elif spec.opponent is not None:
         opponents[spec.opponent] = (
             opponent if opponent is not None else HEURISTICS[spec.opponent](config)
         )

@@ -75,6 +75,32 @@ def frozen_action(policy: Policy, observation: np.ndarray, state_size: int) -> n
     return policy(np.asarray(observation)[..., :n])
 
 
+def learner_actions(task: UavTask, observation: Mapping, policies: Mapping[str, Any]) -> Any:
+    """The learners' actions of one dm_control step from frozen policies (docs/design.md §12).
+
+    Each learning UAV flies the policy given for it by name, else its side's; a side's policy
+    that is a mapping by UAV name (a MADDPG team) flies each defender its own member; each on
+    its own observation (:func:`frozen_action`). One learner: ``(2,)``; the N learning
+    defenders of stage 2: ``(N, 2)`` (a crashed one's row is ignored); the duel:
+    ``{uav: (2,)}`` for the UAVs still flying.
+    """
+    size = 4 + task.config.lidar.n_rays
+    fly = {}
+    for u in task.learners:
+        p = policies[u] if u in policies else policies[names.side(u)]
+        fly[u] = p[u] if isinstance(p, Mapping) else p
+    if task.learner is not None:
+        state = observation["state"]
+        if len(task.learners) == 1:
+            return frozen_action(fly[task.learners[0]], state, size)
+        return np.stack([frozen_action(fly[u], state[i], size) for i, u in enumerate(fly)])
+    return {
+        u: frozen_action(p, observation[f"{u}_state"], size)
+        for u, p in fly.items()
+        if task.alive.get(u, True)
+    }
+
+
 class UavTask(base.Task):
     """One uavmj task: a row of the stage table (:mod:`uavmj.tasks.stages`) played in one world.
 

@@ -211,7 +211,10 @@ def evaluate_batched(
     """
     spec = stage_spec(stage)
     opponent = policies[spec.opponent] if spec.opponent else None
-    learners = {u: policies[u] for u in spec.learners}
+    learners = {}
+    for u in spec.learners:  # a team (a mapping by UAV name) flies each defender its own way
+        p = policies[u]
+        learners.update(p if isinstance(p, Mapping) else {u: p})
     res = run_episodes(
         stage,
         learners,
@@ -229,4 +232,5 @@ def evaluate_batched(
         "outcomes": [OUTCOMES[c] for c in res["outcome_codes"]],
         "lengths": [int(n) for n in res["lengths"]],
         "env_steps": int(res["env_steps"]),
+        "interceptors": [int(i) for i in res["interceptors"]],
     }

@@ -93,6 +93,9 @@ class CompactStep(NamedTuple):
     reward: dict[str, np.ndarray]  # uav -> (B,) rewards of every UAV (0 for a crashed one)
     outcome: np.ndarray  # (B,) int: outcome code, RUNNING (-1) where the world goes on
     interceptor: np.ndarray | None = None  # (B,) int: the intercepting defender's index, or -1
+    #: defender -> (B,) bool: still flying after the step (None with one defender, which
+    #: never leaves a running episode)
+    flying: dict[str, np.ndarray] | None = None
 
 
 class UavLimits(NamedTuple):
@@ -958,8 +961,13 @@ class BatchEnv:
         """
         ids = self._ids
         rewards, code, interceptor = self._advance(actions)
+        flying = dict(self._alive_c) if self._team else None  # before _finish drops rows
         self._finish(code, interceptor)
-        return CompactStep(ids, rewards, code, interceptor)
+        return CompactStep(ids, rewards, code, interceptor, flying)
+
+    def flying(self) -> dict[str, np.ndarray]:
+        """``{defender: (B,) bool}``: which defenders of the active worlds still fly (copies)."""
+        return {d: self._alive_c[d].copy() for d in self.defenders}
 
     def states(self) -> dict[str, np.ndarray]:
         """``{uav: (B, n)}`` read-only views of the active worlds' observations (no copy)."""

@@ -32,6 +32,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "plot": ("uavmj.cli.plot", "plot training curves and win rates"),
     "sweep": ("uavmj.cli.sweep", "the curriculum over many seeds as Ray tasks (or in-process)"),
     "rounds": ("uavmj.cli.rounds", "round x round win-rate matrix of alternating rounds"),
+    "team": ("uavmj.cli.team", "several defenders against one attacker, trained and evaluated"),
     "robustness": (
         "uavmj.cli.robustness",
         "win rates under slower actuators, lidar noise and dropout; sim-to-sim",

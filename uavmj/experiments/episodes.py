@@ -15,6 +15,7 @@ from uavmj import tasks
 from uavmj.render.renderer import render_frame
 from uavmj.render.trails import TrailRecorder
 from uavmj.tasks.stages import stage_spec
+from uavmj.tasks.task import learner_actions
 
 __all__ = ["EpisodeRecord", "make_env", "play_episode", "render_record"]
 
@@ -57,13 +58,8 @@ def play_episode(env, stage: str, policies: dict[str, Callable], index: int = 0)
     rec = EpisodeRecord(index)
     rec.states.append(physics.get_state().copy())
     rec.times.append(float(physics.data.time))
-    learners = stage_spec(stage).learners
     while not ts.last():
-        if len(learners) == 1:
-            action = policies[learners[0]](ts.observation["state"])
-        else:
-            action = {u: policies[u](ts.observation[f"{u}_state"]) for u in learners}
-        ts = env.step(action)
+        ts = env.step(learner_actions(env.task, ts.observation, policies))
         rec.states.append(physics.get_state().copy())
         rec.times.append(float(physics.data.time))
     rec.outcome = env.task.outcome

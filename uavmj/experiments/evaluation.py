@@ -33,6 +33,7 @@ from uavmj.sim.config import Config, replace
 from uavmj.sim.scenarios import Scenario, episode_scenario, load_scenarios, validate_scenario
 from uavmj.sim.stats import summarize
 from uavmj.tasks.stages import stage_spec
+from uavmj.tasks.task import learner_actions
 
 Policy = Callable[[np.ndarray], np.ndarray]
 
@@ -72,27 +73,30 @@ def run_single(
 ) -> dict:
     """Episodes one after another in the dm_control task (the reference backend).
 
-    Returns ``{"outcomes": [...], "lengths": [...], "env_steps": int}``, one entry per scenario.
+    Returns ``{"outcomes": [...], "lengths": [...], "env_steps": int, "interceptors": [...]}``,
+    one entry per scenario (the intercepting defender's index, -1 otherwise). A side's policy
+    flies every UAV of that side, each on its own observation (docs/design.md §12).
     """
     side = stage_spec(stage).opponent
     opponent = policies[side] if side is not None else None
     env = tasks.load(stage, model=None, config=config, scenario=scenarios, opponent=opponent)
-    learners = env.task.learners
-    outcomes, lengths = [], []
+    outcomes, lengths, interceptors = [], [], []
     bar = _bar(len(scenarios), progress, "episodes")
     for _ in scenarios:
         ts = env.reset()
         while not ts.last():
-            if env.task.learner:
-                action = policies[env.task.learner](ts.observation["state"])
-            else:
-                action = {u: policies[u](ts.observation[f"{u}_state"]) for u in learners}
-            ts = env.step(action)
+            ts = env.step(learner_actions(env.task, ts.observation, policies))
         outcomes.append(env.task.outcome)
         lengths.append(env.task.steps)
+        interceptors.append(-1 if env.task.interceptor is None else int(env.task.interceptor))
         bar.update(1)
     bar.close()
-    return {"outcomes": outcomes, "lengths": lengths, "env_steps": int(sum(lengths))}
+    return {
+        "outcomes": outcomes,
+        "lengths": lengths,
+        "env_steps": int(sum(lengths)),
+        "interceptors": interceptors,
+    }
 
 
 def _bar(total: int, enabled: bool, unit: str):
@@ -138,6 +142,7 @@ def merge_raw(parts: list[dict]) -> dict:
         "outcomes": [o for p in parts for o in p["outcomes"]],
         "lengths": [n for p in parts for n in p["lengths"]],
         "env_steps": int(sum(p["env_steps"] for p in parts)),
+        "interceptors": [i for p in parts for i in p.get("interceptors", [])],
     }
 
 
@@ -213,11 +218,17 @@ def evaluate(
     wall = time.perf_counter() - start
     counts = Counter(raw["outcomes"])
     lengths = np.asarray(raw["lengths"], dtype=float)
+    n_def = config.defender.count
+    hits = np.asarray(raw.get("interceptors", []), np.int64)
     return summarize(
         counts,
         mean_episode_length=float(lengths.mean()),
         wall_seconds=wall,
         env_steps=raw["env_steps"],
+        # interceptions by defender index (docs/design.md §12)
+        interceptions=[int((hits == i).sum()) for i in range(n_def)]
+        if len(hits) and "defender" in spec.flying
+        else None,
         stage=stage,
         model=config.sim.model,
         seed=seed,

@@ -1,0 +1,143 @@
+"""``uavmj team`` (issue 17, part 6) on a tiny real 2-seed curriculum: the runs it trains and
+what each trained against, its cells against evaluations made directly, the cache, the CLI's
+errors."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from helpers import set_flags
+
+from uavmj.agents.policy import TeamPolicy, load_policy
+from uavmj.experiments.evaluation import evaluate
+from uavmj.experiments.protocol import trained_against
+from uavmj.experiments.reproduce import RESULTS_SEED
+from uavmj.experiments.team import KINDS, team_cells, team_experiment, team_runs
+
+SEEDS = (0, 2)
+COUNTS = (1, 2)
+EPISODES = 16
+#: evaluation episodes long enough to end before the timeout (the training ones are 40 steps)
+LONG = ("sim.max_steps=400",)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    from uavmj.cli import main
+
+    runs = tmp_path_factory.mktemp("curriculum")
+    only = "stage1,stage2,stage3_transfer"
+    args = ["curriculum", "--seeds", "0,2", "--procs", "1", "--out", str(runs), "--episodes",
+            "3", "--only", only, "--no-progress", *set_flags()]  # fmt: skip
+    assert main(args) == 0
+    out = tmp_path_factory.mktemp("team")
+    args = ["team", "--runs", str(runs), "--out", str(out), "--counts", "1,2", "--procs", "2",
+            "--eval-episodes", "4", "--quiet"]  # fmt: skip
+    assert main(args) == 0
+    return runs, out
+
+
+def test_the_runs_and_what_each_trained_against(trained):
+    runs, out = trained
+    names = [r.name for r in team_runs(COUNTS)]
+    assert names == [
+        "team1_shared", "team2_shared", "team2_maddpg",
+        "attacker_vs_pursuit1", "attacker_vs_shared1",
+        "attacker_vs_pursuit2", "attacker_vs_flown2", "attacker_vs_shared2", "attacker_vs_maddpg2",
+    ]  # fmt: skip
+    groups = json.loads((out / "groups.json").read_text())["groups"]
+    assert [g["seeds"] for g in groups] == [[0], [2]]
+    for s in SEEDS:
+        d, c = out / f"seed_{s}", runs / f"seed_{s}"
+        attacker = load_policy(c / "stage3_transfer" / "policy.pt")
+        for name in ("team1_shared", "team2_shared", "team2_maddpg"):
+            info = json.loads((d / name / "run.json").read_text())
+            assert info["stage"] == "stage4" and info["episodes"] == 3
+            assert trained_against(d / name)["param_hash"] == attacker.param_hash()
+            assert info["init_actor"] == str(c / "stage2" / "policy.pt")
+        team = load_policy(d / "team2_maddpg")
+        assert isinstance(team, TeamPolicy) and list(team) == ["defender_0", "defender_1"]
+        against = {
+            "attacker_vs_shared2": load_policy(d / "team2_shared" / "policy.pt").param_hash(),
+            "attacker_vs_maddpg2": team.param_hash(),
+            "attacker_vs_flown2": load_policy(c / "stage2" / "policy.pt").param_hash(),
+        }
+        for name, h in against.items():
+            info = json.loads((d / name / "run.json").read_text())
+            assert info["stage"] == "stage3" and trained_against(d / name)["param_hash"] == h
+            assert info["init_actor"] == str(c / "stage3_transfer" / "policy.pt")
+        cfg = json.loads((d / "attacker_vs_maddpg2" / "run.json").read_text())
+        assert cfg["uavs"] == ["attacker"]
+        assert "count = 2" in (d / "attacker_vs_maddpg2" / "config.toml").read_text()
+
+
+@pytest.fixture(scope="module")
+def result(trained):
+    runs, out = trained
+    return team_experiment(
+        runs, out, counts=COUNTS, overrides=LONG, eval_episodes=EPISODES, skip_training=True,
+        progress=False,
+    )  # fmt: skip
+
+
+def test_cells_equal_direct_evaluations(trained, result):
+    runs, out = trained
+    from uavmj.sim.config import apply_overrides, load_config
+
+    rows = {(r["kind"], r["count"], r["attacker"]): r for r in result["rows"]}
+    assert list(rows) == team_cells(COUNTS)
+    assert {k for k, _, _ in rows} == set(KINDS)
+    for s in SEEDS:
+        c, d = runs / f"seed_{s}", out / f"seed_{s}"
+        base = load_config(c / "stage3_transfer" / "config.toml")
+        ref_cases = {
+            ("pursuit", 2, "stage3"): (c / "stage3_transfer", "heuristic"),
+            ("flown", 1, "retrained"): (c / "stage3_transfer", str(c / "stage2" / "policy.pt")),
+            ("flown", 2, "retrained"): (d / "attacker_vs_flown2", str(c / "stage2" / "policy.pt")),
+            ("maddpg", 2, "retrained"): (d / "attacker_vs_maddpg2", str(d / "team2_maddpg")),
+            ("shared", 1, "stage3"): (c / "stage3_transfer", str(d / "team1_shared")),
+        }
+        for (kind, n, att), (a_dir, defender) in ref_cases.items():
+            cfg = apply_overrides(base, [*LONG, f"defender.count={n}"])
+            ref = evaluate("stage3", attacker=str(a_dir / "policy.pt"), defender=defender,
+                           episodes=EPISODES, seed=RESULTS_SEED, config=cfg)  # fmt: skip
+            cell = next(x for x in rows[(kind, n, att)]["per_seed"] if x["seed"] == s)
+            assert cell["rate"] == ref["attacker_win_rate"]
+            assert cell["interceptions"] == ref["interceptions"]
+    # not all timeouts: the long episodes end, the defenders intercept in some
+    assert sum(sum(r["interceptions"]) for r in result["rows"]) > 0
+    for r in result["rows"]:
+        rates = [x["rate"] for x in r["per_seed"]]
+        assert r["mean"] == pytest.approx(np.mean(rates)) and r["seeds"] == list(SEEDS)
+        assert sum(r["outcomes"].values()) == EPISODES * len(SEEDS)
+        assert len(r["interceptions"]) == r["count"]
+
+
+def test_cached_cells_follow_the_settings(trained, result):
+    runs, out = trained
+    cache = out / "evals" / "maddpg2_retrained" / "seed_2.json"
+    stamp = cache.stat().st_mtime_ns
+    again = team_experiment(runs, out, counts=COUNTS, overrides=LONG, eval_episodes=EPISODES,
+                            skip_training=True, progress=False)  # fmt: skip
+    assert again["rows"] == result["rows"] and cache.stat().st_mtime_ns == stamp
+    other = team_experiment(runs, out, counts=(2,), kinds=("maddpg",), eval_episodes=EPISODES,
+                            skip_training=True, progress=False)  # fmt: skip
+    assert cache.stat().st_mtime_ns != stamp  # other settings (max_steps 40): evaluated again
+    assert [r["id"] for r in other["rows"]] == [
+        "maddpg2_vs_stage3_attacker", "maddpg2_vs_retrained_attacker"
+    ]  # fmt: skip
+    md = (out / "team.md").read_text()
+    assert "MADDPG" in md and "N = 2" in md and (out / "team.png").stat().st_size > 1000
+
+
+def test_team_cli_errors(tmp_path, capsys):
+    from uavmj.cli import main
+
+    assert main(["team", "--runs", str(tmp_path / "none"), "--out", str(tmp_path / "o")]) == 2
+    assert "--runs" in capsys.readouterr().err
+    for flag, bad in (("--counts", "1,5"), ("--kinds", "pursuit,magic"), ("--counts", "2,2")):
+        assert main(["team", "--runs", str(tmp_path), flag, bad, "--out", str(tmp_path / "o")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and flag in err[0]

@@ -1,0 +1,124 @@
+"""``uavmj team``: several defenders against one attacker, over the seeds of a curriculum.
+
+Example::
+
+    uavmj curriculum --seeds 0-7 --out runs/c8          # stage2, stage3_transfer per seed
+    uavmj team --runs runs/c8 --counts 1,2,3 --out results/team
+
+Trains (or resumes, or skips when done) the defender teams of shared-parameter DDPG and MADDPG
+and the attackers retrained against every team, each seed's from its own curriculum policies,
+with the curriculum's settings (``RUNS/seed_<k>/stage3_transfer/config.toml``), then evaluates
+the attacker's win rate against pursuit, 1v1-flown and team-trained defenders for each team
+size on the results layouts (:mod:`uavmj.experiments.team`). ``--no-train`` only evaluates
+what was trained. Writes ``OUT/team.json``, ``OUT/team.md`` and ``OUT/team.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from uavmj.cli.errors import UsageError, check_out_dir, positive_int
+from uavmj.cli.train import seed_range
+from uavmj.sim.names import MAX_DEFENDERS
+
+__all__ = ["add_arguments", "run"]
+
+KINDS_HELP = ("pursuit", "flown", "shared", "maddpg")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of ``uavmj team``."""
+    p.add_argument("--runs", type=Path, required=True, help="multi-seed curriculum folder")
+    p.add_argument("--out", type=Path, default=Path("results/team"))
+    p.add_argument("--seeds", type=seed_range, metavar="RANGE", help="default: all in --runs")
+    p.add_argument(
+        "--counts",
+        default="1,2,3",
+        metavar="N,N",
+        help=f"team sizes, each 1 to {MAX_DEFENDERS} (default 1,2,3)",
+    )
+    p.add_argument(
+        "--kinds",
+        default=",".join(KINDS_HELP),
+        metavar="K,K",
+        help="defender teams, a subset of " + ", ".join(KINDS_HELP),
+    )
+    p.add_argument(
+        "--episodes",
+        type=positive_int,
+        metavar="N",
+        help="training episodes of every run (default: the curriculum's ddpg.episodes)",
+    )
+    p.add_argument(
+        "--eval-episodes", type=positive_int, default=2000, help="results layouts per cell, seed"
+    )
+    p.add_argument(
+        "--set",
+        metavar="KEY=VALUE",
+        action="append",
+        default=[],
+        help="override a setting of the curriculum's config (repeatable)",
+    )
+    p.add_argument("--no-train", action="store_true", help="only evaluate the trained runs")
+    p.add_argument(
+        "--procs",
+        type=positive_int,
+        metavar="N",
+        help="groups of seeds, one process each (default: one per CPU)",
+    )
+    p.add_argument("--quiet", action="store_true")
+
+
+def _list(text: str, flag: str, allowed) -> list:
+    items = [x.strip() for x in text.split(",") if x.strip()]
+    bad = [x for x in items if x not in allowed]
+    if bad or not items or len(set(items)) != len(items):
+        raise UsageError(
+            f"{flag} {text}: give distinct values from " + ", ".join(str(a) for a in allowed)
+        )
+    return items
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``uavmj team``; errors are reported by :func:`uavmj.cli.main`."""
+    from uavmj.experiments.groups import GroupRunner, plan_groups
+    from uavmj.experiments.protocol import seed_dirs
+    from uavmj.experiments.team import team_experiment, team_runs
+
+    counts = [
+        int(x)
+        for x in _list(args.counts, "--counts", [str(n) for n in range(1, MAX_DEFENDERS + 1)])
+    ]
+    kinds = _list(args.kinds, "--kinds", KINDS_HELP)
+    check_out_dir(args.out, "--out")
+    if not args.runs.is_dir():
+        raise UsageError(f"--runs {args.runs}: no such folder (a uavmj curriculum --seeds run)")
+    seeds = list(args.seeds) if args.seeds else sorted(seed_dirs(args.runs))
+    overrides = list(args.set)
+    if args.episodes is not None:
+        overrides.append(f"ddpg.episodes={args.episodes}")
+    options = {}
+    if not args.no_train:
+        names = [r.name for r in team_runs(counts, kinds)]
+        one = [args.out / "groups" / n / "checkpoint.pt" for n in names]
+        groups = plan_groups(args.out, seeds, args.procs, one_process=one)
+        options["train_fn"] = GroupRunner(args.out, groups)
+    result = team_experiment(
+        args.runs,
+        args.out,
+        seeds=seeds,
+        counts=counts,
+        kinds=kinds,
+        overrides=overrides,
+        eval_episodes=args.eval_episodes,
+        skip_training=args.no_train,
+        progress=not args.quiet,
+        **options,
+    )
+    if result.get("stopped"):
+        print("stopped before every run finished: run the same command to resume")
+        return 1
+    print((args.out / "team.md").read_text(), end="")
+    print(f"wrote {args.out / 'team.json'}, {args.out / 'team.md'} and {args.out / 'team.png'}")
+    return 0

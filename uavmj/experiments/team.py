@@ -1,0 +1,422 @@
+"""Several defenders against one attacker, over seeds (``uavmj team``; issue 17, part 6).
+
+From a multi-seed curriculum (``uavmj curriculum --seeds`` / ``uavmj sweep``: ``RUNS/seed_<k>/``
+with ``stage2`` and ``stage3_transfer``), for each seed ``k`` and team size ``N`` of
+``counts``, four kinds of defender teams (:data:`KINDS`) meet two attackers:
+
+=========  ====================================================================================
+kind       the N defenders
+=========  ====================================================================================
+pursuit    the scripted pure-pursuit pilot on every defender
+flown      seed k's stage-2 defender (one-defender DDPG) on every defender, no retraining
+shared     trained as a team with shared-parameter DDPG (run ``team<N>_shared``)
+maddpg     trained as a team with MADDPG, an actor per defender (run ``team<N>_maddpg``, N >= 2)
+=========  ====================================================================================
+
+The team runs are ``stage4`` (the defenders learn against seed k's stage-3 attacker, whose lidar
+sees them, as it did when it learned), and every actor starts from seed k's stage-2 defender
+(zero weights on the team-mates' numbers, :func:`uavmj.agents.networks.widen_inputs`), so a
+team begins as ``flown`` flies and the runs measure what training as a team adds. Attackers:
+``stage3``, seed k's ``stage3_transfer`` attacker, and ``retrained``: that attacker retrained
+against the team (run ``attacker_vs_<kind><N>``, ``stage3``, starting from it). For ``flown``
+with N = 1 the stage-3 attacker is its own retrained attacker (it trained against exactly that
+defender). Every run has the same budget (``ddpg.episodes``, the paper's 1500 by default) and
+settings (the curriculum's ``config.toml``; only ``defender.count`` and the episodes change),
+and none is selected: each run's last actors fly, as in the paper-recipe rows of
+``uavmj reproduce``.
+
+Every cell (seed, kind, N, attacker) flies ``episodes`` results layouts of
+:data:`~uavmj.experiments.reproduce.RESULTS_SEED` (never used for training or selection,
+:mod:`uavmj.sim.layouts`), cached in ``OUT/evals/<cell>/seed_<k>.json`` by the policies'
+SHA-256. A row gives the attacker's win rate: mean over seeds with a Student-t 95% interval,
+per-seed rates, pooled outcome counts and interceptions by defender index. Output:
+``OUT/team.json`` (``{"rows": [...]}``), ``OUT/team.md``, ``OUT/team.png``.
+
+Layout of the training (as ``uavmj curriculum --seeds``): ``OUT/seed_<k>/<run>/``, group
+checkpoints in ``OUT/groups/[<group>/]<run>/``; rerunning the command resumes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from uavmj.agents.policy import TeamPolicy, load_policy
+from uavmj.agents.training import RunResult, RunSpec, train
+from uavmj.experiments.evaluation import evaluate
+from uavmj.experiments.protocol import ProtocolError, policy_file, seed_dirs, sha256_file
+from uavmj.experiments.report import mean_ci
+from uavmj.experiments.reproduce import RESULTS_SEED
+from uavmj.sim.atomic import atomic_write_json, atomic_write_text
+from uavmj.sim.config import Config, apply_overrides, config_to_dict, load_config
+
+__all__ = [
+    "ATTACKERS",
+    "KINDS",
+    "TeamRun",
+    "team_cells",
+    "team_markdown",
+    "team_runs",
+    "team_experiment",
+]
+
+#: the defender teams, in table order
+KINDS: tuple[str, ...] = ("pursuit", "flown", "shared", "maddpg")
+#: the attackers every team meets
+ATTACKERS: tuple[str, ...] = ("stage3", "retrained")
+#: what each kind is, for tables
+KIND_TEXT = {
+    "pursuit": "pure-pursuit pilots",
+    "flown": "1v1 stage-2 DDPG defender flown as a team (no retraining)",
+    "shared": "team-trained, shared-parameter DDPG",
+    "maddpg": "team-trained, MADDPG (an actor per defender, centralised critics)",
+}
+HEURISTIC = "heuristic"
+
+
+@dataclass(frozen=True)
+class TeamRun:
+    """One training run of the experiment: ``stage`` with ``count`` defenders; ``opponent``
+    and ``init`` are policy specs with ``{seed}`` (per seed) and ``{out}`` (this experiment's
+    folder) / ``{runs}`` (the curriculum's) placeholders."""
+
+    name: str
+    stage: str
+    algo: str
+    count: int
+    opponent: str | None
+    init: str
+
+
+def _team_name(kind: str, n: int) -> str:
+    return f"team{n}_{kind}"
+
+
+def _retrain_name(kind: str, n: int) -> str:
+    return f"attacker_vs_{kind}{n}"
+
+
+def defender_spec(kind: str, n: int) -> str | None:
+    """The defenders of ``kind`` as a per-seed SPEC (None: the scripted pilot)."""
+    return {
+        "pursuit": None,
+        "flown": "{runs}/seed_{seed}/stage2/policy.pt",
+        "shared": "{out}/seed_{seed}/" + _team_name("shared", n) + "/policy.pt",
+        "maddpg": "{out}/seed_{seed}/" + _team_name("maddpg", n),
+    }[kind]
+
+
+def kinds_for(n: int, kinds: Sequence[str] = KINDS) -> list[str]:
+    """The kinds that exist for ``n`` defenders (MADDPG needs a team)."""
+    return [k for k in kinds if not (k == "maddpg" and n < 2)]
+
+
+def team_runs(counts: Sequence[int], kinds: Sequence[str] = KINDS) -> list[TeamRun]:
+    """The training runs, in order: the teams first, then the retrained attackers."""
+    runs = []
+    attacker = "{runs}/seed_{seed}/stage3_transfer/policy.pt"
+    for n in counts:
+        for kind in kinds_for(n, kinds):
+            if kind in ("shared", "maddpg"):
+                algo = "ddpg" if kind == "shared" else "maddpg"
+                init = "{runs}/seed_{seed}/stage2/policy.pt"
+                runs.append(TeamRun(_team_name(kind, n), "stage4", algo, n, attacker, init))
+    for n in counts:
+        for kind in kinds_for(n, kinds):
+            if kind == "flown" and n == 1:
+                continue  # stage3_transfer trained against exactly this defender
+            runs.append(
+                TeamRun(
+                    _retrain_name(kind, n), "stage3", "ddpg", n, defender_spec(kind, n), attacker
+                )
+            )
+    return runs
+
+
+def base_config(runs: Path, seed_dir: Path, overrides: Sequence[str] = ()) -> Config:
+    """The curriculum's settings (its ``stage3_transfer/config.toml``), then ``overrides``."""
+    path = seed_dir / "stage3_transfer" / "config.toml"
+    if not path.is_file():
+        raise ProtocolError(f"{path} is missing: {runs} holds no finished stage-3 run")
+    return apply_overrides(load_config(path), list(overrides))
+
+
+def _fill(spec: str | None, runs: Path, out: Path) -> str | None:
+    return None if spec is None else spec.replace("{runs}", str(runs)).replace("{out}", str(out))
+
+
+def run_specs(
+    runs: Path,
+    out: Path,
+    seeds: Sequence[int],
+    config: Config,
+    counts: Sequence[int],
+    kinds: Sequence[str] = KINDS,
+    **options: Any,
+) -> list[RunSpec]:
+    """The :class:`RunSpec` of every training run (all seeds at once, resumable)."""
+    specs = []
+    for r in team_runs(counts, kinds):
+        cfg = apply_overrides(config, [f"defender.count={r.count}"])
+        specs.append(
+            RunSpec(
+                stage=r.stage,
+                out=out / "groups" / r.name,
+                config=cfg,
+                algo=r.algo,
+                seeds=tuple(seeds),
+                seed_out=str(out / "seed_{seed}" / r.name),
+                opponent=_fill(r.opponent, runs, out),
+                init_actor=_fill(r.init, runs, out),
+                resume=True,
+                name=r.name,
+                **options,
+            )
+        )
+    return specs
+
+
+def train_runs(
+    specs: Sequence[RunSpec], train_fn: Callable[[RunSpec], RunResult] = train
+) -> dict[str, RunResult]:
+    """Train (resume, or skip when done) each run in order; stop at one that stops early."""
+    results = {}
+    for spec in specs:
+        for need in (spec.opponent, spec.init_actor):
+            for path in spec.per_seed(need):
+                if path is not None and not Path(path).exists():
+                    raise FileNotFoundError(
+                        f"team run {spec.name} needs {path}: train {Path(path).parent.name} "
+                        "first (it has not finished)"
+                    )
+        results[spec.name] = r = train_fn(spec)
+        if not r.done:
+            break
+    return results
+
+
+# ----------------------------------------------------------------------------- evaluation
+def team_cells(counts: Sequence[int], kinds: Sequence[str] = KINDS) -> list[tuple[str, int, str]]:
+    """Every ``(kind, N, attacker)`` row of the table, in order."""
+    return [(k, n, a) for k in kinds for n in counts if k in kinds_for(n, kinds) for a in ATTACKERS]
+
+
+def _attacker_file(runs: Path, out: Path, seed: int, kind: str, n: int, attacker: str) -> Path:
+    if attacker == "stage3" or (kind == "flown" and n == 1):
+        return policy_file(runs / f"seed_{seed}", "stage3_transfer_attacker")
+    return out / f"seed_{seed}" / _retrain_name(kind, n) / "policy.pt"
+
+
+def _defender_files(runs: Path, out: Path, seed: int, kind: str, n: int) -> list[Path]:
+    spec = _fill(defender_spec(kind, n), runs, out)
+    if spec is None:
+        return []
+    path = Path(spec.format(seed=seed))
+    return sorted(path.glob("policy_defender_*.pt")) if path.is_dir() else [path]
+
+
+def _cell(
+    runs: Path,
+    out: Path,
+    seed: int,
+    kind: str,
+    n: int,
+    attacker: str,
+    config: Config,
+    episodes: int,
+) -> dict:
+    """One evaluation (cached by the policies' SHA-256 and the settings)."""
+    a_file = _attacker_file(runs, out, seed, kind, n, attacker)
+    d_files = _defender_files(runs, out, seed, kind, n)
+    for f in [a_file, *d_files]:
+        if not f.is_file():
+            raise ProtocolError(f"{f} is missing: train the team runs first (uavmj team)")
+    cfg = apply_overrides(config, [f"defender.count={n}"])
+    settings = json.dumps(config_to_dict(cfg), sort_keys=True).encode()
+    key = {
+        "cell": [kind, n, attacker],
+        "config_sha256": hashlib.sha256(settings).hexdigest(),
+        "attacker": sha256_file(a_file),
+        "defenders": [sha256_file(f) for f in d_files] or HEURISTIC,
+        "episodes": episodes,
+        "results_seed": RESULTS_SEED,
+    }
+    cache = out / "evals" / f"{kind}{n}_{attacker}" / f"seed_{seed}.json"
+    if cache.is_file():
+        data = json.loads(cache.read_text())
+        if data.get("key") == key:
+            return data
+    d_spec = _fill(defender_spec(kind, n), runs, out)
+    defender: Any = HEURISTIC if d_spec is None else d_spec.format(seed=seed)
+    if kind == "maddpg":
+        defender = load_policy(defender, side="defender")
+        assert isinstance(defender, TeamPolicy)
+    r = evaluate(
+        "stage3",
+        attacker=str(a_file),
+        defender=defender,
+        episodes=episodes,
+        seed=RESULTS_SEED,
+        config=cfg,
+    )
+    data = {
+        "key": key,
+        "seed": seed,
+        "rate": r["attacker_win_rate"],
+        "episodes": episodes,
+        "ci95_wilson": r["attacker_win_ci95"],
+        "outcomes": r["outcomes"],
+        "interceptions": r["interceptions"],
+        "policies": {"attacker": key["attacker"], "defenders": key["defenders"]},
+    }
+    atomic_write_json(cache, data)
+    return data
+
+
+def team_experiment(
+    runs: str | Path,
+    out: str | Path,
+    *,
+    seeds: Sequence[int] | None = None,
+    counts: Sequence[int] = (1, 2, 3),
+    kinds: Sequence[str] = KINDS,
+    overrides: Sequence[str] = (),
+    eval_episodes: int = 2000,
+    skip_training: bool = False,
+    train_fn: Callable[[RunSpec], RunResult] = train,
+    progress: bool = True,
+    **options: Any,
+) -> dict:
+    """Train what is missing (unless ``skip_training``), evaluate every cell, write the tables
+    (module docstring). Returns the ``team.json`` dict."""
+    runs, out = Path(runs).absolute(), Path(out).absolute()
+    found = seed_dirs(runs)
+    seeds = sorted(found) if seeds is None else sorted(int(s) for s in seeds)
+    missing = [s for s in seeds if s not in found]
+    if missing:
+        raise ProtocolError(f"{runs} has no seed_<k> folder for seeds {missing}")
+    config = base_config(runs, found[seeds[0]], overrides)
+    if not skip_training:
+        specs = run_specs(runs, out, seeds, config, counts, kinds, progress=progress, **options)
+        done = train_runs(specs, train_fn)
+        if len(done) < len(specs):
+            return {"rows": [], "stopped": True}
+    cells = team_cells(counts, kinds)
+    bar = tqdm(total=len(cells) * len(seeds), desc="team", unit="eval", disable=not progress)
+    rows = []
+    for kind, n, attacker in cells:
+        per = []
+        for s in seeds:
+            bar.set_postfix_str(f"{kind} N={n} vs {attacker} attacker, seed {s}")
+            per.append(_cell(runs, out, s, kind, n, attacker, config, eval_episodes))
+            bar.update()
+        stat = mean_ci([c["rate"] for c in per])
+        pooled: dict[str, int] = {}
+        for c in per:
+            for key, v in c["outcomes"].items():
+                pooled[key] = pooled.get(key, 0) + int(v)
+        rows.append(
+            {
+                "id": f"{kind}{n}_vs_{attacker}_attacker",
+                "kind": kind,
+                "description": KIND_TEXT[kind],
+                "count": n,
+                "attacker": attacker,
+                "seeds": seeds,
+                "per_seed": [
+                    {k: c[k] for k in ("seed", "rate", "episodes", "interceptions", "policies")}
+                    for c in per
+                ],
+                "mean": stat["mean"],
+                "std": stat["std"],
+                "ci95": stat["ci95"],
+                "ci_method": f"Student t over {len(per)} seeds",
+                "outcomes": pooled,
+                "interceptions": np.sum([c["interceptions"] for c in per], axis=0).tolist(),
+            }
+        )
+    bar.close()
+    result = {
+        "rows": rows,
+        "runs": str(runs),
+        "seeds": seeds,
+        "counts": list(counts),
+        "eval_episodes": eval_episodes,
+        "results_seed": RESULTS_SEED,
+        "episodes_per_run": config.ddpg.episodes,
+    }
+    atomic_write_json(out / "team.json", result)
+    atomic_write_text(out / "team.md", team_markdown(result))
+    _figure(out / "team.png", result)
+    return result
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.1f}%"
+
+
+def team_markdown(result: dict) -> str:
+    """The attacker's win rate per team (rows) and team size (columns), both attackers."""
+    counts = result["counts"]
+    by = {(r["kind"], r["count"], r["attacker"]): r for r in result["rows"]}
+    lines = [
+        f"Attacker's win rate against N defenders: mean over seeds {result['seeds']} "
+        f"[Student-t 95% interval over seeds]; {result['eval_episodes']} results layouts per "
+        f"seed and cell (seed {result['results_seed']}); every run {result['episodes_per_run']} "
+        "episodes, no selection.",
+        "",
+        "| defenders | attacker | " + " | ".join(f"N = {n}" for n in counts) + " |",
+        "|---|---|" + "---|" * len(counts),
+    ]
+    for kind in KINDS:
+        for attacker in ATTACKERS:
+            cells = []
+            for n in counts:
+                r = by.get((kind, n, attacker))
+                if r is None:
+                    cells.append("-")
+                    continue
+                ci = r["ci95"]
+                cells.append(
+                    _pct(r["mean"]) + (f" [{_pct(ci[0])}, {_pct(ci[1])}]" if ci is not None else "")
+                )
+            if all(c == "-" for c in cells):
+                continue
+            who = "stage-3" if attacker == "stage3" else "retrained vs this team"
+            lines.append(f"| {KIND_TEXT[kind]} | {who} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _figure(path: Path, result: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6), sharey=True)
+    for ax, attacker in zip(axes, ATTACKERS, strict=True):
+        for kind in KINDS:
+            rows = [r for r in result["rows"] if r["kind"] == kind and r["attacker"] == attacker]
+            if not rows:
+                continue
+            x = [r["count"] for r in rows]
+            y = [100 * r["mean"] for r in rows]
+            lo = [100 * (r["mean"] - r["ci95"][0]) if r["ci95"] else 0 for r in rows]
+            hi = [100 * (r["ci95"][1] - r["mean"]) if r["ci95"] else 0 for r in rows]
+            ax.errorbar(x, y, yerr=[lo, hi], marker="o", capsize=3, label=kind)
+        ax.set_title(f"vs the {'stage-3' if attacker == 'stage3' else 'retrained'} attacker")
+        ax.set_xlabel("defenders N")
+        ax.set_xticks(result["counts"])
+    axes[0].set_ylabel("attacker win rate (%)")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
