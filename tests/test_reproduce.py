@@ -10,12 +10,12 @@ import shutil
 
 import numpy as np
 import pytest
-from helpers import set_flags
+from helpers import SMALL, set_flags
 from scipy import stats
 
 from uavmj.experiments import reproduce as rep
 from uavmj.experiments.evaluation import evaluate
-from uavmj.experiments.protocol import POLICIES, ROWS, ProtocolError
+from uavmj.experiments.protocol import POLICIES, ROWS, ProtocolError, policy_file
 from uavmj.experiments.reproduce import representative_seed, reproduce, ship
 
 SEEDS = (0, 2)
@@ -24,12 +24,13 @@ EPISODES = 12  # results layouts per row and seed
 
 @pytest.fixture(scope="module")
 def curriculum(tmp_path_factory):
-    """The five curriculum runs of seeds 0 and 2, trained together (3 episodes a run)."""
+    """The five curriculum runs of seeds 0 and 2, one process per seed (3 episodes a run)."""
     from uavmj.cli import main
 
     runs = tmp_path_factory.mktemp("curriculum")
     sets = set_flags()
-    args = ["curriculum", "--seeds", "0,2", "--out", str(runs), "--episodes", "3", *sets]
+    args = ["curriculum", "--seeds", "0,2", "--procs", "2", "--out", str(runs), "--episodes", "3",
+            *sets]  # fmt: skip
     assert main([*args, "--no-progress"]) == 0
     return runs
 
@@ -232,3 +233,93 @@ def test_shipped_set_without_provenance_is_refused(tmp_path):
         reproduce(tmp_path / "r", shipped=True, runs=tmp_path, episodes=2,
                   shipped_dir=tmp_path, progress=False)  # fmt: skip
     assert exit_status(ProtocolError("x")) == 2  # on the command line: one line, exit 2
+
+
+def _reproduce_args(runs, *extra: str) -> list[str]:
+    """``uavmj reproduce`` training seeds 0 and 2 into ``runs`` (3 episodes a run) and
+    evaluating them on the module's ``EPISODES`` layouts."""
+    return ["reproduce", "--runs", str(runs), "--out", str(runs.parent / f"{runs.name}_results"),
+            "--seeds", "0,2", "--train-episodes", "3", "--episodes", str(EPISODES),
+            *extra]  # fmt: skip
+
+
+def test_reproduce_trains_in_groups_of_seeds_as_curriculum_does(
+    curriculum, result, tmp_path, monkeypatch, capsys
+):
+    """``uavmj reproduce --procs 2`` trains as ``uavmj curriculum --seeds 0,2 --procs 2`` (the
+    ``curriculum`` fixture): the same grouping (RUNS/groups.json), group checkpoints in
+    RUNS/groups/<group>/<run>/, bitwise the same policy weights, so the same per-seed results;
+    one progress bar per run over both groups; Ctrl-C exits 130 and the same command resumes;
+    another ``--procs`` is refused in one line.
+
+    Each group's process runs in this one (``_run_children`` stubbed: a spawned process's start
+    costs ~9 s here, 10 of them ~90 s; the fixture and tests/test_groups.py spawn for real).
+    ``--procs 1`` is not compared bitwise: torch's fused Adam rounds a stack of 2 seeds in the
+    last bits unlike a stack of 1 (see tests/test_groups.py)."""
+    import uavmj.experiments.groups as groups
+    from uavmj.agents.policy import load_policy
+    from uavmj.agents.presets import build_config
+    from uavmj.agents.training import train
+    from uavmj.cli import main
+
+    def tiny(preset, episodes=None):  # the fixture's --set flags (helpers.SMALL)
+        return build_config(preset, overrides=list(SMALL), episodes=episodes)
+
+    bars, stop_at = [], ["stage3_transfer"]
+
+    def in_this_process(specs, *, total, desc, progress):
+        bars.append((desc, progress, [tuple(s.seed_list()) for s in specs]))
+        if stop_at and desc.startswith(stop_at[0]):
+            raise KeyboardInterrupt
+        return [(train(s), None) for s in specs]
+
+    monkeypatch.setattr(rep, "build_config", tiny)
+    monkeypatch.setattr(groups, "_run_children", in_this_process)
+    runs = tmp_path / "runs"
+    assert main(_reproduce_args(runs, "--procs", "2")) == 130  # Ctrl-C in stage3_transfer
+    assert "interrupted" in capsys.readouterr().err
+    assert groups.read_groups(runs) == groups.read_groups(curriculum) == [(0,), (2,)]
+    assert (runs / "seed_2/stage2/policy.pt").is_file()
+    assert not (runs / "seed_0/stage3_transfer/policy.pt").exists()
+    stop_at.clear()
+    assert main(_reproduce_args(runs)) == 0  # the same command resumes (its grouping recorded)
+    names = ("stage1", "stage2", "stage3_transfer", "stage3_scratch", "maddpg")
+    # the finished runs are looked at again (each finds itself finished), the others trained
+    assert [d.split(" ")[0] for d, _, _ in bars] == [*names[:3], *names]
+    assert all(d.endswith("(2 seeds, 2 processes)") and p and g == [(0,), (2,)]
+               for d, p, g in bars), bars  # fmt: skip
+    for seed in (0, 2):
+        for name in names:
+            assert (runs / f"groups/seeds_{seed}/{name}/checkpoint.pt").is_file()
+        for name in [n for n, ref in POLICIES.items() if ref.block == "paper"]:
+            a, b = (load_policy(policy_file(d / f"seed_{seed}", name)) for d in (runs, curriculum))
+            assert a.param_hash() == b.param_hash(), (seed, name)
+
+    def cells(rows):  # a file's sha256 also covers its "git" (HEAD moves under a long test)
+        return {r["id"]: [{k: v for k, v in c.items() if k != "policies"} for c in r["per_seed"]]
+                for r in rows}  # fmt: skip
+
+    res = json.loads((tmp_path / "runs_results/results.json").read_text())
+    assert cells(res["rows"]) == cells(result[1]["rows"])  # rates, outcomes per seed
+    assert main(_reproduce_args(runs, "--procs", "1")) == 2
+    (err,) = [x for x in capsys.readouterr().err.splitlines() if "error:" in x]
+    assert err.startswith("uavmj reproduce: error: ") and "was begun with --procs 2" in err
+
+
+def test_reproduce_procs_is_checked(tmp_path, capsys):
+    from uavmj.cli import main
+
+    for extra, fragment in (
+        (["--procs", "0"], "argument --procs: 0 must be at least 1"),
+        (["--procs", "3"], "--procs 3 is out of range: allowed 1 to 2"),
+        (["--procs", "2", "--no-train"], "--procs 2 trains: it does not go with --no-train"),
+    ):
+        try:
+            rc = main(_reproduce_args(tmp_path / "x", "--quiet", *extra))
+        except SystemExit as e:  # argparse
+            rc = e.code
+        err = capsys.readouterr().err
+        lines = [x for x in err.splitlines() if "error:" in x]
+        assert rc == 2 and len(lines) == 1, err
+        assert lines[0].startswith("uavmj reproduce: error: ") and fragment in lines[0], lines[0]
+    assert not (tmp_path / "x").exists() and not (tmp_path / "x_results").exists()

@@ -1,10 +1,13 @@
 """``uavmj reproduce``: the paper's results table over training seeds, beside the paper's.
 
 Without ``--shipped`` it trains the curriculum for ``--seeds`` (default 0-9) into
-``--runs/seed_<k>/`` (or, with ``--no-train``, evaluates what is there); with ``--shipped`` it
-flies the policies in ``uavmj/assets/policies`` (one seed's). Every row is evaluated for every
-seed on the same ``--episodes`` results layouts; ``results.json``, ``results.md`` and the
-figures go to ``--out``. ``--ship`` then copies the representative seed's policies (the median
+``--runs/seed_<k>/`` exactly as ``uavmj curriculum --seeds`` does (one group of seeds per CPU,
+``--procs N``: N groups, each one process; the group checkpoints in ``RUNS/groups/<group>/``,
+the grouping in ``RUNS/groups.json``; rerunning the same command resumes), or, with
+``--no-train``, evaluates what is there; with ``--shipped`` it flies the policies in
+``uavmj/assets/policies`` (one seed's). Every row is evaluated for every seed on the same
+``--episodes`` results layouts; ``results.json``, ``results.md`` and the figures go to
+``--out``. ``--ship`` then copies the representative seed's policies (the median
 seed of stage-3 transfer, or ``--ship-seed``) with their provenance into the package's
 ``assets/policies`` (:mod:`uavmj.experiments.reproduce`, the protocol in
 :mod:`uavmj.experiments.protocol`).
@@ -16,11 +19,25 @@ import argparse
 import json
 from pathlib import Path
 
-from uavmj.cli.errors import check_out_dir, positive_int
-from uavmj.cli.train import seed_range
-from uavmj.experiments.reproduce import representative_seed, reproduce, ship
+from uavmj.agents.curriculum import ALL_RUN_NAMES, run_names
+from uavmj.cli.errors import UsageError, check_out_dir, positive_int
+from uavmj.cli.train import report, seed_range
+from uavmj.experiments.groups import GroupRunner, plan_groups
+from uavmj.experiments.reproduce import DEFAULT_SEEDS, representative_seed, reproduce, ship
 
-__all__ = ["add_arguments", "run"]
+__all__ = ["add_arguments", "curriculum_groups", "run"]
+
+
+def curriculum_groups(
+    out: Path, seeds: tuple[int, ...], procs: int | None, *, rounds: int = 3
+) -> list[tuple[int, ...]]:
+    """The groups of seeds a curriculum of ``seeds`` in ``out`` is trained in, as ``uavmj
+    curriculum`` plans them (:func:`uavmj.experiments.groups.plan_groups`): the recorded
+    grouping (``out/groups.json``), one group for a curriculum begun in one process (a
+    ``out/groups/<run>/checkpoint.pt``), else ``procs`` groups (default one per CPU)."""
+    names = ALL_RUN_NAMES + run_names(rounds=rounds)
+    one_process = [Path(out) / "groups" / name / "checkpoint.pt" for name in names]
+    return plan_groups(out, seeds, procs, one_process=one_process)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -69,14 +86,30 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="the seed --ship copies (default: the median seed of stage-3 transfer)",
     )
+    p.add_argument(
+        "--procs",
+        type=positive_int,
+        metavar="N",
+        help="when training: cut the seeds into N groups, each trained by its own process, as "
+        "uavmj curriculum --procs does (default: one per CPU, at most one per seed; 1: all in "
+        "this process); a resume keeps the grouping it was begun with (RUNS/groups.json)",
+    )
     p.add_argument("--quiet", action="store_true")
 
 
 def run(args: argparse.Namespace) -> int:
     """Run ``uavmj reproduce``; errors are reported by :func:`uavmj.cli.main`."""
+    train = not args.shipped and not args.no_train
+    if args.procs is not None and not train:
+        flag = "--shipped" if args.shipped else "--no-train"
+        raise UsageError(f"--procs {args.procs} trains: it does not go with {flag}")
     check_out_dir(args.out, "--out")
     if not args.shipped:
         check_out_dir(args.runs, "--runs")
+    train_fn = None
+    if train:
+        seeds = args.seeds if args.seeds is not None else DEFAULT_SEEDS
+        train_fn = GroupRunner(args.runs, curriculum_groups(Path(args.runs), seeds, args.procs))
     result = reproduce(
         Path(args.out),
         shipped=args.shipped,
@@ -89,6 +122,8 @@ def run(args: argparse.Namespace) -> int:
         train=not args.no_train,
         finetune=args.finetune,
         progress=not args.quiet,
+        train_fn=train_fn,
+        on_result=lambda name, r: print(f"[{name}] " + report(r), flush=True),
     )
     if args.ship and not args.shipped:
         seed = args.ship_seed if args.ship_seed is not None else representative_seed(result)

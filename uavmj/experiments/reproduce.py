@@ -62,6 +62,7 @@ from uavmj.sim.config import Config, apply_overrides
 from uavmj.sim.stats import wilson_interval
 
 __all__ = [
+    "DEFAULT_SEEDS",
     "RESULTS_SEED",
     "Source",
     "evaluate_rows",
@@ -73,6 +74,8 @@ __all__ = [
     "ship",
 ]
 
+#: the training seeds when none are given
+DEFAULT_SEEDS = tuple(range(10))
 #: the results layouts' seed (results stream, :mod:`uavmj.sim.layouts`)
 RESULTS_SEED = 0
 #: the shipped policies: every policy of one seed's curriculum (the paper's and, where trained,
@@ -337,6 +340,7 @@ def reproduce(
     progress: bool = True,
     shipped_dir: Path | None = None,
     train_fn=None,
+    on_result=None,
 ) -> dict:
     """Train (unless ``shipped`` or not ``train``), evaluate every available row for every seed,
     write ``out`` (see the module docstring).
@@ -346,6 +350,7 @@ def reproduce(
         finetune: also train the fine-tuning runs (the ``beyond`` rows).
         train_fn: how each curriculum run is trained (default :func:`uavmj.agents.training
             .train`; the command line passes its process-group runner).
+        on_result: called after each curriculum run with its name and result.
     """
     out = Path(out)
     if not shipped and train:
@@ -354,10 +359,11 @@ def reproduce(
         run_curriculum(
             Path(runs),
             config,
-            seeds=tuple(seeds if seeds is not None else range(10)),
+            seeds=tuple(seeds if seeds is not None else DEFAULT_SEEDS),
             finetune=finetune,
             progress=progress,
             preset=preset,
+            on_result=on_result,
             **kwargs,
         )
     src = Source(None if shipped else Path(runs), shipped_dir)
