@@ -10,11 +10,10 @@ All tests run on one torch thread (fast and deterministic on a loaded machine).
 
 from __future__ import annotations
 
-import copy
-
 import numpy as np
 import pytest
 import torch
+from stacked_helpers import max_diff, member_net, member_params
 
 from uavmj.agents.buffer import Batch
 from uavmj.agents.ddpg import DDPG
@@ -48,29 +47,6 @@ def random_batch(g: torch.Generator, k: int, side: tuple[int, ...] = ()) -> Batc
         discount=(torch.rand(k, B, generator=g) > 0.1).float(),
         next_obs=torch.randn(k, B, *side, OBS, generator=g),
     )
-
-
-def max_diff(a: torch.nn.Module, b: torch.nn.Module) -> float:
-    return max(
-        (p - q).abs().max().item() for p, q in zip(a.parameters(), b.parameters(), strict=True)
-    )
-
-
-def member_net(stack, eager_net: torch.nn.Module, m: int) -> torch.nn.Module:
-    """A copy of ``eager_net`` holding ``stack``'s member ``m``."""
-    net = copy.deepcopy(eager_net)
-    stack.store_member(m, net.net)
-    return net
-
-
-def member_params(agent, m: int) -> list[torch.Tensor]:
-    """Every tensor of member ``m``: networks, targets and Adam moments."""
-    out = []
-    for mod in agent.modules().values():
-        out += [p[m].clone() for p in mod.parameters()]
-    for opt in (agent.actor_opt, agent.critic_opt):
-        out += [x[m].clone() for x in opt.exp_avg + opt.exp_avg_sq]
-    return out
 
 
 # ----------------------------------------------------------------------- K=1 equals eager

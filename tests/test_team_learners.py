@@ -14,11 +14,10 @@ All tests run on one torch thread.
 
 from __future__ import annotations
 
-import copy
-
 import numpy as np
 import pytest
 import torch
+from stacked_helpers import max_diff, member_net, member_params
 
 from uavmj.agents.buffer import Batch
 from uavmj.agents.maddpg import MADDPG, SIDES
@@ -49,29 +48,6 @@ def team_batch(g: torch.Generator, k: int, n: int = 3, per_agent: bool = True) -
         discount=(torch.rand(*disc, generator=g) > 0.2).float(),
         next_obs=torch.randn(k, B, n, OBS, generator=g),
     )
-
-
-def max_diff(a: torch.nn.Module, b: torch.nn.Module) -> float:
-    return max(
-        (p - q).abs().max().item() for p, q in zip(a.parameters(), b.parameters(), strict=True)
-    )
-
-
-def member_net(stack, eager_net: torch.nn.Module, m: int) -> torch.nn.Module:
-    """A copy of ``eager_net`` holding ``stack``'s member ``m``."""
-    net = copy.deepcopy(eager_net)
-    stack.store_member(m, net.net)
-    return net
-
-
-def member_params(agent, m: int) -> list[torch.Tensor]:
-    """Every tensor of member ``m``: networks, targets and Adam moments."""
-    out = []
-    for mod in agent.modules().values():
-        out += [p[m].clone() for p in mod.parameters()]
-    for opt in (agent.actor_opt, agent.critic_opt):
-        out += [x[m].clone() for x in opt.exp_avg + opt.exp_avg_sq]
-    return out
 
 
 def same(xs: list[torch.Tensor], ys: list[torch.Tensor]) -> bool:

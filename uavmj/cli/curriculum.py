@@ -33,12 +33,28 @@ from uavmj.cli.train import (
     report,
     seed_groups_of,
 )
-from uavmj.experiments.groups import GroupRunner
+from uavmj.experiments.groups import GroupRunner, plan_groups
 
-__all__ = ["RUN_NAMES_HELP", "add_arguments", "run"]
+__all__ = ["RUN_NAMES_HELP", "add_arguments", "curriculum_groups", "run"]
 
 #: the run names --only accepts (uavmj.agents.curriculum imports no torch at its top)
 RUN_NAMES_HELP = ALL_RUN_NAMES
+
+
+def one_process_files(out: str | Path, rounds: int = 3) -> list[Path]:
+    """The group checkpoints of a curriculum begun in one process (``out/groups/<run>/``)."""
+    names = ALL_RUN_NAMES + run_names(rounds=rounds)
+    return [Path(out) / "groups" / name / "checkpoint.pt" for name in names]
+
+
+def curriculum_groups(
+    out: Path, seeds: tuple[int, ...], procs: int | None, *, rounds: int = 3
+) -> list[tuple[int, ...]]:
+    """The groups of seeds a curriculum of ``seeds`` in ``out`` is trained in, as ``uavmj
+    curriculum`` plans them (:func:`uavmj.experiments.groups.plan_groups`): the recorded
+    grouping (``out/groups.json``), one group for a curriculum begun in one process, else
+    ``procs`` groups (default one per CPU)."""
+    return plan_groups(out, seeds, procs, one_process=one_process_files(out, rounds))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -89,9 +105,7 @@ def run(args: argparse.Namespace) -> int:
             )
     check_out_dir(args.out, "--out")
     config = config_from_args(args)
-    all_names = ALL_RUN_NAMES + run_names(rounds=args.rounds)
-    one_process = [Path(args.out) / "groups" / name / "checkpoint.pt" for name in all_names]
-    groups = seed_groups_of(args, one_process)
+    groups = seed_groups_of(args, one_process_files(args.out, args.rounds))
     run_curriculum(
         args.out,
         config,

@@ -19,25 +19,13 @@ import argparse
 import json
 from pathlib import Path
 
-from uavmj.agents.curriculum import ALL_RUN_NAMES, run_names
+from uavmj.cli.curriculum import curriculum_groups
 from uavmj.cli.errors import UsageError, check_out_dir, positive_int
 from uavmj.cli.train import report, seed_range
-from uavmj.experiments.groups import GroupRunner, plan_groups
+from uavmj.experiments.groups import GroupRunner
 from uavmj.experiments.reproduce import DEFAULT_SEEDS, representative_seed, reproduce, ship
 
-__all__ = ["add_arguments", "curriculum_groups", "run"]
-
-
-def curriculum_groups(
-    out: Path, seeds: tuple[int, ...], procs: int | None, *, rounds: int = 3
-) -> list[tuple[int, ...]]:
-    """The groups of seeds a curriculum of ``seeds`` in ``out`` is trained in, as ``uavmj
-    curriculum`` plans them (:func:`uavmj.experiments.groups.plan_groups`): the recorded
-    grouping (``out/groups.json``), one group for a curriculum begun in one process (a
-    ``out/groups/<run>/checkpoint.pt``), else ``procs`` groups (default one per CPU)."""
-    names = ALL_RUN_NAMES + run_names(rounds=rounds)
-    one_process = [Path(out) / "groups" / name / "checkpoint.pt" for name in names]
-    return plan_groups(out, seeds, procs, one_process=one_process)
+__all__ = ["add_arguments", "run"]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

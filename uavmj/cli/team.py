@@ -20,6 +20,8 @@ from pathlib import Path
 
 from uavmj.cli.errors import UsageError, check_out_dir, positive_int
 from uavmj.cli.train import seed_range
+from uavmj.experiments.groups import GroupRunner, plan_groups
+from uavmj.experiments.protocol import seed_dirs
 from uavmj.sim.names import MAX_DEFENDERS
 
 __all__ = ["add_arguments", "run"]
@@ -82,8 +84,7 @@ def _list(text: str, flag: str, allowed) -> list:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``uavmj team``; errors are reported by :func:`uavmj.cli.main`."""
-    from uavmj.experiments.groups import GroupRunner, plan_groups
-    from uavmj.experiments.protocol import seed_dirs
+    # torch loads with uavmj.experiments.team: only when the command runs, not for --help
     from uavmj.experiments.team import team_experiment, team_runs
 
     counts = [

@@ -395,10 +395,11 @@ def team_markdown(result: dict) -> str:
 
 
 def _figure(path: Path, result: dict) -> None:
+    # matplotlib loads slowly: only when a figure is drawn
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # after choosing the Agg backend
 
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.6), sharey=True)
     for ax, attacker in zip(axes, ATTACKERS, strict=True):
