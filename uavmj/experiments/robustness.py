@@ -96,6 +96,13 @@ def _fmt(row: dict) -> str:
     return f"{100 * row['mean']:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}]"
 
 
+def _markdown(intro: str, first: str, rows: tuple[str, ...], body: list[tuple[str, dict]]) -> str:
+    """A table of ``rows`` (columns) for each ``(label, {row id: row})`` of ``body``."""
+    lines = [intro, "", f"| {first} | " + " | ".join(rows) + " |", "|---" * (len(rows) + 1) + "|"]
+    lines += [f"| {label} | " + " | ".join(_fmt(t[r]) for r in rows) + " |" for label, t in body]
+    return "\n".join(lines) + "\n"
+
+
 def robustness(
     out: Path,
     *,
@@ -132,18 +139,13 @@ def robustness(
         ],
         "table": {c: list(t.values()) for c, t in table.items()},
     }
-    lines = [
+    intro = (
         f"Seeds {', '.join(map(str, src.seeds))}; {episodes:,} results layouts per cell; the "
-        "reported side's win rate (the defender's in stage 2), mean and 95% interval.",
-        "",
-        "| condition | " + " | ".join(rows) + " |",
-        "|---" * (len(rows) + 1) + "|",
-    ]
-    for c in conditions:
-        cells = [_fmt(table[c.name][r]) for r in rows]
-        lines.append(f"| {c.description} | " + " | ".join(cells) + " |")
+        "reported side's win rate (the defender's in stage 2), mean and 95% interval."
+    )
+    body = [(c.description, table[c.name]) for c in conditions]
     atomic_write_json(out / "robustness.json", result)
-    atomic_write_text(out / "robustness.md", "\n".join(lines) + "\n")
+    atomic_write_text(out / "robustness.md", _markdown(intro, "condition", rows, body))
     return result
 
 
@@ -173,18 +175,11 @@ def sim_to_sim(
                 desc=f"{trained} -> {model}",
             )
     result = {"episodes": episodes, "table": {k: list(v.values()) for k, v in table.items()}}
-    lines = [
+    intro = (
         f"{episodes:,} results layouts per cell and seed; mean over each curriculum's seeds and "
-        "its 95% interval.",
-        "",
-        "| trained on -> flown on | " + " | ".join(rows) + " |",
-        "|---" * (len(rows) + 1) + "|",
-    ]
-    for key, t in table.items():
-        seeds = t[rows[0]]["seeds"]
-        lines.append(
-            f"| {key} ({len(seeds)} seeds) | " + " | ".join(_fmt(t[r]) for r in rows) + " |"
-        )
+        "its 95% interval."
+    )
+    body = [(f"{key} ({len(t[rows[0]]['seeds'])} seeds)", t) for key, t in table.items()]
     atomic_write_json(out / "sim_to_sim.json", result)
-    atomic_write_text(out / "sim_to_sim.md", "\n".join(lines) + "\n")
+    atomic_write_text(out / "sim_to_sim.md", _markdown(intro, "trained on -> flown on", rows, body))
     return result
