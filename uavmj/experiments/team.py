@@ -51,7 +51,13 @@ from tqdm import tqdm
 from uavmj.agents.policy import TeamPolicy, load_policy
 from uavmj.agents.training import RunResult, RunSpec, train
 from uavmj.experiments.evaluation import evaluate
-from uavmj.experiments.protocol import ProtocolError, policy_file, seed_dirs, sha256_file
+from uavmj.experiments.protocol import (
+    ProtocolError,
+    check_layouts,
+    policy_file,
+    seed_dirs,
+    sha256_file,
+)
 from uavmj.experiments.report import mean_ci
 from uavmj.experiments.reproduce import RESULTS_SEED
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
@@ -308,6 +314,7 @@ def team_experiment(
         done = train_runs(specs, train_fn)
         if len(done) < len(specs):
             return {"rows": [], "stopped": True}
+    check_layouts(RESULTS_SEED)  # the results layouts share no stream with training/selection
     cells = team_cells(counts, kinds)
     bar = tqdm(total=len(cells) * len(seeds), desc="team", unit="eval", disable=not progress)
     rows = []
