@@ -69,6 +69,7 @@ class CurriculumStep:
     agent_from: str | None = None
     settings: tuple[str, ...] = ()
     episodes_fraction: float | None = None  # of the curriculum's ddpg.episodes (fine-tuning)
+    pool_from: tuple[str, ...] = ()  # further opponents, one drawn per episode (``--pool``)
 
 
 CURRICULUM = (
@@ -114,13 +115,14 @@ ALL_RUN_NAMES = tuple(s.name for s in ALL_RUNS)
 MAX_ROUNDS = 12
 
 
-def round_name(r: int) -> str:
+def round_name(r: int, pool: bool = False) -> str:
     """The run of alternating round ``r``: rounds 1-3 are the paper's ``stage1``, ``stage2``
-    and ``stage3_transfer``; then ``round4_defender``, ``round5_attacker``, ..."""
+    and ``stage3_transfer``; then ``round4_defender``, ``round5_attacker``, ... (with ``pool``:
+    ``round4_defender_pool``, ...)."""
     if r < 1:
         raise ValueError(f"round = {r} is not allowed: an integer >= 1")
     paper = {1: "stage1", 2: "stage2", 3: "stage3_transfer"}
-    return paper.get(r) or f"round{r}_{round_side(r)}"
+    return paper.get(r) or f"round{r}_{round_side(r)}" + ("_pool" if pool else "")
 
 
 def round_side(r: int) -> str:
@@ -128,33 +130,36 @@ def round_side(r: int) -> str:
     return "attacker" if r % 2 else "defender"
 
 
-def round_steps(rounds: int) -> tuple[CurriculumStep, ...]:
+def round_steps(rounds: int, pool: bool = False) -> tuple[CurriculumStep, ...]:
     """The runs past stage 3 of ``rounds`` alternating rounds (none for ``rounds <= 3``).
 
     Round ``r >= 4`` retrains round ``r - 2``'s side (its actor transfers from round ``r - 2``)
     against round ``r - 1``'s policy, frozen: an even round is the defender against the last
     attacker in ``stage4`` (the attacker's lidar sees the defender, as in stage 3, where that
-    attacker learned), an odd round the attacker against the last defender in ``stage3``."""
+    attacker learned), an odd round the attacker against the last defender in ``stage3``.
+    With ``pool`` each episode of round ``r`` faces one of every earlier round of the other
+    side (rounds ``r - 1``, ``r - 3``, ... down to 1 or 2), drawn uniformly per episode."""
     if not 0 <= rounds <= MAX_ROUNDS:
         raise ValueError(f"rounds = {rounds} is not allowed: an integer in [0, {MAX_ROUNDS}]")
     return tuple(
         CurriculumStep(
-            round_name(r),
+            round_name(r, pool),
             "stage4" if round_side(r) == "defender" else "stage3",
-            opponent_from=round_name(r - 1),
-            init_from=round_name(r - 2),
+            opponent_from=round_name(r - 1, pool),
+            init_from=round_name(r - 2, pool),
+            pool_from=tuple(round_name(q, pool) for q in range(r - 3, 0, -2)) if pool else (),
         )
         for r in range(4, rounds + 1)
     )
 
 
-def run_names(*, finetune: bool = False, rounds: int = 3) -> tuple[str, ...]:
+def run_names(*, finetune: bool = False, rounds: int = 3, pool: bool = False) -> tuple[str, ...]:
     """The names of the runs a curriculum with these options trains, in order."""
-    return tuple(s.name for s in _steps(finetune, rounds))
+    return tuple(s.name for s in _steps(finetune, rounds, pool))
 
 
-def _steps(finetune: bool, rounds: int) -> tuple[CurriculumStep, ...]:
-    return (ALL_RUNS if finetune else CURRICULUM) + round_steps(rounds)
+def _steps(finetune: bool, rounds: int, pool: bool = False) -> tuple[CurriculumStep, ...]:
+    return (ALL_RUNS if finetune else CURRICULUM) + round_steps(rounds, pool)
 
 
 def curriculum_specs(
@@ -165,18 +170,20 @@ def curriculum_specs(
     finetune: bool = False,
     seeds: tuple[int, ...] | None = None,
     rounds: int = 3,
+    pool: bool = False,
     **run_options,
 ) -> list[RunSpec]:
     """The :class:`RunSpec` of each curriculum run (policies of earlier runs as file paths):
     :data:`CURRICULUM`, then :data:`FINETUNE` if ``finetune``, then the alternating rounds past
-    stage 3 (:func:`round_steps`) up to ``rounds``.
+    stage 3 (:func:`round_steps`) up to ``rounds`` (against pools of earlier opponents with
+    ``pool``).
 
     With ``seeds`` each run trains all seeds at once: seed ``k`` of run ``name`` writes
     ``out/seed_<k>/name/`` and faces seed ``k``'s own earlier policies (``{seed}`` paths); the
     group's checkpoint is ``out/groups/name/checkpoint.pt``."""
     out = Path(out)
     specs = []
-    for step in _steps(finetune, rounds):
+    for step in _steps(finetune, rounds, pool):
 
         def run_dir(name: str) -> Path:
             return out / "seed_{seed}" / name if seeds is not None else out / name
@@ -207,6 +214,7 @@ def curriculum_specs(
                 seeds=None if seeds is None else tuple(seeds),
                 seed_out=None if seeds is None else str(run_dir(step.name)),
                 opponent=policy_of(step.opponent_from),
+                opponent_pool=tuple(policy_of(name) for name in step.pool_from),
                 init_actor=policy_of(step.init_from),
                 init_agent=None if step.agent_from is None else group / step.agent_from,
                 resume=True,
@@ -228,6 +236,7 @@ def run_curriculum(
     seeds: tuple[int, ...] | None = None,
     train_fn: Callable[[RunSpec], RunResult] = train,
     rounds: int = 3,
+    pool: bool = False,
     **run_options,
 ) -> dict[str, RunResult]:
     """Run (or resume, or skip when finished) each curriculum run in order.
@@ -247,10 +256,12 @@ def run_curriculum(
         finetune: also run :data:`FINETUNE` after the five.
         rounds: alternating rounds (:func:`round_steps`): with ``rounds > 3`` the runs
             ``round4_defender``, ``round5_attacker``, ... follow.
+        pool: the rounds past stage 3 face pools of every earlier opponent
+            (``round4_defender_pool``, ...; :func:`round_steps`).
         run_options: further :class:`RunSpec` fields (threads, progress, ...;
             ``extend=True`` lets the runs resume with a changed ``ddpg.episodes``).
     """
-    steps = _steps(finetune, rounds)
+    steps = _steps(finetune, rounds, pool)
     if only is not None:
         names = tuple(s.name for s in steps)
         unknown = [n for n in only if n not in names]
@@ -261,12 +272,19 @@ def run_curriculum(
             )
     results = {}
     specs = curriculum_specs(
-        out, config, seed=seed, finetune=finetune, seeds=seeds, rounds=rounds, **run_options
+        out,
+        config,
+        seed=seed,
+        finetune=finetune,
+        seeds=seeds,
+        rounds=rounds,
+        pool=pool,
+        **run_options,
     )
     for step, spec in zip(steps, specs, strict=True):
         if only is not None and step.name not in only:
             continue
-        needs = [spec.opponent, spec.init_actor]
+        needs = [spec.opponent, spec.init_actor, *spec.opponent_pool]
         if spec.init_agent is not None and train_fn is train:
             needs.append(Path(spec.init_agent) / "checkpoint.pt")
         for need in [n for x in needs for n in spec.per_seed(x if x is None else str(x))]:

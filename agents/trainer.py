@@ -130,6 +130,7 @@ class Trainer:
         self.successes = [deque(maxlen=WINDOW) for _ in range(k)]
         self.best: list[dict[str, Any]] = [{"episode": None, "win_rate": None} for _ in range(k)]
         self.scenario_index = np.zeros(k, np.int64)  # next line of a scenario file, per seed
+        self.pool_choice = np.zeros(k, np.int64)  # the pool member of each seed's episode
         self.session_t0 = time.perf_counter()
         self.session_steps = 0  # seed env steps this session
         self.session_updates = 0  # seed updates this session
@@ -161,13 +162,15 @@ class Trainer:
         torch.set_num_threads(spec.threads)
         for p in {self.out, *self.dirs}:
             p.mkdir(parents=True, exist_ok=True)
-        self.opponents = self._resolve_opponents()
+        self.opponents = self._resolve_opponents(spec.opponent)
+        #: a pool's members (the opponent first): each episode faces one (``opponent_pool``)
+        self.pool = [self.opponents] + [self._resolve_opponents(p) for p in spec.opponent_pool]
         self.env = BatchEnv(
             spec.stage,
             k,
             model=None,
             config=cfg,
-            opponent=self._opponent_call(),
+            opponent=self._pool_call() if spec.opponent_pool else self._opponent_call(),
             nthread=spec.threads,
             rays="ray",
         )
@@ -220,7 +223,11 @@ class Trainer:
         self._ep_updates = np.zeros(k, np.int64)
         shape = (k,) if self.single else (k, n)
         self._loss_sum = {key: torch.zeros(shape) for key in _LOSSES}
-        hashes = [getattr(o, "param_hash", lambda: None)() for o in self.opponents]
+
+        def hashes_of(opps: list[Any]) -> list[str | None]:
+            return [getattr(o, "param_hash", lambda: None)() for o in opps]
+
+        hashes = hashes_of(self.opponents)
         self.identity = {
             "algo": spec.algo,
             "stage": spec.stage,
@@ -231,15 +238,18 @@ class Trainer:
             # a resumed run must face the same frozen opponents
             "opponent_hash": hashes if any(h is not None for h in hashes) else None,
         }
+        if spec.opponent_pool:  # and the pool's other members
+            self.identity["opponent_pool_hash"] = [hashes_of(m) for m in self.pool[1:]]
         if k == 1:
             self.identity["seed"] = self.seeds[0]
         if cfg.defender.count > 1:
             self.identity["uavs"] = list(self.uavs)
 
-    def _resolve_opponents(self) -> list[Any]:
-        """Seed ``k``'s frozen opponent (``RunSpec.opponent``: one SPEC, K SPECs, a ``{seed}``
-        format) resolved with the run's config; ``[None] * K`` for the task's scripted pilot."""
-        specs = self.spec.per_seed(self.spec.opponent)
+    def _resolve_opponents(self, value: Any) -> list[Any]:
+        """Seed ``k``'s frozen opponent of ``value`` (``RunSpec.opponent`` or a pool member:
+        one SPEC, K SPECs, a ``{seed}`` format) resolved with the run's config; ``[None] * K``
+        for the task's scripted pilot."""
+        specs = self.spec.per_seed(value)
         cache: dict[str, Any] = {}
         out = []
         for s in specs:
@@ -252,10 +262,10 @@ class Trainer:
             out.append(cache[key])
         return out
 
-    def _opponent_call(self):
+    def _opponent_call(self, opps: list[Any] | None = None):
         """One vectorised callable for the batch: the shared opponent as it is, or the K
         seeds' actors as one :class:`StackedPolicy` on the active rows' seeds."""
-        opps = self.opponents
+        opps = self.opponents if opps is None else opps
         if all(o is None for o in opps):
             return None
         if all(o is opps[0] for o in opps):
@@ -270,6 +280,24 @@ class Trainer:
         if not all(hasattr(o, "actor") for o in opps):
             raise ValueError("per-seed opponents must all be trained policies (or one SPEC)")
         return _SeedRows(StackedPolicy([o.actor for o in opps]), self)
+
+    def _pool_call(self) -> _PoolRows:
+        """The batch's opponent for a pool: each world flies its episode's member."""
+        members = []
+        for opps in self.pool:
+            call = self._opponent_call(opps)
+            if call is None:  # the task's scripted pilot
+                call = HEURISTICS[self.opp_side](self.cfg)
+            if isinstance(call, Mapping):
+                raise ValueError("opponent_pool: a pool of defender teams (MADDPG) is not built")
+            members.append(call)
+        return _PoolRows(members, self)
+
+    def _choose_pool(self, rows: np.ndarray) -> None:
+        """Which pool member the seeds ``rows`` face in their current episode."""
+        m = len(self.pool)
+        for i in rows:
+            self.pool_choice[i] = pool_member(self.seeds[i], int(self.done_eps[i]), m)
 
     # ------------------------------------------------------------------------- start
     def start(self) -> None:
@@ -420,6 +448,10 @@ class Trainer:
                 group=None if not spec.seeds else {"out": str(self.out), "seeds": list(self.seeds)},
                 preset=spec.preset,
                 opponent=_describe(spec.per_seed(spec.opponent)[i], self.opp_side),
+                opponent_pool=[
+                    _describe(spec.per_seed(p)[i], self.opp_side) for p in spec.opponent_pool
+                ]
+                or None,
                 init_actor=None if inits[i] is None else str(inits[i]),
                 init_agent=None if spec.init_agent is None else str(spec.init_agent),
                 episodes=self.d.episodes,
@@ -482,6 +514,8 @@ class Trainer:
         if len(rows) == 0:
             return
         scs = [self._layout(int(i), int(self.done_eps[i])) for i in rows]
+        if len(self.pool) > 1:
+            self._choose_pool(rows)
         self.env.restart(rows, scs, episodes=self.done_eps[rows])
         self._ep_step[rows] = 0
         self._ep_return[rows] = 0.0
@@ -496,6 +530,8 @@ class Trainer:
         env, d, k = self.env, self.d, self.k
         target = self.end_episode
         self._seg_t0 = time.perf_counter()
+        if len(self.pool) > 1:  # worlds restored mid-episode keep their episode's member
+            self._choose_pool(np.arange(k))
         # worlds restored running go on; the other seeds with episodes left start one
         self._begin(np.flatnonzero(env.done & (self.done_eps < target)))
         n = len(self.uavs)
@@ -959,11 +995,52 @@ class _SeedRows:
         self.obs_dim = stacked.obs_dim
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        ids = self.trainer.env.active_ids
+        return self.call(obs, self.trainer.env.active_ids)
+
+    def call(self, obs: np.ndarray, ids: np.ndarray) -> np.ndarray:
+        """Actions of the rows ``obs`` of the worlds (seed rows) ``ids``, repeated per block."""
         nb = len(ids)
         if len(obs) == nb:
             return self.stacked(obs, ids)
         return np.concatenate([self.stacked(obs[j : j + nb], ids) for j in range(0, len(obs), nb)])
+
+
+#: first entropy word of the pool draws (ASCII "pool")
+POOL_STREAM = 0x706F6F6C
+
+
+def pool_member(seed: int, episode: int, members: int) -> int:
+    """The pool member seed ``seed`` faces in 0-based ``episode``: uniform, counter-based on
+    ``(seed, episode)`` (so a resumed run and any grouping of seeds draw the same)."""
+    return int(np.random.default_rng([POOL_STREAM, seed, episode, 3]).integers(members))
+
+
+class _PoolRows:
+    """A pool of frozen opponents as the batch's opponent: each running world's rows go to the
+    member its seed's episode drew (:func:`pool_member`), each member called once on its rows."""
+
+    def __init__(self, members: list[Any], trainer: Trainer) -> None:
+        state = 4 + trainer.cfg.lidar.n_rays
+        dims = {getattr(m, "obs_dim", state) for m in members}
+        if len(dims) > 1:
+            raise ValueError(f"opponent_pool: members take observations of lengths {sorted(dims)}")
+        self.members, self.trainer, self.obs_dim = members, trainer, dims.pop()
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        ids = self.trainer.env.active_ids
+        nb = len(ids)
+        choice = self.trainer.pool_choice[ids]
+        out = np.empty((len(obs), 2))
+        for start in range(0, len(obs), nb):  # a block of rows per defender
+            block = obs[start : start + nb]
+            for j, m in enumerate(self.members):
+                sel = np.flatnonzero(choice == j)
+                if len(sel) == 0:
+                    continue
+                rows = block[sel]
+                a = m.call(rows, ids[sel]) if isinstance(m, _SeedRows) else m(rows)
+                out[start + sel] = np.asarray(a, dtype=float).reshape(len(sel), 2)
+        return out
 
 
 def _mean(values: deque) -> float:

@@ -73,6 +73,10 @@ class RunSpec:
             :func:`~uavmj.agents.policy.resolve_policy` SPEC (built with this run's config) or a
             callable for every seed, a list of one per seed, or a string with ``{seed}``
             (seed k's own earlier policy); None: the task's scripted pilot.
+        opponent_pool: further frozen opponents, each given as ``opponent`` is: with a pool,
+            every episode of seed ``k`` faces one of ``(opponent, *opponent_pool)``, drawn
+            uniformly and counter-based on ``(k, episode)`` (``uavmj curriculum --pool``);
+            evaluations (``eval_every``) fly against ``opponent``. Empty: ``opponent`` alone.
         init_actor: a policy spec whose actor initialises the learner's (transfer), or None;
             per seed as ``opponent``.
         init_agent: fine-tuning: a checkpoint (or the run directory holding one) of the same
@@ -110,6 +114,7 @@ class RunSpec:
     algo: str = "ddpg"
     seed: int = 0
     opponent: Any = None
+    opponent_pool: tuple[Any, ...] = ()
     init_actor: Any = None
     resume: bool = False
     threads: int = 1
@@ -171,8 +176,13 @@ class RunSpec:
             seeds = list(self.seeds)
             if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
                 raise ValueError(f"seeds = {seeds} must be distinct non-negative integers")
-        for name in ("opponent", "init_actor"):
-            value = getattr(self, name)
+        if self.opponent_pool and stage_spec(self.stage).opponent is None:
+            raise ValueError(f"stage {self.stage} has no frozen opponent, but a pool was given")
+        for name, value in (
+            ("opponent", self.opponent),
+            ("init_actor", self.init_actor),
+            *(("opponent_pool", p) for p in self.opponent_pool),
+        ):
             if isinstance(value, (list, tuple)) and len(value) != len(self.seed_list()):
                 raise ValueError(f"{name}: {len(value)} values for {len(self.seed_list())} seeds")
         if self.threads < 1:

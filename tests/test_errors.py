@@ -172,6 +172,8 @@ ROWS: list[tuple[str, int, tuple[str, ...]]] = [
     ("curriculum --out {d}/c --rounds 2", 2, ("--rounds", "[3, 12]")),
     ("curriculum --out {d}/c --rounds 6 --only round9_attacker", 2, ("round9_attacker",)),
     ("rounds --runs {d} --rounds 1", 2, ("--rounds", "[2, 12]")),
+    ("curriculum --out {d}/c --pool", 2, ("--pool", "--rounds 4")),
+    ("team --runs {d} --counts 0,1", 2, ("--counts",)),
 ]
 
 

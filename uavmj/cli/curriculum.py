@@ -43,7 +43,7 @@ RUN_NAMES_HELP = ALL_RUN_NAMES
 
 def one_process_files(out: str | Path, rounds: int = 3) -> list[Path]:
     """The group checkpoints of a curriculum begun in one process (``out/groups/<run>/``)."""
-    names = ALL_RUN_NAMES + run_names(rounds=rounds)
+    names = ALL_RUN_NAMES + run_names(rounds=rounds) + run_names(rounds=rounds, pool=True)
     return [Path(out) / "groups" / name / "checkpoint.pt" for name in names]
 
 
@@ -82,6 +82,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "attacker against that defender, ...: runs round4_defender, round5_attacker, ... "
         f"(default 3: the paper's curriculum; at most {MAX_ROUNDS})",
     )
+    parser.add_argument(
+        "--pool",
+        action="store_true",
+        help="with --rounds: every episode of a round past stage 3 faces one of all earlier "
+        "rounds' opponents, drawn uniformly (runs round4_defender_pool, ...)",
+    )
     add_common_arguments(parser, resume=False)
     parser.add_argument(
         "--extend",
@@ -93,9 +99,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the curriculum; errors are reported by :func:`uavmj.cli.main` (one line, exit 2 / 1)."""
+    if args.pool and args.rounds <= 3:
+        raise UsageError(
+            f"--pool needs --rounds 4 or more (got --rounds {args.rounds}): the pools are of "
+            "the rounds past stage 3"
+        )
     only = tuple(x.strip() for x in args.only.split(",") if x.strip()) if args.only else None
     if only is not None:
-        names = run_names(finetune=args.finetune, rounds=args.rounds)
+        names = run_names(finetune=args.finetune, rounds=args.rounds, pool=args.pool)
         unknown = [n for n in only if n not in names]
         if unknown or not only:
             raise UsageError(
@@ -114,6 +125,7 @@ def run(args: argparse.Namespace) -> int:
         only=only,
         finetune=args.finetune,
         rounds=args.rounds,
+        pool=args.pool,
         train_fn=GroupRunner(args.out, groups),
         on_result=lambda name, result: print(f"[{name}] " + report(result), flush=True),
         threads=args.threads,

@@ -31,6 +31,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="R",
         help="rounds to compare",
     )
+    p.add_argument(
+        "--pool",
+        action="store_true",
+        help="the rounds trained with --pool (round4_defender_pool...)",
+    )
     p.add_argument("--out", type=Path, default=Path("results/rounds"))
     p.add_argument("--episodes", type=positive_int, default=2000, help="episodes per cell, seed")
     p.add_argument("--quiet", action="store_true")
@@ -43,6 +48,7 @@ def run(args: argparse.Namespace) -> int:
         args.out,
         runs=args.runs,
         rounds=args.rounds,
+        pool=args.pool,
         episodes=args.episodes,
         progress=not args.quiet,
     )

@@ -31,7 +31,7 @@ from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 __all__ = ["matrix_rows", "round_matrix"]
 
 
-def _pair_row(i: int, j: int) -> Row:
+def _pair_row(i: int, j: int, pool: bool = False) -> Row:
     """Round ``i``'s policy against round ``j``'s (``round_side(i) != round_side(j)``)."""
     att, dfd = (i, j) if round_side(i) == "attacker" else (j, i)
     return Row(
@@ -39,17 +39,18 @@ def _pair_row(i: int, j: int) -> Row:
         block="rounds",
         description=f"round {i} ({round_side(i)}) against round {j} ({round_side(j)})",
         stage="stage2" if att == 1 else "stage3",
-        attacker=f"run:{round_name(att)}",
-        defender=f"run:{round_name(dfd)}",
+        attacker=f"run:{round_name(att, pool)}",
+        defender=f"run:{round_name(dfd, pool)}",
         side=round_side(i),
         paper=None,
     )
 
 
-def matrix_rows(rounds: int) -> list[Row]:
-    """Every (round, other-side round) pair of ``rounds`` rounds as a :class:`Row`."""
+def matrix_rows(rounds: int, pool: bool = False) -> list[Row]:
+    """Every (round, other-side round) pair of ``rounds`` rounds as a :class:`Row` (the rounds
+    trained against pools with ``pool``)."""
     return [
-        _pair_row(i, j)
+        _pair_row(i, j, pool)
         for i in range(1, rounds + 1)
         for j in range(1, rounds + 1)
         if round_side(i) != round_side(j)
@@ -57,16 +58,22 @@ def matrix_rows(rounds: int) -> list[Row]:
 
 
 def round_matrix(
-    out: Path, *, runs: Path, rounds: int, episodes: int = 2000, progress: bool = True
+    out: Path,
+    *,
+    runs: Path,
+    rounds: int,
+    episodes: int = 2000,
+    progress: bool = True,
+    pool: bool = False,
 ) -> dict:
     """Evaluate the matrix for every seed of ``runs``; writes ``out/rounds.json``,
-    ``out/rounds.md`` and ``out/rounds.png`` (the mean matrix)."""
+    ``out/rounds.md`` and ``out/rounds.png`` (the mean matrix). ``pool``: the rounds trained
+    against pools (``uavmj curriculum --pool``)."""
     out = Path(out)
     src = Source(Path(runs))
-    rows = matrix_rows(rounds)
-    table = evaluate_rows(
-        rows, src, out, episodes=episodes, tag="rounds", progress=progress, desc="rounds"
-    )
+    rows = matrix_rows(rounds, pool)
+    tag = "rounds_pool" if pool else "rounds"
+    table = evaluate_rows(rows, src, out, episodes=episodes, tag=tag, progress=progress, desc=tag)
     mean = np.full((rounds, rounds), np.nan)
     for i in range(1, rounds + 1):
         for j in range(1, rounds + 1):
@@ -77,7 +84,8 @@ def round_matrix(
         "rounds": rounds,
         "episodes": episodes,
         "seeds": list(src.seeds),
-        "runs": [round_name(r) for r in range(1, rounds + 1)],
+        "runs": [round_name(r, pool) for r in range(1, rounds + 1)],
+        "pool": pool,
         "cells": list(table.values()),
         "mean": mean.tolist(),
         "against_own_opponent": [
