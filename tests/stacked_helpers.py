@@ -1,11 +1,22 @@
-"""Helpers of the stacked-learner tests (``test_stacked.py``, ``test_team_learners.py``): a
-stack's member as an eager network, every tensor of a member, the largest weight difference."""
+"""Helpers of the stacked-learner tests (``test_stacked.py``, ``test_team_learners.py``): one
+torch thread, a stack's member as an eager network, every tensor of a member, the largest
+weight difference."""
 
 from __future__ import annotations
 
 import copy
 
+import pytest
 import torch
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """One torch thread in every test of a module that imports this (the bitwise claims)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
 
 
 def max_diff(a: torch.nn.Module, b: torch.nn.Module) -> float:

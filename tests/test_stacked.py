@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from stacked_helpers import max_diff, member_net, member_params
+from stacked_helpers import max_diff, member_net, member_params, one_thread  # noqa: F401
 
 from uavmj.agents.buffer import Batch
 from uavmj.agents.ddpg import DDPG
@@ -28,14 +28,6 @@ from uavmj.sim.config import DDPGConfig
 
 OBS, ACT, B = 11, 2, 64
 CFG = DDPGConfig()
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def random_batch(g: torch.Generator, k: int, side: tuple[int, ...] = ()) -> Batch:

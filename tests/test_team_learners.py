@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from stacked_helpers import max_diff, member_net, member_params
+from stacked_helpers import max_diff, member_net, member_params, one_thread  # noqa: F401
 
 from uavmj.agents.buffer import Batch
 from uavmj.agents.maddpg import MADDPG, SIDES
@@ -28,14 +28,6 @@ OBS, ACT, B = 11, 2, 64
 CFG = DDPGConfig()
 TEAM = ("defender_0", "defender_1", "defender_2")
 TOL = 1e-6
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def team_batch(g: torch.Generator, k: int, n: int = 3, per_agent: bool = True) -> Batch:
