@@ -30,12 +30,19 @@ def test_assets_resolve():
 
 
 def test_shipped_configs_equal_the_presets():
+    import tomllib
+
     from uavmj.agents.presets import build_config
     from uavmj.assets import path
-    from uavmj.sim.config import load_config
+    from uavmj.sim.config import config_to_dict, load_config
 
     for name in ("paper", "tuned"):
         assert load_config(path(f"configs/{name}.toml")) == build_config(name), name
+        # every key of every section is written out (a new setting must be listed too)
+        written = tomllib.loads(path(f"configs/{name}.toml").read_text())
+        for section, keys in config_to_dict(build_config(name)).items():
+            missing = sorted(set(keys) - set(written.get(section, {})))
+            assert not missing, f"configs/{name}.toml [{section}] lacks {missing}"
     text = path("configs/paper.toml").read_text()
     # Table 3 and Table 5 numbers, written out
     for needle in (
