@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import dataclasses
 import io
 import json
 import shutil
@@ -257,6 +258,15 @@ def test_curriculum_groups_layout(tmp_path):
     s2 = group_specs(specs["stage2"], [(0, 1), (2,)], tmp_path)[1]
     assert s2.seed_dirs() == [tmp_path / "seed_2" / "stage2"] and s2.seeds == (2,)
     assert s2.opponent == str(tmp_path / "seed_{seed}" / "stage1" / "policy.pt")
+    # per-seed lists (opponent, each pool member) are cut to each group's seeds
+    listed = dataclasses.replace(
+        specs["stage2"], opponent=["a0", "a1", "a2"], opponent_pool=(["b0", "b1", "b2"], "c")
+    )
+    subs = group_specs(listed, [(0, 1), (2,)], tmp_path)
+    assert [(s.opponent, s.opponent_pool) for s in subs] == [
+        (["a0", "a1"], (["b0", "b1"], "c")),
+        (["a2"], (["b2"], "c")),
+    ]
 
 
 def test_curriculum_in_two_processes(tmp_path, capsys):

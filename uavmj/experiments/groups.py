@@ -242,6 +242,7 @@ def group_specs(
                 seeds=tuple(g),
                 seed_out=seed_out,
                 opponent=_per_seed_slice(spec.opponent, seeds, g),
+                opponent_pool=tuple(_per_seed_slice(p, seeds, g) for p in spec.opponent_pool),
                 init_actor=_per_seed_slice(spec.init_actor, seeds, g),
                 init_agent=_grouped_checkpoint(
                     _relocate(spec.init_agent, root, name) or spec.init_agent, g
