@@ -135,6 +135,15 @@ def test_cached_cells_follow_the_settings(trained, result):
 def test_team_cli_errors(tmp_path, capsys):
     from uavmj.cli import main
 
+    # a curriculum without its stage-3 runs: one line, and no grouping recorded for --out
+    (tmp_path / "half" / "seed_0" / "stage2").mkdir(parents=True)
+    (tmp_path / "half" / "seed_1").mkdir()
+    out = tmp_path / "t"
+    assert main(["team", "--runs", str(tmp_path / "half"), "--out", str(out), "--procs", "2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "stage3_transfer/config.toml is missing" in err[0]
+    assert not (out / "groups.json").exists()
+
     assert main(["team", "--runs", str(tmp_path / "none"), "--out", str(tmp_path / "o")]) == 2
     assert "--runs" in capsys.readouterr().err
     for flag, bad in (("--counts", "1,5"), ("--kinds", "pursuit,magic"), ("--counts", "2,2")):

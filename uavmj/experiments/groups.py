@@ -519,17 +519,17 @@ def train_groups(
 class GroupRunner:
     """``run_curriculum``'s ``train_fn`` for several processes: each run of the curriculum as
     :func:`train_groups` with the groups' folders under ``root`` (``root/groups/<group>/<run>/``),
-    the grouping recorded in ``root/groups.json``."""
+    the grouping recorded in ``root/groups.json`` when the first run starts."""
 
     def __init__(self, root: str | Path, groups: Sequence[tuple[int, ...]]) -> None:
         self.root = Path(root).absolute()
         self.groups = [tuple(sorted(g)) for g in groups]
-        if len(self.groups) > 1:
-            write_groups(self.root, self.groups)
 
     def __call__(self, spec: RunSpec) -> RunResult:
         if len(self.groups) == 1:
             return train(spec)
+        # the grouping is recorded by train_groups as the first run starts (not before: a
+        # command that fails before any training records none)
         for sub in group_specs(spec, self.groups, self.root):
             if sub.init_agent is not None:
                 ck = Path(sub.init_agent)
