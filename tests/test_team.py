@@ -87,7 +87,7 @@ def test_cells_equal_direct_evaluations(trained, result):
     from uavmj.sim.config import apply_overrides, load_config
 
     rows = {(r["kind"], r["count"], r["attacker"]): r for r in result["rows"]}
-    assert list(rows) == team_cells(COUNTS)
+    assert list(rows) == team_cells(COUNTS) and result["overrides"] == list(LONG)
     assert {k for k, _, _ in rows} == set(KINDS)
     for s in SEEDS:
         c, d = runs / f"seed_{s}", out / f"seed_{s}"

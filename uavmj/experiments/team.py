@@ -358,6 +358,7 @@ def team_experiment(
         "eval_episodes": eval_episodes,
         "results_seed": RESULTS_SEED,
         "episodes_per_run": config.ddpg.episodes,
+        "overrides": list(overrides),  # on the curriculum's settings
     }
     atomic_write_json(out / "team.json", result)
     atomic_write_text(out / "team.md", team_markdown(result))
@@ -377,7 +378,9 @@ def team_markdown(result: dict) -> str:
         f"Attacker's win rate against N defenders: mean over seeds {result['seeds']} "
         f"[Student-t 95% interval over seeds]; {result['eval_episodes']} results layouts per "
         f"seed and cell (seed {result['results_seed']}); every run {result['episodes_per_run']} "
-        "episodes, no selection.",
+        "episodes, no selection; settings: the curriculum's"
+        + (f", with {', '.join(result['overrides'])}" if result.get("overrides") else "")
+        + ".",
         "",
         "| defenders | attacker | " + " | ".join(f"N = {n}" for n in counts) + " |",
         "|---|---|" + "---|" * len(counts),
