@@ -81,3 +81,22 @@ def test_evaluations_during_training_fly_the_selection_layouts():
     res = run_episodes("stage1", policy, n, config=cfg, seed=seed, progress=False)
     assert got["outcomes"] == sel["outcomes"]
     assert sel["lengths"].tolist() != res["lengths"].tolist()  # not the results layouts
+
+
+def test_policies_of_unfinished_runs_are_refused(tmp_path):
+    """A run still training exports its policy at every checkpoint: only run.json's status
+    tells whether it is finished."""
+    import json
+
+    from uavmj.experiments.protocol import ProtocolError, check_finished
+
+    run = tmp_path / "stage2"
+    run.mkdir()
+    (run / "policy.pt").write_bytes(b"x")
+    with pytest.raises(ProtocolError, match="run.json is missing"):
+        check_finished(tmp_path, ["stage2_defender"])
+    (run / "run.json").write_text(json.dumps({"status": "running"}))
+    with pytest.raises(ProtocolError, match=r"has not finished \(run.json status: running\)"):
+        check_finished(tmp_path, ["stage2_defender"])
+    (run / "run.json").write_text(json.dumps({"status": "done"}))
+    check_finished(tmp_path, ["stage2_defender"])

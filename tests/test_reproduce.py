@@ -124,6 +124,16 @@ def test_cross_play_needs_equal_budgets(curriculum, tmp_path):
                   progress=False)  # fmt: skip
 
 
+def test_a_run_still_training_is_not_evaluated(curriculum, tmp_path):
+    runs = tmp_path / "runs"
+    shutil.copytree(curriculum, runs, ignore=shutil.ignore_patterns("groups"))
+    info = runs / "seed_2/stage3_scratch/run.json"
+    info.write_text(info.read_text().replace('"status": "done"', '"status": "running"'))
+    with pytest.raises(ProtocolError, match=r"seed_2/stage3_scratch has not finished"):
+        reproduce(tmp_path / "r", shipped=False, runs=runs, episodes=2, train=False,
+                  progress=False)  # fmt: skip
+
+
 def test_shipped_seed_rebuilds_its_entries_of_every_row(curriculum, result, tmp_path):
     _, res = result
     dest = tmp_path / "policies"

@@ -141,7 +141,7 @@ def test_team_cli_errors(tmp_path, capsys):
     out = tmp_path / "t"
     assert main(["team", "--runs", str(tmp_path / "half"), "--out", str(out), "--procs", "2"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "stage3_transfer/config.toml is missing" in err[0]
+    assert len(err) == 1 and "stage2/run.json is missing: the run has not started" in err[0]
     assert not (out / "groups.json").exists()
 
     assert main(["team", "--runs", str(tmp_path / "none"), "--out", str(tmp_path / "o")]) == 2

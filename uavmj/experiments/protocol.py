@@ -38,6 +38,7 @@ __all__ = [
     "ProtocolError",
     "Row",
     "check_equal_budget",
+    "check_finished",
     "check_layouts",
     "check_stage2_opponent",
     "policy_file",
@@ -172,6 +173,20 @@ def policy_file(seed_dir: Path, name: str) -> Path:
         return Path(seed_dir) / name[len("run:") :] / "policy.pt"
     ref = POLICIES[name]
     return Path(seed_dir) / ref.run / ref.file
+
+
+def check_finished(seed_dir: Path, names: tuple[str, ...] | list[str]) -> None:
+    """Raise :class:`ProtocolError` unless the runs behind the policies ``names`` (as
+    :func:`policy_file` takes them) have finished: a run still training exports its policy at
+    every checkpoint, so the file alone does not tell."""
+    for name in names:
+        run = Path(policy_file(seed_dir, name)).parent
+        status = _run_info(run).get("status")
+        if status != "done":
+            raise ProtocolError(
+                f"{run} has not finished (run.json status: {status}): wait for it, or resume "
+                "its training"
+            )
 
 
 def sha256_file(path: Path) -> str:

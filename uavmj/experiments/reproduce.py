@@ -48,6 +48,7 @@ from uavmj.experiments.protocol import (
     ProtocolError,
     Row,
     check_equal_budget,
+    check_finished,
     check_layouts,
     check_stage2_opponent,
     policy_file,
@@ -235,6 +236,9 @@ def evaluate_rows(
     """Every (row, seed) cell of ``rows`` (a scripted-only row once), aggregated per row:
     ``{row id: row dict}`` (see the module docstring for a row's fields)."""
     seed_list = list(src.seeds)
+    if not src.shipped:  # a run still training exports its policy at every checkpoint
+        for d in src.seeds.values():
+            check_finished(d, sorted({p for row in rows for p in row.policies}))
     cells = [(r, s) for r in rows for s in (seed_list if r.policies else [None])]
     bar = tqdm(total=len(cells), desc=desc, unit="eval", disable=not progress)
     results: dict[str, list[dict]] = {}

@@ -53,6 +53,7 @@ from uavmj.agents.training import RunResult, RunSpec, train
 from uavmj.experiments.evaluation import evaluate
 from uavmj.experiments.protocol import (
     ProtocolError,
+    check_finished,
     check_layouts,
     policy_file,
     seed_dirs,
@@ -308,6 +309,8 @@ def team_experiment(
     missing = [s for s in seeds if s not in found]
     if missing:
         raise ProtocolError(f"{runs} has no seed_<k> folder for seeds {missing}")
+    for s in seeds:  # the curriculum policies every run and row starts from
+        check_finished(found[s], ("stage2_defender", "stage3_transfer_attacker"))
     config = base_config(runs, found[seeds[0]], overrides)
     if not skip_training:
         specs = run_specs(runs, out, seeds, config, counts, kinds, progress=progress, **options)
