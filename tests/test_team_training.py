@@ -24,10 +24,11 @@ from uavmj.agents.trainer import Trainer, _SeedRows
 from uavmj.agents.training import RunSpec
 from uavmj.batch import BatchEnv, run_episodes
 from uavmj.sim.config import Config, replace
-from uavmj.sim.outcomes import RUNNING
+from uavmj.sim.outcomes import OUTCOMES, RUNNING
 from uavmj.tasks import make_task, rules
 
 N = 3
+TIMEOUT = OUTCOMES.index("timeout")
 
 
 def pose(x, y, heading, speed):
@@ -131,7 +132,7 @@ def test_shared_ddpg_stores_one_transition_per_flying_defender(tmp_path, monkeyp
             if at is None:
                 continue
             ended = st["code"][at] != RUNNING
-            terminal = ended and st["code"][at] != rules_timeout()
+            terminal = ended and st["code"][at] != TIMEOUT
             for u in uavs:
                 if not st["fly"][u][at]:
                     continue  # a crashed defender stores nothing more
@@ -160,12 +161,6 @@ def test_shared_ddpg_stores_one_transition_per_flying_defender(tmp_path, monkeyp
     assert int(crash_rows.sum()) >= 4
 
 
-def rules_timeout() -> int:
-    from uavmj.sim.outcomes import OUTCOMES
-
-    return OUTCOMES.index("timeout")
-
-
 def test_maddpg_team_stores_joint_transitions_with_own_discounts(tmp_path, monkeypatch):
     tr, log = run_team(tmp_path, "maddpg", monkeypatch)
     uavs = [f"defender_{j}" for j in range(N)]
@@ -179,7 +174,7 @@ def test_maddpg_team_stores_joint_transitions_with_own_discounts(tmp_path, monke
             continue
         (at,) = np.flatnonzero(st["ids"] == 1)
         ended = st["code"][at] != RUNNING
-        terminal = ended and st["code"][at] != rules_timeout()
+        terminal = ended and st["code"][at] != TIMEOUT
         for j, u in enumerate(uavs):
             flying = st["fly"][u][at]
             crashed = flying and not st["fly_after"][u][at]

@@ -67,6 +67,7 @@ __all__ = [
     "RESULTS_SEED",
     "Source",
     "evaluate_rows",
+    "pooled_outcomes",
     "ROWS",
     "SHIPPED",
     "policies_dir",
@@ -252,11 +253,17 @@ def evaluate_rows(
     return {r.id: _aggregate(r, results[r.id], seed_list) for r in rows}
 
 
-def _aggregate(row: Row, cells: list[dict], seeds: list[int]) -> dict:
+def pooled_outcomes(cells: list[dict]) -> dict[str, int]:
+    """The outcome counts of evaluation cells (``{"outcomes": {label: count}}``), summed."""
     pooled: dict[str, int] = {}
     for c in cells:
         for k, v in c["outcomes"].items():
             pooled[k] = pooled.get(k, 0) + int(v)
+    return pooled
+
+
+def _aggregate(row: Row, cells: list[dict], seeds: list[int]) -> dict:
+    pooled = pooled_outcomes(cells)
     rates = [c["rate"] for c in cells]
     stat = mean_ci(rates)
     if stat["ci95"] is not None:

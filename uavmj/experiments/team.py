@@ -60,7 +60,7 @@ from uavmj.experiments.protocol import (
     sha256_file,
 )
 from uavmj.experiments.report import mean_ci
-from uavmj.experiments.reproduce import RESULTS_SEED
+from uavmj.experiments.reproduce import RESULTS_SEED, pooled_outcomes
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 from uavmj.sim.config import Config, apply_overrides, config_to_dict, load_config
 
@@ -86,6 +86,10 @@ KIND_TEXT = {
     "maddpg": "team-trained, MADDPG (an actor per defender, centralised critics)",
 }
 HEURISTIC = "heuristic"
+#: each seed's curriculum policies the experiment starts from (per-seed SPECs, see TeamRun)
+_SEED_DIR = Path("{runs}") / "seed_{seed}"
+ATTACKER = str(policy_file(_SEED_DIR, "stage3_transfer_attacker"))
+DEFENDER_1V1 = str(policy_file(_SEED_DIR, "stage2_defender"))
 
 
 @dataclass(frozen=True)
@@ -114,7 +118,7 @@ def defender_spec(kind: str, n: int) -> str | None:
     """The defenders of ``kind`` as a per-seed SPEC (None: the scripted pilot)."""
     return {
         "pursuit": None,
-        "flown": "{runs}/seed_{seed}/stage2/policy.pt",
+        "flown": DEFENDER_1V1,
         "shared": "{out}/seed_{seed}/" + _team_name("shared", n) + "/policy.pt",
         "maddpg": "{out}/seed_{seed}/" + _team_name("maddpg", n),
     }[kind]
@@ -128,20 +132,18 @@ def kinds_for(n: int, kinds: Sequence[str] = KINDS) -> list[str]:
 def team_runs(counts: Sequence[int], kinds: Sequence[str] = KINDS) -> list[TeamRun]:
     """The training runs, in order: the teams first, then the retrained attackers."""
     runs = []
-    attacker = "{runs}/seed_{seed}/stage3_transfer/policy.pt"
     for n in counts:
         for kind in kinds_for(n, kinds):
             if kind in ("shared", "maddpg"):
                 algo = "ddpg" if kind == "shared" else "maddpg"
-                init = "{runs}/seed_{seed}/stage2/policy.pt"
-                runs.append(TeamRun(_team_name(kind, n), "stage4", algo, n, attacker, init))
+                runs.append(TeamRun(_team_name(kind, n), "stage4", algo, n, ATTACKER, DEFENDER_1V1))
     for n in counts:
         for kind in kinds_for(n, kinds):
             if kind == "flown" and n == 1:
                 continue  # stage3_transfer trained against exactly this defender
             runs.append(
                 TeamRun(
-                    _retrain_name(kind, n), "stage3", "ddpg", n, defender_spec(kind, n), attacker
+                    _retrain_name(kind, n), "stage3", "ddpg", n, defender_spec(kind, n), ATTACKER
                 )
             )
     return runs
@@ -328,10 +330,6 @@ def team_experiment(
             per.append(_cell(runs, out, s, kind, n, attacker, config, eval_episodes))
             bar.update()
         stat = mean_ci([c["rate"] for c in per])
-        pooled: dict[str, int] = {}
-        for c in per:
-            for key, v in c["outcomes"].items():
-                pooled[key] = pooled.get(key, 0) + int(v)
         rows.append(
             {
                 "id": f"{kind}{n}_vs_{attacker}_attacker",
@@ -348,7 +346,7 @@ def team_experiment(
                 "std": stat["std"],
                 "ci95": stat["ci95"],
                 "ci_method": f"Student t over {len(per)} seeds",
-                "outcomes": pooled,
+                "outcomes": pooled_outcomes(per),
                 "interceptions": np.sum([c["interceptions"] for c in per], axis=0).tolist(),
             }
         )
