@@ -9,7 +9,7 @@ import pytest
 from uavmj.agents.monitor import evaluate_actors
 from uavmj.agents.policy import load_policy
 from uavmj.batch import run_episodes
-from uavmj.experiments.protocol import check_layouts
+from uavmj.experiments.protocol import cached_evaluation, check_layouts
 from uavmj.sim.config import Config
 from uavmj.sim.layouts import (
     PURPOSES,
@@ -100,3 +100,26 @@ def test_policies_of_unfinished_runs_are_refused(tmp_path):
         check_finished(tmp_path, ["stage2_defender"])
     (run / "run.json").write_text(json.dumps({"status": "done"}))
     check_finished(tmp_path, ["stage2_defender"])
+
+
+def test_a_cached_evaluation_is_reused_only_for_its_own_key(tmp_path):
+    cache = tmp_path / "evals" / "row" / "seed_0.json"
+    calls = []
+
+    def compute(rate):
+        def run():
+            calls.append(rate)
+            return {"rate": rate}
+
+        return run
+
+    key = {"policies": {"attacker": "a" * 64}, "episodes": 10}
+    assert cached_evaluation(cache, key, compute(0.25)) == {"key": key, "rate": 0.25}
+    # same key: read back from the file, not recomputed
+    assert cached_evaluation(cache, dict(key), compute(0.75))["rate"] == 0.25
+    assert calls == [0.25]
+    # another policy (or setting) recomputes and replaces the file
+    other = {**key, "policies": {"attacker": "b" * 64}}
+    assert cached_evaluation(cache, other, compute(0.75))["rate"] == 0.75
+    assert calls == [0.25, 0.75]
+    assert list(cache.parent.iterdir()) == [cache]

@@ -23,9 +23,11 @@ from __future__ import annotations
 import hashlib
 import json
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from uavmj.sim.atomic import atomic_write_json
 from uavmj.sim.config import load_config
 from uavmj.sim.layouts import PURPOSES, assert_disjoint, padded_entropy
 
@@ -37,6 +39,7 @@ __all__ = [
     "PolicyRef",
     "ProtocolError",
     "Row",
+    "cached_evaluation",
     "check_equal_budget",
     "check_finished",
     "check_layouts",
@@ -187,6 +190,18 @@ def check_finished(seed_dir: Path, names: tuple[str, ...] | list[str]) -> None:
                 f"{run} has not finished (run.json status: {status}): wait for it, or resume "
                 "its training"
             )
+
+
+def cached_evaluation(cache: Path, key: dict, compute: Callable[[], dict]) -> dict:
+    """``{"key": key, **compute()}``, read from ``cache`` when it holds this very key (the
+    policies' SHA-256 and the settings), else computed and written there atomically."""
+    if cache.is_file():
+        data = json.loads(cache.read_text())
+        if data.get("key") == key:
+            return data
+    data = {"key": key, **compute()}
+    atomic_write_json(cache, data)
+    return data
 
 
 def sha256_file(path: Path) -> str:

@@ -47,6 +47,7 @@ from uavmj.experiments.protocol import (
     ROWS,
     ProtocolError,
     Row,
+    cached_evaluation,
     check_equal_budget,
     check_finished,
     check_layouts,
@@ -193,33 +194,29 @@ def _evaluate_cell(
     if overrides:
         key["overrides"] = list(overrides)
     cache = out / tag / row.id / f"seed_{'none' if seed is None else seed}.json"
-    if cache.is_file():
-        data = json.loads(cache.read_text())
-        if data.get("key") == key:
-            return data
-    config = apply_overrides(Config(), list(overrides)) if overrides else None
-    r = evaluate(
-        row.stage,
-        attacker=_spec(src, s, row.attacker),
-        defender=_spec(src, s, row.defender),
-        episodes=episodes,
-        model=model,
-        seed=RESULTS_SEED,
-        config=config,
-    )
-    r.pop("episode_outcomes", None)
-    data = {
-        "key": key,
-        "seed": seed,
-        "rate": r[f"{row.side}_win_rate"],
-        "episodes": episodes,
-        "ci95_wilson": r[f"{row.side}_win_ci95"],
-        "outcomes": r["outcomes"],
-        "policies": policies,
-        "model": r["model"],
-    }
-    atomic_write_json(cache, data)
-    return data
+
+    def compute() -> dict:
+        config = apply_overrides(Config(), list(overrides)) if overrides else None
+        r = evaluate(
+            row.stage,
+            attacker=_spec(src, s, row.attacker),
+            defender=_spec(src, s, row.defender),
+            episodes=episodes,
+            model=model,
+            seed=RESULTS_SEED,
+            config=config,
+        )
+        return {
+            "seed": seed,
+            "rate": r[f"{row.side}_win_rate"],
+            "episodes": episodes,
+            "ci95_wilson": r[f"{row.side}_win_ci95"],
+            "outcomes": r["outcomes"],
+            "policies": policies,
+            "model": r["model"],
+        }
+
+    return cached_evaluation(cache, key, compute)
 
 
 def evaluate_rows(

@@ -53,6 +53,7 @@ from uavmj.agents.training import RunResult, RunSpec, train
 from uavmj.experiments.evaluation import evaluate
 from uavmj.experiments.protocol import (
     ProtocolError,
+    cached_evaluation,
     check_finished,
     check_layouts,
     policy_file,
@@ -258,35 +259,32 @@ def _cell(
         "results_seed": RESULTS_SEED,
     }
     cache = out / "evals" / f"{kind}{n}_{attacker}" / f"seed_{seed}.json"
-    if cache.is_file():
-        data = json.loads(cache.read_text())
-        if data.get("key") == key:
-            return data
-    d_spec = _fill(defender_spec(kind, n), runs, out)
-    defender: Any = HEURISTIC if d_spec is None else d_spec.format(seed=seed)
-    if kind == "maddpg":
-        defender = load_policy(defender, side="defender")
-        assert isinstance(defender, TeamPolicy)
-    r = evaluate(
-        "stage3",
-        attacker=str(a_file),
-        defender=defender,
-        episodes=episodes,
-        seed=RESULTS_SEED,
-        config=cfg,
-    )
-    data = {
-        "key": key,
-        "seed": seed,
-        "rate": r["attacker_win_rate"],
-        "episodes": episodes,
-        "ci95_wilson": r["attacker_win_ci95"],
-        "outcomes": r["outcomes"],
-        "interceptions": r["interceptions"],
-        "policies": {"attacker": key["attacker"], "defenders": key["defenders"]},
-    }
-    atomic_write_json(cache, data)
-    return data
+
+    def compute() -> dict:
+        d_spec = _fill(defender_spec(kind, n), runs, out)
+        defender: Any = HEURISTIC if d_spec is None else d_spec.format(seed=seed)
+        if kind == "maddpg":
+            defender = load_policy(defender, side="defender")
+            assert isinstance(defender, TeamPolicy)
+        r = evaluate(
+            "stage3",
+            attacker=str(a_file),
+            defender=defender,
+            episodes=episodes,
+            seed=RESULTS_SEED,
+            config=cfg,
+        )
+        return {
+            "seed": seed,
+            "rate": r["attacker_win_rate"],
+            "episodes": episodes,
+            "ci95_wilson": r["attacker_win_ci95"],
+            "outcomes": r["outcomes"],
+            "interceptions": r["interceptions"],
+            "policies": {"attacker": key["attacker"], "defenders": key["defenders"]},
+        }
+
+    return cached_evaluation(cache, key, compute)
 
 
 def team_experiment(
