@@ -81,7 +81,12 @@ def test_rows_are_per_seed_evaluations_on_the_results_layouts(curriculum, result
             continue
         assert row["seeds"] == list(SEEDS) and "Student t" in row["ci_method"]
         half = stats.t.ppf(0.975, 1) * np.std(rates, ddof=1) / math.sqrt(2)
-        assert row["ci95"] == pytest.approx([np.mean(rates) - half, np.mean(rates) + half])
+        lo, hi = np.mean(rates) - half, np.mean(rates) + half
+        assert row["ci95"] == pytest.approx([max(lo, 0.0), min(hi, 1.0)])
+        assert ("cut to [0, 100]%" in row["ci_method"]) == (lo < 0 or hi > 1)
+        # two seeds: a resample's mean is the low rate, the middle or the high rate with
+        # chances 1/4, 1/2, 1/4, so the 2.5% and 97.5% quantiles are the two rates
+        assert row["ci95_bootstrap"] == pytest.approx([min(rates), max(rates)])
     t = res["transfer"]
     tr = {c["seed"]: c["rate"] for c in res["rows"][ids.index("stage3_transfer")]["per_seed"]}
     sc = {c["seed"]: c["rate"] for c in res["rows"][ids.index("stage3_scratch")]["per_seed"]}

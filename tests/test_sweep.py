@@ -246,7 +246,7 @@ def test_cli_user_errors(tmp_path, capsys):
 
 
 # ----------------------------------------------------------------------------- report
-T975 = {1: 12.706204736174705, 2: 4.302652729911275, 3: 3.182446305284263}  # t tables
+T975 = {1: 12.706204736174705, 2: 4.302652729911275, 3: 3.182446305284263, 15: 2.131449545559776}
 
 # stage, per-seed success sequences (40 episodes each)
 SYNTH = {
@@ -287,14 +287,18 @@ def reference_threshold(seq, thr, w):
     return None
 
 
-def reference_stats(values):
+def reference_stats(values, bounds=None):
+    """Mean and t-interval; ``bounds``: the interval cut to the range a rate can take."""
     n = len(values)
     mean = sum(values) / n
     if n == 1:
         return mean, None
     s = math.sqrt(sum((v - mean) ** 2 for v in values) / (n - 1))
     half = T975[n - 1] * s / math.sqrt(n)
-    return mean, (mean - half, mean + half)
+    lo, hi = mean - half, mean + half
+    if bounds is not None:
+        lo, hi = max(lo, bounds[0]), min(hi, bounds[1])
+    return mean, (lo, hi)
 
 
 def test_report_on_a_synthetic_sweep(tmp_path, capsys):
@@ -308,7 +312,7 @@ def test_report_on_a_synthetic_sweep(tmp_path, capsys):
     for arm, (_, by_seed) in SYNTH.items():
         a = rep["arms"][arm]
         finals = [sum(seq[-w:]) / w for seq in by_seed.values()]
-        mean, (lo, hi) = reference_stats(finals)
+        mean, (lo, hi) = reference_stats(finals, bounds=(0, 1))
         assert a["final_success"]["mean"] == pytest.approx(mean)
         assert a["final_success"]["ci95"] == pytest.approx([lo, hi])
         ett = [reference_threshold(seq, thr, w) for seq in by_seed.values()]
@@ -322,9 +326,9 @@ def test_report_on_a_synthetic_sweep(tmp_path, capsys):
     assert rep["arms"]["stage1"]["per_seed"]["0"]["episodes_to_threshold"] == 18
     assert rep["arms"]["stage1"]["per_seed"]["2"]["episodes_to_threshold"] is None
     ev = rep["arms"]["stage3_transfer"]["eval_win_rate"]
-    assert ev["mean"] == pytest.approx(0.7) and ev["ci95"] == pytest.approx(
-        [0.7 - T975[1] * math.sqrt(0.02) / math.sqrt(2), 0.7 + T975[1] * math.sqrt(0.02) / 2**0.5]
-    )
+    # two seeds: 0.7 +- 12.7 * 0.1 leaves [0, 1] on both sides, so the interval is all of it
+    assert ev["mean"] == pytest.approx(0.7) and ev["ci95"] == pytest.approx([0.0, 1.0])
+    assert ev["clipped"] is True
     assert rep["arms"]["stage1"]["eval_win_rate"] is None
     # paired transfer contrast
     c = rep["contrasts"]["stage3_transfer - stage3_scratch"]
@@ -344,6 +348,30 @@ def test_report_on_a_synthetic_sweep(tmp_path, capsys):
 
 # ----------------------------------------------------------------------------- the run's config
 NINE_RAYS = ["--set", "lidar.n_rays=9", "--set", "attacker.max_speed_kmps=0.4"]
+
+
+def test_bootstrap_interval_of_a_mean_of_seeds_that_learn_or_do_not():
+    from scipy.stats import binom
+
+    from uavmj.experiments.report import bootstrap_ci, mean_ci
+
+    rates = [0.0] * 3 + [1.0] * 13  # 3 of 16 seeds never learn
+    lo, hi = bootstrap_ci(rates)
+    # a resample's mean is exactly Binomial(16, 13/16) / 16: its quantiles, to one lattice step
+    ref_lo, ref_hi = binom.ppf([0.025, 0.975], 16, 13 / 16) / 16
+    assert abs(lo - ref_lo) <= 1 / 16 + 1e-12 and abs(hi - ref_hi) <= 1 / 16 + 1e-12
+    assert 0.0 <= lo < 13 / 16 < hi <= 1.0
+    assert bootstrap_ci(rates) == [lo, hi]  # seeded: the same interval every time
+    assert bootstrap_ci([0.5]) is None
+    t = mean_ci(rates, bounds=(0, 1))
+    mean, (t_lo, t_hi) = reference_stats(rates)
+    assert t_hi > 1.0 and t["clipped"] is True and t["ci95"] == pytest.approx([t_lo, 1.0])
+    inside = mean_ci([0.75, 0.8, 0.85], bounds=(0, 1))
+    assert inside["clipped"] is False and inside["ci95"] == pytest.approx(
+        list(reference_stats([0.75, 0.8, 0.85])[1])
+    )
+    two = mean_ci([0.0, 1.0], bounds=(0, 1))
+    assert two["clipped"] is True and two["ci95"] == [0.0, 1.0]
 
 
 def test_settings_reach_the_sweep_its_training_opponents_and_evaluations(tmp_path, capsys):

@@ -48,6 +48,7 @@ class ReportError(ValueError):
 
 __all__ = [
     "ReportError",
+    "bootstrap_ci",
     "build_report",
     "episodes_to_threshold",
     "final_rate",
@@ -68,23 +69,47 @@ def t_quantile(p: float, df: int) -> float:
     return float(t.ppf(p, df))
 
 
-def mean_ci(values, level: float = 0.95) -> dict:
-    """``{"n", "mean", "std", "ci95": [lo, hi] or None, "values"}`` of finite ``values``.
+def mean_ci(values, level: float = 0.95, bounds: tuple[float, float] | None = None) -> dict:
+    """``{"n", "mean", "std", "ci95": [lo, hi] or None, "clipped", "values"}`` of finite
+    ``values``.
 
     The interval is Student's t: ``mean +- t((1 + level) / 2, n - 1) * std / sqrt(n)`` with the
-    sample standard deviation (``ddof=1``); None when fewer than two values.
+    sample standard deviation (``ddof=1``); None when fewer than two values. ``bounds``: the
+    range the mean cannot leave (``(0, 1)`` for a rate); the interval is cut to it (its coverage
+    can only grow) and ``clipped`` says whether that changed it.
     """
     vals = [float(v) for v in values if v is not None and math.isfinite(float(v))]
     n = len(vals)
     if n == 0:
-        return {"n": 0, "mean": None, "std": None, "ci95": None, "values": []}
+        return {"n": 0, "mean": None, "std": None, "ci95": None, "clipped": False, "values": []}
     arr = np.asarray(vals)
     mean = float(arr.mean())
     if n < 2:
-        return {"n": 1, "mean": mean, "std": None, "ci95": None, "values": vals}
+        return {"n": 1, "mean": mean, "std": None, "ci95": None, "clipped": False, "values": vals}
     std = float(arr.std(ddof=1))
     half = t_quantile((1 + level) / 2, n - 1) * std / math.sqrt(n)
-    return {"n": n, "mean": mean, "std": std, "ci95": [mean - half, mean + half], "values": vals}
+    lo, hi = mean - half, mean + half
+    clipped = False
+    if bounds is not None:
+        clipped = lo < bounds[0] or hi > bounds[1]
+        lo, hi = max(lo, float(bounds[0])), min(hi, float(bounds[1]))
+    return {"n": n, "mean": mean, "std": std, "ci95": [lo, hi], "clipped": clipped, "values": vals}
+
+
+def bootstrap_ci(
+    values, level: float = 0.95, resamples: int = 10_000, seed: int = 0
+) -> list[float] | None:
+    """Percentile-bootstrap interval of the mean of finite ``values``: the ``(1 -+ level) / 2``
+    quantiles of the means of ``resamples`` resamples with replacement (NumPy generator
+    ``seed``, so it is reproducible); None when fewer than two values. It stays inside the
+    values' range, so it suits skewed or two-peaked seeds (a seed that never learns)."""
+    arr = np.asarray([float(v) for v in values if v is not None and math.isfinite(float(v))])
+    if len(arr) < 2:
+        return None
+    rng = np.random.default_rng(seed)
+    means = arr[rng.integers(0, len(arr), size=(resamples, len(arr)))].mean(axis=1)
+    lo, hi = np.quantile(means, [(1 - level) / 2, (1 + level) / 2])
+    return [float(lo), float(hi)]
 
 
 def final_rate(successes, window: int = 100) -> float | None:
@@ -225,13 +250,13 @@ def build_report(folder: Path, *, threshold: float = 0.9, window: int = 100) -> 
             "stage": stage,
             "seeds": sorted(rows),
             "episodes": sorted({v["episodes"] for v in rows.values()}),
-            "final_success": mean_ci(v["final_success"] for v in rows.values()),
+            "final_success": mean_ci((v["final_success"] for v in rows.values()), bounds=(0, 1)),
             "episodes_to_threshold": {
                 **mean_ci(ett),
                 "reached": sum(x is not None for x in ett),
                 "of": len(ett),
             },
-            "eval_win_rate": mean_ci(evals) if evals else None,
+            "eval_win_rate": mean_ci(evals, bounds=(0, 1)) if evals else None,
             "eval_side": STAGES[stage].judged_side if stage in STAGES else None,
             "eval_episodes": sorted(
                 {v["eval_episodes"] for v in rows.values() if v["eval_episodes"]}

@@ -57,7 +57,7 @@ from uavmj.experiments.protocol import (
     sha256_file,
     trained_against,
 )
-from uavmj.experiments.report import episodes_to_threshold, mean_ci, read_run
+from uavmj.experiments.report import bootstrap_ci, episodes_to_threshold, mean_ci, read_run
 from uavmj.experiments.report import plot_curves as plot_seed_bands
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 from uavmj.sim.config import Config, apply_overrides
@@ -262,9 +262,11 @@ def pooled_outcomes(cells: list[dict]) -> dict[str, int]:
 def _aggregate(row: Row, cells: list[dict], seeds: list[int]) -> dict:
     pooled = pooled_outcomes(cells)
     rates = [c["rate"] for c in cells]
-    stat = mean_ci(rates)
+    stat = mean_ci(rates, bounds=(0, 1))
     if stat["ci95"] is not None:
         ci, method = stat["ci95"], f"Student t over {len(cells)} seeds"
+        if stat["clipped"]:
+            method += ", cut to [0, 100]%"
     else:
         wins = round(rates[0] * cells[0]["episodes"])
         ci = list(wilson_interval(wins, cells[0]["episodes"]))
@@ -292,6 +294,7 @@ def _aggregate(row: Row, cells: list[dict], seeds: list[int]) -> dict:
         "std": stat["std"],
         "ci95": ci,
         "ci_method": method,
+        "ci95_bootstrap": bootstrap_ci(rates) if stat["ci95"] is not None else None,
         "outcomes": pooled,
         "model": cells[0]["model"],
     }
@@ -304,10 +307,15 @@ def _transfer(rows: dict[str, dict], src: Source) -> dict | None:
     tr = {c["seed"]: c["rate"] for c in rows["stage3_transfer"]["per_seed"]}
     sc = {c["seed"]: c["rate"] for c in rows["stage3_scratch"]["per_seed"]}
     seeds = sorted(set(tr) & set(sc))
-    diff = mean_ci([tr[s] - sc[s] for s in seeds])
+    diffs = [tr[s] - sc[s] for s in seeds]
+    diff = mean_ci(diffs, bounds=(-1, 1))
     out = {
         "seeds": seeds,
-        "win_rate_difference": {**diff, "per_seed": {s: tr[s] - sc[s] for s in seeds}},
+        "win_rate_difference": {
+            **diff,
+            "ci95_bootstrap": bootstrap_ci(diffs),
+            "per_seed": {s: tr[s] - sc[s] for s in seeds},
+        },
         "transfer_better_seeds": sum(tr[s] > sc[s] for s in seeds),
     }
     if src.shipped:
@@ -509,21 +517,27 @@ def results_markdown(result: dict) -> str:
         f"{result['model']} model; every row evaluated on the same {result['episodes']:,} "
         f"results layouts (seed {result['results_seed']}) for each training seed "
         f"({', '.join(map(str, seeds))}){' (shipped policies)' if result['shipped'] else ''}. "
-        "Mean over seeds with its 95% interval (see the interval column's method); "
-        "per-seed values in results.json.",
+        "Mean over seeds with its 95% interval (see the interval column's method; a Student-t "
+        "interval is cut to the rate's range [0, 100]%, and says so) and a percentile-bootstrap "
+        "95% interval over seeds (10,000 resamples), which stays inside the seeds' range and "
+        "suits seeds that split into learners and non-learners; per-seed values in "
+        "results.json.",
         "",
     ]
     for block, title in BLOCK_TITLES.items():
         rows = [r for r in result["rows"] if r["block"] == block]
         if not rows:
             continue
-        lines += [f"### {title}", "", "| row | ours | 95% interval | per seed | paper |",
-                  "|---|---|---|---|---|"]  # fmt: skip
+        lines += [f"### {title}", "",
+                  "| row | ours | 95% interval | bootstrap 95% | per seed | paper |",
+                  "|---|---|---|---|---|---|"]  # fmt: skip
         for r in rows:
             per = " ".join(f"{100 * c['rate']:.1f}" for c in r["per_seed"])
+            boot = r.get("ci95_bootstrap")
+            boot_text = f"[{100 * boot[0]:.2f}, {100 * boot[1]:.2f}]" if boot else "-"
             lines.append(
                 f"| {r['description']} | {_pct(r['mean'])} | [{_ci(r)}] ({r['ci_method']}) | "
-                f"{per} | {_pct(r['paper'], 1)} |"
+                f"{boot_text} | {per} | {_pct(r['paper'], 1)} |"
             )
         lines.append("")
     t = result.get("transfer")
@@ -533,7 +547,13 @@ def results_markdown(result: dict) -> str:
         lines.append(
             f"Transfer minus non-transfer (stage-3 win rate, paired by seed, {len(t['seeds'])} "
             f"seeds): {100 * d['mean']:+.2f} points"
-            + (f" [{100 * ci[0]:+.2f}, {100 * ci[1]:+.2f}]" if ci else "")
+            + (f" [{100 * ci[0]:+.2f}, {100 * ci[1]:+.2f}] (Student t)" if ci else "")
+            + (
+                f", bootstrap [{100 * d['ci95_bootstrap'][0]:+.2f}, "
+                f"{100 * d['ci95_bootstrap'][1]:+.2f}]"
+                if d.get("ci95_bootstrap")
+                else ""
+            )
             + f"; transfer better on {t['transfer_better_seeds']} of {len(t['seeds'])} seeds."
         )
         e = t.get("episodes_to_threshold")

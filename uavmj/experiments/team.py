@@ -60,7 +60,7 @@ from uavmj.experiments.protocol import (
     seed_dirs,
     sha256_file,
 )
-from uavmj.experiments.report import mean_ci
+from uavmj.experiments.report import bootstrap_ci, mean_ci
 from uavmj.experiments.reproduce import RESULTS_SEED, pooled_outcomes
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 from uavmj.sim.config import Config, apply_overrides, config_to_dict, load_config
@@ -327,7 +327,8 @@ def team_experiment(
             bar.set_postfix_str(f"{kind} N={n} vs {attacker} attacker, seed {s}")
             per.append(_cell(runs, out, s, kind, n, attacker, config, eval_episodes))
             bar.update()
-        stat = mean_ci([c["rate"] for c in per])
+        rates = [c["rate"] for c in per]
+        stat = mean_ci(rates, bounds=(0, 1))
         rows.append(
             {
                 "id": f"{kind}{n}_vs_{attacker}_attacker",
@@ -343,7 +344,9 @@ def team_experiment(
                 "mean": stat["mean"],
                 "std": stat["std"],
                 "ci95": stat["ci95"],
-                "ci_method": f"Student t over {len(per)} seeds",
+                "ci_method": f"Student t over {len(per)} seeds"
+                + (", cut to [0, 100]%" if stat["clipped"] else ""),
+                "ci95_bootstrap": bootstrap_ci(rates),
                 "outcomes": pooled_outcomes(per),
                 "interceptions": np.sum([c["interceptions"] for c in per], axis=0).tolist(),
             }
@@ -375,7 +378,9 @@ def team_markdown(result: dict) -> str:
     by = {(r["kind"], r["count"], r["attacker"]): r for r in result["rows"]}
     lines = [
         f"Attacker's win rate against N defenders: mean over seeds {result['seeds']} "
-        f"[Student-t 95% interval over seeds]; {result['eval_episodes']} results layouts per "
+        f"[Student-t 95% interval over seeds, cut to [0, 100]%; per-seed values and a "
+        "percentile-bootstrap interval in team.json]; "
+        f"{result['eval_episodes']} results layouts per "
         f"seed and cell (seed {result['results_seed']}); every run {result['episodes_per_run']} "
         "episodes, no selection; settings: the curriculum's"
         + (f", with {', '.join(result['overrides'])}" if result.get("overrides") else "")
