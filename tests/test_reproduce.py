@@ -109,6 +109,51 @@ def test_a_second_run_reads_every_cell_from_the_cache(curriculum, result, monkey
     assert again["rows"] == res["rows"]
 
 
+def _set_updates(log, updates: int) -> None:
+    """Rewrite a run log's ``updates`` column to ``updates`` in every row."""
+    import csv
+
+    with log.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    for r in rows:
+        r["updates"] = str(updates)
+    with log.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def test_reading_aid_over_the_seeds_whose_stage1_updated(curriculum, result, tmp_path):
+    out, res = result
+    runs, again_out = tmp_path / "runs", tmp_path / "results"
+    shutil.copytree(curriculum, runs)
+    shutil.copytree(out, again_out)  # the cells' cache: same policies, so nothing re-evaluated
+    _set_updates(runs / "seed_0/stage1/episodes.csv", 0)  # seed 0 never updated
+    _set_updates(runs / "seed_2/stage1/episodes.csv", 7)
+    assert rep.stage1_updates(runs / "seed_0") == 0 and rep.stage1_updates(runs / "seed_2") == 7
+    again = reproduce(
+        again_out, shipped=False, runs=runs, episodes=EPISODES, train=False, progress=False
+    )
+    assert again["rows"] == res["rows"]  # the protocol rows keep every seed
+    aid = again["updated_seeds_only"]
+    assert aid["seeds"] == [2] and aid["left_out"] == [0]
+    paper = [r for r in res["rows"] if r["block"] == "paper"]
+    assert [r["id"] for r in aid["rows"]] == [r["id"] for r in paper]
+    for full, sub in zip(paper, aid["rows"], strict=True):
+        cell = next(c for c in full["per_seed"] if c["seed"] == 2)
+        assert sub["per_seed"] == [cell] and sub["mean"] == cell["rate"]
+    md = (again_out / "results.md").read_text()
+    assert "Reading aid, not a protocol row" in md and "left out: seeds 0" in md
+    # every seed updated (or none did): no reading aid
+    _set_updates(runs / "seed_0/stage1/episodes.csv", 3)
+    assert (
+        reproduce(
+            again_out, shipped=False, runs=runs, episodes=EPISODES, train=False, progress=False
+        )["updated_seeds_only"]
+        is None
+    )
+
+
 def test_stage2_row_must_fly_the_attacker_its_defender_trained_against(curriculum, tmp_path):
     runs = tmp_path / "runs"
     shutil.copytree(curriculum, runs)

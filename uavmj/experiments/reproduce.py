@@ -28,6 +28,8 @@ of its policy files, so an interrupted reproduce resumes and a re-run costs noth
 
 from __future__ import annotations
 
+import copy
+import csv
 import json
 import math
 import shutil
@@ -122,6 +124,12 @@ class Source:
             self.seeds = {int(seeds.pop()): root}
         else:
             self.seeds = seed_dirs(runs)
+
+    def subset(self, seeds: list[int]) -> Source:
+        """The same policies, for ``seeds`` only."""
+        sub = copy.copy(self)
+        sub.seeds = {s: d for s, d in self.seeds.items() if s in seeds}
+        return sub
 
     def file(self, seed: int, name: str) -> Path:
         if self.shipped:
@@ -300,6 +308,39 @@ def _aggregate(row: Row, cells: list[dict], seeds: list[int]) -> dict:
     }
 
 
+def stage1_updates(seed_dir: Path) -> int | None:
+    """The number of network updates seed ``seed_dir``'s stage-1 run made (its log's last
+    ``updates``); None without a log."""
+    log = seed_dir / POLICIES["stage1_attacker"].run / "episodes.csv"
+    if not log.is_file():
+        return None
+    with log.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    return int(float(rows[-1]["updates"])) if rows and rows[-1].get("updates") else None
+
+
+def _updated_block(
+    rows: list[Row], src: Source, out: Path, episodes: int, model: str | None
+) -> dict | None:
+    """The paper rows again over only the seeds whose stage-1 run made an update: a reading aid
+    (it conditions on the training log, not on any evaluation), or None when that leaves out
+    no seed or every seed. Every cell comes from the cache the rows filled."""
+    if src.shipped:
+        return None
+    updated = [s for s, d in src.seeds.items() if (stage1_updates(d) or 0) > 0]
+    if not updated or len(updated) == len(src.seeds):
+        return None
+    sub = src.subset(updated)
+    paper = [r for r in rows if r.block == "paper"]
+    table = evaluate_rows(paper, sub, out, episodes=episodes, model=model, progress=False)
+    return {
+        "seeds": updated,
+        "left_out": [s for s in src.seeds if s not in updated],
+        "rows": list(table.values()),
+        "transfer": _transfer(table, sub),
+    }
+
+
 def _transfer(rows: dict[str, dict], src: Source) -> dict | None:
     """The transfer claim, paired by seed: win-rate difference and episodes to threshold."""
     if "stage3_transfer" not in rows or "stage3_scratch" not in rows:
@@ -317,6 +358,8 @@ def _transfer(rows: dict[str, dict], src: Source) -> dict | None:
             "per_seed": {s: tr[s] - sc[s] for s in seeds},
         },
         "transfer_better_seeds": sum(tr[s] > sc[s] for s in seeds),
+        "transfer_worse_seeds": sum(tr[s] < sc[s] for s in seeds),
+        "tied_seeds": sum(tr[s] == sc[s] for s in seeds),
     }
     if src.shipped:
         return out
@@ -387,7 +430,7 @@ def reproduce(
         missing = sorted(set(seeds) - set(src.seeds))
         if missing:
             raise FileNotFoundError(f"{runs} holds no seed_{missing[0]}/: train it first")
-        src.seeds = {s: d for s, d in src.seeds.items() if s in seeds}
+        src = src.subset(list(seeds))
     rows = [r for r in ROWS if _row_available(r, src)]
     if not any(r.block == "paper" for r in rows):
         raise FileNotFoundError(f"{runs} holds none of the paper-recipe policies: train first")
@@ -405,6 +448,7 @@ def reproduce(
         "shipped": shipped,
         "rows": list(table.values()),
         "transfer": _transfer(table, src),
+        "updated_seeds_only": _updated_block(rows, src, out, episodes, model),
     }
     atomic_write_json(out / "results.json", result)
     atomic_write_text(out / "results.md", results_markdown(result))
@@ -510,8 +554,62 @@ BLOCK_TITLES = {
 }
 
 
+def _table_lines(title: str, rows: list[dict]) -> list[str]:
+    lines = [f"### {title}", "",
+             "| row | ours | 95% interval | bootstrap 95% | per seed | paper |",
+             "|---|---|---|---|---|---|"]  # fmt: skip
+    for r in rows:
+        per = " ".join(f"{100 * c['rate']:.1f}" for c in r["per_seed"])
+        boot = r.get("ci95_bootstrap")
+        boot_text = f"[{100 * boot[0]:.2f}, {100 * boot[1]:.2f}]" if boot else "-"
+        lines.append(
+            f"| {r['description']} | {_pct(r['mean'])} | [{_ci(r)}] ({r['ci_method']}) | "
+            f"{boot_text} | {per} | {_pct(r['paper'], 1)} |"
+        )
+    return lines + [""]
+
+
+def _transfer_lines(t: dict | None) -> list[str]:
+    if not t or t["win_rate_difference"]["mean"] is None:
+        return []
+    d = t["win_rate_difference"]
+    ci = d["ci95"]
+    lines = [
+        f"Transfer minus non-transfer (stage-3 win rate, paired by seed, {len(t['seeds'])} "
+        f"seeds): {100 * d['mean']:+.2f} points"
+        + (f" [{100 * ci[0]:+.2f}, {100 * ci[1]:+.2f}] (Student t)" if ci else "")
+        + (
+            f", bootstrap [{100 * d['ci95_bootstrap'][0]:+.2f}, "
+            f"{100 * d['ci95_bootstrap'][1]:+.2f}]"
+            if d.get("ci95_bootstrap")
+            else ""
+        )
+        + f"; transfer better on {t['transfer_better_seeds']} of {len(t['seeds'])} seeds, "
+        f"worse on {t.get('transfer_worse_seeds', '-')}, tied on {t.get('tied_seeds', '-')}."
+    ]
+    e = t.get("episodes_to_threshold")
+    if e:
+        dd = e["difference"]
+        lines.append("")
+        lines.append(
+            f"Training episodes to a {e['threshold']:.0%} success share over {e['window']} "
+            f"episodes: reached by {e['reached']['stage3_transfer']} transfer and "
+            f"{e['reached']['stage3_scratch']} non-transfer seeds"
+            + (
+                f"; transfer minus non-transfer over the {dd['n']} seeds that reached it "
+                f"in both: {dd['mean']:+.0f} episodes"
+                + (f" [{dd['ci95'][0]:+.0f}, {dd['ci95'][1]:+.0f}]" if dd["ci95"] else "")
+                if dd["n"]
+                else ""
+            )
+            + "."
+        )
+    return lines
+
+
 def results_markdown(result: dict) -> str:
-    """The results as Markdown: a table per block, then the transfer contrast."""
+    """The results as Markdown: a table per block, then the transfer contrast, then the
+    reading aid over the seeds that updated."""
     seeds = result["seeds"]
     lines = [
         f"{result['model']} model; every row evaluated on the same {result['episodes']:,} "
@@ -526,53 +624,18 @@ def results_markdown(result: dict) -> str:
     ]
     for block, title in BLOCK_TITLES.items():
         rows = [r for r in result["rows"] if r["block"] == block]
-        if not rows:
-            continue
-        lines += [f"### {title}", "",
-                  "| row | ours | 95% interval | bootstrap 95% | per seed | paper |",
-                  "|---|---|---|---|---|---|"]  # fmt: skip
-        for r in rows:
-            per = " ".join(f"{100 * c['rate']:.1f}" for c in r["per_seed"])
-            boot = r.get("ci95_bootstrap")
-            boot_text = f"[{100 * boot[0]:.2f}, {100 * boot[1]:.2f}]" if boot else "-"
-            lines.append(
-                f"| {r['description']} | {_pct(r['mean'])} | [{_ci(r)}] ({r['ci_method']}) | "
-                f"{boot_text} | {per} | {_pct(r['paper'], 1)} |"
-            )
-        lines.append("")
-    t = result.get("transfer")
-    if t and t["win_rate_difference"]["mean"] is not None:
-        d = t["win_rate_difference"]
-        ci = d["ci95"]
-        lines.append(
-            f"Transfer minus non-transfer (stage-3 win rate, paired by seed, {len(t['seeds'])} "
-            f"seeds): {100 * d['mean']:+.2f} points"
-            + (f" [{100 * ci[0]:+.2f}, {100 * ci[1]:+.2f}] (Student t)" if ci else "")
-            + (
-                f", bootstrap [{100 * d['ci95_bootstrap'][0]:+.2f}, "
-                f"{100 * d['ci95_bootstrap'][1]:+.2f}]"
-                if d.get("ci95_bootstrap")
-                else ""
-            )
-            + f"; transfer better on {t['transfer_better_seeds']} of {len(t['seeds'])} seeds."
+        if rows:
+            lines += _table_lines(title, rows)
+    lines += _transfer_lines(result.get("transfer"))
+    u = result.get("updated_seeds_only")
+    if u:
+        lines += [""] + _table_lines(
+            f"Reading aid, not a protocol row: the paper's recipe over the {len(u['seeds'])} "
+            f"seeds whose stage-1 run made any update (left out: seeds "
+            f"{', '.join(map(str, u['left_out']))}; this conditions on the training log)",
+            u["rows"],
         )
-        e = t.get("episodes_to_threshold")
-        if e:
-            dd = e["difference"]
-            lines.append("")
-            lines.append(
-                f"Training episodes to a {e['threshold']:.0%} success share over {e['window']} "
-                f"episodes: reached by {e['reached']['stage3_transfer']} transfer and "
-                f"{e['reached']['stage3_scratch']} non-transfer seeds"
-                + (
-                    f"; transfer minus non-transfer over the {dd['n']} seeds that reached it "
-                    f"in both: {dd['mean']:+.0f} episodes"
-                    + (f" [{dd['ci95'][0]:+.0f}, {dd['ci95'][1]:+.0f}]" if dd["ci95"] else "")
-                    if dd["n"]
-                    else ""
-                )
-                + "."
-            )
+        lines += _transfer_lines(u.get("transfer"))
     return "\n".join(lines) + "\n"
 
 
