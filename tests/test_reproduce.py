@@ -91,6 +91,15 @@ def test_rows_are_per_seed_evaluations_on_the_results_layouts(curriculum, result
     tr = {c["seed"]: c["rate"] for c in res["rows"][ids.index("stage3_transfer")]["per_seed"]}
     sc = {c["seed"]: c["rate"] for c in res["rows"][ids.index("stage3_scratch")]["per_seed"]}
     assert t["win_rate_difference"]["per_seed"] == {s: tr[s] - sc[s] for s in SEEDS}
+    by_id = {r["id"]: {c["seed"]: c["rate"] for c in r["per_seed"]} for r in res["rows"]}
+    assert [(p["a"], p["b"]) for p in res["paired"]] == [(a, b) for a, b, _ in rep.PAIRED]
+    for p in res["paired"]:
+        diffs = [by_id[p["a"]][s] - by_id[p["b"]][s] for s in SEEDS]
+        assert p["seeds"] == list(SEEDS) and p["per_seed"] == dict(zip(SEEDS, diffs, strict=True))
+        assert p["mean"] == pytest.approx(np.mean(diffs))
+        assert (p["above"], p["below"], p["zero"]) == (
+            sum(d > 0 for d in diffs), sum(d < 0 for d in diffs), sum(d == 0 for d in diffs)
+        )  # fmt: skip
     on_disk = json.loads((out / "results.json").read_text())
     assert [r["id"] for r in on_disk["rows"]] == ids
     assert "### The paper's recipe" in (out / "results.md").read_text()

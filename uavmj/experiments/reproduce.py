@@ -13,13 +13,17 @@ selection), and the rows are written to ``out/results.json``::
                "seeds", "per_seed": [{"seed", "rate", "episodes", "ci95_wilson", "outcomes",
                                       "policies": {"attacker": sha256, "defender": sha256}}],
                "mean", "ci95", "ci_method", "outcomes"}, ...],
-     "transfer": {...}, "episodes", "results_seed", "model", "seeds", "shipped"}
+     "transfer": {...}, "paired": [...], "updated_seeds_only": {...} or None,
+     "episodes", "results_seed", "model", "seeds", "shipped"}
 
 ``rate`` is the attacker's win rate except where ``side`` is the defender (``stage2``, the
 defence rows). ``mean`` is over seeds with a two-sided 95% Student-t interval over seeds; with
 one seed (or a scripted pilot alone) the interval is Wilson's over episodes and ``ci_method``
 says so. ``outcomes`` are pooled over seeds. ``transfer`` pairs the transfer and non-transfer
-stage-3 arms by seed, for the win rate and for the training episodes to a success threshold.
+stage-3 arms by seed, for the win rate and for the training episodes to a success threshold;
+``paired`` gives the contrasts of :data:`PAIRED` the same way. ``updated_seeds_only`` repeats
+the paper rows over the seeds whose stage-1 run made any update (a reading aid that conditions
+on the training log, labelled so).
 
 Each (row, seed) evaluation is cached in ``out/evals/<row>/seed_<k>.json`` under the SHA-256
 of its policy files, so an interrupted reproduce resumes and a re-run costs nothing.
@@ -88,6 +92,18 @@ RESULTS_SEED = 0
 SHIPPED = {name: (ref.run, ref.file, ref.side) for name, ref in POLICIES.items()}
 #: training success threshold of the episodes-to-threshold contrast
 THRESHOLD = 0.9
+
+# Further contrasts paired by seed: (row a, row b, what a - b measures). Each pair shares the
+# opponent side, so the difference is one policy's against another's on the same seed.
+PAIRED: tuple[tuple[str, str, str], ...] = (
+    ("stage2", "stage2_pursuit",
+     "the stage-2 defender minus pure pursuit, both against the seed's stage-1 attacker"),
+    ("stage3_transfer", "stage3_scripted_vs_ddpg_defender",
+     "the stage-3 transfer attacker minus the scripted attacker, against the stage-2 defender"),
+    ("stage3_transfer_vs_pursuit", "stage3_transfer",
+     "the stage-3 transfer attacker against pure pursuit minus against the stage-2 defender "
+     "(above 0: the trained defender holds better than pursuit)"),
+)  # fmt: skip
 
 
 def policies_dir() -> Path:
@@ -338,7 +354,35 @@ def _updated_block(
         "left_out": [s for s in src.seeds if s not in updated],
         "rows": list(table.values()),
         "transfer": _transfer(table, sub),
+        "paired": _paired(table),
     }
+
+
+def paired_difference(a: dict, b: dict) -> dict:
+    """Row ``a`` minus row ``b``, seed by seed, over the seeds both hold: mean with its
+    t-interval (cut to [-1, 1]) and bootstrap interval, and how many seeds are above, below
+    or at 0."""
+    ra = {c["seed"]: c["rate"] for c in a["per_seed"]}
+    rb = {c["seed"]: c["rate"] for c in b["per_seed"]}
+    seeds = sorted(set(ra) & set(rb) - {None})
+    diffs = [ra[s] - rb[s] for s in seeds]
+    return {
+        "seeds": seeds,
+        **mean_ci(diffs, bounds=(-1, 1)),
+        "ci95_bootstrap": bootstrap_ci(diffs),
+        "per_seed": {s: ra[s] - rb[s] for s in seeds},
+        "above": sum(x > 0 for x in diffs),
+        "below": sum(x < 0 for x in diffs),
+        "zero": sum(x == 0 for x in diffs),
+    }
+
+
+def _paired(rows: dict[str, dict]) -> list[dict]:
+    return [
+        {"a": a, "b": b, "description": text, **paired_difference(rows[a], rows[b])}
+        for a, b, text in PAIRED
+        if a in rows and b in rows and len(rows[a]["per_seed"]) > 1
+    ]
 
 
 def _transfer(rows: dict[str, dict], src: Source) -> dict | None:
@@ -448,6 +492,7 @@ def reproduce(
         "shipped": shipped,
         "rows": list(table.values()),
         "transfer": _transfer(table, src),
+        "paired": _paired(table),
         "updated_seeds_only": _updated_block(rows, src, out, episodes, model),
     }
     atomic_write_json(out / "results.json", result)
@@ -607,6 +652,23 @@ def _transfer_lines(t: dict | None) -> list[str]:
     return lines
 
 
+def _paired_lines(paired: list[dict] | None) -> list[str]:
+    if not paired:
+        return []
+    lines = ["", "| paired by seed (a - b) | mean | 95% interval (t) | bootstrap 95% | "
+             "above / below / at 0 |", "|---|---|---|---|---|"]  # fmt: skip
+    for p in paired:
+        ci, boot = p["ci95"], p["ci95_bootstrap"]
+        lines.append(
+            f"| {p['description']} | {100 * p['mean']:+.2f} points | "
+            + (f"[{100 * ci[0]:+.2f}, {100 * ci[1]:+.2f}]" if ci else "-")
+            + " | "
+            + (f"[{100 * boot[0]:+.2f}, {100 * boot[1]:+.2f}]" if boot else "-")
+            + f" | {p['above']} / {p['below']} / {p['zero']} |"
+        )
+    return lines + [""]
+
+
 def results_markdown(result: dict) -> str:
     """The results as Markdown: a table per block, then the transfer contrast, then the
     reading aid over the seeds that updated."""
@@ -627,6 +689,7 @@ def results_markdown(result: dict) -> str:
         if rows:
             lines += _table_lines(title, rows)
     lines += _transfer_lines(result.get("transfer"))
+    lines += _paired_lines(result.get("paired"))
     u = result.get("updated_seeds_only")
     if u:
         lines += [""] + _table_lines(
@@ -636,6 +699,7 @@ def results_markdown(result: dict) -> str:
             u["rows"],
         )
         lines += _transfer_lines(u.get("transfer"))
+        lines += _paired_lines(u.get("paired"))
     return "\n".join(lines) + "\n"
 
 
