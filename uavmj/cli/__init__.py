@@ -37,6 +37,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "uavmj.cli.robustness",
         "win rates under slower actuators, lidar noise and dropout; sim-to-sim",
     ),
+    "status": ("uavmj.cli.status", "where the training runs under a folder stand"),
     "report": (
         "uavmj.cli.report",
         "means and t-intervals over the seeds of a sweep: tables, curves",

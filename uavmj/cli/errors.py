@@ -51,6 +51,7 @@ _BAD_INPUT = frozenset(
         "uavmj.experiments.sweep.SweepError",
         "uavmj.experiments.report.ReportError",
         "uavmj.experiments.protocol.ProtocolError",
+        "uavmj.experiments.status.StatusError",
         "uavmj.experiments.distributed.RayUnavailableError",
         "uavmj.cli.render.RenderCommandError",
     }

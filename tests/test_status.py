@@ -1,0 +1,73 @@
+"""uavmj status: where the runs under a folder stand, read back from real runs' files."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+from helpers import set_flags
+
+from uavmj.cli import main
+from uavmj.experiments.status import folder_status
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """``uavmj train --seeds 0,1``: two seeds of stage 1, 3 episodes each."""
+    out = tmp_path_factory.mktemp("status") / "learn2"
+    argv = ["train", "--stage", "stage1", "--seeds", "0,1", "--procs", "1", "--episodes", "3",
+            "--out", str(out), "--no-progress", *set_flags()]  # fmt: skip
+    assert main(argv) == 0
+    return out
+
+
+def _rows(log):
+    with log.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_status_of_a_multi_seed_run_matches_its_logs(trained, capsys):
+    (s,) = folder_status(trained)
+    assert s["name"] == "learn2" and s["seeds"] == [0, 1] and s["done"] == 2
+    assert s["episodes"] == 3 and s["episodes_min"] == s["episodes_max"] == 3
+    lasts = [_rows(trained / f"seed_{k}" / "episodes.csv")[-1] for k in (0, 1)]
+    assert [r["updates"] for r in s["runs"]] == [int(float(x["updates"])) for x in lasts]
+    assert s["success100_mean"] == pytest.approx(sum(float(x["success100"]) for x in lasts) / 2)
+    assert s["no_updates"] == [k for k, x in zip((0, 1), lasts, strict=True) if x["updates"] == "0"]
+    assert main(["status", str(trained), "--seeds", "--json", str(trained.parent / "st.json")]) == 0
+    out = capsys.readouterr().out
+    assert "| learn2 | 2 | 2/2 | 3 (3) |" in out and "| learn2 | 1 | done | 3/3 |" in out
+    assert json.loads((trained.parent / "st.json").read_text())["runs"][0]["done"] == 2
+
+
+def test_an_interrupted_run_shows_its_newest_episode_and_groups_are_skipped(trained, tmp_path):
+    import shutil
+
+    root = tmp_path / "runs"
+    # a curriculum-like folder: seed_<k>/stage1/ and a group checkpoint folder with a run.json
+    for k in (0, 1):
+        shutil.copytree(trained / f"seed_{k}", root / f"seed_{k}" / "stage1")
+    (root / "groups" / "seeds_0-1" / "stage1").mkdir(parents=True)
+    (root / "groups" / "seeds_0-1" / "stage1" / "run.json").write_text("{}")
+    info = root / "seed_1" / "stage1" / "run.json"
+    info.write_text(info.read_text().replace('"status": "done"', '"status": "running"'))
+    log = root / "seed_1" / "stage1" / "episodes.csv"
+    rows = _rows(log)
+    with log.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows[:2])  # the run has logged 2 of its 3 episodes
+    summary = {s["name"]: s for s in folder_status(root)}
+    assert set(summary) == {"stage1"}
+    s = summary["stage1"]
+    assert s["done"] == 1 and (s["episodes_min"], s["episodes_max"]) == (2, 3)
+    assert [r["status"] for r in s["runs"]] == ["done", "running"]
+
+
+def test_a_folder_without_runs_is_one_line(tmp_path, capsys):
+    assert main(["status", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "holds no training run" in err[0]
+    assert main(["status", str(tmp_path / "nope")]) == 2
+    assert "folder:" in capsys.readouterr().err
