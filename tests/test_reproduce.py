@@ -280,7 +280,16 @@ def test_robustness_cells_are_evaluations_under_their_condition(curriculum, tmp_
                 config=apply_overrides(Config(), list(c.overrides)),
             )
             assert cell["outcomes"] == ref["outcomes"]
-    assert "dynamic model, gains x0.1" in (tmp_path / "robustness.md").read_text()
+    md = (tmp_path / "robustness.md").read_text()
+    assert "dynamic model, gains x0.1" in md and "Change from the first condition" in md
+    # the change from the first condition, seed by seed
+    (first,), (second,) = (res["table"][c.name] for c in chosen)
+    change = res["change_from_nominal"][chosen[1].name]["stage3_transfer"]
+    by_seed = {c["seed"]: c["rate"] for c in first["per_seed"]}
+    assert change["per_seed"] == {
+        c["seed"]: c["rate"] - by_seed[c["seed"]] for c in second["per_seed"]
+    }
+    assert res["nominal"] == chosen[0].name
     s2s = sim_to_sim(
         tmp_path, kinematic_runs=curriculum, dynamic_runs=curriculum, episodes=4,
         rows=("stage1",), progress=False,

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from uavmj.experiments.protocol import ROWS, Row
-from uavmj.experiments.reproduce import Source, evaluate_rows
+from uavmj.experiments.reproduce import Source, evaluate_rows, paired_difference
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 from uavmj.sim.config import Config
 
@@ -57,7 +57,7 @@ CONDITIONS: tuple[Condition, ...] = (
     Condition("kinematic", "kinematic model (nominal)", ("sim.model=kinematic",)),
     *(
         Condition(f"dynamic_gains_x{f:g}", f"dynamic model, gains x{f:g}", gain_overrides(f))
-        for f in (1.0, 0.3, 0.1)
+        for f in (1.0, 0.3, 0.1, 0.03)
     ),
     *(
         Condition(
@@ -65,7 +65,7 @@ CONDITIONS: tuple[Condition, ...] = (
             f"lidar range noise {m:g} m (std)",
             ("sim.model=kinematic", f"lidar.range_noise_std_m={m:g}"),
         )
-        for m in (100, 400, 1000)
+        for m in (100, 400, 1000, 3000)
     ),
     *(
         Condition(
@@ -73,7 +73,7 @@ CONDITIONS: tuple[Condition, ...] = (
             f"lidar ray dropout {p:.0%}",
             ("sim.model=kinematic", f"lidar.dropout_prob={p:g}"),
         )
-        for p in (0.1, 0.3)
+        for p in (0.1, 0.3, 0.6)
     ),
 )
 #: the rows each condition evaluates
@@ -103,6 +103,25 @@ def _markdown(intro: str, first: str, rows: tuple[str, ...], body: list[tuple[st
     return "\n".join(lines) + "\n"
 
 
+def _change(d: dict) -> str:
+    ci = d["ci95"]
+    text = f"{100 * d['mean']:+.1f}"
+    if ci is not None:
+        text += f" [{100 * ci[0]:+.1f}, {100 * ci[1]:+.1f}]"
+    return text + f" (worst seed {100 * min(d['per_seed'].values()):+.1f})"
+
+
+def changes(table: dict[str, dict[str, dict]], nominal: str) -> dict[str, dict[str, dict]]:
+    """Each condition's rows minus the ``nominal`` condition's, paired by seed
+    (:func:`~uavmj.experiments.reproduce.paired_difference`): ``{condition: {row id: diff}}``."""
+    base = table[nominal]
+    return {
+        c: {r: paired_difference(t[r], base[r]) for r in t}
+        for c, t in table.items()
+        if c != nominal and all(len(t[r]["per_seed"]) > 1 for r in t)
+    }
+
+
 def robustness(
     out: Path,
     *,
@@ -129,10 +148,14 @@ def robustness(
             progress=progress,
             desc=c.name,
         )
+    nominal = conditions[0].name
+    diffs = changes(table, nominal)
     result = {
         "episodes": episodes,
         "seeds": list(src.seeds),
         "shipped": runs is None,
+        "nominal": nominal,
+        "change_from_nominal": diffs,
         "conditions": [
             {"name": c.name, "description": c.description, "overrides": list(c.overrides)}
             for c in conditions
@@ -144,8 +167,20 @@ def robustness(
         "reported side's win rate (the defender's in stage 2), mean and 95% interval."
     )
     body = [(c.description, table[c.name]) for c in conditions]
+    text = _markdown(intro, "condition", rows, body)
+    if diffs:
+        text += (
+            f"\nChange from the first condition ({conditions[0].description}), paired by seed: "
+            "mean in points [Student-t 95% interval] (the worst seed's change).\n\n"
+            f"| condition | {' | '.join(rows)} |\n" + "|---" * (len(rows) + 1) + "|\n"
+        )
+        text += "".join(
+            f"| {c.description} | " + " | ".join(_change(diffs[c.name][r]) for r in rows) + " |\n"
+            for c in conditions
+            if c.name in diffs
+        )
     atomic_write_json(out / "robustness.json", result)
-    atomic_write_text(out / "robustness.md", _markdown(intro, "condition", rows, body))
+    atomic_write_text(out / "robustness.md", text)
     return result
 
 
