@@ -19,6 +19,7 @@ are dropped, so that no episode appears twice.
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import json
 import os
@@ -34,7 +35,15 @@ __all__ = ["EpisodeLog", "episode_rows", "git_revision", "update_run_info", "wri
 
 
 def git_revision() -> dict[str, Any]:
-    """``{"commit": sha or None, "dirty": bool or None}`` of the source tree uavmj runs from."""
+    """``{"commit": sha or None, "dirty": bool or None}`` of the source tree uavmj runs from.
+
+    Read once per process: a long process (a curriculum, ``uavmj team``) runs the code it loaded
+    at its start, so a commit made while it trains must not be recorded for its later runs."""
+    return dict(_git_revision_once())
+
+
+@functools.cache
+def _git_revision_once() -> dict[str, Any]:
     cwd = Path(uavmj.__file__).resolve().parent
     try:
         sha = subprocess.run(

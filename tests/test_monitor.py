@@ -322,3 +322,27 @@ def load_policy_meta(run: Path) -> dict:
     import json
 
     return json.loads((run / "run.json").read_text())
+
+
+def test_the_git_revision_is_read_once_per_process(monkeypatch):
+    """A long process records the revision it started with, not one committed meanwhile."""
+    import subprocess
+
+    from uavmj.agents import runlog
+
+    runlog._git_revision_once.cache_clear()
+    calls = []
+    real = subprocess.run
+
+    def counting(*a, **k):
+        calls.append(a[0])
+        return real(*a, **k)
+
+    monkeypatch.setattr(runlog.subprocess, "run", counting)
+    first = runlog.git_revision()
+    n = len(calls)
+    first["commit"] = "changed by a caller"
+    second = runlog.git_revision()
+    assert len(calls) == n and n >= 1  # no second git call
+    assert second["commit"] != "changed by a caller"  # each caller gets its own copy
+    runlog._git_revision_once.cache_clear()
