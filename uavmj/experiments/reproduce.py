@@ -33,7 +33,6 @@ of its policy files, so an interrupted reproduce resumes and a re-run costs noth
 from __future__ import annotations
 
 import copy
-import csv
 import json
 import math
 import shutil
@@ -65,6 +64,7 @@ from uavmj.experiments.protocol import (
 )
 from uavmj.experiments.report import bootstrap_ci, episodes_to_threshold, mean_ci, read_run
 from uavmj.experiments.report import plot_curves as plot_seed_bands
+from uavmj.experiments.status import last_logged_row
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 from uavmj.sim.config import Config, apply_overrides
 from uavmj.sim.stats import wilson_interval
@@ -327,12 +327,8 @@ def _aggregate(row: Row, cells: list[dict], seeds: list[int]) -> dict:
 def stage1_updates(seed_dir: Path) -> int | None:
     """The number of network updates seed ``seed_dir``'s stage-1 run made (its log's last
     ``updates``); None without a log."""
-    log = seed_dir / POLICIES["stage1_attacker"].run / "episodes.csv"
-    if not log.is_file():
-        return None
-    with log.open(newline="") as f:
-        rows = list(csv.DictReader(f))
-    return int(float(rows[-1]["updates"])) if rows and rows[-1].get("updates") else None
+    last = last_logged_row(seed_dir / POLICIES["stage1_attacker"].run / "episodes.csv")
+    return int(float(last["updates"])) if last and last.get("updates") else None
 
 
 def _updated_block(
@@ -389,21 +385,14 @@ def _transfer(rows: dict[str, dict], src: Source) -> dict | None:
     """The transfer claim, paired by seed: win-rate difference and episodes to threshold."""
     if "stage3_transfer" not in rows or "stage3_scratch" not in rows:
         return None
-    tr = {c["seed"]: c["rate"] for c in rows["stage3_transfer"]["per_seed"]}
-    sc = {c["seed"]: c["rate"] for c in rows["stage3_scratch"]["per_seed"]}
-    seeds = sorted(set(tr) & set(sc))
-    diffs = [tr[s] - sc[s] for s in seeds]
-    diff = mean_ci(diffs, bounds=(-1, 1))
+    d = paired_difference(rows["stage3_transfer"], rows["stage3_scratch"])
+    seeds = d.pop("seeds")
     out = {
         "seeds": seeds,
-        "win_rate_difference": {
-            **diff,
-            "ci95_bootstrap": bootstrap_ci(diffs),
-            "per_seed": {s: tr[s] - sc[s] for s in seeds},
-        },
-        "transfer_better_seeds": sum(tr[s] > sc[s] for s in seeds),
-        "transfer_worse_seeds": sum(tr[s] < sc[s] for s in seeds),
-        "tied_seeds": sum(tr[s] == sc[s] for s in seeds),
+        "transfer_better_seeds": d.pop("above"),
+        "transfer_worse_seeds": d.pop("below"),
+        "tied_seeds": d.pop("zero"),
+        "win_rate_difference": d,
     }
     if src.shipped:
         return out

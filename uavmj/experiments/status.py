@@ -14,7 +14,7 @@ import json
 import re
 from pathlib import Path
 
-__all__ = ["StatusError", "folder_status", "run_rows", "status_markdown"]
+__all__ = ["StatusError", "folder_status", "last_logged_row", "run_rows", "status_markdown"]
 
 
 SEED_DIR = re.compile(r"^seed_\d+$")
@@ -24,7 +24,8 @@ class StatusError(ValueError):
     """The folder holds no training run (the message says which folder)."""
 
 
-def _last_row(log: Path) -> dict | None:
+def last_logged_row(log: Path) -> dict | None:
+    """The last episode row of a run log (``episodes.csv``), or None without one."""
     if not log.is_file():
         return None
     with log.open(newline="") as f:
@@ -56,7 +57,7 @@ def run_rows(folder: Path) -> list[dict]:
             info = json.loads(info_file.read_text())
         except ValueError:
             info = {}
-        last = _last_row(info_file.parent / "episodes.csv")
+        last = last_logged_row(info_file.parent / "episodes.csv")
         done = int(last["episode"]) + 1 if last else int(info.get("episodes_done") or 0)
         updates = _float(last.get("updates")) if last else _float(info.get("updates"))
         success = _float(last.get("success100")) if last else _float(info.get("success100"))
