@@ -53,6 +53,15 @@ from :attr:`BatchEnv.term_returns`).
 Layout: with ``RunSpec.seeds`` every seed writes what a single run writes into its own
 directory (``out/seed_<k>/`` or ``RunSpec.seed_out``) and the group's state is one atomic
 ``out/checkpoint.pt``; without, the one seed writes into ``out/`` itself.
+
+A finished run needs no checkpoint to be skipped: with ``resume`` and no ``checkpoint.pt``, a run
+whose every seed folder records it finished (``run.json`` status ``done`` at ``ddpg.episodes``,
+the run's identity and seed, a ``config.toml`` of the same config, the policy files) is
+reported finished from those records and nothing is trained or written. The checkpoint holds
+the replay buffers (tens of MB a seed), the seed folders only policies and logs, so a finished
+curriculum can be kept, moved or committed without its ``groups/`` folder and resumed from the
+next run on (:meth:`Trainer.recorded_finish`). A fine-tuning run's ``init_agent`` still needs
+its source's checkpoint.
 """
 
 from __future__ import annotations
@@ -82,7 +91,14 @@ from uavmj.agents.stacked import StackedDDPG, StackedMADDPG, StackedPolicy, Stac
 from uavmj.agents.training import BEST_POLICY, WINDOW, RunResult, RunSpec, policy_paths
 from uavmj.batch import BatchEnv
 from uavmj.sim import names
-from uavmj.sim.config import Config, config_diff, config_to_dict, dump_config
+from uavmj.sim.config import (
+    Config,
+    ConfigError,
+    config_diff,
+    config_to_dict,
+    dump_config,
+    load_config,
+)
 from uavmj.sim.outcomes import OUTCOMES, RUNNING
 from uavmj.sim.scenarios import scenario_list, training_scenario
 from uavmj.tasks.heuristics import HEURISTICS
@@ -878,6 +894,11 @@ class Trainer:
     def run(self) -> RunResult:
         """Build, start, run every seed to the end (evaluating, checkpointing), finish."""
         self.build()
+        if self.spec.resume and not self.ckpt_path.exists():
+            recorded = self.recorded_finish()
+            if recorded is not None:
+                print(f"[{self.label}] finished (its seed folders record it): skipped", flush=True)
+                return recorded
         self.start()
         self.session_t0 = time.perf_counter()
         if self.spec.progress:
@@ -899,6 +920,68 @@ class Trainer:
         finally:
             self.close()
         return self.finish()
+
+    def recorded_finish(self) -> RunResult | None:
+        """The :class:`RunResult` of a finished run from its seed folders alone, or None
+        unless every seed's ``run.json`` says ``done`` at ``ddpg.episodes`` with this run's
+        identity (stage, algo, learner, sizes, frozen opponents' hashes) and seed, its
+        ``config.toml`` holds this config and its policy files exist."""
+        per_seed = []
+        for i, d in enumerate(self.dirs):
+            try:
+                info = json.loads((d / "run.json").read_text())
+                recorded_cfg = config_to_dict(load_config(d / "config.toml"))
+            except (OSError, ValueError, ConfigError):
+                return None
+            same_identity = all(
+                info.get(key) == value
+                for key, value in self.identity.items()
+                if key not in ("seeds", "seed")
+            )
+            if (
+                info.get("status") != "done"
+                or info.get("episodes_done") != self.d.episodes
+                or info.get("seed") != self.seeds[i]
+                or not same_identity
+                or recorded_cfg != self.cfg_dict
+                or not all(p.is_file() for p in self.paths[i].values())
+            ):
+                return None
+            per_seed.append(
+                RunResult(
+                    out=d,
+                    episodes=self.d.episodes,
+                    env_steps=int(info.get("env_steps", 0)),
+                    updates=int(info.get("updates", 0)),
+                    wall_s=float(info.get("wall_s", 0.0)),
+                    mean100={s: _number((info.get("mean100") or {}).get(s)) for s in self.sides},
+                    success100=_number(info.get("success100")),
+                    policies=self.paths[i],
+                    env_steps_per_s=math.nan,
+                    updates_per_s=math.nan,
+                    done=True,
+                )
+            )
+        if self.k == 1:
+            result = dataclasses.replace(per_seed[0], out=self.out)
+        else:
+            result = RunResult(
+                out=self.out,
+                episodes=self.d.episodes,
+                env_steps=sum(r.env_steps for r in per_seed),
+                updates=sum(r.updates for r in per_seed),
+                wall_s=max(r.wall_s for r in per_seed),
+                mean100={
+                    s: float(np.nanmean([r.mean100[s] for r in per_seed])) for s in self.sides
+                },
+                success100=float(np.nanmean([r.success100 for r in per_seed])),
+                policies=self.paths[0],
+                env_steps_per_s=math.nan,
+                updates_per_s=math.nan,
+                done=True,
+            )
+        result.per_seed = per_seed
+        return result
 
     def close(self) -> None:
         if self.bar is not None:
@@ -985,6 +1068,11 @@ class Trainer:
 
 
 # ----------------------------------------------------------------------------- helpers
+def _number(x: Any) -> float:
+    """A number recorded in ``run.json`` (NaN for a missing one)."""
+    return math.nan if x is None else float(x)
+
+
 class _SeedRows:
     """Per-seed frozen actors as the batch's opponent: rows of the running worlds go to their
     seed's actor. The batch calls a policy flying several defenders on their rows stacked

@@ -5,6 +5,7 @@ The runs are tiny real stage-1 runs (test_agents.tiny_config)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import stat
@@ -235,3 +236,53 @@ def test_atomic_writes_fsync_the_directory_after_the_rename(tmp_path, monkeypatc
     ck_at = names.index("checkpoint.pt")
     replaces = [i for i, e in enumerate(events) if e[0] == "replace"]
     assert ("file", log_ino) in events[: replaces[ck_at]]
+
+
+# ----------------------------------------------------------------------------- without checkpoint
+def _seed_files(root: Path) -> dict[str, bytes]:
+    return {
+        str(p.relative_to(root)): p.read_bytes()
+        for p in sorted(root.rglob("*"))
+        if p.is_file() and "groups" not in p.relative_to(root).parts
+    }
+
+
+def test_a_finished_run_is_skipped_from_its_seed_folders_alone(tmp_path, capsys):
+    """With the group checkpoint gone (a curriculum kept without its replay buffers), a run
+    whose seed folders record it finished is skipped and left untouched; one whose records do
+    not match (another config, a seed not done) is trained again from the start."""
+    cfg = tiny_config(episodes=3, learning_starts=20)
+    spec = RunSpec(
+        stage="stage1",
+        out=tmp_path / "groups" / "stage1",
+        config=cfg,
+        seeds=(0, 1),
+        seed_out=str(tmp_path / "seed_{seed}" / "stage1"),
+        progress=False,
+    )
+    first = train(spec)
+    assert first.done
+    (tmp_path / "groups" / "stage1" / "checkpoint.pt").unlink()
+    before = _seed_files(tmp_path)
+    capsys.readouterr()
+
+    again = train(dataclasses.replace(spec, resume=True))
+    assert again.done and again.session_episodes == 0
+    assert [r.episodes for r in again.per_seed] == [3, 3]
+    assert [r.updates for r in again.per_seed] == [r.updates for r in first.per_seed]
+    assert [r.success100 for r in again.per_seed] == [r.success100 for r in first.per_seed]
+    assert "finished (its seed folders record it): skipped" in capsys.readouterr().out
+    assert _seed_files(tmp_path) == before
+    assert not (tmp_path / "groups" / "stage1" / "checkpoint.pt").exists()
+
+    # another config is another run: trained again, from the start
+    other = train(dataclasses.replace(spec, resume=True, config=tiny_config(episodes=3, tau=0.1)))
+    assert other.done and other.session_episodes == 3
+
+    # a seed whose run.json does not say done: the run is trained again
+    (tmp_path / "groups" / "stage1" / "checkpoint.pt").unlink()
+    info_path = tmp_path / "seed_1" / "stage1" / "run.json"
+    info = json.loads(info_path.read_text())
+    info_path.write_text(json.dumps({**info, "status": "running"}))
+    redo = train(dataclasses.replace(spec, resume=True, config=tiny_config(episodes=3, tau=0.1)))
+    assert redo.session_episodes == 3
