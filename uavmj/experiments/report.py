@@ -54,6 +54,7 @@ __all__ = [
     "final_rate",
     "mean_ci",
     "read_sweep",
+    "t_method",
     "write_report",
 ]
 
@@ -94,6 +95,11 @@ def mean_ci(values, level: float = 0.95, bounds: tuple[float, float] | None = No
         clipped = lo < bounds[0] or hi > bounds[1]
         lo, hi = max(lo, float(bounds[0])), min(hi, float(bounds[1]))
     return {"n": n, "mean": mean, "std": std, "ci95": [lo, hi], "clipped": clipped, "values": vals}
+
+
+def t_method(stat: dict) -> str:
+    """How :func:`mean_ci` made ``stat``'s interval, in words (a rate's, cut to [0, 100]%)."""
+    return f"Student t over {stat['n']} seeds" + (", cut to [0, 100]%" if stat["clipped"] else "")
 
 
 def bootstrap_ci(

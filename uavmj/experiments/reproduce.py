@@ -62,7 +62,13 @@ from uavmj.experiments.protocol import (
     sha256_file,
     trained_against,
 )
-from uavmj.experiments.report import bootstrap_ci, episodes_to_threshold, mean_ci, read_run
+from uavmj.experiments.report import (
+    bootstrap_ci,
+    episodes_to_threshold,
+    mean_ci,
+    read_run,
+    t_method,
+)
 from uavmj.experiments.report import plot_curves as plot_seed_bands
 from uavmj.experiments.status import last_logged_row
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
@@ -288,9 +294,7 @@ def _aggregate(row: Row, cells: list[dict], seeds: list[int]) -> dict:
     rates = [c["rate"] for c in cells]
     stat = mean_ci(rates, bounds=(0, 1))
     if stat["ci95"] is not None:
-        ci, method = stat["ci95"], f"Student t over {len(cells)} seeds"
-        if stat["clipped"]:
-            method += ", cut to [0, 100]%"
+        ci, method = stat["ci95"], t_method(stat)
     else:
         wins = round(rates[0] * cells[0]["episodes"])
         ci = list(wilson_interval(wins, cells[0]["episodes"]))

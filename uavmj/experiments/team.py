@@ -60,7 +60,7 @@ from uavmj.experiments.protocol import (
     seed_dirs,
     sha256_file,
 )
-from uavmj.experiments.report import bootstrap_ci, mean_ci
+from uavmj.experiments.report import bootstrap_ci, mean_ci, t_method
 from uavmj.experiments.reproduce import RESULTS_SEED, pooled_outcomes
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 from uavmj.sim.config import Config, apply_overrides, config_to_dict, load_config
@@ -344,8 +344,7 @@ def team_experiment(
                 "mean": stat["mean"],
                 "std": stat["std"],
                 "ci95": stat["ci95"],
-                "ci_method": f"Student t over {len(per)} seeds"
-                + (", cut to [0, 100]%" if stat["clipped"] else ""),
+                "ci_method": t_method(stat),
                 "ci95_bootstrap": bootstrap_ci(rates),
                 "outcomes": pooled_outcomes(per),
                 "interceptions": np.sum([c["interceptions"] for c in per], axis=0).tolist(),
