@@ -301,6 +301,13 @@ def test_robustness_cells_are_evaluations_under_their_condition(curriculum, tmp_
     ref = evaluate("stage1", attacker=str(curriculum / "seed_0/stage1/policy.pt"), episodes=4,
                    model="dynamic")  # fmt: skip
     assert on_dyn["per_seed"][0]["outcomes"] == ref["outcomes"]
+    # the cost of the other model, paired by seed: flown on dynamic minus on kinematic
+    (on_kin,) = s2s["table"]["kinematic->kinematic"]
+    gap = s2s["change_to_other_model"]["kinematic->dynamic"]["stage1"]
+    kin_rate = {c["seed"]: c["rate"] for c in on_kin["per_seed"]}
+    expected = {c["seed"]: c["rate"] - kin_rate[c["seed"]] for c in on_dyn["per_seed"]}
+    assert gap["per_seed"] == expected
+    assert "Flown on the other model minus" in (tmp_path / "sim_to_sim.md").read_text()
 
 
 def test_shipped_set_without_provenance_is_refused(tmp_path):

@@ -209,12 +209,35 @@ def sim_to_sim(
                 progress=progress,
                 desc=f"{trained} -> {model}",
             )
-    result = {"episodes": episodes, "table": {k: list(v.values()) for k, v in table.items()}}
+    # what flying on the other model costs each set of policies, paired by seed
+    gaps = {
+        f"{trained}->{other}": changes(
+            {"own": table[f"{trained}->{trained}"], "other": table[f"{trained}->{other}"]}, "own"
+        ).get("other")
+        for trained, other in (("kinematic", "dynamic"), ("dynamic", "kinematic"))
+    }
+    gaps = {key: g for key, g in gaps.items() if g is not None}
+    result = {
+        "episodes": episodes,
+        "table": {k: list(v.values()) for k, v in table.items()},
+        "change_to_other_model": gaps,
+    }
     intro = (
         f"{episodes:,} results layouts per cell and seed; mean over each curriculum's seeds and "
         "its 95% interval."
     )
     body = [(f"{key} ({len(t[rows[0]]['seeds'])} seeds)", t) for key, t in table.items()]
+    text = _markdown(intro, "trained on -> flown on", rows, body)
+    if gaps:
+        text += (
+            "\nFlown on the other model minus flown on the model it trained on, paired by seed: "
+            "mean in points [Student-t 95% interval] (the worst seed's change).\n\n"
+            f"| policies | {' | '.join(rows)} |\n" + "|---" * (len(rows) + 1) + "|\n"
+        )
+        text += "".join(
+            f"| {key} | " + " | ".join(_change(g[r]) for r in rows) + " |\n"
+            for key, g in gaps.items()
+        )
     atomic_write_json(out / "sim_to_sim.json", result)
-    atomic_write_text(out / "sim_to_sim.md", _markdown(intro, "trained on -> flown on", rows, body))
+    atomic_write_text(out / "sim_to_sim.md", text)
     return result
