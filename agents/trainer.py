@@ -56,7 +56,7 @@ directory (``out/seed_<k>/`` or ``RunSpec.seed_out``) and the group's state is o
 
 A finished run needs no checkpoint to be skipped: with ``resume`` and no ``checkpoint.pt``, a run
 whose every seed folder records it finished (``run.json`` status ``done`` at ``ddpg.episodes``,
-the run's identity and seed, a ``config.toml`` of the same config, the policy files) is
+the run's identity, seed and start, a ``config.toml`` of the same config, the policy files) is
 reported finished from those records and nothing is trained or written. The checkpoint holds
 the replay buffers (tens of MB a seed), the seed folders only policies and logs, so a finished
 curriculum can be kept, moved or committed without its ``groups/`` folder and resumed from the
@@ -455,6 +455,7 @@ class Trainer:
                 )
                 load_matching(eager, src.state_dict(), what=what)
                 self.agent.init_actor(i, eager.net, s if not self.single else "")
+        init_hashes = self._init_hashes()
         for i, d in enumerate(self.dirs):
             dump_config(self.cfg, d / "config.toml")
             update_run_info(
@@ -469,6 +470,7 @@ class Trainer:
                 ]
                 or None,
                 init_actor=None if inits[i] is None else str(inits[i]),
+                init_actor_hash=init_hashes[i],
                 init_agent=None if spec.init_agent is None else str(spec.init_agent),
                 episodes=self.d.episodes,
                 git=git_revision(),
@@ -479,6 +481,20 @@ class Trainer:
                 status="running",
             )
         self._open_logs(resume_from=None)
+
+    def _init_hashes(self) -> list[Any]:
+        """Per seed, the parameter hash of the actor the run starts from (``init_actor``; a
+        team's as ``{member: hash}``), None for a start from scratch."""
+        out: list[Any] = []
+        for init in self.spec.per_seed(self.spec.init_actor):
+            if init is None:
+                out.append(None)
+                continue
+            p = load_policy(init)
+            members = p.items() if isinstance(p, Mapping) else [(None, p)]
+            hashes = {k: getattr(v, "param_hash", lambda: None)() for k, v in members}
+            out.append(hashes if isinstance(p, Mapping) else hashes[None])
+        return out
 
     def _init_agent(self) -> None:
         """Start the agents and buffers from another run's checkpoint (fine-tuning): the same
@@ -924,9 +940,13 @@ class Trainer:
     def recorded_finish(self) -> RunResult | None:
         """The :class:`RunResult` of a finished run from its seed folders alone, or None
         unless every seed's ``run.json`` says ``done`` at ``ddpg.episodes`` with this run's
-        identity (stage, algo, learner, sizes, frozen opponents' hashes) and seed, its
-        ``config.toml`` holds this config and its policy files exist."""
+        identity (stage, algo, learner, sizes, frozen opponents' hashes), seed and start (the
+        ``init_actor``'s parameter hash, or its file for runs that did not record the hash;
+        the ``init_agent``), its ``config.toml`` holds this config and its policy files
+        exist."""
         per_seed = []
+        inits = self.spec.per_seed(self.spec.init_actor)
+        init_hashes = self._init_hashes()
         for i, d in enumerate(self.dirs):
             try:
                 info = json.loads((d / "run.json").read_text())
@@ -938,8 +958,16 @@ class Trainer:
                 for key, value in self.identity.items()
                 if key not in ("seeds", "seed")
             )
+            init = inits[i]
+            if "init_actor_hash" in info:
+                same_start = info["init_actor_hash"] == init_hashes[i]
+            else:  # written before the hash was recorded: the same source file
+                same_start = info.get("init_actor") == (None if init is None else str(init))
+            agent = self.spec.init_agent
+            same_start &= info.get("init_agent") == (None if agent is None else str(agent))
             if (
-                info.get("status") != "done"
+                not same_start
+                or info.get("status") != "done"
                 or info.get("episodes_done") != self.d.episodes
                 or info.get("seed") != self.seeds[i]
                 or not same_identity

@@ -279,10 +279,21 @@ def test_a_finished_run_is_skipped_from_its_seed_folders_alone(tmp_path, capsys)
     other = train(dataclasses.replace(spec, resume=True, config=tiny_config(episodes=3, tau=0.1)))
     assert other.done and other.session_episodes == 3
 
-    # a seed whose run.json does not say done: the run is trained again
+    # another start (an actor transferred in): another run
     (tmp_path / "groups" / "stage1" / "checkpoint.pt").unlink()
+    start = str(tmp_path / "seed_0" / "stage1" / "policy.pt")
+    moved = tmp_path / "start.pt"
+    moved.write_bytes(Path(start).read_bytes())
+    init = dataclasses.replace(spec, config=tiny_config(episodes=3, tau=0.1), init_actor=str(moved))
+    assert train(dataclasses.replace(init, resume=True)).session_episodes == 3
+    (tmp_path / "groups" / "stage1" / "checkpoint.pt").unlink()
+    info = json.loads((tmp_path / "seed_0" / "stage1" / "run.json").read_text())
+    assert isinstance(info["init_actor_hash"], str)
+    assert train(dataclasses.replace(init, resume=True)).session_episodes == 0  # recorded
+
+    # a seed whose run.json does not say done: the run is trained again
     info_path = tmp_path / "seed_1" / "stage1" / "run.json"
     info = json.loads(info_path.read_text())
     info_path.write_text(json.dumps({**info, "status": "running"}))
-    redo = train(dataclasses.replace(spec, resume=True, config=tiny_config(episodes=3, tau=0.1)))
+    redo = train(dataclasses.replace(init, resume=True))
     assert redo.session_episodes == 3
