@@ -150,3 +150,37 @@ def test_team_cli_errors(tmp_path, capsys):
         assert main(["team", "--runs", str(tmp_path), flag, bad, "--out", str(tmp_path / "o")]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and flag in err[0]
+
+
+def test_rounds_4_and_5_are_the_one_defender_team_runs(tmp_path):
+    """``team1_shared`` and ``attacker_vs_shared1`` are the curriculum's rounds 4 and 5: trained
+    by ``uavmj team`` itself they come out bit for bit as the rounds; where the curriculum has
+    the rounds, they are copied in and not trained again."""
+    import shutil
+
+    from uavmj.agents.training import train
+    from uavmj.cli import main
+
+    runs = tmp_path / "curriculum"
+    only = "stage1,stage2,stage3_transfer,round4_defender,round5_attacker"
+    args = ["curriculum", "--seeds", "1", "--procs", "1", "--out", str(runs), "--episodes", "3",
+            "--rounds", "5", "--only", only, "--no-progress", *set_flags()]  # fmt: skip
+    assert main(args) == 0
+    bare = tmp_path / "bare"  # the same curriculum without its rounds
+    shutil.copytree(runs, bare, ignore=shutil.ignore_patterns("round*"))
+    trained = {}
+
+    def record(spec):
+        trained[(spec.out.parent.parent.name, spec.name)] = r = train(spec)
+        return r
+
+    for src in (runs, bare):
+        team_experiment(src, tmp_path / f"team_{src.name}", counts=(1,), kinds=("shared",),
+                        eval_episodes=2, train_fn=record, progress=False)  # fmt: skip
+    pairs = {"team1_shared": "round4_defender", "attacker_vs_shared1": "round5_attacker"}
+    for name, round_name in pairs.items():
+        assert trained[("team_curriculum", name)].session_episodes == 0  # copied, skipped
+        assert trained[("team_bare", name)].session_episodes == 3  # trained here
+        same = (runs / "seed_1" / round_name / "policy.pt").read_bytes()
+        for team in ("team_curriculum", "team_bare"):
+            assert (tmp_path / team / "seed_1" / name / "policy.pt").read_bytes() == same

@@ -32,6 +32,11 @@ SHA-256. A row gives the attacker's win rate: mean over seeds with a Student-t 9
 per-seed rates, pooled outcome counts and interceptions by defender index. Output:
 ``OUT/team.json`` (``{"rows": [...]}``), ``OUT/team.md``, ``OUT/team.png``.
 
+Two team runs are runs of the alternating rounds (:data:`SAME_AS_ROUND`): where the curriculum
+has finished ``round4_defender`` / ``round5_attacker`` (``uavmj curriculum --rounds 5``), their
+seed folders are copied in as ``team1_shared`` / ``attacker_vs_shared1`` and the trainer skips
+them if their records match exactly (:func:`adopt_rounds`), which saves two of the runs.
+
 Layout of the training (as ``uavmj curriculum --seeds``): ``OUT/seed_<k>/<run>/``, group
 checkpoints in ``OUT/groups/[<group>/]<run>/``; rerunning the command resumes.
 """
@@ -40,6 +45,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import shutil
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -68,7 +74,9 @@ from uavmj.sim.config import Config, apply_overrides, config_to_dict, load_confi
 __all__ = [
     "ATTACKERS",
     "KINDS",
+    "SAME_AS_ROUND",
     "TeamRun",
+    "adopt_rounds",
     "team_cells",
     "team_markdown",
     "team_runs",
@@ -148,6 +156,45 @@ def team_runs(counts: Sequence[int], kinds: Sequence[str] = KINDS) -> list[TeamR
                 )
             )
     return runs
+
+
+#: team runs that are runs of the alternating rounds (``uavmj curriculum --rounds 5``): the same
+#: stage, frozen opponent, start and settings. Round 4 retrains the stage-2 defender against
+#: the stage-3 attacker in stage 4 (``team1_shared``), round 5 the stage-3 attacker against
+#: that defender (``attacker_vs_shared1``).
+SAME_AS_ROUND: dict[str, str] = {
+    _team_name("shared", 1): "round4_defender",
+    _retrain_name("shared", 1): "round5_attacker",
+}
+_KEPT = ("run.json", "config.toml", "episodes.csv", "evals.csv")
+
+
+def adopt_rounds(
+    runs: Path, out: Path, seeds: Sequence[int], names: Sequence[str] | None = None
+) -> list[str]:
+    """Copy each finished curriculum round of :data:`SAME_AS_ROUND` (of the team runs
+    ``names``, default all) into the team run it equals (``out/seed_<k>/<team run>/``) where
+    that folder does not exist yet; return the ``seed_<k>/<team run>`` copied. The trainer
+    then skips a copy only if its records match the team run exactly (opponent and start
+    hashes, config; see :meth:`uavmj.agents.trainer.Trainer.recorded_finish`) and trains it
+    anew otherwise."""
+    adopted = []
+    for name, round_name in SAME_AS_ROUND.items():
+        if names is not None and name not in names:
+            continue
+        for s in seeds:
+            src, dst = runs / f"seed_{s}" / round_name, out / f"seed_{s}" / name
+            info = src / "run.json"
+            if dst.exists() or not info.is_file():
+                continue
+            if json.loads(info.read_text()).get("status") != "done":
+                continue
+            dst.mkdir(parents=True)
+            for f in src.iterdir():
+                if f.name in _KEPT or (f.name.startswith("policy") and f.suffix == ".pt"):
+                    shutil.copy2(f, dst / f.name)
+            adopted.append(f"seed_{s}/{name}")
+    return adopted
 
 
 def base_config(runs: Path, seed_dir: Path, overrides: Sequence[str] = ()) -> Config:
@@ -314,6 +361,9 @@ def team_experiment(
     config = base_config(runs, found[seeds[0]], overrides)
     if not skip_training:
         specs = run_specs(runs, out, seeds, config, counts, kinds, progress=progress, **options)
+        adopted = adopt_rounds(runs, out, seeds, [spec.name for spec in specs])
+        if adopted and progress:
+            print(f"team: from the curriculum's rounds 4-5: {', '.join(adopted)}", flush=True)
         done = train_runs(specs, train_fn)
         if len(done) < len(specs):
             return {"rows": [], "stopped": True}
