@@ -23,6 +23,7 @@ import functools
 import io
 import json
 import os
+import platform
 import subprocess
 import warnings
 from pathlib import Path
@@ -31,7 +32,14 @@ from typing import Any
 import uavmj
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 
-__all__ = ["EpisodeLog", "episode_rows", "git_revision", "update_run_info", "write_episode_rows"]
+__all__ = [
+    "EpisodeLog",
+    "episode_rows",
+    "git_revision",
+    "machine_info",
+    "update_run_info",
+    "write_episode_rows",
+]
 
 
 def git_revision() -> dict[str, Any]:
@@ -61,6 +69,36 @@ def _git_revision_once() -> dict[str, Any]:
         return {"commit": sha.stdout.strip(), "dirty": bool(status.stdout.strip())}
     except (OSError, subprocess.SubprocessError):
         return {"commit": None, "dirty": None}
+
+
+def machine_info() -> dict[str, Any]:
+    """``{"cpu", "torch", "torch_cpu_capability"}`` of the machine this process runs on.
+
+    Training and evaluation are bit-identical only on the same kind of CPU: the float kernels
+    torch picks (``torch_cpu_capability``: AVX2, AVX512, ...) round differently, a run's first
+    critic losses differ in the sixth digit and its trajectories diverge from there, and an
+    evaluation of 10,000 layouts can flip a few close episodes (README, Reproducibility)."""
+    return dict(_machine_once())
+
+
+@functools.cache
+def _machine_once() -> dict[str, Any]:
+    # torch is slow to import and this module is read by commands that never load it
+    import torch
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {
+        "cpu": cpu,
+        "torch": torch.__version__,
+        "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+    }
 
 
 def update_run_info(path: str | Path, **fields: Any) -> dict:

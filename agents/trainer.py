@@ -86,7 +86,7 @@ from uavmj.agents.exploration import StackedNoise, schedule_arrays, schedule_sum
 from uavmj.agents.monitor import evaluate_actors, win_side
 from uavmj.agents.networks import load_matching, widen_inputs
 from uavmj.agents.policy import export_policy, load_policy, resolve_policy
-from uavmj.agents.runlog import EpisodeLog, git_revision, update_run_info
+from uavmj.agents.runlog import EpisodeLog, git_revision, machine_info, update_run_info
 from uavmj.agents.stacked import StackedDDPG, StackedMADDPG, StackedPolicy, StackedReplay
 from uavmj.agents.training import BEST_POLICY, WINDOW, RunResult, RunSpec, policy_paths
 from uavmj.batch import BatchEnv
@@ -476,6 +476,7 @@ class Trainer:
                 git=git_revision(),
                 command=sys.argv,
                 torch=torch.__version__,
+                machine=machine_info(),
                 threads=spec.threads,
                 started=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                 status="running",

@@ -8,6 +8,7 @@ import pytest
 
 from uavmj.agents.monitor import evaluate_actors
 from uavmj.agents.policy import load_policy
+from uavmj.agents.runlog import machine_info
 from uavmj.batch import run_episodes
 from uavmj.experiments.protocol import cached_evaluation, check_layouts
 from uavmj.sim.config import Config
@@ -114,7 +115,9 @@ def test_a_cached_evaluation_is_reused_only_for_its_own_key(tmp_path):
         return run
 
     key = {"policies": {"attacker": "a" * 64}, "episodes": 10}
-    assert cached_evaluation(cache, key, compute(0.25)) == {"key": key, "rate": 0.25}
+    first = cached_evaluation(cache, key, compute(0.25))
+    assert first == {"key": key, "rate": 0.25, "machine": machine_info()}
+    assert set(first["machine"]) == {"cpu", "torch", "torch_cpu_capability"}
     # same key: read back from the file, not recomputed
     assert cached_evaluation(cache, dict(key), compute(0.75))["rate"] == 0.25
     assert calls == [0.25]

@@ -23,6 +23,7 @@ from tests.test_agents import (
 )
 from uavmj.agents.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from uavmj.agents.exploration import schedule
+from uavmj.agents.runlog import machine_info
 from uavmj.agents.training import RunSpec, train
 from uavmj.sim.config import Config, replace
 
@@ -289,6 +290,7 @@ def test_a_finished_run_is_skipped_from_its_seed_folders_alone(tmp_path, capsys)
     (tmp_path / "groups" / "stage1" / "checkpoint.pt").unlink()
     info = json.loads((tmp_path / "seed_0" / "stage1" / "run.json").read_text())
     assert isinstance(info["init_actor_hash"], str)
+    assert info["machine"] == machine_info()  # where it trained: exact on this kind of CPU
     assert train(dataclasses.replace(init, resume=True)).session_episodes == 0  # recorded
 
     # a seed whose run.json does not say done: the run is trained again

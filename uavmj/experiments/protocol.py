@@ -27,6 +27,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from uavmj.agents.runlog import machine_info
 from uavmj.sim.atomic import atomic_write_json
 from uavmj.sim.config import load_config
 from uavmj.sim.layouts import PURPOSES, assert_disjoint, padded_entropy
@@ -193,13 +194,15 @@ def check_finished(seed_dir: Path, names: tuple[str, ...] | list[str]) -> None:
 
 
 def cached_evaluation(cache: Path, key: dict, compute: Callable[[], dict]) -> dict:
-    """``{"key": key, **compute()}``, read from ``cache`` when it holds this very key (the
-    policies' SHA-256 and the settings), else computed and written there atomically."""
+    """``{"key": key, **compute(), "machine": ...}``, read from ``cache`` when it holds this
+    very key (the policies' SHA-256 and the settings), else computed and written there
+    atomically with the machine that computed it (:func:`~uavmj.agents.runlog.machine_info`:
+    a few close episodes of 10,000 can end otherwise on another kind of CPU)."""
     if cache.is_file():
         data = json.loads(cache.read_text())
         if data.get("key") == key:
             return data
-    data = {"key": key, **compute()}
+    data = {"key": key, **compute(), "machine": machine_info()}
     atomic_write_json(cache, data)
     return data
 

@@ -42,7 +42,7 @@ from tqdm import tqdm
 
 from uavmj.agents.curriculum import run_curriculum
 from uavmj.agents.presets import build_config
-from uavmj.agents.runlog import episode_rows, write_episode_rows
+from uavmj.agents.runlog import episode_rows, machine_info, write_episode_rows
 from uavmj.assets import path as asset_path
 from uavmj.experiments.evaluation import evaluate
 from uavmj.experiments.plots import plot_curves, plot_outcomes
@@ -487,6 +487,7 @@ def reproduce(
         "transfer": _transfer(table, src),
         "paired": _paired(table),
         "updated_seeds_only": _updated_block(rows, src, out, episodes, model),
+        "machine": machine_info(),  # that wrote this file; each cached cell records its own
     }
     atomic_write_json(out / "results.json", result)
     atomic_write_text(out / "results.md", results_markdown(result))
