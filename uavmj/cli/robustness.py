@@ -17,7 +17,7 @@ import argparse
 from pathlib import Path
 
 from uavmj.cli.errors import UsageError, check_out_dir, positive_int
-from uavmj.experiments.robustness import CONDITIONS, robustness, sim_to_sim
+from uavmj.experiments.robustness import CONDITIONS, ROBUST_ROWS, robustness, sim_to_sim
 
 __all__ = ["add_arguments", "run"]
 
@@ -40,6 +40,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="NAMES",
         help="comma-separated subset of " + ", ".join(c.name for c in CONDITIONS),
     )
+    p.add_argument(
+        "--rows",
+        metavar="NAMES",
+        help="comma-separated subset of the rows " + ", ".join(ROBUST_ROWS) + " (default all)",
+    )
     p.add_argument("--quiet", action="store_true")
 
 
@@ -57,6 +62,15 @@ def run(args: argparse.Namespace) -> int:
                 f" one of {', '.join(known)}"
             )
         conditions = tuple(known[n] for n in names)
+    rows = ROBUST_ROWS
+    if args.rows:
+        rows = tuple(x.strip() for x in args.rows.split(",") if x.strip())
+        unknown = [r for r in rows if r not in ROBUST_ROWS]
+        if unknown or not rows:
+            raise UsageError(
+                f"--rows {args.rows}: unknown {', '.join(unknown) or '(none given)'}; "
+                f"one of {', '.join(ROBUST_ROWS)}"
+            )
     if args.dynamic_runs is not None and args.runs is None:
         raise UsageError("--dynamic-runs needs --runs (the kinematic-trained curriculum)")
     robustness(
@@ -64,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
         runs=args.runs,
         episodes=args.episodes,
         conditions=conditions,
+        rows=rows,
         progress=not args.quiet,
     )
     print(f"wrote {args.out / 'robustness.md'}")
@@ -73,6 +88,7 @@ def run(args: argparse.Namespace) -> int:
             kinematic_runs=args.runs,
             dynamic_runs=args.dynamic_runs,
             episodes=args.episodes,
+            rows=rows,
             progress=not args.quiet,
         )
         print(f"wrote {args.out / 'sim_to_sim.md'}")
