@@ -169,6 +169,7 @@ ROWS: list[tuple[str, int, tuple[str, ...]]] = [
     ("reproduce --no-train --runs {d}/none --out {d}/r", 2, ("none", "paper-recipe")),
     ("robustness --runs {d} --conditions fast", 2, ("--conditions", "lidar_noise_100m")),
     ("robustness --runs {d} --rows stage9", 2, ("--rows", "stage9", "stage3_transfer")),
+    ("robustness --runs {d} --sim-to-sim-only", 2, ("--sim-to-sim-only", "--dynamic-runs")),
     ("robustness --shipped --dynamic-runs {d}", 2, ("--dynamic-runs", "--runs")),
     ("curriculum --out {d}/c --rounds 2", 2, ("--rounds", "[3, 12]")),
     ("curriculum --out {d}/c --rounds 6 --only round9_attacker", 2, ("round9_attacker",)),

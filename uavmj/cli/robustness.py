@@ -33,6 +33,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="with --runs (trained on the kinematic model): a curriculum trained on the dynamic "
         "model; writes the sim-to-sim table too",
     )
+    p.add_argument(
+        "--sim-to-sim-only",
+        action="store_true",
+        help="with --dynamic-runs: write only the sim-to-sim table, not the robustness one",
+    )
     p.add_argument("--out", type=Path, default=Path("results/robustness"))
     p.add_argument("--episodes", type=positive_int, default=2000, help="episodes per cell, seed")
     p.add_argument(
@@ -73,15 +78,18 @@ def run(args: argparse.Namespace) -> int:
             )
     if args.dynamic_runs is not None and args.runs is None:
         raise UsageError("--dynamic-runs needs --runs (the kinematic-trained curriculum)")
-    robustness(
-        args.out,
-        runs=args.runs,
-        episodes=args.episodes,
-        conditions=conditions,
-        rows=rows,
-        progress=not args.quiet,
-    )
-    print(f"wrote {args.out / 'robustness.md'}")
+    if args.sim_to_sim_only and args.dynamic_runs is None:
+        raise UsageError("--sim-to-sim-only needs --dynamic-runs (and --runs)")
+    if not args.sim_to_sim_only:
+        robustness(
+            args.out,
+            runs=args.runs,
+            episodes=args.episodes,
+            conditions=conditions,
+            rows=rows,
+            progress=not args.quiet,
+        )
+        print(f"wrote {args.out / 'robustness.md'}")
     if args.dynamic_runs is not None:
         sim_to_sim(
             args.out,
