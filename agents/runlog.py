@@ -24,6 +24,7 @@ import io
 import json
 import os
 import platform
+import shutil
 import subprocess
 import warnings
 from pathlib import Path
@@ -34,6 +35,7 @@ from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 
 __all__ = [
     "EpisodeLog",
+    "copy_run_folder",
     "episode_rows",
     "git_revision",
     "machine_info",
@@ -99,6 +101,21 @@ def _machine_once() -> dict[str, Any]:
         "torch": torch.__version__,
         "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
     }
+
+
+#: the files of a seed's run folder besides its policies (``policy*.pt``): what a finished run
+#: needs to be skipped and read without its group checkpoint (its replay buffers)
+RUN_RECORDS = ("run.json", "config.toml", "episodes.csv", "evals.csv")
+
+
+def copy_run_folder(src: str | Path, dst: str | Path) -> None:
+    """Copy a seed's run folder ``src`` to ``dst``: its records (:data:`RUN_RECORDS`) and
+    policy files, nothing else (no checkpoint, no TensorBoard folder)."""
+    src, dst = Path(src), Path(dst)
+    dst.mkdir(parents=True, exist_ok=True)
+    for f in src.iterdir():
+        if f.name in RUN_RECORDS or (f.name.startswith("policy") and f.suffix == ".pt"):
+            shutil.copy2(f, dst / f.name)
 
 
 def update_run_info(path: str | Path, **fields: Any) -> dict:

@@ -241,7 +241,7 @@ class Trainer:
         self._loss_sum = {key: torch.zeros(shape) for key in _LOSSES}
 
         def hashes_of(opps: list[Any]) -> list[str | None]:
-            return [getattr(o, "param_hash", lambda: None)() for o in opps]
+            return [_param_hash(o) for o in opps]
 
         hashes = hashes_of(self.opponents)
         self.identity = {
@@ -493,7 +493,7 @@ class Trainer:
                 continue
             p = load_policy(init)
             members = p.items() if isinstance(p, Mapping) else [(None, p)]
-            hashes = {k: getattr(v, "param_hash", lambda: None)() for k, v in members}
+            hashes = {k: _param_hash(v) for k, v in members}
             out.append(hashes if isinstance(p, Mapping) else hashes[None])
         return out
 
@@ -991,26 +991,14 @@ class Trainer:
                     done=True,
                 )
             )
-        if self.k == 1:
-            result = dataclasses.replace(per_seed[0], out=self.out)
-        else:
-            result = RunResult(
-                out=self.out,
-                episodes=self.d.episodes,
-                env_steps=sum(r.env_steps for r in per_seed),
-                updates=sum(r.updates for r in per_seed),
-                wall_s=max(r.wall_s for r in per_seed),
-                mean100={
-                    s: float(np.nanmean([r.mean100[s] for r in per_seed])) for s in self.sides
-                },
-                success100=float(np.nanmean([r.success100 for r in per_seed])),
-                policies=self.paths[0],
-                env_steps_per_s=math.nan,
-                updates_per_s=math.nan,
-                done=True,
-            )
-        result.per_seed = per_seed
-        return result
+        return self._group_result(
+            per_seed,
+            episodes=self.d.episodes,
+            wall_s=max(r.wall_s for r in per_seed),
+            env_steps_per_s=math.nan,
+            updates_per_s=math.nan,
+            done=True,
+        )
 
     def close(self) -> None:
         if self.bar is not None:
@@ -1072,31 +1060,46 @@ class Trainer:
                         "idle_fraction": round(self.idle_fraction, 4),
                     },
                 )
+        result = self._group_result(
+            per_seed,
+            episodes=episode,
+            wall_s=self.wall_s,
+            env_steps_per_s=steps_s,
+            updates_per_s=upd_s,
+            done=done,
+            session_episodes=episode - start,
+        )
+        result.idle_fraction = self.idle_fraction
+        return result
+
+    def _group_result(self, per_seed: list[RunResult], **fields: Any) -> RunResult:
+        """The run's :class:`RunResult` over its seeds' (``per_seed``): the one seed's for
+        K = 1, else the sums of steps and updates and the means of the last-100 figures, with
+        ``fields`` (episodes, wall_s, rates, done, session_episodes) for the group."""
         if self.k == 1:
             result = dataclasses.replace(per_seed[0], out=self.out)
         else:
             result = RunResult(
                 out=self.out,
-                episodes=episode,
-                env_steps=int(self.env_steps.sum()),
-                updates=int(self.agent.updates.sum()),
-                wall_s=self.wall_s,
+                env_steps=sum(r.env_steps for r in per_seed),
+                updates=sum(r.updates for r in per_seed),
                 mean100={
                     s: float(np.nanmean([r.mean100[s] for r in per_seed])) for s in self.sides
                 },
                 success100=float(np.nanmean([r.success100 for r in per_seed])),
                 policies=self.paths[0],
-                env_steps_per_s=steps_s,
-                updates_per_s=upd_s,
-                done=done,
-                session_episodes=episode - start,
+                **fields,
             )
         result.per_seed = per_seed
-        result.idle_fraction = self.idle_fraction
         return result
 
 
 # ----------------------------------------------------------------------------- helpers
+def _param_hash(policy: Any) -> str | None:
+    """A trained policy's parameter hash (None for a scripted pilot)."""
+    return getattr(policy, "param_hash", lambda: None)()
+
+
 def _number(x: Any) -> float:
     """A number recorded in ``run.json`` (NaN for a missing one)."""
     return math.nan if x is None else float(x)

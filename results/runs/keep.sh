@@ -13,21 +13,17 @@ import shutil
 import sys
 from pathlib import Path
 
+from uavmj.agents.runlog import copy_run_folder
 from uavmj.experiments.status import folder_status
 
 src, dest = Path(sys.argv[1]), Path(sys.argv[2])
-KEEP = {"run.json", "config.toml", "episodes.csv", "evals.csv"}
 for run in folder_status(src):
     if run["done"] != len(run["seeds"]):
         print(f"{run['name']}: {run['done']}/{len(run['seeds'])} seeds done, not kept")
         continue
     for r in run["runs"]:
         here = Path(r["path"])
-        there = dest / here.relative_to(src)
-        there.mkdir(parents=True, exist_ok=True)
-        for f in here.iterdir():
-            if f.name in KEEP or (f.name.startswith("policy") and f.suffix == ".pt"):
-                shutil.copy2(f, there / f.name)
+        copy_run_folder(here, dest / here.relative_to(src))
     print(f"{run['name']}: kept {len(run['runs'])} seeds in {dest}")
 if (src / "groups.json").is_file():
     shutil.copy2(src / "groups.json", dest / "groups.json")

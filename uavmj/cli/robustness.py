@@ -53,29 +53,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true")
 
 
+def _subset(flag: str, text: str, allowed) -> tuple[str, ...]:
+    """The comma-separated names of ``text``, each one of ``allowed`` (else a usage error)."""
+    names = tuple(x.strip() for x in text.split(",") if x.strip())
+    unknown = [n for n in names if n not in allowed]
+    if unknown or not names:
+        raise UsageError(
+            f"{flag} {text}: unknown {', '.join(unknown) or '(none given)'};"
+            f" one of {', '.join(allowed)}"
+        )
+    return names
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``uavmj robustness``; errors are reported by :func:`uavmj.cli.main`."""
     check_out_dir(args.out, "--out")
+    known = {c.name: c for c in CONDITIONS}
     conditions = CONDITIONS
     if args.conditions:
-        names = [x.strip() for x in args.conditions.split(",") if x.strip()]
-        known = {c.name: c for c in CONDITIONS}
-        unknown = [n for n in names if n not in known]
-        if unknown or not names:
-            raise UsageError(
-                f"--conditions {args.conditions}: unknown {', '.join(unknown) or '(none given)'};"
-                f" one of {', '.join(known)}"
-            )
-        conditions = tuple(known[n] for n in names)
-    rows = ROBUST_ROWS
-    if args.rows:
-        rows = tuple(x.strip() for x in args.rows.split(",") if x.strip())
-        unknown = [r for r in rows if r not in ROBUST_ROWS]
-        if unknown or not rows:
-            raise UsageError(
-                f"--rows {args.rows}: unknown {', '.join(unknown) or '(none given)'}; "
-                f"one of {', '.join(ROBUST_ROWS)}"
-            )
+        conditions = tuple(known[n] for n in _subset("--conditions", args.conditions, known))
+    rows = _subset("--rows", args.rows, ROBUST_ROWS) if args.rows else ROBUST_ROWS
     if args.dynamic_runs is not None and args.runs is None:
         raise UsageError("--dynamic-runs needs --runs (the kinematic-trained curriculum)")
     if args.sim_to_sim_only and args.dynamic_runs is None:

@@ -45,7 +45,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import shutil
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -55,6 +54,7 @@ import numpy as np
 from tqdm import tqdm
 
 from uavmj.agents.policy import TeamPolicy, load_policy
+from uavmj.agents.runlog import copy_run_folder
 from uavmj.agents.training import RunResult, RunSpec, train
 from uavmj.experiments.evaluation import evaluate
 from uavmj.experiments.protocol import (
@@ -166,7 +166,6 @@ SAME_AS_ROUND: dict[str, str] = {
     _team_name("shared", 1): "round4_defender",
     _retrain_name("shared", 1): "round5_attacker",
 }
-_KEPT = ("run.json", "config.toml", "episodes.csv", "evals.csv")
 
 
 def adopt_rounds(
@@ -189,10 +188,7 @@ def adopt_rounds(
                 continue
             if json.loads(info.read_text()).get("status") != "done":
                 continue
-            dst.mkdir(parents=True)
-            for f in src.iterdir():
-                if f.name in _KEPT or (f.name.startswith("policy") and f.suffix == ".pt"):
-                    shutil.copy2(f, dst / f.name)
+            copy_run_folder(src, dst)
             adopted.append(f"seed_{s}/{name}")
     return adopted
 
