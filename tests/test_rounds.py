@@ -52,11 +52,21 @@ def test_each_round_trains_against_the_last_round_and_starts_from_its_own_side(r
             assert info["init_actor"] == str(d / round_name(r - 2) / "policy.pt")
 
 
-def test_matrix_cells_are_evaluations_of_the_round_pairs(rounds_runs, tmp_path):
+def test_matrix_cells_are_evaluations_of_the_round_pairs(rounds_runs, tmp_path, monkeypatch):
+    import uavmj.experiments.reproduce as reproduce
+
+    flown = []
+
+    def counted(*args, **kwargs):
+        flown.append((args, kwargs))
+        return evaluate(*args, **kwargs)
+
+    monkeypatch.setattr(reproduce, "evaluate", counted)
     res = round_matrix(tmp_path, runs=rounds_runs, rounds=ROUNDS, episodes=5, progress=False)
     cells = {c["id"]: c for c in res["cells"]}
-    # 3 attacker rounds x 3 defender rounds, both ways
+    # 3 attacker rounds x 3 defender rounds, both ways; each duel flies once per seed
     assert len(cells) == 18
+    assert len(flown) == 9 * 2
     d = rounds_runs / "seed_1"
     for i, j, stage, side in ((5, 4, "stage3", "attacker"), (4, 1, "stage2", "defender")):
         att, dfd = (i, j) if side == "attacker" else (j, i)

@@ -204,10 +204,13 @@ def _evaluate_cell(
     model: str | None,
     overrides: tuple[str, ...] = (),
     tag: str = "evals",
+    duels: dict | None = None,
 ) -> dict:
     """One (row, seed) evaluation, from the cache ``out/<tag>/<row>/seed_<k>.json`` when its
     policies and settings match. ``overrides`` (``section.key=value``) change the evaluation
-    world (robustness conditions)."""
+    world (robustness conditions). ``duels`` memoises the flown episodes by duel (stage, both
+    policies' SHA-256, episodes, model, overrides), so that a row and its reverse (the same
+    duel, the other side's win rate) fly the layouts once."""
     s = next(iter(src.seeds)) if seed is None else seed
     policies = {
         side: (None if name is None else HEURISTIC if name == HEURISTIC else
@@ -225,9 +228,9 @@ def _evaluate_cell(
         key["overrides"] = list(overrides)
     cache = out / tag / row.id / f"seed_{'none' if seed is None else seed}.json"
 
-    def compute() -> dict:
+    def fly() -> dict:
         config = apply_overrides(Config(), list(overrides)) if overrides else None
-        r = evaluate(
+        return evaluate(
             row.stage,
             attacker=_spec(src, s, row.attacker),
             defender=_spec(src, s, row.defender),
@@ -236,6 +239,15 @@ def _evaluate_cell(
             seed=RESULTS_SEED,
             config=config,
         )
+
+    def compute() -> dict:
+        if duels is None:
+            r = fly()
+        else:
+            duel = json.dumps([row.stage, {k: v for k, v in key.items() if k != "row"}, overrides])
+            if duel not in duels:
+                duels[duel] = fly()
+            r = duels[duel]
         return {
             "seed": seed,
             "rate": r[f"{row.side}_win_rate"],
@@ -270,10 +282,11 @@ def evaluate_rows(
     cells = [(r, s) for r in rows for s in (seed_list if r.policies else [None])]
     bar = tqdm(total=len(cells), desc=desc, unit="eval", disable=not progress)
     results: dict[str, list[dict]] = {}
+    duels: dict[str, dict] = {}  # a row and its reverse fly the same episodes once
     for row, s in cells:
         bar.set_postfix_str(f"{row.id} seed {s}")
         results.setdefault(row.id, []).append(
-            _evaluate_cell(row, s, src, out, episodes, model, overrides, tag)
+            _evaluate_cell(row, s, src, out, episodes, model, overrides, tag, duels)
         )
         bar.update()
     bar.close()
