@@ -132,6 +132,33 @@ def test_cached_cells_follow_the_settings(trained, result):
     assert "MADDPG" in md and "N = 2" in md and (out / "team.png").stat().st_size > 1000
 
 
+def test_no_train_leaves_out_the_cells_of_unfinished_runs(trained, result, tmp_path):
+    """``--no-train`` on an experiment still training: a run that has not finished (its
+    policies exported at a checkpoint) gives no cell; the rest are the finished table's."""
+    import shutil
+
+    runs, out = trained
+    part = tmp_path / "team"
+    shutil.copytree(out, part)
+    info = part / "seed_2" / "attacker_vs_maddpg2" / "run.json"
+    info.write_text(json.dumps({**json.loads(info.read_text()), "status": "running"}))
+    shutil.rmtree(part / "seed_0" / "team2_shared")
+    got = team_experiment(runs, part, counts=COUNTS, overrides=LONG, eval_episodes=EPISODES,
+                          skip_training=True, progress=False)  # fmt: skip
+    gone = {"maddpg2_vs_retrained_attacker", "shared2_vs_stage3_attacker",
+            "shared2_vs_retrained_attacker"}  # fmt: skip
+    assert [r for r in got["rows"]] == [r for r in result["rows"] if r["id"] not in gone]
+    assert {x["id"]: x["unfinished_runs"] for x in got["not_trained"]} == {
+        "shared2_vs_stage3_attacker": [str(part / "seed_0" / "team2_shared")],
+        "shared2_vs_retrained_attacker": [str(part / "seed_0" / "team2_shared")],
+        "maddpg2_vs_retrained_attacker": [str(info.parent)],
+    }
+    md = (part / "team.md").read_text()
+    assert md.count("not trained yet") == 3
+    assert "(runs unfinished in some seed): attacker_vs_maddpg2, team2_shared." in md
+    assert result["not_trained"] == []
+
+
 def test_team_cli_errors(tmp_path, capsys):
     from uavmj.cli import main
 

@@ -10,7 +10,8 @@ and the attackers retrained against every team, each seed's from its own curricu
 with the curriculum's settings (``RUNS/seed_<k>/stage3_transfer/config.toml``), then evaluates
 the attacker's win rate against pursuit, 1v1-flown and team-trained defenders for each team
 size on the results layouts (:mod:`uavmj.experiments.team`). ``--no-train`` only evaluates
-what was trained. Writes ``OUT/team.json``, ``OUT/team.md`` and ``OUT/team.png``.
+what has finished training, and lists the cells whose runs have not (``not_trained``).
+Writes ``OUT/team.json``, ``OUT/team.md`` and ``OUT/team.png``.
 """
 
 from __future__ import annotations
@@ -62,7 +63,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=[],
         help="override a setting of the curriculum's config (repeatable)",
     )
-    p.add_argument("--no-train", action="store_true", help="only evaluate the trained runs")
+    p.add_argument(
+        "--no-train",
+        action="store_true",
+        help="only evaluate the finished runs (cells of unfinished runs are listed, not flown)",
+    )
     p.add_argument(
         "--procs",
         type=positive_int,

@@ -275,6 +275,26 @@ def _defender_files(runs: Path, out: Path, seed: int, kind: str, n: int) -> list
     return sorted(path.glob("policy_defender_*.pt")) if path.is_dir() else [path]
 
 
+def _row_id(kind: str, n: int, attacker: str) -> str:
+    return f"{kind}{n}_vs_{attacker}_attacker"
+
+
+def _cell_runs(out: Path, seed: int, kind: str, n: int, attacker: str) -> list[Path]:
+    """The run folders of this experiment that cell ``(kind, n, attacker)`` of ``seed`` flies
+    (its team run, its retrained attacker); the curriculum's policies are checked apart."""
+    names = [_team_name(kind, n)] if kind in ("shared", "maddpg") else []
+    if attacker == "retrained" and not (kind == "flown" and n == 1):
+        names.append(_retrain_name(kind, n))
+    return [out / f"seed_{seed}" / name for name in names]
+
+
+def _unfinished(run: Path) -> bool:
+    """Whether ``run`` has not finished (a run still training exports its policies at every
+    checkpoint, so the files alone do not tell)."""
+    info = run / "run.json"
+    return not info.is_file() or json.loads(info.read_text()).get("status") != "done"
+
+
 def _cell(
     runs: Path,
     out: Path,
@@ -364,7 +384,17 @@ def team_experiment(
         if len(done) < len(specs):
             return {"rows": [], "stopped": True}
     check_layouts(RESULTS_SEED)  # the results layouts share no stream with training/selection
-    cells = team_cells(counts, kinds)
+    cells, not_trained = [], []
+    for cell in team_cells(counts, kinds):
+        pending = sorted(
+            {str(r) for s in seeds for r in _cell_runs(out, s, *cell) if _unfinished(r)}
+        )
+        if not pending:
+            cells.append(cell)
+        elif skip_training:  # --no-train on a partial experiment: the finished cells only
+            not_trained.append({"id": _row_id(*cell), "unfinished_runs": pending})
+        else:
+            raise ProtocolError(f"{pending[0]} has not finished: run uavmj team again to resume")
     bar = tqdm(total=len(cells) * len(seeds), desc="team", unit="eval", disable=not progress)
     rows = []
     for kind, n, attacker in cells:
@@ -377,7 +407,7 @@ def team_experiment(
         stat = mean_ci(rates, bounds=(0, 1))
         rows.append(
             {
-                "id": f"{kind}{n}_vs_{attacker}_attacker",
+                "id": _row_id(kind, n, attacker),
                 "kind": kind,
                 "description": KIND_TEXT[kind],
                 "count": n,
@@ -406,6 +436,7 @@ def team_experiment(
         "results_seed": RESULTS_SEED,
         "episodes_per_run": config.ddpg.episodes,
         "overrides": list(overrides),  # on the curriculum's settings
+        "not_trained": not_trained,  # cells left out by --no-train: their runs have not finished
     }
     atomic_write_json(out / "team.json", result)
     atomic_write_text(out / "team.md", team_markdown(result))
@@ -421,6 +452,7 @@ def team_markdown(result: dict) -> str:
     """The attacker's win rate per team (rows) and team size (columns), both attackers."""
     counts = result["counts"]
     by = {(r["kind"], r["count"], r["attacker"]): r for r in result["rows"]}
+    missing = {x["id"] for x in result.get("not_trained", [])}
     lines = [
         f"Attacker's win rate against N defenders: mean over seeds {result['seeds']} "
         f"[Student-t 95% interval over seeds, cut to [0, 100]%; per-seed values and a "
@@ -440,7 +472,9 @@ def team_markdown(result: dict) -> str:
             for n in counts:
                 r = by.get((kind, n, attacker))
                 if r is None:
-                    cells.append("-")
+                    cells.append(
+                        "not trained yet" if _row_id(kind, n, attacker) in missing else "-"
+                    )
                     continue
                 ci = r["ci95"]
                 cells.append(
@@ -450,6 +484,9 @@ def team_markdown(result: dict) -> str:
                 continue
             who = "stage-3" if attacker == "stage3" else "retrained vs this team"
             lines.append(f"| {KIND_TEXT[kind]} | {who} | " + " | ".join(cells) + " |")
+    if missing:
+        runs = sorted({Path(r).name for x in result["not_trained"] for r in x["unfinished_runs"]})
+        lines += ["", f"Not trained yet (runs unfinished in some seed): {', '.join(runs)}."]
     return "\n".join(lines) + "\n"
 
 
