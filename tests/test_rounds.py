@@ -83,6 +83,14 @@ def test_matrix_cells_are_evaluations_of_the_round_pairs(rounds_runs, tmp_path, 
         a, b = cells[f"round{i}_vs_round{j}"], cells[f"round{j}_vs_round{i}"]
         assert a["outcomes"] == b["outcomes"] and a["side"] != b["side"]
     assert [x["round"] for x in res["against_own_opponent"]] == [2, 3, 4, 5, 6]
+    # each round against the same side's round before it, opponent by opponent, paired by seed
+    later = {(d["round"], d["opponent"]): d for d in res["later_minus_earlier"]}
+    assert len(later) == 4 * 3 and all(d["earlier"] == i - 2 for (i, _), d in later.items())
+    for (i, j), d in later.items():
+        now = {c["seed"]: c["rate"] for c in cells[f"round{i}_vs_round{j}"]["per_seed"]}
+        before = {c["seed"]: c["rate"] for c in cells[f"round{i - 2}_vs_round{j}"]["per_seed"]}
+        assert d["per_seed"] == {s: now[s] - before[s] for s in (0, 1)}
+        assert d["mean"] == pytest.approx((now[0] - before[0] + now[1] - before[1]) / 2)
     assert res["mean"][4][3] == pytest.approx(cells["round5_vs_round4"]["mean"])
     assert (tmp_path / "rounds.png").is_file() and "**" in (tmp_path / "rounds.md").read_text()
 

@@ -25,7 +25,7 @@ import numpy as np
 from uavmj.agents.curriculum import round_name, round_side
 from uavmj.experiments.plots import pyplot, save_figure
 from uavmj.experiments.protocol import Row
-from uavmj.experiments.reproduce import Source, evaluate_rows
+from uavmj.experiments.reproduce import Source, evaluate_rows, paired_difference
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 
 __all__ = ["matrix_rows", "round_matrix"]
@@ -80,6 +80,14 @@ def round_matrix(
             if round_side(i) != round_side(j):
                 mean[i - 1, j - 1] = table[f"round{i}_vs_round{j}"]["mean"]
     own = [table[f"round{i}_vs_round{i - 1}"] for i in range(2, rounds + 1)]
+    # round i against round i - 2 (the same side's previous round), opponent by opponent
+    later = [
+        {"round": i, "earlier": i - 2, "opponent": j,
+         **paired_difference(table[f"round{i}_vs_round{j}"], table[f"round{i - 2}_vs_round{j}"])}
+        for i in range(3, rounds + 1)
+        for j in range(1, rounds + 1)
+        if round_side(j) != round_side(i)
+    ]  # fmt: skip
     result = {
         "rounds": rounds,
         "episodes": episodes,
@@ -91,6 +99,7 @@ def round_matrix(
         "against_own_opponent": [
             {"round": i, "mean": r["mean"], "ci95": r["ci95"]} for i, r in enumerate(own, 2)
         ],
+        "later_minus_earlier": later,
     }
     atomic_write_json(out / "rounds.json", result)
     atomic_write_text(out / "rounds.md", _markdown(result, table))
@@ -121,6 +130,31 @@ def _markdown(result: dict, table: dict[str, dict]) -> str:
             text = f"{100 * row['mean']:.1f} [{100 * lo:.1f}, {100 * hi:.1f}]"
             cells.append(f"**{text}**" if j == i - 1 else text)
         lines.append(f"| {i} ({round_side(i)}) | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "Round i minus round i - 2 (the same side's previous round) against each opponent, "
+        "paired by seed: mean in points [Student-t 95% interval over seeds] and the seeds "
+        "above / below / at 0. Bold: the opponent round i trained against.",
+        "",
+        head + " |",
+        "|---" * (r + 1) + "|",
+    ]
+    diffs = {(d["round"], d["opponent"]): d for d in result["later_minus_earlier"]}
+    for i in range(3, r + 1):
+        cells = []
+        for j in range(1, r + 1):
+            d = diffs.get((i, j))
+            if d is None:
+                cells.append("")
+                continue
+            ci = (
+                ""
+                if d["ci95"] is None
+                else f" [{100 * d['ci95'][0]:+.1f}, {100 * d['ci95'][1]:+.1f}]"
+            )
+            text = f"{100 * d['mean']:+.1f}{ci} ({d['above']}/{d['below']}/{d['zero']})"
+            cells.append(f"**{text}**" if j == i - 1 else text)
+        lines.append(f"| {i} - {i - 2} ({round_side(i)}) | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
