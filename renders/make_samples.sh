@@ -19,3 +19,10 @@ uavmj render --stage duel --attacker shipped:maddpg_attacker --defender shipped:
 uavmj render --stage stage3 --set defender.count=3 --attacker "$A" --defender "$D" \
   --only-outcome intercepted --out three_defenders_intercepted.mp4 \
   --still three_defenders_intercepted.png --quiet
+# A defender team trained as a team (shared-parameter DDPG, 3 defenders) against its seed's
+# stage-3 attacker: seed 2 of the kept k6 curriculum and its team run (results/runs/)
+uavmj render --stage stage3 --set defender.count=3 \
+  --attacker ../results/runs/k6/seed_2/stage3_transfer/policy.pt \
+  --defender ../results/runs/team6/seed_2/team3_shared/policy.pt \
+  --only-outcome intercepted --out three_defenders_team_intercepted.mp4 \
+  --still three_defenders_team_intercepted.png --quiet
