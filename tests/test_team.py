@@ -115,6 +115,24 @@ def test_cells_equal_direct_evaluations(trained, result):
         assert len(r["interceptions"]) == r["count"]
 
 
+def test_paired_differences_are_seed_by_seed(result):
+    rows = {r["id"]: r for r in result["rows"]}
+    pairs = {(d["a"], d["b"]): d for d in result["paired"]}
+    # per attacker: N = 1 flown - pursuit, shared - flown; N = 2 those and maddpg - flown,
+    # maddpg - shared; 2 defenders minus 1 for pursuit, flown, shared
+    assert len(pairs) == 2 * (2 + 4 + 3)
+    for a, b in (("shared2_vs_stage3_attacker", "flown2_vs_stage3_attacker"),
+                 ("maddpg2_vs_retrained_attacker", "shared2_vs_retrained_attacker"),
+                 ("pursuit2_vs_stage3_attacker", "pursuit1_vs_stage3_attacker"),
+                 ("flown1_vs_retrained_attacker", "pursuit1_vs_retrained_attacker")):  # fmt: skip
+        assert (a, b) in pairs
+    for (a, b), d in pairs.items():
+        ra = {c["seed"]: c["rate"] for c in rows[a]["per_seed"]}
+        rb = {c["seed"]: c["rate"] for c in rows[b]["per_seed"]}
+        assert d["per_seed"] == {s: ra[s] - rb[s] for s in SEEDS}
+        assert d["mean"] == pytest.approx(np.mean([ra[s] - rb[s] for s in SEEDS]))
+
+
 def test_cached_cells_follow_the_settings(trained, result):
     runs, out = trained
     cache = out / "evals" / "maddpg2_retrained" / "seed_2.json"
@@ -149,9 +167,9 @@ def test_no_train_leaves_out_the_cells_of_unfinished_runs(trained, result, tmp_p
             "shared2_vs_retrained_attacker"}  # fmt: skip
     assert [r for r in got["rows"]] == [r for r in result["rows"] if r["id"] not in gone]
     assert {x["id"]: x["unfinished_runs"] for x in got["not_trained"]} == {
-        "shared2_vs_stage3_attacker": [str(part / "seed_0" / "team2_shared")],
-        "shared2_vs_retrained_attacker": [str(part / "seed_0" / "team2_shared")],
-        "maddpg2_vs_retrained_attacker": [str(info.parent)],
+        "shared2_vs_stage3_attacker": ["seed_0/team2_shared"],
+        "shared2_vs_retrained_attacker": ["seed_0/team2_shared"],
+        "maddpg2_vs_retrained_attacker": ["seed_2/attacker_vs_maddpg2"],
     }
     md = (part / "team.md").read_text()
     assert md.count("not trained yet") == 3

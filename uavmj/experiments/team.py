@@ -67,7 +67,7 @@ from uavmj.experiments.protocol import (
     sha256_file,
 )
 from uavmj.experiments.report import bootstrap_ci, mean_ci, t_method
-from uavmj.experiments.reproduce import RESULTS_SEED, pooled_outcomes
+from uavmj.experiments.reproduce import RESULTS_SEED, paired_difference, pooled_outcomes
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 from uavmj.sim.config import Config, apply_overrides, config_to_dict, load_config
 
@@ -387,14 +387,17 @@ def team_experiment(
     cells, not_trained = [], []
     for cell in team_cells(counts, kinds):
         pending = sorted(
-            {str(r) for s in seeds for r in _cell_runs(out, s, *cell) if _unfinished(r)}
-        )
+            {str(r.relative_to(out)) for s in seeds for r in _cell_runs(out, s, *cell)
+             if _unfinished(r)}
+        )  # fmt: skip
         if not pending:
             cells.append(cell)
         elif skip_training:  # --no-train on a partial experiment: the finished cells only
             not_trained.append({"id": _row_id(*cell), "unfinished_runs": pending})
         else:
-            raise ProtocolError(f"{pending[0]} has not finished: run uavmj team again to resume")
+            raise ProtocolError(
+                f"{out / pending[0]} has not finished: run uavmj team again to resume"
+            )
     bar = tqdm(total=len(cells) * len(seeds), desc="team", unit="eval", disable=not progress)
     rows = []
     for kind, n, attacker in cells:
@@ -437,11 +440,48 @@ def team_experiment(
         "episodes_per_run": config.ddpg.episodes,
         "overrides": list(overrides),  # on the curriculum's settings
         "not_trained": not_trained,  # cells left out by --no-train: their runs have not finished
+        "paired": paired_rows(rows),
     }
     atomic_write_json(out / "team.json", result)
     atomic_write_text(out / "team.md", team_markdown(result))
     _figure(out / "team.png", result)
     return result
+
+
+#: the comparisons of :func:`paired_rows`, (a, b, what a - b measures): kinds at one N
+KIND_PAIRS = (
+    ("flown", "pursuit", "the 1v1 DDPG defenders flown as a team minus pure pursuit"),
+    ("shared", "flown", "what team training adds: shared-parameter DDPG minus the 1v1 flown team"),
+    ("maddpg", "flown", "what team training adds: MADDPG minus the 1v1 flown team"),
+    ("maddpg", "shared", "MADDPG minus shared-parameter DDPG"),
+)
+
+
+def paired_rows(rows: Sequence[dict]) -> list[dict]:
+    """The attacker's win rate in one row minus another, paired by seed (negative: the first
+    team holds better): for each attacker and N the kinds of :data:`KIND_PAIRS`, then for each
+    attacker and kind N defenders minus one defender."""
+    by = {(r["kind"], r["count"], r["attacker"]): r for r in rows}
+    counts = sorted({n for _, n, _ in by})
+    pairs = []
+    for attacker in ATTACKERS:
+        who = "stage-3" if attacker == "stage3" else "retrained"
+        for n in counts:
+            for a, b, text in KIND_PAIRS:
+                if (a, n, attacker) in by and (b, n, attacker) in by:
+                    pairs.append((by[(a, n, attacker)], by[(b, n, attacker)],
+                                  f"N = {n}, the {who} attacker: {text}"))  # fmt: skip
+    for attacker in ATTACKERS:
+        who = "stage-3" if attacker == "stage3" else "retrained"
+        for kind in KINDS:
+            for n in counts:
+                if n > 1 and (kind, n, attacker) in by and (kind, 1, attacker) in by:
+                    text = f"{kind}, the {who} attacker: {n} defenders minus 1"
+                    pairs.append((by[(kind, n, attacker)], by[(kind, 1, attacker)], text))
+    return [
+        {"a": a["id"], "b": b["id"], "description": text, **paired_difference(a, b)}
+        for a, b, text in pairs
+    ]
 
 
 def _pct(x: float | None) -> str:
@@ -484,6 +524,25 @@ def team_markdown(result: dict) -> str:
                 continue
             who = "stage-3" if attacker == "stage3" else "retrained vs this team"
             lines.append(f"| {KIND_TEXT[kind]} | {who} | " + " | ".join(cells) + " |")
+    if result.get("paired"):
+        lines += [
+            "",
+            "Paired by seed, the attacker's win rate in a minus b (points; below 0: team a holds "
+            "better) [Student-t 95% interval over seeds] (seeds above / below / at 0):",
+            "",
+            "| a - b | difference | seeds |",
+            "|---|---|---|",
+        ]
+        for d in result["paired"]:
+            ci = (
+                ""
+                if d["ci95"] is None
+                else f" [{100 * d['ci95'][0]:+.1f}, {100 * d['ci95'][1]:+.1f}]"
+            )
+            lines.append(
+                f"| {d['description']} | {100 * d['mean']:+.1f}{ci} | "
+                f"{d['above']} / {d['below']} / {d['zero']} |"
+            )
     if missing:
         runs = sorted({Path(r).name for x in result["not_trained"] for r in x["unfinished_runs"]})
         lines += ["", f"Not trained yet (runs unfinished in some seed): {', '.join(runs)}."]
