@@ -119,8 +119,11 @@ def test_paired_differences_are_seed_by_seed(result):
     rows = {r["id"]: r for r in result["rows"]}
     pairs = {(d["a"], d["b"]): d for d in result["paired"]}
     # per attacker: N = 1 flown - pursuit, shared - flown; N = 2 those and maddpg - flown,
-    # maddpg - shared; 2 defenders minus 1 for pursuit, flown, shared
-    assert len(pairs) == 2 * (2 + 4 + 3)
+    # maddpg - shared; 2 defenders minus 1 for pursuit, flown, shared; the retrained minus the
+    # stage-3 attacker for every team but the one flown defender (which it trained against)
+    assert len(pairs) == 2 * (2 + 4 + 3) + 6
+    assert ("flown1_vs_retrained_attacker", "flown1_vs_stage3_attacker") not in pairs
+    assert ("maddpg2_vs_retrained_attacker", "maddpg2_vs_stage3_attacker") in pairs
     for a, b in (("shared2_vs_stage3_attacker", "flown2_vs_stage3_attacker"),
                  ("maddpg2_vs_retrained_attacker", "shared2_vs_retrained_attacker"),
                  ("pursuit2_vs_stage3_attacker", "pursuit1_vs_stage3_attacker"),

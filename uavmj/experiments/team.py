@@ -459,8 +459,9 @@ KIND_PAIRS = (
 
 def paired_rows(rows: Sequence[dict]) -> list[dict]:
     """The attacker's win rate in one row minus another, paired by seed (negative: the first
-    team holds better): for each attacker and N the kinds of :data:`KIND_PAIRS`, then for each
-    attacker and kind N defenders minus one defender."""
+    team holds better): for each attacker and N the kinds of :data:`KIND_PAIRS`; for each
+    attacker and kind N defenders minus one defender; for each team the retrained attacker
+    minus the stage-3 one (what the attacker regains by adapting to that team)."""
     by = {(r["kind"], r["count"], r["attacker"]): r for r in rows}
     counts = sorted({n for _, n, _ in by})
     pairs = []
@@ -478,6 +479,14 @@ def paired_rows(rows: Sequence[dict]) -> list[dict]:
                 if n > 1 and (kind, n, attacker) in by and (kind, 1, attacker) in by:
                     text = f"{kind}, the {who} attacker: {n} defenders minus 1"
                     pairs.append((by[(kind, n, attacker)], by[(kind, 1, attacker)], text))
+    # does a team's hold survive an attacker retrained against it? (not for the one flown
+    # defender: the stage-3 attacker trained against exactly it)
+    for kind in KINDS:
+        for n in counts:
+            have = (kind, n, "retrained") in by and (kind, n, "stage3") in by
+            if have and (kind, n) != ("flown", 1):
+                text = f"{kind}, N = {n}: the retrained attacker minus the stage-3 attacker"
+                pairs.append((by[(kind, n, "retrained")], by[(kind, n, "stage3")], text))
     return [
         {"a": a["id"], "b": b["id"], "description": text, **paired_difference(a, b)}
         for a, b, text in pairs
