@@ -102,6 +102,15 @@ def t_method(stat: dict) -> str:
     return f"Student t over {stat['n']} seeds" + (", cut to [0, 100]%" if stat["clipped"] else "")
 
 
+def points_text(d: dict) -> str:
+    """A difference of rates (:func:`mean_ci`'s dict) in points with its interval:
+    ``+1.2 [-0.3, +2.7]``, the interval left out when there is none."""
+    text = f"{100 * d['mean']:+.1f}"
+    if d["ci95"] is not None:
+        text += f" [{100 * d['ci95'][0]:+.1f}, {100 * d['ci95'][1]:+.1f}]"
+    return text
+
+
 def bootstrap_ci(
     values, level: float = 0.95, resamples: int = 10_000, seed: int = 0
 ) -> list[float] | None:

@@ -244,7 +244,7 @@ def _evaluate_cell(
         if duels is None:
             r = fly()
         else:
-            duel = json.dumps([row.stage, {k: v for k, v in key.items() if k != "row"}, overrides])
+            duel = json.dumps([row.stage, {k: v for k, v in key.items() if k != "row"}])
             if duel not in duels:
                 duels[duel] = fly()
             r = duels[duel]

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from uavmj.experiments.protocol import ROWS, Row
+from uavmj.experiments.report import points_text
 from uavmj.experiments.reproduce import Source, evaluate_rows, paired_difference
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 from uavmj.sim.config import Config
@@ -104,11 +105,7 @@ def _markdown(intro: str, first: str, rows: tuple[str, ...], body: list[tuple[st
 
 
 def _change(d: dict) -> str:
-    ci = d["ci95"]
-    text = f"{100 * d['mean']:+.1f}"
-    if ci is not None:
-        text += f" [{100 * ci[0]:+.1f}, {100 * ci[1]:+.1f}]"
-    return text + f" (worst seed {100 * min(d['per_seed'].values()):+.1f})"
+    return points_text(d) + f" (worst seed {100 * min(d['per_seed'].values()):+.1f})"
 
 
 def changes(table: dict[str, dict[str, dict]], nominal: str) -> dict[str, dict[str, dict]]:

@@ -25,6 +25,7 @@ import numpy as np
 from uavmj.agents.curriculum import round_name, round_side
 from uavmj.experiments.plots import pyplot, save_figure
 from uavmj.experiments.protocol import Row
+from uavmj.experiments.report import points_text
 from uavmj.experiments.reproduce import Source, evaluate_rows, paired_difference
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 
@@ -147,12 +148,7 @@ def _markdown(result: dict, table: dict[str, dict]) -> str:
             if d is None:
                 cells.append("")
                 continue
-            ci = (
-                ""
-                if d["ci95"] is None
-                else f" [{100 * d['ci95'][0]:+.1f}, {100 * d['ci95'][1]:+.1f}]"
-            )
-            text = f"{100 * d['mean']:+.1f}{ci} ({d['above']}/{d['below']}/{d['zero']})"
+            text = f"{points_text(d)} ({d['above']}/{d['below']}/{d['zero']})"
             cells.append(f"**{text}**" if j == i - 1 else text)
         lines.append(f"| {i} - {i - 2} ({round_side(i)}) | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

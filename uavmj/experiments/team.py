@@ -66,7 +66,7 @@ from uavmj.experiments.protocol import (
     seed_dirs,
     sha256_file,
 )
-from uavmj.experiments.report import bootstrap_ci, mean_ci, t_method
+from uavmj.experiments.report import bootstrap_ci, mean_ci, points_text, t_method
 from uavmj.experiments.reproduce import RESULTS_SEED, paired_difference, pooled_outcomes
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 from uavmj.sim.config import Config, apply_overrides, config_to_dict, load_config
@@ -87,6 +87,8 @@ __all__ = [
 KINDS: tuple[str, ...] = ("pursuit", "flown", "shared", "maddpg")
 #: the attackers every team meets
 ATTACKERS: tuple[str, ...] = ("stage3", "retrained")
+#: each attacker, for tables and figures
+ATTACKER_TEXT = {"stage3": "stage-3", "retrained": "retrained"}
 #: what each kind is, for tables
 KIND_TEXT = {
     "pursuit": "pure-pursuit pilots",
@@ -168,6 +170,13 @@ SAME_AS_ROUND: dict[str, str] = {
 }
 
 
+def _finished(run: Path) -> bool:
+    """Whether ``run`` has finished: its ``run.json`` says done (a run still training exports
+    its policies at every checkpoint, so the files alone do not tell)."""
+    info = run / "run.json"
+    return info.is_file() and json.loads(info.read_text()).get("status") == "done"
+
+
 def adopt_rounds(
     runs: Path, out: Path, seeds: Sequence[int], names: Sequence[str] | None = None
 ) -> list[str]:
@@ -183,10 +192,7 @@ def adopt_rounds(
             continue
         for s in seeds:
             src, dst = runs / f"seed_{s}" / round_name, out / f"seed_{s}" / name
-            info = src / "run.json"
-            if dst.exists() or not info.is_file():
-                continue
-            if json.loads(info.read_text()).get("status") != "done":
+            if dst.exists() or not _finished(src):
                 continue
             copy_run_folder(src, dst)
             adopted.append(f"seed_{s}/{name}")
@@ -288,13 +294,6 @@ def _cell_runs(out: Path, seed: int, kind: str, n: int, attacker: str) -> list[P
     return [out / f"seed_{seed}" / name for name in names]
 
 
-def _unfinished(run: Path) -> bool:
-    """Whether ``run`` has not finished (a run still training exports its policies at every
-    checkpoint, so the files alone do not tell)."""
-    info = run / "run.json"
-    return not info.is_file() or json.loads(info.read_text()).get("status") != "done"
-
-
 def _cell(
     runs: Path,
     out: Path,
@@ -388,7 +387,7 @@ def team_experiment(
     for cell in team_cells(counts, kinds):
         pending = sorted(
             {str(r.relative_to(out)) for s in seeds for r in _cell_runs(out, s, *cell)
-             if _unfinished(r)}
+             if not _finished(r)}
         )  # fmt: skip
         if not pending:
             cells.append(cell)
@@ -466,14 +465,14 @@ def paired_rows(rows: Sequence[dict]) -> list[dict]:
     counts = sorted({n for _, n, _ in by})
     pairs = []
     for attacker in ATTACKERS:
-        who = "stage-3" if attacker == "stage3" else "retrained"
+        who = ATTACKER_TEXT[attacker]
         for n in counts:
             for a, b, text in KIND_PAIRS:
                 if (a, n, attacker) in by and (b, n, attacker) in by:
                     pairs.append((by[(a, n, attacker)], by[(b, n, attacker)],
                                   f"N = {n}, the {who} attacker: {text}"))  # fmt: skip
     for attacker in ATTACKERS:
-        who = "stage-3" if attacker == "stage3" else "retrained"
+        who = ATTACKER_TEXT[attacker]
         for kind in KINDS:
             for n in counts:
                 if n > 1 and (kind, n, attacker) in by and (kind, 1, attacker) in by:
@@ -543,13 +542,8 @@ def team_markdown(result: dict) -> str:
             "|---|---|---|",
         ]
         for d in result["paired"]:
-            ci = (
-                ""
-                if d["ci95"] is None
-                else f" [{100 * d['ci95'][0]:+.1f}, {100 * d['ci95'][1]:+.1f}]"
-            )
             lines.append(
-                f"| {d['description']} | {100 * d['mean']:+.1f}{ci} | "
+                f"| {d['description']} | {points_text(d)} | "
                 f"{d['above']} / {d['below']} / {d['zero']} |"
             )
     if missing:
@@ -576,7 +570,7 @@ def _figure(path: Path, result: dict) -> None:
             lo = [100 * (r["mean"] - r["ci95"][0]) if r["ci95"] else 0 for r in rows]
             hi = [100 * (r["ci95"][1] - r["mean"]) if r["ci95"] else 0 for r in rows]
             ax.errorbar(x, y, yerr=[lo, hi], marker="o", capsize=3, label=kind)
-        ax.set_title(f"vs the {'stage-3' if attacker == 'stage3' else 'retrained'} attacker")
+        ax.set_title(f"vs the {ATTACKER_TEXT[attacker]} attacker")
         ax.set_xlabel("defenders N")
         ax.set_xticks(result["counts"])
     axes[0].set_ylabel("attacker win rate (%)")
