@@ -9,7 +9,7 @@ import pytest
 from helpers import set_flags
 
 from uavmj.cli import main
-from uavmj.experiments.status import folder_status
+from uavmj.experiments.status import duration_text, folder_status, time_left_s
 
 
 @pytest.fixture(scope="module")
@@ -38,6 +38,7 @@ def test_status_of_a_multi_seed_run_matches_its_logs(trained, capsys):
     assert main(["status", str(trained), "--seeds", "--json", str(trained.parent / "st.json")]) == 0
     out = capsys.readouterr().out
     assert "| learn2 | 2 | 2/2 | 3 (3) |" in out and "| learn2 | 1 | done | 3/3 |" in out
+    assert out.splitlines()[2].endswith(" | done |")  # nothing left to train
     assert json.loads((trained.parent / "st.json").read_text())["runs"][0]["done"] == 2
 
 
@@ -63,6 +64,23 @@ def test_an_interrupted_run_shows_its_newest_episode_and_groups_are_skipped(trai
     s = summary["stage1"]
     assert s["done"] == 1 and (s["episodes_min"], s["episodes_max"]) == (2, 3)
     assert [r["status"] for r in s["runs"]] == ["done", "running"]
+    # time left: seed 1 took rows[1]["wall_s"] for 2 episodes, so about half that for its third
+    seed0 = float(_rows(trained / "seed_0" / "episodes.csv")[-1]["wall_s"])
+    assert s["wall_s"] == max(seed0, float(rows[1]["wall_s"]))
+    assert s["left_s"] == pytest.approx(float(rows[1]["wall_s"]) / 2)
+
+
+def test_time_left_is_the_slowest_unfinished_seed_at_its_own_pace():
+    def run(status, done, budget, wall):
+        return {"status": status, "episodes_done": done, "episodes": budget, "wall_s": wall}
+
+    runs = [run("done", 1500, 1500, 3000.0), run("running", 500, 1500, 600.0),
+            run("running", 1000, 1500, 2000.0)]  # fmt: skip
+    assert time_left_s(runs) == pytest.approx(max(600 * 1000 / 500, 2000 * 500 / 1000))
+    assert time_left_s(runs[:1]) == 0.0
+    assert time_left_s([*runs, run("running", 0, 1500, None)]) is None  # nothing to go by
+    assert [duration_text(x) for x in (None, 40.4, 720, 11_100)] == ["-", "40 s", "12 min",
+                                                                    "3 h 05 min"]  # fmt: skip
 
 
 def test_a_folder_without_runs_is_one_line(tmp_path, capsys):

@@ -6,8 +6,9 @@ Example::
     uavmj status sweeps/team8 --seeds
 
 One line per run name over its seeds (episodes done against the budget, finished seeds, the
-last-100 success share, seeds whose run has made no update yet); ``--seeds`` adds one line per
-seed and run; ``--json`` writes it all (:mod:`uavmj.experiments.status`).
+last-100 success share, seeds whose run has made no update yet, training time so far and a
+rough estimate of the time left); ``--seeds`` adds one line per seed and run; ``--json`` writes
+it all (:mod:`uavmj.experiments.status`).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import argparse
 from pathlib import Path
 
 from uavmj.cli.errors import UsageError
-from uavmj.experiments.status import folder_status, status_markdown
+from uavmj.experiments.status import duration_text, folder_status, status_markdown
 from uavmj.sim.atomic import atomic_write_json
 
 __all__ = ["add_arguments", "run"]
@@ -37,15 +38,17 @@ def run(args: argparse.Namespace) -> int:
     print(status_markdown(summary), end="")
     if args.seeds:
         print()
-        print("| run | seed | status | episodes done | updates | last-100 success |")
-        print("|---|---|---|---|---|---|")
+        print(
+            "| run | seed | status | episodes done | updates | last-100 success | training time |"
+        )
+        print("|---|---|---|---|---|---|---|")
         for s in summary:
             for r in s["runs"]:
                 succ = "-" if r["success100"] is None else f"{100 * r['success100']:.0f}%"
                 print(
                     f"| {r['name']} | {r['seed']} | {r['status']} | {r['episodes_done']}"
                     f"/{r['episodes'] or '?'} | {r['updates'] if r['updates'] is not None else '-'}"
-                    f" | {succ} |"
+                    f" | {succ} | {duration_text(r['wall_s'])} |"
                 )
     if args.json:
         atomic_write_json(args.json, {"folder": str(args.folder), "runs": summary})

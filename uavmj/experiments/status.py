@@ -14,7 +14,15 @@ import json
 import re
 from pathlib import Path
 
-__all__ = ["StatusError", "folder_status", "last_logged_row", "run_rows", "status_markdown"]
+__all__ = [
+    "StatusError",
+    "duration_text",
+    "folder_status",
+    "last_logged_row",
+    "run_rows",
+    "status_markdown",
+    "time_left_s",
+]
 
 
 SEED_DIR = re.compile(r"^seed_\d+$")
@@ -46,7 +54,8 @@ def _float(x) -> float | None:
 def run_rows(folder: Path) -> list[dict]:
     """One dict per run under ``folder``: ``name``, ``seed``, ``status``, ``episodes_done``,
     ``episodes`` (the run's budget), ``updates``, ``success100`` (last 100 episodes' success
-    share), ``path``; sorted by name, then seed."""
+    share), ``wall_s`` (training time so far, all sittings), ``path``; sorted by name, then
+    seed."""
     folder = Path(folder)
     rows = []
     for info_file in sorted(folder.rglob("run.json")):
@@ -61,6 +70,7 @@ def run_rows(folder: Path) -> list[dict]:
         done = int(last["episode"]) + 1 if last else int(info.get("episodes_done") or 0)
         updates = _float(last.get("updates")) if last else _float(info.get("updates"))
         success = _float(last.get("success100")) if last else _float(info.get("success100"))
+        wall = _float(last.get("wall_s")) if last else _float(info.get("wall_s"))
         seed = info.get("seed")
         run_dir = info_file.parent if rel.parts else folder
         # uavmj train --seeds writes DIR/seed_<k>/ itself: the run is DIR
@@ -74,6 +84,7 @@ def run_rows(folder: Path) -> list[dict]:
                 "episodes": info.get("episodes"),
                 "updates": None if updates is None else int(updates),
                 "success100": success,
+                "wall_s": wall,
                 "path": str(info_file.parent),
             }
         )
@@ -84,7 +95,8 @@ def run_rows(folder: Path) -> list[dict]:
 def folder_status(folder: Path) -> list[dict]:
     """Per run name, over its seeds: ``name``, ``seeds``, ``done`` (seeds whose status is done),
     ``episodes_min``/``episodes_max`` (episodes done), ``episodes`` (budget),
-    ``success100_mean``, ``no_updates`` (seeds whose run made none yet) and ``runs``."""
+    ``success100_mean``, ``no_updates`` (seeds whose run made none yet), ``wall_s`` (the
+    longest training time so far), ``left_s`` (:func:`time_left_s`) and ``runs``."""
     rows = run_rows(folder)
     if not rows:
         raise StatusError(f"{folder} holds no training run (no run.json below it)")
@@ -105,10 +117,39 @@ def folder_status(folder: Path) -> list[dict]:
                 "episodes": budgets.pop() if len(budgets) == 1 else None,
                 "success100_mean": sum(succ) / len(succ) if succ else None,
                 "no_updates": [r["seed"] for r in runs if r["updates"] == 0],
+                "wall_s": max((r["wall_s"] for r in runs if r["wall_s"] is not None), default=None),
+                "left_s": time_left_s(runs),
                 "runs": runs,
             }
         )
     return out
+
+
+def time_left_s(runs: list[dict]) -> float | None:
+    """A rough estimate of the training time left, s: 0 when every run is done, else the most
+    over the unfinished runs of ``wall_s * (episodes - done) / done`` (each at its own mean
+    time per episode so far; the seeds of one group train together, so the slowest decides).
+    None while an unfinished run has no episode or no budget to go by."""
+    left = 0.0
+    for r in runs:
+        if r["status"] == "done":
+            continue
+        done, budget, wall = r["episodes_done"], r["episodes"], r["wall_s"]
+        if not done or budget is None or wall is None:
+            return None
+        left = max(left, wall * max(0, int(budget) - done) / done)
+    return left
+
+
+def duration_text(seconds: float | None) -> str:
+    """``3 h 05 min``, ``12 min``, ``40 s`` or ``-`` (None)."""
+    if seconds is None:
+        return "-"
+    s = round(seconds)
+    if s < 60:
+        return f"{s} s"
+    h, m = divmod(round(s / 60), 60)
+    return f"{h} h {m:02d} min" if h else f"{m} min"
 
 
 def _seeds_text(seeds: list) -> str:
@@ -119,16 +160,18 @@ def status_markdown(summary: list[dict]) -> str:
     """``folder_status`` as a Markdown table, one line per run name."""
     lines = [
         "| run | seeds | done | episodes done (budget) | last-100 success (mean) | "
-        "seeds without updates |",
-        "|---|---|---|---|---|---|",
+        "seeds without updates | training time | left (estimate) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for s in summary:
         lo, hi = s["episodes_min"], s["episodes_max"]
         eps = f"{lo}" if lo == hi else f"{lo}-{hi}"
         budget = "?" if s["episodes"] is None else str(s["episodes"])
         succ = "-" if s["success100_mean"] is None else f"{100 * s['success100_mean']:.0f}%"
+        left = "done" if s["done"] == len(s["seeds"]) else duration_text(s["left_s"])
         lines.append(
             f"| {s['name']} | {len(s['seeds'])} | {s['done']}/{len(s['seeds'])} | "
-            f"{eps} ({budget}) | {succ} | {_seeds_text(s['no_updates'])} |"
+            f"{eps} ({budget}) | {succ} | {_seeds_text(s['no_updates'])} | "
+            f"{duration_text(s['wall_s'])} | {left} |"
         )
     return "\n".join(lines) + "\n"
