@@ -9,7 +9,14 @@ import pytest
 from helpers import set_flags
 
 from uavmj.cli import main
-from uavmj.experiments.status import duration_text, folder_status, time_left_s
+from uavmj.experiments.status import (
+    PACE_EPISODES,
+    _pace_s,
+    duration_text,
+    folder_status,
+    last_logged_rows,
+    time_left_s,
+)
 
 
 @pytest.fixture(scope="module")
@@ -64,21 +71,26 @@ def test_an_interrupted_run_shows_its_newest_episode_and_groups_are_skipped(trai
     s = summary["stage1"]
     assert s["done"] == 1 and (s["episodes_min"], s["episodes_max"]) == (2, 3)
     assert [r["status"] for r in s["runs"]] == ["done", "running"]
-    # time left: seed 1 took rows[1]["wall_s"] for 2 episodes, so about half that for its third
+    # time left: seed 1's second episode took wall_s[1] - wall_s[0], its third should too
     seed0 = float(_rows(trained / "seed_0" / "episodes.csv")[-1]["wall_s"])
     assert s["wall_s"] == max(seed0, float(rows[1]["wall_s"]))
-    assert s["left_s"] == pytest.approx(float(rows[1]["wall_s"]) / 2)
+    assert s["left_s"] == pytest.approx(float(rows[1]["wall_s"]) - float(rows[0]["wall_s"]))
 
 
-def test_time_left_is_the_slowest_unfinished_seed_at_its_own_pace():
-    def run(status, done, budget, wall):
-        return {"status": status, "episodes_done": done, "episodes": budget, "wall_s": wall}
+def test_time_left_is_the_slowest_unfinished_seed_at_its_recent_pace(tmp_path):
+    def run(status, done, budget, pace):
+        return {"status": status, "episodes_done": done, "episodes": budget, "pace_s": pace}
 
-    runs = [run("done", 1500, 1500, 3000.0), run("running", 500, 1500, 600.0),
-            run("running", 1000, 1500, 2000.0)]  # fmt: skip
-    assert time_left_s(runs) == pytest.approx(max(600 * 1000 / 500, 2000 * 500 / 1000))
+    runs = [run("done", 1500, 1500, 2.0), run("running", 500, 1500, 1.2),
+            run("running", 1000, 1500, 3.0)]  # fmt: skip
+    assert time_left_s(runs) == pytest.approx(max(1.2 * 1000, 3.0 * 500))
     assert time_left_s(runs[:1]) == 0.0
     assert time_left_s([*runs, run("running", 0, 1500, None)]) is None  # nothing to go by
+    # the pace is that of the newest PACE_EPISODES episodes of the log, not of the whole run
+    log = tmp_path / "episodes.csv"
+    walls = [0.5 * e for e in range(150)] + [150 * 0.5 + 2.0 * k for k in range(1, 151)]
+    log.write_text("episode,wall_s\n" + "".join(f"{e},{w}\n" for e, w in enumerate(walls)))
+    assert _pace_s(last_logged_rows(log, PACE_EPISODES + 1)) == pytest.approx(2.0)
     assert [duration_text(x) for x in (None, 40.4, 720, 11_100)] == ["-", "40 s", "12 min",
                                                                     "3 h 05 min"]  # fmt: skip
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import json
 import re
+from collections import deque
 from pathlib import Path
 
 __all__ = [
@@ -19,6 +20,7 @@ __all__ = [
     "duration_text",
     "folder_status",
     "last_logged_row",
+    "last_logged_rows",
     "run_rows",
     "status_markdown",
     "time_left_s",
@@ -32,16 +34,34 @@ class StatusError(ValueError):
     """The folder holds no training run (the message says which folder)."""
 
 
+def last_logged_rows(log: Path, n: int) -> list[dict]:
+    """The last ``n`` episode rows of a run log (``episodes.csv``), oldest first; [] without
+    one."""
+    if not log.is_file():
+        return []
+    with log.open(newline="") as f:
+        return list(deque((r for r in csv.DictReader(f) if r.get("episode", "").strip().isdigit()),
+                          maxlen=n))  # fmt: skip
+
+
 def last_logged_row(log: Path) -> dict | None:
     """The last episode row of a run log (``episodes.csv``), or None without one."""
-    if not log.is_file():
-        return None
-    with log.open(newline="") as f:
-        last = None
-        for row in csv.DictReader(f):
-            if row.get("episode", "").strip().isdigit():
-                last = row
-    return last
+    rows = last_logged_rows(log, 1)
+    return rows[-1] if rows else None
+
+
+#: episodes of the recent pace that :func:`time_left_s` goes by
+PACE_EPISODES = 100
+
+
+def _pace_s(rows: list[dict]) -> float | None:
+    """Seconds of training per episode over ``rows`` (the newest logged ones): from the first
+    row's end to the last's, or from the start where there is one row."""
+    walls = [(int(r["episode"]), _float(r.get("wall_s"))) for r in rows]
+    walls = [(e, w) for e, w in walls if w is not None]
+    if len(walls) >= 2 and walls[-1][0] > walls[0][0]:
+        return (walls[-1][1] - walls[0][1]) / (walls[-1][0] - walls[0][0])
+    return walls[-1][1] / (walls[-1][0] + 1) if walls else None
 
 
 def _float(x) -> float | None:
@@ -54,8 +74,8 @@ def _float(x) -> float | None:
 def run_rows(folder: Path) -> list[dict]:
     """One dict per run under ``folder``: ``name``, ``seed``, ``status``, ``episodes_done``,
     ``episodes`` (the run's budget), ``updates``, ``success100`` (last 100 episodes' success
-    share), ``wall_s`` (training time so far, all sittings), ``path``; sorted by name, then
-    seed."""
+    share), ``wall_s`` (training time so far, all sittings), ``pace_s`` (training seconds per
+    episode over the last :data:`PACE_EPISODES` logged), ``path``; sorted by name, then seed."""
     folder = Path(folder)
     rows = []
     for info_file in sorted(folder.rglob("run.json")):
@@ -66,7 +86,8 @@ def run_rows(folder: Path) -> list[dict]:
             info = json.loads(info_file.read_text())
         except ValueError:
             info = {}
-        last = last_logged_row(info_file.parent / "episodes.csv")
+        recent = last_logged_rows(info_file.parent / "episodes.csv", PACE_EPISODES + 1)
+        last = recent[-1] if recent else None
         done = int(last["episode"]) + 1 if last else int(info.get("episodes_done") or 0)
         updates = _float(last.get("updates")) if last else _float(info.get("updates"))
         success = _float(last.get("success100")) if last else _float(info.get("success100"))
@@ -85,6 +106,7 @@ def run_rows(folder: Path) -> list[dict]:
                 "updates": None if updates is None else int(updates),
                 "success100": success,
                 "wall_s": wall,
+                "pace_s": _pace_s(recent),
                 "path": str(info_file.parent),
             }
         )
@@ -127,17 +149,17 @@ def folder_status(folder: Path) -> list[dict]:
 
 def time_left_s(runs: list[dict]) -> float | None:
     """A rough estimate of the training time left, s: 0 when every run is done, else the most
-    over the unfinished runs of ``wall_s * (episodes - done) / done`` (each at its own mean
-    time per episode so far; the seeds of one group train together, so the slowest decides).
-    None while an unfinished run has no episode or no budget to go by."""
+    over the unfinished runs of ``pace_s * (episodes - done)``, each at its own recent pace (the
+    seeds of one group train together, so the slowest decides; episodes grow longer as a
+    policy learns to survive, so this tends to be low early on). None while an unfinished run
+    has no pace or no budget to go by."""
     left = 0.0
     for r in runs:
         if r["status"] == "done":
             continue
-        done, budget, wall = r["episodes_done"], r["episodes"], r["wall_s"]
-        if not done or budget is None or wall is None:
+        if r["pace_s"] is None or r["episodes"] is None:
             return None
-        left = max(left, wall * max(0, int(budget) - done) / done)
+        left = max(left, r["pace_s"] * max(0, int(r["episodes"]) - r["episodes_done"]))
     return left
 
 
