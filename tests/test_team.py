@@ -232,3 +232,18 @@ def test_rounds_4_and_5_are_the_one_defender_team_runs(tmp_path):
         same = (runs / "seed_1" / round_name / "policy.pt").read_bytes()
         for team in ("team_curriculum", "team_bare"):
             assert (tmp_path / team / "seed_1" / name / "policy.pt").read_bytes() == same
+    # kept without these copies (results/runs/team6), --no-train copies them in again
+    kept = tmp_path / "kept"
+    shutil.copytree(tmp_path / "team_curriculum", kept)
+    for name in pairs:
+        shutil.rmtree(kept / "seed_1" / name)
+    shutil.rmtree(kept / "evals")
+    got = team_experiment(runs, kept, counts=(1,), kinds=("shared",), eval_episodes=2,
+                          skip_training=True, progress=False)  # fmt: skip
+    assert got["not_trained"] == []
+    assert [r["id"] for r in got["rows"]] == [
+        "shared1_vs_stage3_attacker", "shared1_vs_retrained_attacker"
+    ]  # fmt: skip
+    for name, round_name in pairs.items():
+        same = (runs / "seed_1" / round_name / "policy.pt").read_bytes()
+        assert (kept / "seed_1" / name / "policy.pt").read_bytes() == same

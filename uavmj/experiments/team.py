@@ -374,11 +374,13 @@ def team_experiment(
     for s in seeds:  # the curriculum policies every run and row starts from
         check_finished(found[s], ("stage2_defender", "stage3_transfer_attacker"))
     config = base_config(runs, found[seeds[0]], overrides)
+    # copying in a finished round is not training: --no-train takes them too, so that a fresh
+    # clone's kept team runs (kept without these copies) evaluate to the whole table
+    adopted = adopt_rounds(runs, out, seeds, [r.name for r in team_runs(counts, kinds)])
+    if adopted and progress:
+        print(f"team: from the curriculum's rounds 4-5: {', '.join(adopted)}", flush=True)
     if not skip_training:
         specs = run_specs(runs, out, seeds, config, counts, kinds, progress=progress, **options)
-        adopted = adopt_rounds(runs, out, seeds, [spec.name for spec in specs])
-        if adopted and progress:
-            print(f"team: from the curriculum's rounds 4-5: {', '.join(adopted)}", flush=True)
         done = train_runs(specs, train_fn)
         if len(done) < len(specs):
             return {"rows": [], "stopped": True}
