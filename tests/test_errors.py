@@ -314,3 +314,26 @@ def test_curriculum_help_lists_the_run_names():
     from uavmj.cli.curriculum import RUN_NAMES_HELP
 
     assert RUN_NAMES_HELP == ALL_RUN_NAMES
+
+
+def test_every_progress_bar_is_switched_off_by_both_spellings():
+    """``--quiet`` and ``--no-progress`` mean the same on every command that shows a bar."""
+    import contextlib
+    import io
+
+    from uavmj.cli import COMMANDS, build_parser
+
+    parser = build_parser()
+    with_bar = []
+    for name in COMMANDS:
+        with contextlib.redirect_stdout(io.StringIO()) as out, contextlib.suppress(SystemExit):
+            parser.parse_args([name, "--help"])
+        text = out.getvalue()
+        if "--quiet" in text or "--no-progress" in text:
+            with_bar.append(name)
+            assert "--quiet" in text and "--no-progress" in text, name
+    assert {"train", "curriculum", "eval", "render", "team", "reproduce"} <= set(with_bar)
+    for flag in ("--quiet", "--no-progress"):
+        assert parser.parse_args(["curriculum", "--out", "x", flag]).no_progress
+        assert parser.parse_args(["eval", flag]).quiet
+    assert not parser.parse_args(["curriculum", "--out", "x"]).no_progress

@@ -65,7 +65,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", help="write the matrices here")
     p.add_argument("--md", help="write markdown tables here")
     p.add_argument("--png", help="write the matrix figure here (one per model: suffixed)")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument(
+        "--quiet", "--no-progress", dest="quiet", action="store_true", help="no progress bar"
+    )
 
 
 def run(args: argparse.Namespace) -> int:

@@ -63,7 +63,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--chunks", type=positive_int, help="number of Ray tasks (default: 4 per CPU)")
     p.add_argument("--json", help="write the result JSON here (atomically)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--quiet", "--no-progress", dest="quiet", action="store_true", help="no progress bar"
+    )
 
 
 def check_defender(stage: str, defender, flag: str = "--defender") -> None:

@@ -139,7 +139,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     o.add_argument(
         "--antialias", type=int, default=0, metavar="N", help="MSAA samples (0 fastest, 4 smooth)"
     )
-    o.add_argument("--quiet", action="store_true", help="no progress bar")
+    o.add_argument(
+        "--quiet", "--no-progress", dest="quiet", action="store_true", help="no progress bar"
+    )
 
 
 def _config(args):

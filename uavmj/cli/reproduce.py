@@ -82,7 +82,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "uavmj curriculum --procs does (default: one per CPU, at most one per seed; 1: all in "
         "this process); a resume keeps the grouping it was begun with (RUNS/groups.json)",
     )
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument(
+        "--quiet", "--no-progress", dest="quiet", action="store_true", help="no progress bar"
+    )
 
 
 def run(args: argparse.Namespace) -> int:

@@ -50,7 +50,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="NAMES",
         help="comma-separated subset of the rows " + ", ".join(ROBUST_ROWS) + " (default all)",
     )
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument(
+        "--quiet", "--no-progress", dest="quiet", action="store_true", help="no progress bar"
+    )
 
 
 def _subset(flag: str, text: str, allowed) -> tuple[str, ...]:

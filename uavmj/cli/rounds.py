@@ -38,7 +38,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--out", type=Path, default=Path("results/rounds"))
     p.add_argument("--episodes", type=positive_int, default=2000, help="episodes per cell, seed")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument(
+        "--quiet", "--no-progress", dest="quiet", action="store_true", help="no progress bar"
+    )
 
 
 def run(args: argparse.Namespace) -> int:

@@ -36,7 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=[],
         help="override one key, e.g. --set obstacles.min_gap_km=1 (repeatable)",
     )
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--no-progress", "--quiet", dest="no_progress", action="store_true", help="no progress bar"
+    )
 
 
 def write_scenarios(config, n: int, seed: int, out: Path, progress: bool = True) -> Path:

@@ -74,7 +74,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="N",
         help="groups of seeds, one process each (default: one per CPU)",
     )
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument(
+        "--quiet", "--no-progress", dest="quiet", action="store_true", help="no progress bar"
+    )
 
 
 def _list(text: str, flag: str, allowed) -> list:

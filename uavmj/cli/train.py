@@ -111,7 +111,9 @@ def add_common_arguments(parser: argparse.ArgumentParser, *, resume: bool = True
     r.add_argument(
         "--threads", type=positive_int, default=1, help="torch threads (default 1: fastest)"
     )
-    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.add_argument(
+        "--no-progress", "--quiet", dest="no_progress", action="store_true", help="no progress bar"
+    )
     r.add_argument("--tensorboard", action="store_true", help="also write OUT/tb (if installed)")
     e = parser.add_argument_group("noise-free evaluation during training")
     e.add_argument(
