@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from uavmj.cli.errors import UsageError, check_out_file, positive_int
+from uavmj.cli.errors import UsageError, add_quiet, check_out_file, positive_int
 from uavmj.experiments.crossplay import crossplay, markdown_table
 from uavmj.experiments.plots import plot_crossplay
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
@@ -65,9 +65,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", help="write the matrices here")
     p.add_argument("--md", help="write markdown tables here")
     p.add_argument("--png", help="write the matrix figure here (one per model: suffixed)")
-    p.add_argument(
-        "--quiet", "--no-progress", dest="quiet", action="store_true", help="no progress bar"
-    )
+    add_quiet(p)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -27,6 +27,7 @@ __all__ = [
     "exit_status",
     "positive_int",
     "nonnegative_int",
+    "add_quiet",
 ]
 
 BAD_INPUT = 2
@@ -118,6 +119,14 @@ def _int_at_least(minimum: int, text: str) -> int:
     if value < minimum:
         raise argparse.ArgumentTypeError(f"{value} must be at least {minimum}")
     return value
+
+
+def add_quiet(parser, dest: str = "quiet") -> None:
+    """The progress-bar switch of every command: ``--quiet``, also spelt ``--no-progress``
+    (``parser`` an argparse parser or argument group; ``args.<dest>`` is True when given)."""
+    parser.add_argument(
+        "--quiet", "--no-progress", dest=dest, action="store_true", help="no progress bar"
+    )
 
 
 def positive_int(text: str) -> int:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 
-from uavmj.cli.errors import UsageError, check_out_file, positive_int
+from uavmj.cli.errors import UsageError, add_quiet, check_out_file, positive_int
 from uavmj.experiments.evaluation import evaluate
 from uavmj.sim.atomic import atomic_write_json
 from uavmj.sim.config import load_config
@@ -63,9 +63,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--chunks", type=positive_int, help="number of Ray tasks (default: 4 per CPU)")
     p.add_argument("--json", help="write the result JSON here (atomically)")
-    p.add_argument(
-        "--quiet", "--no-progress", dest="quiet", action="store_true", help="no progress bar"
-    )
+    add_quiet(p)
 
 
 def check_defender(stage: str, defender, flag: str = "--defender") -> None:

@@ -25,7 +25,7 @@ import numpy as np
 from tqdm import tqdm
 
 from uavmj import cli
-from uavmj.cli.errors import UsageError, check_out_file, positive_int
+from uavmj.cli.errors import UsageError, add_quiet, check_out_file, positive_int
 from uavmj.experiments.episodes import make_env, play_episode, render_record
 from uavmj.render.renderer import RenderOptions, parse_camera, parse_frame_size
 from uavmj.render.video import VideoWriter, video_format, write_still
@@ -139,9 +139,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     o.add_argument(
         "--antialias", type=int, default=0, metavar="N", help="MSAA samples (0 fastest, 4 smooth)"
     )
-    o.add_argument(
-        "--quiet", "--no-progress", dest="quiet", action="store_true", help="no progress bar"
-    )
+    add_quiet(o)
 
 
 def _config(args):

@@ -20,7 +20,7 @@ import json
 from pathlib import Path
 
 from uavmj.cli.curriculum import curriculum_groups
-from uavmj.cli.errors import UsageError, check_out_dir, positive_int
+from uavmj.cli.errors import UsageError, add_quiet, check_out_dir, positive_int
 from uavmj.cli.train import report, seed_range
 from uavmj.experiments.groups import GroupRunner
 from uavmj.experiments.reproduce import DEFAULT_SEEDS, representative_seed, reproduce, ship
@@ -82,9 +82,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "uavmj curriculum --procs does (default: one per CPU, at most one per seed; 1: all in "
         "this process); a resume keeps the grouping it was begun with (RUNS/groups.json)",
     )
-    p.add_argument(
-        "--quiet", "--no-progress", dest="quiet", action="store_true", help="no progress bar"
-    )
+    add_quiet(p)
 
 
 def run(args: argparse.Namespace) -> int:

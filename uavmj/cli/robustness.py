@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from uavmj.cli.errors import UsageError, check_out_dir, positive_int
+from uavmj.cli.errors import UsageError, add_quiet, check_out_dir, positive_int
 from uavmj.experiments.robustness import CONDITIONS, ROBUST_ROWS, robustness, sim_to_sim
 
 __all__ = ["add_arguments", "run"]
@@ -50,9 +50,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="NAMES",
         help="comma-separated subset of the rows " + ", ".join(ROBUST_ROWS) + " (default all)",
     )
-    p.add_argument(
-        "--quiet", "--no-progress", dest="quiet", action="store_true", help="no progress bar"
-    )
+    add_quiet(p)
 
 
 def _subset(flag: str, text: str, allowed) -> tuple[str, ...]:

@@ -15,7 +15,7 @@ import argparse
 from pathlib import Path
 
 from uavmj.agents.curriculum import MAX_ROUNDS
-from uavmj.cli.errors import check_out_dir, int_in_range, positive_int
+from uavmj.cli.errors import add_quiet, check_out_dir, int_in_range, positive_int
 from uavmj.experiments.rounds import round_matrix
 
 __all__ = ["add_arguments", "run"]
@@ -38,9 +38,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--out", type=Path, default=Path("results/rounds"))
     p.add_argument("--episodes", type=positive_int, default=2000, help="episodes per cell, seed")
-    p.add_argument(
-        "--quiet", "--no-progress", dest="quiet", action="store_true", help="no progress bar"
-    )
+    add_quiet(p)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from uavmj.cli.errors import UsageError, check_out_file
+from uavmj.cli.errors import UsageError, add_quiet, check_out_file
 from uavmj.sim.atomic import atomic_write
 from uavmj.sim.config import load_config
 from uavmj.sim.scenarios import sample_scenario, validate_scenario
@@ -36,9 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=[],
         help="override one key, e.g. --set obstacles.min_gap_km=1 (repeatable)",
     )
-    parser.add_argument(
-        "--no-progress", "--quiet", dest="no_progress", action="store_true", help="no progress bar"
-    )
+    add_quiet(parser, dest="no_progress")
 
 
 def write_scenarios(config, n: int, seed: int, out: Path, progress: bool = True) -> Path:

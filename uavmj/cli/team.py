@@ -19,7 +19,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from uavmj.cli.errors import UsageError, check_out_dir, positive_int
+from uavmj.cli.errors import UsageError, add_quiet, check_out_dir, positive_int
 from uavmj.cli.train import seed_range
 from uavmj.experiments.groups import GroupRunner, plan_groups
 from uavmj.experiments.protocol import seed_dirs
@@ -74,9 +74,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="N",
         help="groups of seeds, one process each (default: one per CPU)",
     )
-    p.add_argument(
-        "--quiet", "--no-progress", dest="quiet", action="store_true", help="no progress bar"
-    )
+    add_quiet(p)
 
 
 def _list(text: str, flag: str, allowed) -> list:

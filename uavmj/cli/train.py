@@ -31,6 +31,7 @@ from uavmj.agents.presets import PRESETS, build_config
 from uavmj.agents.training import RunResult, RunSpec, train
 from uavmj.cli.errors import (
     UsageError,
+    add_quiet,
     check_out_dir,
     exit_status,
     nonnegative_int,
@@ -111,9 +112,7 @@ def add_common_arguments(parser: argparse.ArgumentParser, *, resume: bool = True
     r.add_argument(
         "--threads", type=positive_int, default=1, help="torch threads (default 1: fastest)"
     )
-    r.add_argument(
-        "--no-progress", "--quiet", dest="no_progress", action="store_true", help="no progress bar"
-    )
+    add_quiet(r, dest="no_progress")
     r.add_argument("--tensorboard", action="store_true", help="also write OUT/tb (if installed)")
     e = parser.add_argument_group("noise-free evaluation during training")
     e.add_argument(
