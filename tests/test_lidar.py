@@ -9,13 +9,18 @@ import numpy as np
 import pytest
 
 from uavmj.sim.config import Config, replace
+from uavmj.sim.geometry import wrap_heading
 from uavmj.sim.lidar import (
+    TWO_PI,
     mark_optimal,
+    max_last,
     measured_distances,
     measured_fractions,
+    mod_two_pi,
     optimal_ray,
     ray_fractions,
     stream_key,
+    wrap_angle,
 )
 from uavmj.sim.physics import make_physics
 from uavmj.sim.scenarios import sample_obstacles
@@ -225,6 +230,43 @@ def test_target_zone_is_never_hit(uav, pos, heading, wall_km):
     # ... and sees the wall behind it.
     assert physics.ray_distances(uav)[3] == pytest.approx(wall_km, abs=1e-6)
     assert physics.rays(uav)[3] == pytest.approx(wall_km / CFG.uav(uav).lidar_range_km, abs=1e-7)
+
+
+def _neighbours(x: float, n: int = 40) -> list[float]:
+    """``x`` and the ``n`` floats on each side of it."""
+    out, up, down = [x], x, x
+    for _ in range(n):
+        up, down = np.nextafter(up, np.inf), np.nextafter(down, -np.inf)
+        out += [up, down]
+    return out
+
+
+def test_fast_modulo_is_numpy_mod_bit_for_bit():
+    """The fast path of mod_two_pi (and so wrap_angle and wrap_heading) against np.mod itself,
+    on random angles over and beyond its range and on the floats next to every period."""
+    rng = np.random.default_rng(7)
+    edges = [k * TWO_PI for k in range(-2, 5)] + [0.0, -0.0, np.pi, -np.pi, 3 * np.pi]
+    cases = [
+        rng.uniform(-TWO_PI, 3 * TWO_PI, 100_000),  # the fast path
+        np.array([v for e in edges for v in _neighbours(e)]),  # at the edges of its pieces
+        rng.uniform(-60.0, 60.0, 10_000),  # beyond it: np.mod
+        np.array([np.nan, np.inf, 1.0] * 30),
+        np.array([-0.0] * 100),
+    ]
+    for a in cases:
+        with np.errstate(invalid="ignore"):  # np.mod of inf
+            want = np.mod(a, TWO_PI)
+            got = mod_two_pi(a)
+            wrapped = (a + np.pi) % TWO_PI - np.pi  # the rule as written before
+            got_wrapped = wrap_angle(a)
+            heading = wrap_heading(a)
+        assert np.array_equal(got.view(np.int64), want.view(np.int64))
+        assert np.array_equal(got_wrapped.view(np.int64), wrapped.view(np.int64))
+        assert np.array_equal(heading, np.where(want >= TWO_PI, 0.0, want), equal_nan=True)
+    assert mod_two_pi(-0.1) == np.mod(-0.1, TWO_PI)  # scalars too
+    f = rng.random((50, 4, 7))
+    f[3, 2, 5] = np.nan
+    assert np.array_equal(max_last(f), f.max(axis=-1), equal_nan=True)
 
 
 def test_ray_fractions():

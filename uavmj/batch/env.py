@@ -291,16 +291,27 @@ class BatchEnv:
         self._reach_u = np.array(
             [self._limits[u].lidar_range + margin for u in self.active_uavs]
         )  # (U,)
-
-        nr = len(self.active_uavs) * n_rays
-        self._pnt = np.zeros((self.n_worlds, nr, 3))
-        self._pnt[:, :, 2] = h
-        if lift is not None:  # the attacker's rays, first, fly in the hulls' plane
-            self._pnt[:, :n_rays, 2] = h + lift
-        self._vec = np.zeros((self.n_worlds, nr, 3))
-        self._exclude = np.repeat(
-            np.array([self._body[u] for u in self.active_uavs], dtype=np.int32), n_rays
+        self._rho = self._radii + margin
+        # the fan cull of _cull: (cos, sin) of the first and last ray offsets (convex fans only)
+        self._fan = None
+        if config.lidar.fov_deg < 180.0:
+            self._fan = (
+                (self._cos_off[0], self._sin_off[0]),
+                (self._cos_off[-1], self._sin_off[-1]),
+            )
+        self._hull_cols = np.array(
+            [self.active_uavs.index(d) for d, _, _ in self._hulls], dtype=int
         )
+        att_range = self._limits["attacker"].lidar_range if self._hulls else 0.0
+        self._hull_rho = np.array([r + margin for _, _, r in self._hulls])
+        self._hull_reach2 = (att_range + self._hull_rho) ** 2
+
+        # per UAV column: the height of its rays (the attacker's, first, fly in the hulls'
+        # plane when they are lifted) and the body they exclude
+        self._ray_z = np.full(len(self.active_uavs), h)
+        if lift is not None:
+            self._ray_z[0] = h + lift
+        self._body_u = np.array([self._body[u] for u in self.active_uavs], dtype=np.int32)
 
         if self.model_name == "dynamic":
             self._setup_dynamics(pack)
@@ -750,7 +761,9 @@ class BatchEnv:
         for i, a in self._qadr_cols:
             self._sense_qpos[:nb, a : a + 3] = self._q[:, i]
         poses = self._q
-        self._cull(poses)
+        yaw = np.ascontiguousarray(poses[:, :, 2:3])
+        c, s_ = np.cos(yaw), np.sin(yaw)  # (B, U, 1)
+        self._cull(poses, c[..., 0], s_[..., 0])
         if self.rays == "sensor":
             self._show(slice(None), hulls=True)
             if self._split:
@@ -759,22 +772,63 @@ class BatchEnv:
                 self._sense.forward(call_ids, stage=_STAGE_POS)
             sd = self._sensordata[:nb]
             return np.stack([sd[:, self._sensor_adr[u]] for u in self.active_uavs], axis=1)
+        return self._cast_rays(poses, c, s_)
+
+    def _cast_rays(self, poses: np.ndarray, c: np.ndarray, s_: np.ndarray) -> np.ndarray:
+        """``mj_ray`` for the ray backend: distances ``(B, U, n_rays)``, -1 for a miss.
+
+        Only the rays of UAVs with some geom in reach are cast (:meth:`_cull`); the others
+        would read a miss or a distance beyond the range, the same free fraction 1, so they
+        read -1. Worlds are grouped by how many of their UAVs cast (one ``mj_ray`` call per
+        group, the casting UAVs' rays first): every world's kinematics still run once, and a
+        world where no UAV casts is skipped.
+        ``c``, ``s_``: ``(B, U, 1)`` cosine and sine of the yaws.
+        """
+        nb, n_uav = poses.shape[:2]
         n_rays = len(self._offsets)
-        pnt, vec = self._pnt[:nb], self._vec[:nb]
         co, so = self._cos_off, self._sin_off
-        n_uav = poses.shape[1]
-        # every UAV's rays at once: (B, U, n_rays, 3) views of the ray buffers
-        pnt_u, vec_u = pnt.reshape(nb, n_uav, n_rays, 3), vec.reshape(nb, n_uav, n_rays, 3)
-        pnt_u[..., :2] = poses[:, :, None, :2]
-        # direction yaw + offset, by the angle-sum rule (2 trig calls a UAV, not 2 a ray)
-        yaw = np.ascontiguousarray(poses[:, :, 2:3])
-        c, s_ = np.cos(yaw), np.sin(yaw)
-        np.subtract(c * co, s_ * so, out=vec_u[..., 0])
-        np.add(s_ * co, c * so, out=vec_u[..., 1])
+        dist = np.full((nb, n_uav, n_rays), -1.0)
         self._show(slice(None), hulls=True)
-        with self._in_mujoco("rays"):
-            dist, _ = self._sense.ray(pnt, vec, bodyexclude=self._exclude, ids=call_ids)
-        return dist.reshape(nb, n_uav, n_rays)
+        need = self._casts  # (B, U)
+        count = need.sum(axis=1)
+        order = np.argsort(~need, axis=1, kind="stable")  # casting UAVs first, in column order
+        for k in range(1, n_uav + 1):
+            rows = np.flatnonzero(count == k)
+            if not len(rows):
+                continue
+            if k == n_uav:  # every UAV casts: no gather needed
+                cols = None
+                p, cc, ss = poses[rows], c[rows], s_[rows]
+                z, body = self._ray_z, self._body_u
+            else:
+                cols = order[rows, :k]  # (W, k)
+                p = poses[rows[:, None], cols]
+                cc, ss = c[rows[:, None], cols], s_[rows[:, None], cols]
+                z, body = self._ray_z[cols], self._body_u[cols]
+            w = len(rows)
+            pnt = np.empty((w, k, n_rays, 3))
+            # (x and y one at a time: numpy copies a broadcast pair of numbers slowly)
+            pnt[..., 0] = p[:, :, 0:1]
+            pnt[..., 1] = p[:, :, 1:2]
+            pnt[..., 2] = z[..., None]
+            vec = np.zeros((w, k, n_rays, 3))
+            # direction yaw + offset, by the angle-sum rule (2 trig calls a UAV, not 2 a ray)
+            np.subtract(cc * co, ss * so, out=vec[..., 0])
+            np.add(ss * co, cc * so, out=vec[..., 1])
+            exclude = np.broadcast_to(body[..., None], (w, k, n_rays)).reshape(w, k * n_rays)
+            with self._in_mujoco("rays"):
+                d, _ = self._sense.ray(
+                    pnt.reshape(w, k * n_rays, 3),
+                    vec.reshape(w, k * n_rays, 3),
+                    bodyexclude=exclude,
+                    ids=rows.astype(np.int32),
+                )
+            d = d.reshape(w, k, n_rays)
+            if cols is None:
+                dist[rows] = d
+            else:
+                dist[rows[:, None], cols] = d
+        return dist
 
     def _cast_split(self, nb: int, call_ids: np.ndarray | None) -> np.ndarray:
         """The rangefinders where several defenders fly: the attacker's readings from a pass
@@ -791,42 +845,79 @@ class BatchEnv:
         out.update({u: sd[:, self._sensor_adr[u]] for u in self.active_uavs[1:]})
         return np.stack([out[u] for u in self.active_uavs], axis=1)
 
-    def _cull(self, poses: np.ndarray) -> None:
+    def _cull(self, poses: np.ndarray, cos_yaw: np.ndarray, sin_yaw: np.ndarray) -> None:
         """Which geoms each active UAV's rays can reach within its lidar range, per world.
 
-        ``poses``: ``(B, U, 3)`` the active UAVs' (x, y, yaw), in :attr:`active_uavs` order.
+        ``poses``: ``(B, U, 3)`` the active UAVs' (x, y, yaw), in :attr:`active_uavs` order;
+        ``cos_yaw``, ``sin_yaw``: ``(B, U)`` of their yaws.
         Sets ``_d2`` and ``_near`` ``(U, B, n_obstacles)`` (squared distances to the obstacle
         centres, and which are in reach), ``_near_walls`` ``(U, B, 4)`` and ``_near_hulls``
         ``(B, n_hulls)`` (a hull in the attacker's reach, of a defender still flying);
         :meth:`_show` switches the geoms on for a call. (UAV-major, so that the union over
         UAVs is an element-wise or.)
+
+        In reach means within range of the UAV *and*, when the field of view is below 180
+        degrees, not wholly outside the fan between its first and last rays: a disc of radius
+        ``rho`` that lies beyond one of the fan's edge lines by more than ``rho`` meets no ray,
+        and a wall whose side lies farther than the fan reaches towards it neither (the
+        extent of the fan along a direction is 1 when the fan holds that direction, else the
+        larger of its edge rays'). The margin keeps every test conservative by far more than
+        rounding.
         """
         a = self.config.arena
+        margin = _CULL_MARGIN_KM
         by_uav = poses.transpose(1, 0, 2)  # (U, B, 3)
         x, y = by_uav[:, :, 0:1], by_uav[:, :, 1:2]
         dx = self._ox - x
         dy = self._oy - y
         d2 = dx * dx + dy * dy  # (U, B, n_obstacles)
         self._d2 = d2
-        self._near = d2 <= self._reach2_u[:, None, :]
-        reach = self._reach_u[:, None]
+        near = d2 <= self._reach2_u[:, None, :]
         x, y = x[:, :, 0], y[:, :, 0]
-        self._near_walls = np.stack(
-            [
-                x - a.x_min_km <= reach,
-                a.x_max_km - x <= reach,
-                y - a.y_min_km <= reach,
-                a.y_max_km - y <= reach,
-            ],
-            axis=2,
-        )
-        hulls = []
-        for u, _, r in self._hulls:  # a crashed defender's hull is gone (§12)
-            reach_h = self._limits["attacker"].lidar_range + r + _CULL_MARGIN_KM
-            d = poses[:, 0, :2] - poses[:, self.active_uavs.index(u), :2]
-            near_hull = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] <= reach_h * reach_h
-            hulls.append(near_hull & self._alive_c[u] if self._team else near_hull)
-        self._near_hulls = np.stack(hulls, axis=1) if hulls else None
+        gaps = (x - a.x_min_km, a.x_max_km - x, y - a.y_min_km, a.y_max_km - y)  # west .. north
+        reach = self._reach_u[:, None]  # (U, 1)
+        if self._fan is None:
+            walls = [g <= reach for g in gaps]
+        else:
+            c, s_ = cos_yaw.T, sin_yaw.T  # (U, B)
+            (c0, s0), (c1, s1) = self._fan
+            fx, fy = c * c0 - s_ * s0, s_ * c0 + c * s0  # the first ray's direction
+            lx, ly = c * c1 - s_ * s1, s_ * c1 + c * s1  # the last ray's
+            rho = self._rho[None, None, :]
+            # inward normals of the fan's edges: (-fy, fx) and (ly, -lx)
+            near &= fx[..., None] * dy - fy[..., None] * dx >= -rho
+            near &= ly[..., None] * dx - lx[..., None] * dy >= -rho
+            rng = self._range_u  # (U, 1)
+            walls = []
+            # towards -x, +x, -y, +y: (n_first . e, n_last . e, e . first, e . last)
+            for gap, (p0, p1, e0, e1) in zip(
+                gaps,
+                ((fy, -ly, -fx, -lx), (-fy, ly, fx, lx), (-fx, lx, -fy, -ly), (fx, -lx, fy, ly)),
+                strict=True,
+            ):
+                ext = np.where((p0 >= 0.0) & (p1 >= 0.0), 1.0, np.maximum(e0, e1))
+                walls.append((gap <= rng * ext + margin) | (gap <= margin))
+        self._near = near
+        self._near_walls = np.stack(walls, axis=2)
+        self._near_hulls = None
+        if self._hulls:  # a crashed defender's hull is gone (§12)
+            d = poses[:, self._hull_cols, :2] - poses[:, :1, :2]  # (B, H, 2) from the attacker
+            hx, hy = d[..., 0], d[..., 1]
+            near_hull = hx * hx + hy * hy <= self._hull_reach2
+            if self._fan is not None:
+                rho_h = self._hull_rho
+                near_hull &= fx[0][:, None] * hy - fy[0][:, None] * hx >= -rho_h
+                near_hull &= ly[0][:, None] * hx - lx[0][:, None] * hy >= -rho_h
+            if self._team:
+                near_hull &= np.stack([self._alive_c[u] for u, _, _ in self._hulls], axis=1)
+            self._near_hulls = near_hull
+        if self.rays == "ray":  # which UAVs have anything in reach at all (B, U)
+            casts = _any_last(near)
+            for w in walls:
+                casts |= w
+            if self._near_hulls is not None:
+                casts[0] |= _any_last(self._near_hulls)
+            self._casts = casts.T
 
     def _show(self, cols: slice | np.ndarray, hulls: bool) -> None:
         """Switch on, per world, the geoms in reach of the UAVs ``cols`` (columns of
@@ -1012,7 +1103,7 @@ class BatchEnv:
         self._steps_c += 1
         self._refresh()
         # broadphase of the obstacle test: the rows with a centre within radius + margin
-        maybe = np.any(self._d2 <= self._hit2, axis=2)  # (U, B)
+        maybe = _any_last(self._d2 <= self._hit2)  # (U, B)
         maybe_hit = {u: maybe[i] for i, u in enumerate(uavs)}
         alive = self._alive_c  # the defenders flying before this step
         ev = rules.events(
@@ -1128,6 +1219,17 @@ def fly_policies(
         nb = len(rows[0])
         for i, u in enumerate(uavs):
             out[u] = a[i * nb : (i + 1) * nb]
+    return out
+
+
+def _any_last(a: np.ndarray) -> np.ndarray:
+    """``np.any(a, axis=-1)`` for a short last axis, column by column (numpy's reduction over
+    a short contiguous axis is an order of magnitude slower)."""
+    if a.shape[-1] == 0:  # a layout without obstacles
+        return np.zeros(a.shape[:-1], dtype=bool)
+    out = a[..., 0].copy()
+    for i in range(1, a.shape[-1]):
+        out |= a[..., i]
     return out
 
 

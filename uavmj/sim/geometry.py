@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from uavmj.sim.config import ArenaConfig
-from uavmj.sim.lidar import TWO_PI
+from uavmj.sim.lidar import TWO_PI, mod_two_pi
 
 __all__ = ["distance", "hit_obstacle", "out_of_bounds", "wrap_heading"]
 
@@ -62,5 +62,5 @@ def wrap_heading(heading_rad: np.ndarray | float) -> np.ndarray:
 
     ``np.mod`` of a tiny negative angle rounds up to exactly 2 pi, which is mapped to 0.
     """
-    w = np.mod(heading_rad, TWO_PI)
+    w = mod_two_pi(heading_rad)
     return np.where(w >= TWO_PI, 0.0, w)

@@ -25,9 +25,41 @@ TIE_TOLERANCE = 1e-9
 OPTIMAL_MARK = 2.0
 
 
+def mod_two_pi(angle: np.ndarray | float) -> np.ndarray:
+    """``np.mod(angle, TWO_PI)``, bit for bit, and faster on arrays.
+
+    Float ``np.mod`` costs a division per element. For ``a`` in ``[-2 pi, 6 pi)`` (every
+    angle the rules wrap) it equals ``a - k * TWO_PI`` with ``k`` the number of periods below
+    ``a`` (-1, 0, 1 or 2): ``fmod`` is exact, and so is each of these subtractions (Sterbenz's
+    lemma), while for ``k = -1`` ``np.mod`` rounds ``a + TWO_PI`` just as this does. Arrays with
+    any element outside that range (or not finite) take ``np.mod`` itself.
+    """
+    a = np.asarray(angle, dtype=float)
+    if a.size < 64 or not (a.min() >= -TWO_PI and a.max() < 3.0 * TWO_PI):
+        return np.mod(a, TWO_PI)
+    k = (a >= TWO_PI).astype(float)
+    k += a >= 2.0 * TWO_PI
+    k -= a < 0.0
+    out = a - k * TWO_PI
+    out += 0.0  # -0 to +0, as np.mod gives for every exact multiple of the period
+    return out
+
+
 def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
     """Wrap radians into [-pi, pi)."""
-    return (np.asarray(angle) + np.pi) % TWO_PI - np.pi
+    return mod_two_pi(np.asarray(angle) + np.pi) - np.pi
+
+
+def max_last(a: np.ndarray) -> np.ndarray:
+    """``a.max(axis=-1)`` for a short last axis, as an element-wise maximum over its columns
+    (exact: the maximum involves no rounding; numpy's reduction over a short contiguous axis
+    is an order of magnitude slower)."""
+    if a.shape[-1] == 0:
+        return a.max(axis=-1)  # numpy's own error
+    out = a[..., 0].copy()
+    for i in range(1, a.shape[-1]):
+        np.maximum(out, a[..., i], out=out)
+    return out
 
 
 def ray_fractions(distances_km: np.ndarray, range_km: float | np.ndarray) -> np.ndarray:
@@ -69,7 +101,7 @@ def optimal_ray(
     los = np.arctan2(rel[..., 1], rel[..., 0])
     ray_dir = np.asarray(heading_rad, dtype=float)[..., None] + np.asarray(offsets_rad)
     off_los = np.abs(wrap_angle(ray_dir - los[..., None]))
-    best = fractions.max(axis=-1, keepdims=True)
+    best = max_last(fractions)[..., None]
     tied = fractions >= best - TIE_TOLERANCE
     return np.argmin(np.where(tied, off_los, np.inf), axis=-1)
 
