@@ -26,8 +26,10 @@ How the work is split:
   are mocap bodies: a world's layout is its ``mocap_pos`` row), once per control step for the
   active worlds, in C on the thread pool: ``rays="ray"`` casts ``mj_ray`` from the UAV poses
   (kinematics only), ``rays="sensor"`` evaluates the world's rangefinder sensors (bit-identical to
-  the single env, slower). Geoms beyond every UAV's lidar range are switched off per world first
-  (a broadphase that changes no reading below the range, hence no free fraction).
+  the single env, slower). Geoms that no UAV's rays can reach within its lidar range (too far,
+  or wholly outside its ray fan) are switched off per world first, and with ``rays="ray"`` a UAV
+  with nothing in reach casts no rays (a broadphase that changes no reading below the range,
+  hence no free fraction; :meth:`BatchEnv._cull`).
 """
 
 from __future__ import annotations
