@@ -118,9 +118,14 @@ def format_report(results: dict) -> str:
         line += "".join(f" {by[(task, model, c)]['ratio_to_first']:7.2f}" for c in counts[1:])
         lines.append(line)
     if 3 in counts and counts[0] == 1:
-        worst = min(r["ratio_to_first"] for r in results["rows"] if r["defenders"] == 3)
-        verdict = "met" if worst >= TARGET_RATIO else "NOT met"
-        lines.append(f"3 defenders vs 1: worst ratio {worst:.2f}, target {TARGET_RATIO}: {verdict}")
+        for model in dict.fromkeys(r["model"] for r in results["rows"]):
+            three = [r for r in results["rows"] if r["defenders"] == 3 and r["model"] == model]
+            worst = min(r["ratio_to_first"] for r in three)
+            verdict = "met" if worst >= TARGET_RATIO else "NOT met"
+            lines.append(
+                f"3 defenders vs 1, {model}: worst ratio {worst:.3f} over "
+                f"{', '.join(r['task'] for r in three)}, target {TARGET_RATIO}: {verdict}"
+            )
     return "\n".join(lines)
 
 
