@@ -13,12 +13,12 @@ from uavmj.sim.geometry import wrap_heading
 from uavmj.sim.lidar import (
     TWO_PI,
     mark_optimal,
-    max_last,
     measured_distances,
     measured_fractions,
     mod_two_pi,
     optimal_ray,
     ray_fractions,
+    reduce_last,
     stream_key,
     wrap_angle,
 )
@@ -266,7 +266,11 @@ def test_fast_modulo_is_numpy_mod_bit_for_bit():
     assert mod_two_pi(-0.1) == np.mod(-0.1, TWO_PI)  # scalars too
     f = rng.random((50, 4, 7))
     f[3, 2, 5] = np.nan
-    assert np.array_equal(max_last(f), f.max(axis=-1), equal_nan=True)
+    assert np.array_equal(reduce_last(np.maximum, f), f.max(axis=-1), equal_nan=True)
+    b = f > 0.8
+    assert np.array_equal(reduce_last(np.logical_or, b), b.any(axis=-1))
+    assert reduce_last(np.logical_or, b[..., :0]).shape == (50, 4)  # no obstacles: all False
+    assert not reduce_last(np.logical_or, b[..., :0]).any()
 
 
 def test_ray_fractions():

@@ -47,6 +47,7 @@ import numpy as np
 from uavmj.batch.models import HULL_LIFT_KM, packed_dynamics_model, sensing_model
 from uavmj.sim import names
 from uavmj.sim.config import Config, replace
+from uavmj.sim.lidar import reduce_last
 from uavmj.sim.models import kinematic_step
 from uavmj.sim.outcomes import CODE, RUNNING
 from uavmj.sim.scenarios import (
@@ -285,7 +286,6 @@ class BatchEnv:
         self._split = self._team and bool(self._hulls) and rays == "sensor"
         self._hull_geoms = np.array([g for _, g, _ in self._hulls], dtype=int)
         margin = _CULL_MARGIN_KM
-        self._hit2 = (self._radii + margin) ** 2
         self._reach2 = {
             u: (self._limits[u].lidar_range + self._radii + margin) ** 2 for u in self.active_uavs
         }
@@ -293,7 +293,8 @@ class BatchEnv:
         self._reach_u = np.array(
             [self._limits[u].lidar_range + margin for u in self.active_uavs]
         )  # (U,)
-        self._rho = self._radii + margin
+        self._rho = self._radii + margin  # obstacle radii with the margin
+        self._hit2 = self._rho**2
         # the fan cull of _cull: (cos, sin) of the first and last ray offsets (convex fans only)
         self._fan = None
         if config.lidar.fov_deg < 180.0:
@@ -914,11 +915,11 @@ class BatchEnv:
                 near_hull &= np.stack([self._alive_c[u] for u, _, _ in self._hulls], axis=1)
             self._near_hulls = near_hull
         if self.rays == "ray":  # which UAVs have anything in reach at all (B, U)
-            casts = _any_last(near)
+            casts = reduce_last(np.logical_or, near)
             for w in walls:
                 casts |= w
             if self._near_hulls is not None:
-                casts[0] |= _any_last(self._near_hulls)
+                casts[0] |= reduce_last(np.logical_or, self._near_hulls)
             self._casts = casts.T
 
     def _show(self, cols: slice | np.ndarray, hulls: bool) -> None:
@@ -1105,7 +1106,7 @@ class BatchEnv:
         self._steps_c += 1
         self._refresh()
         # broadphase of the obstacle test: the rows with a centre within radius + margin
-        maybe = _any_last(self._d2 <= self._hit2)  # (U, B)
+        maybe = reduce_last(np.logical_or, self._d2 <= self._hit2)  # (U, B)
         maybe_hit = {u: maybe[i] for i, u in enumerate(uavs)}
         alive = self._alive_c  # the defenders flying before this step
         ev = rules.events(
@@ -1221,17 +1222,6 @@ def fly_policies(
         nb = len(rows[0])
         for i, u in enumerate(uavs):
             out[u] = a[i * nb : (i + 1) * nb]
-    return out
-
-
-def _any_last(a: np.ndarray) -> np.ndarray:
-    """``np.any(a, axis=-1)`` for a short last axis, column by column (numpy's reduction over
-    a short contiguous axis is an order of magnitude slower)."""
-    if a.shape[-1] == 0:  # a layout without obstacles
-        return np.zeros(a.shape[:-1], dtype=bool)
-    out = a[..., 0].copy()
-    for i in range(1, a.shape[-1]):
-        out |= a[..., i]
     return out
 
 

@@ -50,15 +50,15 @@ def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
     return mod_two_pi(np.asarray(angle) + np.pi) - np.pi
 
 
-def max_last(a: np.ndarray) -> np.ndarray:
-    """``a.max(axis=-1)`` for a short last axis, as an element-wise maximum over its columns
-    (exact: the maximum involves no rounding; numpy's reduction over a short contiguous axis
-    is an order of magnitude slower)."""
+def reduce_last(op: np.ufunc, a: np.ndarray) -> np.ndarray:
+    """``op.reduce(a, axis=-1)`` for a short last axis, column by column: ``np.maximum`` for the
+    maximum, ``np.logical_or`` for ``any`` (exact either way: neither rounds; numpy's
+    reduction over a short contiguous axis is an order of magnitude slower)."""
     if a.shape[-1] == 0:
-        return a.max(axis=-1)  # numpy's own error
+        return op.reduce(a, axis=-1)  # numpy's own identity, or its error
     out = a[..., 0].copy()
     for i in range(1, a.shape[-1]):
-        np.maximum(out, a[..., i], out=out)
+        op(out, a[..., i], out=out)
     return out
 
 
@@ -101,7 +101,7 @@ def optimal_ray(
     los = np.arctan2(rel[..., 1], rel[..., 0])
     ray_dir = np.asarray(heading_rad, dtype=float)[..., None] + np.asarray(offsets_rad)
     off_los = np.abs(wrap_angle(ray_dir - los[..., None]))
-    best = max_last(fractions)[..., None]
+    best = reduce_last(np.maximum, fractions)[..., None]
     tied = fractions >= best - TIE_TOLERANCE
     return np.argmin(np.where(tied, off_los, np.inf), axis=-1)
 
