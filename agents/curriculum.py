@@ -41,8 +41,10 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from uavmj.agents.algorithms import algorithm, default_algorithm, single_algorithms
 from uavmj.agents.training import RunResult, RunSpec, policy_paths, train
 from uavmj.sim.config import Config, apply_overrides
+from uavmj.tasks.stages import stage_spec
 
 __all__ = [
     "ALL_RUNS",
@@ -63,7 +65,7 @@ class CurriculumStep:
 
     name: str
     stage: str
-    algo: str = "ddpg"
+    algo: str | None = None  # None: the curriculum's (the joint default for the duel)
     opponent_from: str | None = None
     init_from: str | None = None
     agent_from: str | None = None
@@ -77,7 +79,7 @@ CURRICULUM = (
     CurriculumStep("stage2", "stage2", opponent_from="stage1", init_from="stage1"),
     CurriculumStep("stage3_transfer", "stage3", opponent_from="stage2", init_from="stage1"),
     CurriculumStep("stage3_scratch", "stage3", opponent_from="stage2"),
-    CurriculumStep("maddpg", "duel", algo="maddpg"),
+    CurriculumStep("maddpg", "duel"),
 )
 #: the fine-tuning runs' shared settings (besides their episodes and prior weight)
 FINETUNE_SETTINGS: tuple[str, ...] = (
@@ -162,6 +164,24 @@ def _steps(finetune: bool, rounds: int, pool: bool = False) -> tuple[CurriculumS
     return (ALL_RUNS if finetune else CURRICULUM) + round_steps(rounds, pool)
 
 
+def _step_algorithm(step: CurriculumStep, algo: str | None) -> str:
+    """The algorithm of ``step``: the joint default for the duel, else ``algo`` (or DDPG)."""
+    if stage_spec(step.stage).joint:
+        return default_algorithm(True)
+    name = algo or default_algorithm(False)
+    if algorithm(name).joint:
+        raise ValueError(
+            f"algo = {name!r} trains both sides: the curriculum needs one of "
+            + ", ".join(single_algorithms())
+        )
+    if step.agent_from is not None and name != default_algorithm(False):
+        raise ValueError(
+            f"the fine-tuning runs ({step.name}) tune DDPG's settings: algo = "
+            f"{name!r} has none (drop --finetune)"
+        )
+    return name
+
+
 def curriculum_specs(
     out: Path,
     config: Config,
@@ -171,6 +191,7 @@ def curriculum_specs(
     seeds: tuple[int, ...] | None = None,
     rounds: int = 3,
     pool: bool = False,
+    algo: str | None = None,
     **run_options,
 ) -> list[RunSpec]:
     """The :class:`RunSpec` of each curriculum run (policies of earlier runs as file paths):
@@ -191,7 +212,7 @@ def curriculum_specs(
         def policy_of(name: str | None) -> Path | str | None:
             if name is None:
                 return None
-            path = policy_paths(run_dir(name), "ddpg", ("attacker",))["attacker"]
+            path = policy_paths(run_dir(name), default_algorithm(False), ("attacker",))["attacker"]
             return str(path) if seeds is not None else path
 
         options = dict(run_options)
@@ -209,7 +230,7 @@ def curriculum_specs(
                 stage=step.stage,
                 out=group / step.name,
                 config=step_config,
-                algo=step.algo,
+                algo=step.algo or _step_algorithm(step, algo),
                 seed=seed,
                 seeds=None if seeds is None else tuple(seeds),
                 seed_out=None if seeds is None else str(run_dir(step.name)),
@@ -237,6 +258,7 @@ def run_curriculum(
     train_fn: Callable[[RunSpec], RunResult] = train,
     rounds: int = 3,
     pool: bool = False,
+    algo: str | None = None,
     **run_options,
 ) -> dict[str, RunResult]:
     """Run (or resume, or skip when finished) each curriculum run in order.
@@ -258,6 +280,8 @@ def run_curriculum(
             ``round4_defender``, ``round5_attacker``, ... follow.
         pool: the rounds past stage 3 face pools of every earlier opponent
             (``round4_defender_pool``, ...; :func:`round_steps`).
+        algo: the algorithm of the one-side runs (default the paper's DDPG); the duel is
+            trained by the joint default (MADDPG).
         run_options: further :class:`RunSpec` fields (threads, progress, ...;
             ``extend=True`` lets the runs resume with a changed ``ddpg.episodes``).
     """
@@ -279,6 +303,7 @@ def run_curriculum(
         seeds=seeds,
         rounds=rounds,
         pool=pool,
+        algo=algo,
         **run_options,
     )
     for step, spec in zip(steps, specs, strict=True):

@@ -11,7 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from uavmj.agents.streams import splitmix64
 from uavmj.sim.config import DDPGConfig, UavConfig
+
+_TO_UNIT = 2.0**-53
 
 __all__ = [
     "StackedNoise",
@@ -95,18 +98,6 @@ def schedule_arrays(
     return eps, sig * noise_scale(uav)
 
 
-_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
-_MIX1, _MIX2 = np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB)
-_TO_UNIT = 2.0**-53
-
-
-def _splitmix64(key: np.ndarray, counter: np.ndarray) -> np.ndarray:
-    z = key + (counter + np.uint64(1)) * _GOLDEN
-    z = (z ^ (z >> np.uint64(30))) * _MIX1
-    z = (z ^ (z >> np.uint64(27))) * _MIX2
-    return z ^ (z >> np.uint64(31))
-
-
 class StackedNoise:
     """Exploration of K seeds at once from counter-based random streams (no generator state).
 
@@ -147,7 +138,7 @@ class StackedNoise:
         """
         base = (episode.astype(np.uint64) << np.uint64(24)) + step.astype(np.uint64)
         counter = base[:, None] * np.uint64(16) + self._j  # (B, 5 L)
-        z = _splitmix64(self.keys[rows][:, None], counter)
+        z = splitmix64(self.keys[rows][:, None], counter)
         u = ((z >> np.uint64(11)).astype(np.float64) * _TO_UNIT).reshape(len(rows), -1, 5)
         radius = np.sqrt(-2.0 * np.log1p(-u[..., 0]))  # 1 - u in (0, 1]
         angle = 2.0 * np.pi * u[..., 1]

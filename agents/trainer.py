@@ -80,14 +80,15 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from uavmj.agents.algorithms import algorithm
 from uavmj.agents.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from uavmj.agents.ddpg import NonFiniteError
-from uavmj.agents.exploration import StackedNoise, schedule_arrays, schedule_summary
+from uavmj.agents.exploration import schedule_summary
 from uavmj.agents.monitor import evaluate_actors, win_side
 from uavmj.agents.networks import load_matching, widen_inputs
 from uavmj.agents.policy import export_policy, load_policy, resolve_policy
 from uavmj.agents.runlog import EpisodeLog, git_revision, machine_info, update_run_info
-from uavmj.agents.stacked import StackedDDPG, StackedMADDPG, StackedPolicy, StackedReplay
+from uavmj.agents.stacked import Learner, StackedPolicy, StackedReplay
 from uavmj.agents.training import BEST_POLICY, WINDOW, RunResult, RunSpec, policy_paths
 from uavmj.batch import BatchEnv
 from uavmj.sim import names
@@ -110,7 +111,6 @@ __all__ = ["Trainer"]
 #: what loading a checkpoint's contents raises when they are damaged (not another run's)
 _DAMAGE = (KeyError, TypeError, ValueError, RuntimeError, IndexError, AttributeError)
 _TIMEOUT = OUTCOMES.index("timeout")
-_LOSSES = ("critic_loss", "actor_loss")
 
 
 class Trainer:
@@ -126,13 +126,15 @@ class Trainer:
         self.ckpt_path = self.out / "checkpoint.pt"
         stage = stage_spec(spec.stage)
         self.stage = stage
-        self.single = spec.algo == "ddpg"
+        self.algo = algorithm(spec.algo)
+        #: the learner's transitions hold every agent at once (MADDPG's centralised critics)
+        self.joint = self.algo.joint
         #: the UAVs the learner(s) fly, a row each of the step arrays (the N defenders of a team)
         self.uavs: tuple[str, ...] = stage.learner_uavs(spec.config.defender.count)
         #: shared-parameter DDPG: one actor (and critic) per seed flies every defender
-        self.team = self.single and len(self.uavs) > 1
+        self.team = not self.joint and len(self.uavs) > 1
         #: the learners' names: the side for DDPG, every UAV for MADDPG (an actor each)
-        self.sides: tuple[str, ...] = stage.learners if self.single else self.uavs
+        self.sides: tuple[str, ...] = stage.learners if not self.joint else self.uavs
         self.opp_side: str | None = stage.opponent
         self.cfg_dict = config_to_dict(self.cfg)
         self.label = spec.name or spec.stage
@@ -202,29 +204,29 @@ class Trainer:
         obs_dim, act_dim = dims.pop(), 2
         n = len(self.uavs)
         # MADDPG over a team: each defender's discount is its own (0 from its crash on)
-        self.own_discount = not self.single and any(names.side(u) != u for u in self.uavs)
-        if self.single:
-            prior = HEURISTICS[self.sides[0]](cfg) if d.prior_weight > 0 else None
-            self.agent: StackedDDPG | StackedMADDPG = StackedDDPG(
-                self.seeds, obs_dim, act_dim, d, prior=prior
-            )
-        else:
-            self.agent = StackedMADDPG(self.seeds, obs_dim, act_dim, d, sides=self.sides)
+        self.own_discount = self.joint and any(names.side(u) != u for u in self.uavs)
+        self.uav_cfgs = [cfg.uav(u) for u in self.uavs]
+        options: dict[str, Any] = {"uavs": self.uav_cfgs}
+        if self.joint:
+            options["sides"] = self.sides
+        elif d.prior_weight > 0:  # the pilot prior (RunSpec.validate: DDPG only)
+            options["prior"] = HEURISTICS[self.sides[0]](cfg)
+        learner = self.algo.learner_class()
+        self.agent: Learner = learner(self.seeds, obs_dim, act_dim, cfg, **options)
+        self.loss_names: tuple[str, ...] = tuple(self.agent.loss_names)
         self.buffer = StackedReplay(
             self.seeds,
             d.buffer_size,
-            (obs_dim,) if self.single else (n, obs_dim),
-            (act_dim,) if self.single else (n, act_dim),
-            reward_shape=() if self.single else (n,),
+            (obs_dim,) if not self.joint else (n, obs_dim),
+            (act_dim,) if not self.joint else (n, act_dim),
+            reward_shape=() if not self.joint else (n,),
             discount_shape=(n,) if self.own_discount else (),
-            learning_starts=d.learning_starts,
+            learning_starts=self.algo.learning_starts(cfg),
         )
-        self.noise = StackedNoise(self.seeds, n)
-        self.uav_cfgs = [cfg.uav(u) for u in self.uavs]
         #: each learner's rows of the step arrays: the team's N rows for shared DDPG
         self.side_rows = (
             {self.sides[0]: list(range(n))}
-            if self.single
+            if not self.joint
             else {s: [j] for j, s in enumerate(self.sides)}
         )
         # per-seed step arrays, reused every step: (K, L, obs), (K, L, act), (K, L)
@@ -237,8 +239,8 @@ class Trainer:
         self._ep_step = np.zeros(k, np.int64)
         self._ep_return = np.zeros((k, n))
         self._ep_updates = np.zeros(k, np.int64)
-        shape = (k,) if self.single else (k, n)
-        self._loss_sum = {key: torch.zeros(shape) for key in _LOSSES}
+        shape = (k,) if not self.joint else (k, n)
+        self._loss_sum = {key: torch.zeros(shape) for key in self.loss_names}
 
         def hashes_of(opps: list[Any]) -> list[str | None]:
             return [_param_hash(o) for o in opps]
@@ -379,7 +381,7 @@ class Trainer:
             self._ep_step[:] = tr["ep_step"].numpy()
             self._ep_return[:] = tr["ep_return"].numpy()
             self._ep_updates[:] = tr["ep_updates"].numpy()
-            for key in _LOSSES:
+            for key in self.loss_names:
                 self._loss_sum[key][:] = tr["loss_sum"][key]
             self.env.set_state({key: v.numpy() for key, v in ck["env"].items()})
         self._ckpt_mark = self.episode // self.d.checkpoint_every
@@ -454,7 +456,7 @@ class Trainer:
                     self.agent.obs_dim, self.agent.act_dim, self.d.actor_hidden
                 )
                 load_matching(eager, src.state_dict(), what=what)
-                self.agent.init_actor(i, eager.net, s if not self.single else "")
+                self.agent.init_actor(i, eager.net, s if self.joint else "")
         init_hashes = self._init_hashes()
         for i, d in enumerate(self.dirs):
             dump_config(self.cfg, d / "config.toml")
@@ -553,7 +555,7 @@ class Trainer:
         self._ep_step[rows] = 0
         self._ep_return[rows] = 0.0
         self._ep_updates[rows] = 0
-        for key in _LOSSES:
+        for key in self.loss_names:
             self._loss_sum[key][torch.from_numpy(np.asarray(rows, np.int64))] = 0.0
 
     def run_loop(self) -> None:
@@ -580,12 +582,7 @@ class Trainer:
                 for j, u in enumerate(self.uavs):
                     if u in fly:
                         self._fly[ids, j] = fly[u]
-            mu = self.agent.act(self._obs[:, 0] if lone else self._obs)
-            mu = mu.reshape(k, n, -1)[ids]
-            eps_sig = [schedule_arrays(d, self.done_eps[ids], u) for u in self.uav_cfgs]
-            eps = np.stack([e for e, _ in eps_sig], axis=1)
-            sig = np.stack([s_ for _, s_ in eps_sig], axis=1)
-            a = self.noise(ids, mu, self.done_eps[ids], self._ep_step[ids], eps, sig)
+            a = self.agent.explore(self._obs, ids, self.done_eps[ids], self._ep_step[ids])
             act = {u: a[:, j].astype(np.float64) for j, u in enumerate(self.uavs)}
             cs = env.step_compact(act[self.uavs[0]] if lone else act)
             code = cs.outcome
@@ -619,7 +616,7 @@ class Trainer:
             self._act[ids] = a
             stepped[:] = False
             stepped[ids] = True
-            if self.single:
+            if not self.joint:
                 # one transition per flying UAV: the team's defenders share the one buffer
                 for j in range(n):
                     self.buffer.add(
@@ -669,18 +666,16 @@ class Trainer:
         those at a multiple of ``target_update_every`` of their own env steps."""
         d = self.d
         mask = torch.from_numpy(ready)
-        if not self.single:
+        if self.joint:
             mask = mask.unsqueeze(1)
         for _ in range(d.updates_per_step):
             losses = self.agent.update(self.buffer.sample(d.batch_size, ready), ready)
-            for key in _LOSSES:
+            for key in self.loss_names:
                 self._loss_sum[key] += torch.where(mask, losses[key], 0.0)
         n = int(ready.sum())
         self._ep_updates[ready] += d.updates_per_step
         self.session_updates += n * d.updates_per_step
-        soft = ready & (self.env_steps % d.target_update_every == 0)
-        if soft.any():
-            self.agent.update_targets(soft)
+        self.agent.update_targets(ready, self.env_steps)
 
     # ------------------------------------------------------------------------- logging
     def _record(self, i: int, code: int) -> None:
@@ -689,14 +684,14 @@ class Trainer:
         n = int(self._ep_updates[i])
         losses: dict[str, float] = {}
         if n:
-            for key in _LOSSES:
+            for key in self.loss_names:
                 v = self._loss_sum[key][i].numpy() / n
                 if not np.isfinite(v).all():
                     raise NonFiniteError(
                         f"seed {self.seeds[i]}: {key} is not finite in episode {k}: stopping "
                         "without writing a checkpoint"
                     )
-                if self.single:
+                if not self.joint:
                     losses[key] = float(v)
                 else:
                     losses.update({f"{s}_{key}": float(v[j]) for j, s in enumerate(self.sides)})
@@ -707,10 +702,7 @@ class Trainer:
         for j, s in enumerate(self.sides):
             self.returns[i][s].append(float(returns[j]))
         self.successes[i].append(success)
-        eps_sigma = [
-            tuple(float(x[0]) for x in schedule_arrays(self.d, np.array([k]), u))
-            for u in self.uav_cfgs
-        ]
+        eps_sigma = self.agent.exploration_at(k)
         wall = time.perf_counter() - self._seg_t0  # seconds since the last checkpoint
         self.done_eps[i] = k + 1
         tr = self.env.term_returns
@@ -731,6 +723,7 @@ class Trainer:
                 eps_sigma=eps_sigma,
                 updates=int(self.agent.updates[i]),
                 losses=losses,
+                loss_names=self.loss_names,
                 env_steps=int(self.env_steps[i]),
                 wall_s=self.wall_s + wall,
             )
@@ -772,7 +765,7 @@ class Trainer:
             seed=spec.eval_seed,
         )
         best = self.best[i]["win_rate"]
-        improved = self.single and (best is None or r["win_rate"] > best)
+        improved = not self.joint and (best is None or r["win_rate"] > best)
         if improved:
             self.best[i].update(episode=episode, win_rate=r["win_rate"])
             self.export(
@@ -882,10 +875,10 @@ class Trainer:
         name in a one-line error)."""
         if self.k != 1:
             hint = f"(a group of {self.k} seeds: load a seed_<k>/ run directory instead)"
-            names = ["actor"] if self.single else [f"{s}_actor" for s in self.sides]
+            names = ["actor"] if not self.joint else [f"{s}_actor" for s in self.sides]
             return {name: {hint: torch.zeros(0)} for name in names}
         actors = self.agent.exported_actors(0)
-        if self.single:
+        if not self.joint:
             return {"actor": actors[""].state_dict()}
         return {f"{s}_actor": a.state_dict() for s, a in actors.items()}
 
@@ -1192,6 +1185,7 @@ def _row(
     eps_sigma: list[tuple[float, float]],
     updates: int,
     losses: dict[str, float],
+    loss_names: tuple[str, ...],
     env_steps: int,
     wall_s: float,
 ) -> dict[str, Any]:
@@ -1214,7 +1208,7 @@ def _row(
     for i, s in enumerate(sides):
         row[col("epsilon", s)], row[col("sigma", s)] = eps_sigma[i]
     row["updates"] = updates
-    keys = _LOSSES if single else [f"{s}_{key}" for s in sides for key in _LOSSES]
+    keys = loss_names if single else [f"{s}_{key}" for s in sides for key in loss_names]
     for key in keys:
         row[key] = losses.get(key, math.nan)
     row.update(env_steps=env_steps, wall_s=wall_s)

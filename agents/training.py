@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from uavmj.agents.algorithms import ALGORITHMS, algorithm, single_algorithms
 from uavmj.sim.config import Config
 from uavmj.tasks.stages import stage_spec
 
@@ -158,15 +159,16 @@ class RunSpec:
     def validate(self) -> None:
         """Raise :class:`ValueError` naming the first inconsistent setting."""
         stage_spec(self.stage)  # a StageError names the allowed stages
-        if self.algo not in ("ddpg", "maddpg"):
-            raise ValueError(f"algo = {self.algo!r} is not allowed: one of 'ddpg', 'maddpg'")
+        algo = algorithm(self.algo)  # a ValueError lists the registered algorithms
         st = stage_spec(self.stage)
         team = st.learner == "defender" and self.config.defender.count > 1
-        if self.algo != st.algo and not (team and self.algo == "maddpg"):
+        if algo.joint != st.joint and not (team and algo.joint):
+            joint = ", ".join(a.name for a in ALGORITHMS.values() if a.joint)
+            single = ", ".join(single_algorithms())
             raise ValueError(
-                f"algo = {self.algo!r} does not fit stage = {self.stage!r}: maddpg trains the "
-                "duel (both sides) or a defender team (stage2 / stage4 with defender.count > 1), "
-                "ddpg trains stage1 to stage4 (a defender team with one shared actor)"
+                f"algo = {self.algo!r} does not fit stage = {self.stage!r}: {joint} trains the "
+                "duel (both sides) or a defender team (stage2 / stage4 with defender.count > 1); "
+                f"{single} train stage1 to stage4 (a defender team with one shared actor)"
             )
         if self.opponent is not None and stage_spec(self.stage).opponent is None:
             raise ValueError(f"stage {self.stage} has no frozen opponent, but one was given")
@@ -195,10 +197,10 @@ class RunSpec:
             raise ValueError(f"eval_seed = {self.eval_seed} must be a non-negative integer")
         if self.extend and not self.resume:
             raise ValueError("extend (--extend) changes a resumed run's length: it needs resume")
-        if self.algo == "maddpg" and self.config.ddpg.prior_weight > 0:
+        if self.algo != "ddpg" and self.config.ddpg.prior_weight > 0:
             raise ValueError(
                 f"ddpg.prior_weight = {self.config.ddpg.prior_weight} applies to DDPG only; "
-                "MADDPG needs 0"
+                f"{self.algo} needs 0"
             )
         if self.init_agent is not None and self.init_actor is not None:
             raise ValueError(
@@ -229,8 +231,8 @@ class RunResult:
 
 
 def policy_paths(out: Path, algo: str, sides: tuple[str, ...]) -> dict[str, Path]:
-    """Where a run exports its policies: ``policy.pt``, or one per side for MADDPG."""
-    if algo == "maddpg":
+    """Where a run exports its policies: ``policy.pt``, or one per side for a joint algorithm."""
+    if algorithm(algo).joint:
         return {s: out / f"policy_{s}.pt" for s in sides}
     return {sides[0]: out / "policy.pt"}
 

@@ -35,7 +35,6 @@ class StageSpec:
         judged_side: whose win rate judges a run of this stage (the learner's; the
             attacker's in the duel).
         wins: the outcomes that count as a win for ``judged_side``.
-        algo: the algorithm that trains it (``ddpg`` or ``maddpg``).
         init_from_opponent: by default the learner's actor starts from the frozen opponent's
             policy (paper Table 1: the stage-2 defender transfers from the stage-1 attacker).
         description: one line for tables and ``--help``.
@@ -48,7 +47,6 @@ class StageSpec:
     early_end: bool
     judged_side: str
     wins: frozenset[str]
-    algo: str
     init_from_opponent: bool
     description: str
 
@@ -56,6 +54,11 @@ class StageSpec:
     def flying(self) -> tuple[str, ...]:
         """Every UAV that flies in this stage (learners and the opponent), in UAVS order."""
         return tuple(u for u in names.UAVS if u in self.learners or u == self.opponent)
+
+    @property
+    def joint(self) -> bool:
+        """Whether both sides learn (the duel): it needs a joint algorithm (MADDPG)."""
+        return len(self.learners) > 1
 
     @property
     def learner(self) -> str | None:
@@ -97,7 +100,6 @@ STAGES: dict[str, StageSpec] = {
             early_end=False,
             judged_side="attacker",
             wins=frozenset({"target_reached"}),
-            algo="ddpg",
             init_from_opponent=False,
             description="the attacker alone reaches the target among obstacles",
         ),
@@ -109,7 +111,6 @@ STAGES: dict[str, StageSpec] = {
             early_end=True,
             judged_side="defender",
             wins=DEFENDER_WINS,
-            algo="ddpg",
             init_from_opponent=True,
             description="the defender learns against a frozen attacker",
         ),
@@ -121,7 +122,6 @@ STAGES: dict[str, StageSpec] = {
             early_end=True,
             judged_side="attacker",
             wins=ATTACKER_WINS,
-            algo="ddpg",
             init_from_opponent=False,
             description="the attacker learns against a frozen defender its lidar sees",
         ),
@@ -133,7 +133,6 @@ STAGES: dict[str, StageSpec] = {
             early_end=True,
             judged_side="defender",
             wins=DEFENDER_WINS,
-            algo="ddpg",
             init_from_opponent=False,
             description="the defender learns against a frozen attacker whose lidar sees it "
             "(alternating rounds 4, 6, ...)",
@@ -146,7 +145,6 @@ STAGES: dict[str, StageSpec] = {
             early_end=True,
             judged_side="attacker",
             wins=ATTACKER_WINS,
-            algo="maddpg",
             init_from_opponent=False,
             description="both UAVs act (MADDPG, cross-play)",
         ),

@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from uavmj.agents.algorithms import algorithm, default_algorithm, single_algorithms
 from uavmj.agents.curriculum import (
     ALL_RUN_NAMES,
     MAX_ROUNDS,
@@ -65,6 +66,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="comma-separated subset of "
         + ", ".join(RUN_NAMES_HELP)
         + " (their inputs must exist)",
+    )
+    parser.add_argument(
+        "--algo",
+        choices=single_algorithms(),
+        default=default_algorithm(False),
+        help="the algorithm of the one-side runs (stages 1-3 and the rounds; the duel is "
+        f"{default_algorithm(True)}'s): "
+        + "; ".join(f"{algorithm(a).name}: {algorithm(a).summary}" for a in single_algorithms())
+        + f" (default {default_algorithm(False)})",
     )
     parser.add_argument(
         "--finetune",
@@ -126,6 +136,7 @@ def run(args: argparse.Namespace) -> int:
         finetune=args.finetune,
         rounds=args.rounds,
         pool=args.pool,
+        algo=args.algo,
         train_fn=GroupRunner(args.out, groups),
         on_result=lambda name, result: print(f"[{name}] " + report(result), flush=True),
         threads=args.threads,

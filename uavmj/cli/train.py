@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from uavmj.agents.algorithms import ALGORITHMS, default_algorithm
 from uavmj.agents.presets import PRESETS, build_config
 from uavmj.agents.training import RunResult, RunSpec, train
 from uavmj.cli.errors import (
@@ -142,7 +143,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--stage", choices=ALL_TASKS, help="stage1 | stage2 | stage3 | duel (default stage1)"
     )
     parser.add_argument(
-        "--algo", choices=("ddpg", "maddpg"), help="default: maddpg for the duel, else ddpg"
+        "--algo",
+        choices=tuple(ALGORITHMS),
+        help="; ".join(f"{a.name}: {a.summary}" for a in ALGORITHMS.values())
+        + f" (default: {default_algorithm(True)} for the duel, else {default_algorithm(False)})",
     )
     parser.add_argument("--out", required=True, type=Path, help="run directory")
     parser.add_argument(
@@ -190,8 +194,9 @@ def _is_policy_file(spec: str | None) -> bool:
 def spec_from_args(args: argparse.Namespace) -> RunSpec:
     """The :class:`~uavmj.agents.training.RunSpec` of ``uavmj train``'s arguments; a
     :class:`~uavmj.cli.errors.UsageError` names the first inconsistent one."""
-    stage = args.stage or next(s.name for s in STAGES.values() if s.algo == (args.algo or "ddpg"))
-    algo = args.algo or STAGES[stage].algo
+    joint = args.algo is not None and ALGORITHMS[args.algo].joint
+    stage = args.stage or next(s.name for s in STAGES.values() if s.joint == joint)
+    algo = args.algo or default_algorithm(STAGES[stage].joint)
     frozen = STAGES[stage].opponent
     given = {"attacker": args.attacker, "defender": args.defender}
     opponent = given.get(frozen)

@@ -29,7 +29,9 @@ __all__ = [
     "LidarConfig",
     "ObstacleConfig",
     "RewardConfig",
+    "SACConfig",
     "SimConfig",
+    "TD3Config",
     "TargetConfig",
     "UavConfig",
     "apply_overrides",
@@ -424,6 +426,65 @@ class DDPGConfig(_Validated):
 
 
 @dataclass(frozen=True)
+class TD3Config(_Validated):
+    """TD3's own keys (Fujimoto et al. 2018); the numbers it shares are in [ddpg] (Table 5)."""
+
+    learning_starts: int = _f(
+        5_000,
+        0,
+        10**8,
+        doc="transitions stored before updates begin (a full buffer leaves "
+        "seeds dead, docs/design.md §7)",
+    )
+    policy_delay: int = _f(2, 1, 1000, doc="critic steps per actor step and target update (d)")
+    target_noise: float = _f(
+        0.2, 0.0, 10.0, doc="std of the target-policy smoothing noise, normalised action units"
+    )
+    target_noise_clip: float = _f(
+        0.5, 0.0, 10.0, doc="the smoothing noise is clipped to +-this, normalised action units"
+    )
+    exploration_noise: float = _f(
+        0.1, 0.0, 10.0, doc="std of the Gaussian exploration noise, normalised action units"
+    )
+
+    _prefix = "td3."
+
+
+@dataclass(frozen=True)
+class SACConfig(_Validated):
+    """SAC's own keys (Haarnoja et al. 2018); the numbers it shares are in [ddpg] (Table 5)."""
+
+    learning_starts: int = _f(
+        5_000,
+        0,
+        10**8,
+        doc="transitions stored before updates begin (a full buffer leaves "
+        "seeds dead, docs/design.md §7)",
+    )
+    init_temperature: float = _f(
+        1.0, 0.0, 1e3, lo_open=True, doc="the entropy temperature alpha at the start"
+    )
+    temperature_lr: float = _f(
+        1e-4, 0.0, 1.0, doc="Adam learning rate of log(alpha) (0: alpha stays fixed)"
+    )
+    target_entropy_per_dim: float = _f(
+        -1.0, -100.0, 100.0, doc="target entropy per action component (-1: -dim(A))"
+    )
+    target_update_every: int = _f(1, 1, 10**6, doc="env steps between soft target updates")
+    log_std_min: float = _f(-5.0, -20.0, 0.0, doc="lower bound of the actor's log std")
+    log_std_max: float = _f(2.0, -5.0, 5.0, doc="upper bound of the actor's log std")
+
+    def _check_relations(self) -> None:
+        if self.log_std_min >= self.log_std_max:
+            raise ConfigError(
+                f"sac.log_std_min = {self.log_std_min} must be below sac.log_std_max = "
+                f"{self.log_std_max}"
+            )
+
+    _prefix = "sac."
+
+
+@dataclass(frozen=True)
 class Config(_Validated):
     """The whole uavmj configuration: Table 3 world, Table 5 agent, docs/design.md §3 readings."""
 
@@ -437,6 +498,8 @@ class Config(_Validated):
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     ddpg: DDPGConfig = field(default_factory=DDPGConfig)
+    td3: TD3Config = field(default_factory=TD3Config)
+    sac: SACConfig = field(default_factory=SACConfig)
 
     def uav(self, name: str) -> UavConfig:
         """The :class:`UavConfig` of a UAV: ``"attacker"``, or any defender (``"defender"``,
@@ -507,6 +570,8 @@ def _section_type(name: str) -> type:
         "dynamics": DynamicsConfig,
         "sim": SimConfig,
         "ddpg": DDPGConfig,
+        "td3": TD3Config,
+        "sac": SACConfig,
     }[name]
 
 
