@@ -37,7 +37,7 @@ _LAZY = {
     "export_policy": "uavmj.agents.policy",
     "load_policy": "uavmj.agents.policy",
     "ReplayBuffer": "uavmj.agents.buffer",
-    "RunSpec": "uavmj.agents.training",
+    "RunSpec": "uavmj.agents.spec",
     "train": "uavmj.agents.training",
     "run_curriculum": "uavmj.agents.curriculum",
     "build_config": "uavmj.agents.presets",

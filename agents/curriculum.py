@@ -42,7 +42,8 @@ from pathlib import Path
 from typing import Any
 
 from uavmj.agents.algorithms import algorithm, default_algorithm, single_algorithms
-from uavmj.agents.training import RunResult, RunSpec, policy_paths, train
+from uavmj.agents.spec import RunResult, RunSpec, policy_paths
+from uavmj.agents.training import train
 from uavmj.sim.config import Config, apply_overrides
 from uavmj.tasks.stages import stage_spec
 

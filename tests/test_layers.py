@@ -459,3 +459,17 @@ def test_design_references_name_existing_sections():
 def test_design_references_point_into_the_repository():
     bad = old_style_design_references()
     assert not bad, f"{len(bad)} references to DESIGN.md:\n" + "\n".join(bad)
+
+
+#: the longest a source file may be (outside tests/ and benchmarks/): one job a file
+MAX_SOURCE_LINES = 600
+
+
+def test_no_source_file_is_over_600_lines():
+    long = []
+    for folder in ("uavmj", "agents", "tasks", "assets"):
+        for path in sorted((ROOT / folder).rglob("*.py")):
+            n = len(path.read_text().splitlines())
+            if n > MAX_SOURCE_LINES:
+                long.append(f"{path.relative_to(ROOT)}: {n} lines")
+    assert not long, f"over {MAX_SOURCE_LINES} lines: " + "; ".join(long)

@@ -153,7 +153,8 @@ def test_each_episode_faces_its_drawn_member_and_a_pool_run_resumes_bit_for_bit(
 
     import numpy as np
 
-    from uavmj.agents.trainer import Trainer, _PoolRows, pool_member
+    from uavmj.agents.opponents import _PoolRows, pool_member
+    from uavmj.agents.trainer import Trainer
     from uavmj.agents.training import RunSpec
     from uavmj.sim.config import Config, apply_overrides
 

@@ -19,8 +19,9 @@ import pytest
 import torch
 
 from uavmj.agents.networks import Actor, ShapeMismatchError, widen_inputs
+from uavmj.agents.opponents import _SeedRows
 from uavmj.agents.policy import PolicyError, TeamPolicy, load_policy, resolve_policy
-from uavmj.agents.trainer import Trainer, _SeedRows
+from uavmj.agents.trainer import Trainer
 from uavmj.agents.training import RunSpec
 from uavmj.batch import BatchEnv, run_episodes
 from uavmj.sim.config import Config, replace

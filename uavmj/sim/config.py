@@ -18,6 +18,11 @@ from typing import Any
 
 from uavmj.sim import names
 from uavmj.sim.atomic import atomic_write_text
+from uavmj.sim.fields import ConfigError
+from uavmj.sim.fields import Validated as _Validated
+from uavmj.sim.fields import range_text as _range_text
+from uavmj.sim.fields import ranged as _f
+from uavmj.sim.learner_config import DDPGConfig, SACConfig, TD3Config
 
 __all__ = [
     "ArenaConfig",
@@ -46,107 +51,6 @@ __all__ = [
 UAV_NAMES = ("attacker", "defender")
 MODEL_NAMES = ("kinematic", "dynamic")
 INF = math.inf
-
-
-class ConfigError(ValueError):
-    """A config value, key or file is invalid; the message names the dotted key."""
-
-
-def _f(
-    default: Any,
-    lo: float | None = None,
-    hi: float | None = None,
-    *,
-    doc: str = "",
-    choices: tuple | None = None,
-    lo_open: bool = False,
-    hi_open: bool = False,
-) -> Any:
-    """A dataclass field with its allowed range (inclusive unless ``*_open``) and a docstring."""
-    meta = {
-        "lo": lo,
-        "hi": hi,
-        "lo_open": lo_open,
-        "hi_open": hi_open,
-        "doc": doc,
-        "choices": choices,
-    }
-    if isinstance(default, (list, tuple)):
-        return field(default_factory=lambda: tuple(default), metadata=meta)
-    return field(default=default, metadata=meta)
-
-
-def _range_text(meta: dict) -> str:
-    if meta.get("choices"):
-        return "one of " + ", ".join(repr(c) for c in meta["choices"])
-    lo, hi = meta["lo"], meta["hi"]
-    left = "(" if meta["lo_open"] else "["
-    right = ")" if meta["hi_open"] else "]"
-    lo_s = "-inf" if lo is None else f"{lo:g}"
-    hi_s = "inf" if hi is None else f"{hi:g}"
-    return f"{left}{lo_s}, {hi_s}{right}"
-
-
-def _check_scalar(key: str, value: Any, meta: dict, kind: type) -> Any:
-    if kind is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{key} = {value!r} must be true or false")
-        return value
-    if kind is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{key} = {value!r} must be a string, {_range_text(meta)}")
-        if meta.get("choices") and value not in meta["choices"]:
-            raise ConfigError(f"{key} = {value!r} is not allowed: {_range_text(meta)}")
-        return value
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{key} = {value!r} must be a number in {_range_text(meta)}")
-    if kind is int:
-        if isinstance(value, float):
-            if not value.is_integer():
-                raise ConfigError(f"{key} = {value!r} must be an integer in {_range_text(meta)}")
-            value = int(value)
-    else:
-        value = float(value)
-    if isinstance(value, float) and not math.isfinite(value):
-        raise ConfigError(f"{key} = {value!r} must be finite, in {_range_text(meta)}")
-    lo, hi = meta["lo"], meta["hi"]
-    bad = (lo is not None and (value < lo or (meta["lo_open"] and value == lo))) or (
-        hi is not None and (value > hi or (meta["hi_open"] and value == hi))
-    )
-    if bad:
-        raise ConfigError(f"{key} = {value!r} is out of range: allowed {_range_text(meta)}")
-    return value
-
-
-class _Validated:
-    """Mixin: validates and normalises every field against its metadata after construction."""
-
-    _prefix: str = ""
-
-    def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):  # type: ignore[arg-type]
-            key = f"{self._prefix}{f.name}" if self._prefix else f.name
-            value = getattr(self, f.name)
-            meta = f.metadata
-            if not meta:
-                continue
-            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-            if isinstance(default, tuple):
-                if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
-                    raise ConfigError(f"{key} = {value!r} must be a list of numbers")
-                kind = type(default[0]) if default else float
-                checked = tuple(
-                    _check_scalar(f"{key}[{i}]", v, meta, kind) for i, v in enumerate(value)
-                )
-                if not checked:
-                    raise ConfigError(f"{key} must not be empty")
-                object.__setattr__(self, f.name, checked)
-            else:
-                object.__setattr__(self, f.name, _check_scalar(key, value, meta, type(default)))
-        self._check_relations()
-
-    def _check_relations(self) -> None:
-        """Cross-field checks; subclasses override."""
 
 
 @dataclass(frozen=True)
@@ -387,101 +291,6 @@ class SimConfig(_Validated):
                 f"sim.ctrl_dt_s = {self.ctrl_dt_s} must be a whole multiple of "
                 f"sim.sim_dt_s = {self.sim_dt_s}"
             )
-
-
-@dataclass(frozen=True)
-class DDPGConfig(_Validated):
-    """DDPG / MADDPG hyperparameters; the defaults are Table 5 of the paper (``paper`` preset)."""
-
-    gamma: float = _f(0.95, 0.0, 1.0, doc="discount factor")
-    tau: float = _f(0.01, 0.0, 1.0, doc="soft-update rate of the target networks")
-    target_update_every: int = _f(10, 1, 10**6, doc="env steps between soft updates (c)")
-    buffer_size: int = _f(100_000, 1, 10**8, doc="replay capacity M")
-    batch_size: int = _f(64, 1, 65536, doc="minibatch size")
-    actor_lr: float = _f(1e-5, 0.0, 1.0, lo_open=True, doc="actor Adam learning rate")
-    critic_lr: float = _f(1e-4, 0.0, 1.0, lo_open=True, doc="critic Adam learning rate")
-    epsilon_start: float = _f(0.1, 0.0, 1.0, doc="probability of a uniform random action, start")
-    epsilon_end: float = _f(0.0, 0.0, 1.0, doc="... at the last episode (linear decay)")
-    noise_sigma_start: float = _f(
-        3.0, 0.0, 100.0, doc="Gaussian noise sigma in m/s^2 of acceleration (docs/design.md §3.6)"
-    )
-    noise_sigma_end: float = _f(0.0, 0.0, 100.0, doc="... at the last episode (linear decay)")
-    learning_starts: int = _f(
-        100_000, 0, 10**8, doc="transitions stored before updates begin (paper: buffer full)"
-    )
-    updates_per_step: int = _f(1, 0, 100, doc="gradient updates per env step")
-    prior_weight: float = _f(
-        0.0,
-        0.0,
-        1e3,
-        doc="DDPG only: weight of a squared-error pull of the actor toward the scripted "
-        "optimal-ray pilot's action (0: the paper's DDPG)",
-    )
-    episodes: int = _f(1500, 1, 10**7, doc="training episodes")
-    actor_hidden: tuple[int, ...] = _f((128, 64), 1, 4096, doc="actor hidden layer widths")
-    critic_hidden: tuple[int, ...] = _f((128, 64), 1, 4096, doc="critic hidden layer widths")
-    checkpoint_every: int = _f(50, 1, 10**6, doc="episodes between checkpoints")
-
-    _prefix = "ddpg."
-
-
-@dataclass(frozen=True)
-class TD3Config(_Validated):
-    """TD3's own keys (Fujimoto et al. 2018); the numbers it shares are in [ddpg] (Table 5)."""
-
-    learning_starts: int = _f(
-        5_000,
-        0,
-        10**8,
-        doc="transitions stored before updates begin (a full buffer leaves "
-        "seeds dead, docs/design.md §7)",
-    )
-    policy_delay: int = _f(2, 1, 1000, doc="critic steps per actor step and target update (d)")
-    target_noise: float = _f(
-        0.2, 0.0, 10.0, doc="std of the target-policy smoothing noise, normalised action units"
-    )
-    target_noise_clip: float = _f(
-        0.5, 0.0, 10.0, doc="the smoothing noise is clipped to +-this, normalised action units"
-    )
-    exploration_noise: float = _f(
-        0.1, 0.0, 10.0, doc="std of the Gaussian exploration noise, normalised action units"
-    )
-
-    _prefix = "td3."
-
-
-@dataclass(frozen=True)
-class SACConfig(_Validated):
-    """SAC's own keys (Haarnoja et al. 2018); the numbers it shares are in [ddpg] (Table 5)."""
-
-    learning_starts: int = _f(
-        5_000,
-        0,
-        10**8,
-        doc="transitions stored before updates begin (a full buffer leaves "
-        "seeds dead, docs/design.md §7)",
-    )
-    init_temperature: float = _f(
-        1.0, 0.0, 1e3, lo_open=True, doc="the entropy temperature alpha at the start"
-    )
-    temperature_lr: float = _f(
-        1e-4, 0.0, 1.0, doc="Adam learning rate of log(alpha) (0: alpha stays fixed)"
-    )
-    target_entropy_per_dim: float = _f(
-        -1.0, -100.0, 100.0, doc="target entropy per action component (-1: -dim(A))"
-    )
-    target_update_every: int = _f(1, 1, 10**6, doc="env steps between soft target updates")
-    log_std_min: float = _f(-5.0, -20.0, 0.0, doc="lower bound of the actor's log std")
-    log_std_max: float = _f(2.0, -5.0, 5.0, doc="upper bound of the actor's log std")
-
-    def _check_relations(self) -> None:
-        if self.log_std_min >= self.log_std_max:
-            raise ConfigError(
-                f"sac.log_std_min = {self.log_std_min} must be below sac.log_std_max = "
-                f"{self.log_std_max}"
-            )
-
-    _prefix = "sac."
 
 
 @dataclass(frozen=True)
@@ -726,11 +535,6 @@ def apply_overrides(config: Config, overrides: list[str]) -> Config:
 def replace(config: Config, **sections: dict) -> Config:
     """``replace(cfg, sim={"model": "dynamic"})``: a copy with some keys changed."""
     return config_from_dict(sections, config)
-
-
-def field_docs(section: type) -> dict[str, str]:
-    """The docstring of each field of a config section, for CLI help and generated docs."""
-    return {f.name: f.metadata.get("doc", "") for f in dataclasses.fields(section)}
 
 
 _ABSENT = object()  # a key one side of config_diff lacks

@@ -1,0 +1,111 @@
+"""Config fields with allowed ranges and docstrings, validated on construction."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import field
+from typing import Any
+
+__all__ = ["ConfigError", "Validated", "range_text", "ranged"]
+
+
+class ConfigError(ValueError):
+    """A config value, key or file is invalid; the message names the dotted key."""
+
+
+def ranged(
+    default: Any,
+    lo: float | None = None,
+    hi: float | None = None,
+    *,
+    doc: str = "",
+    choices: tuple | None = None,
+    lo_open: bool = False,
+    hi_open: bool = False,
+) -> Any:
+    """A dataclass field with its allowed range (inclusive unless ``*_open``) and a docstring."""
+    meta = {
+        "lo": lo,
+        "hi": hi,
+        "lo_open": lo_open,
+        "hi_open": hi_open,
+        "doc": doc,
+        "choices": choices,
+    }
+    if isinstance(default, (list, tuple)):
+        return field(default_factory=lambda: tuple(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+def range_text(meta: dict) -> str:
+    if meta.get("choices"):
+        return "one of " + ", ".join(repr(c) for c in meta["choices"])
+    lo, hi = meta["lo"], meta["hi"]
+    left = "(" if meta["lo_open"] else "["
+    right = ")" if meta["hi_open"] else "]"
+    lo_s = "-inf" if lo is None else f"{lo:g}"
+    hi_s = "inf" if hi is None else f"{hi:g}"
+    return f"{left}{lo_s}, {hi_s}{right}"
+
+
+def _check_scalar(key: str, value: Any, meta: dict, kind: type) -> Any:
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key} = {value!r} must be true or false")
+        return value
+    if kind is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key} = {value!r} must be a string, {range_text(meta)}")
+        if meta.get("choices") and value not in meta["choices"]:
+            raise ConfigError(f"{key} = {value!r} is not allowed: {range_text(meta)}")
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{key} = {value!r} must be a number in {range_text(meta)}")
+    if kind is int:
+        if isinstance(value, float):
+            if not value.is_integer():
+                raise ConfigError(f"{key} = {value!r} must be an integer in {range_text(meta)}")
+            value = int(value)
+    else:
+        value = float(value)
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ConfigError(f"{key} = {value!r} must be finite, in {range_text(meta)}")
+    lo, hi = meta["lo"], meta["hi"]
+    bad = (lo is not None and (value < lo or (meta["lo_open"] and value == lo))) or (
+        hi is not None and (value > hi or (meta["hi_open"] and value == hi))
+    )
+    if bad:
+        raise ConfigError(f"{key} = {value!r} is out of range: allowed {range_text(meta)}")
+    return value
+
+
+class Validated:
+    """Mixin: validates and normalises every field against its metadata after construction."""
+
+    _prefix: str = ""
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            key = f"{self._prefix}{f.name}" if self._prefix else f.name
+            value = getattr(self, f.name)
+            meta = f.metadata
+            if not meta:
+                continue
+            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+            if isinstance(default, tuple):
+                if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
+                    raise ConfigError(f"{key} = {value!r} must be a list of numbers")
+                kind = type(default[0]) if default else float
+                checked = tuple(
+                    _check_scalar(f"{key}[{i}]", v, meta, kind) for i, v in enumerate(value)
+                )
+                if not checked:
+                    raise ConfigError(f"{key} must not be empty")
+                object.__setattr__(self, f.name, checked)
+            else:
+                object.__setattr__(self, f.name, _check_scalar(key, value, meta, type(default)))
+        self._check_relations()
+
+    def _check_relations(self) -> None:
+        """Cross-field checks; subclasses override."""
