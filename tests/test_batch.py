@@ -401,7 +401,7 @@ def test_reward_parts_sum_to_the_return_and_match_the_single_env(task):
     ],
 )
 def test_the_ray_cull_changes_no_reading(task, count, rays):
-    """The per-world broadphase (range and field-of-view cull of BatchEnv._cull, and the rays
+    """The per-world broadphase (range and field-of-view cull of BatchRays._cull, and the rays
     left uncast where a UAV has nothing in reach) against the same casts with every geom
     switched on and every ray cast, from random poses all over the arena: a little
     beyond its sides, inside obstacles and hulls, facing every way. Readings within the range
@@ -417,31 +417,32 @@ def test_the_ray_cull_changes_no_reading(task, count, rays):
     q[..., 0] = rng.uniform(a.x_min_km - 0.05, a.x_max_km + 0.05, q.shape[:2])
     q[..., 1] = rng.uniform(a.y_min_km - 0.05, a.y_max_km + 0.05, q.shape[:2])
     q[..., 2] = rng.uniform(0.0, 2 * np.pi, q.shape[:2])
-    obst = env._obstacles  # (n, n_obstacles, 3): a sixth of the UAVs sit inside an obstacle
+    obst = env.obstacles  # (n, n_obstacles, 3): a sixth of the UAVs sit inside an obstacle
     inside = rng.random(q.shape[:2]) < 1 / 6
     pick = obst[np.arange(n)[:, None], rng.integers(0, obst.shape[1], q.shape[:2])]
     q[..., :2] = np.where(inside[..., None], pick[..., :2] + 0.5 * pick[..., 2:3] * 0.7, q[..., :2])
     if count > 1:  # and some attackers next to (or inside) a defender's hull
         close = rng.random(n) < 0.3
         q[close, 0, :2] = q[close, 1, :2] + rng.uniform(-0.05, 0.05, (close.sum(), 2))
-    env._q = q
-    culled = env._cast()
-    shown = [int(env._rgba[:n, :, 3].sum())]
-    original = env._cull
+    lidar = env._lidar
+    flying = env.flying()
+    culled = lidar.cast(q, flying)
+    shown = [int(lidar._rgba[:n, :, 3].sum())]
+    original = lidar._cull
 
-    def everything_on(poses, c, s):
-        original(poses, c, s)
-        env._near[...] = True
-        env._near_walls[...] = True
-        if env._near_hulls is not None:
-            env._near_hulls = np.ones_like(env._near_hulls)
-        env._casts = np.ones((n, len(env.active_uavs)), dtype=bool)  # every UAV casts
+    def everything_on(*args):
+        original(*args)
+        lidar._near[...] = True
+        lidar._near_walls[...] = True
+        if lidar._near_hulls is not None:
+            lidar._near_hulls = np.ones_like(lidar._near_hulls)
+        lidar._casting = np.ones((n, len(env.active_uavs)), dtype=bool)  # every UAV casts
 
-    env._cull = everything_on
-    full = env._cast()
-    shown.append(int(env._rgba[:n, :, 3].sum()))
+    lidar._cull = everything_on
+    full = lidar.cast(q, flying)
+    shown.append(int(lidar._rgba[:n, :, 3].sum()))
     assert shown[0] < 0.5 * shown[1]  # the cull does switch most geoms off
-    rng_km = env._range_u[None]  # (1, U, 1)
+    rng_km = lidar.lidar_range[None]  # (1, U, 1)
     hit = (full >= 0) & (full < rng_km)
     assert hit.mean() > 0.2  # plenty of hits to compare
     np.testing.assert_array_equal(np.where(hit, culled, -1.0), np.where(hit, full, -1.0))

@@ -12,42 +12,35 @@ World ``k`` reproduces the single-env episode with the same scenario and actions
 episode (masked in every later computation, its hull off the attacker's rays) while the others
 fly on.
 :func:`uavmj.batch.driver.run_episodes` drives whole evaluations (one policy call per step on a
-batch); the models are cut by :mod:`uavmj.batch.models`.
+batch).
 
 How the work is split:
 
 * the kinematic model (paper eq. 3) is numpy on all active worlds at once;
 * the dynamic model runs MuJoCo's physics in C, ``sim.n_substeps`` substeps per control step,
-  with :class:`mujoco.batch.Batch` on a thread pool. Its model holds only the UAV bodies, joints
-  and actuators of the world MJCF (:func:`uavmj.sim.world.world_xml`), ``pack`` worlds side by side
-  in each MuJoCo simulation so that per-call overheads are shared; the UAVs are independent
-  kinematic trees, so each world's trajectory is bit-identical to the full single-env model;
-* the lidar is MuJoCo's ray casting on one compiled sensing model of the world geometry (obstacles
-  are mocap bodies: a world's layout is its ``mocap_pos`` row), once per control step for the
-  active worlds, in C on the thread pool: ``rays="ray"`` casts ``mj_ray`` from the UAV poses
-  (kinematics only), ``rays="sensor"`` evaluates the world's rangefinder sensors (bit-identical to
-  the single env, slower). Geoms that no UAV's rays can reach within its lidar range (too far,
-  or wholly outside its ray fan) are switched off per world first, and with ``rays="ray"`` a UAV
-  with nothing in reach casts no rays (a broadphase that changes no reading below the range,
-  hence no free fraction; :meth:`BatchEnv._cull`).
+  with :class:`mujoco.batch.Batch` on a thread pool (:class:`uavmj.batch.models.PackedDynamics`:
+  ``pack`` worlds side by side in each MuJoCo simulation so that per-call overheads are shared;
+  the UAVs are independent kinematic trees, so each world's trajectory is bit-identical to the
+  full single-env model);
+* the lidar is MuJoCo's ray casting on one sensing model of the world geometry, once per
+  control step for the active worlds, with a per-world cull that changes no free fraction
+  (:class:`uavmj.batch.rays.BatchRays`);
+* the active worlds' rows live in one :class:`uavmj.batch.worlds.ActiveWorlds`.
 """
 
 from __future__ import annotations
 
-import contextlib
 import os
-import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any, NamedTuple
 
-import mujoco
-import mujoco.batch
 import numpy as np
 
-from uavmj.batch.models import HULL_LIFT_KM, packed_dynamics_model, sensing_model
+from uavmj.batch.models import PackedDynamics
+from uavmj.batch.rays import RAY_BACKENDS, BatchRays
+from uavmj.batch.worlds import ActiveWorlds
 from uavmj.sim import names
 from uavmj.sim.config import Config, replace
-from uavmj.sim.lidar import reduce_last
 from uavmj.sim.models import kinematic_step
 from uavmj.sim.outcomes import CODE, RUNNING
 from uavmj.sim.scenarios import (
@@ -57,7 +50,6 @@ from uavmj.sim.scenarios import (
     episode_scenario,
     scenario_list,
 )
-from uavmj.sim.world import lidar_offsets_rad
 from uavmj.tasks import make_task, rules
 from uavmj.tasks.rules import REWARD_TERMS
 
@@ -67,15 +59,6 @@ if TYPE_CHECKING:
 __all__ = ["RAY_BACKENDS", "BatchEnv", "BatchStep", "CompactStep", "UavLimits"]
 
 Policy = Callable[[np.ndarray], np.ndarray]
-#: ``"sensor"``: the world's rangefinder sensors (bit-identical to the single env);
-#: ``"ray"``: ``mj_ray`` on the same geoms from the same poses, kinematics only (faster; ray
-#: directions from numpy, so distances agree to about 1e-9 km at grazing incidence).
-RAY_BACKENDS = ("sensor", "ray")
-_STAGE_POS = int(mujoco.mjtStage.mjSTAGE_POS)
-#: Geoms farther than range + this from a UAV are skipped by its rays (km; far above rounding).
-_CULL_MARGIN_KM = 1e-6
-#: UAV bodies per MuJoCo simulation of the packed dynamics model (fastest measured here).
-_UAVS_PER_SIM = 12
 
 
 class BatchStep(NamedTuple):
@@ -205,119 +188,41 @@ class BatchEnv:
             if self._scenarios
             else tuple(sorted(config.obstacles.radii_km))
         )
-        self._radii_key = tuple(float(r) for r in radii)
-
-        # The sensing model: obstacles as mocap bodies, one row of mocap_pos per world.
-        defender_visible = self.attacker_sees_defender and bool(self.defenders)
-        # several defenders seen by the attacker: their hulls in a plane of the attacker's rays
-        # only (a defender's lidar sees no UAV, §12); the rangefinder backend casts twice
-        lift = HULL_LIFT_KM if self._team and defender_visible and rays == "ray" else None
-        self.sense_model = sensing_model(
-            config, self._radii_key, self.active_uavs, defender_visible, rays, lift
+        #: wall seconds this env has spent inside MuJoCo's C calls since it was made:
+        #: ``physics`` (the dynamic model's substeps) and ``rays`` (the lidar casts)
+        self.mujoco_seconds = {"physics": 0.0, "rays": 0.0}
+        self._lidar = BatchRays(
+            config,
+            self.n_worlds,
+            tuple(float(r) for r in radii),
+            self.active_uavs,
+            self.defenders,
+            defender_visible=self.attacker_sees_defender and bool(self.defenders),
+            rays=rays,
+            nthread=self.nthread,
+            seconds=self.mujoco_seconds,
         )
-        m = self.sense_model
-        self._sense = mujoco.batch.Batch(m, self.n_worlds, nthread=self.nthread)
-        self._sense_qpos = self._sense.bind("qpos")
-        self._sense_mocap = self._sense.bind("mocap_pos")
-        if rays == "sensor":
-            self._sensordata = self._sense.bind("sensordata")
-        self._radii = np.array(
-            [m.geom_size[m.geom(names.obstacle_geom(k)).id, 0] for k in range(m.nmocap)]
-        )
-        n_rays = config.lidar.n_rays
-        self._offsets = np.array(lidar_offsets_rad(n_rays, config.lidar.fov_deg))
-        self._cos_off, self._sin_off = np.cos(self._offsets), np.sin(self._offsets)
-        self._qadr = {}  # qpos address of x (then y, yaw) of the UAVs in the sensing model
-        self._sensor_adr = {}
-        self._body = {}  # body each UAV's rays exclude (-1: not in the sensing model)
-        for uav in self.active_uavs:
-            self._body[uav] = -1
-            if uav not in [m.body(i).name for i in range(m.nbody)]:
-                continue
-            jids = [m.joint(f(uav)).id for f in (names.joint_x, names.joint_y, names.joint_yaw)]
-            adr = [int(m.jnt_qposadr[j]) for j in jids]
-            if adr != list(range(adr[0], adr[0] + 3)):
-                raise RuntimeError("unexpected qpos layout of the sensing model")
-            self._qadr[uav] = adr[0]
-            self._body[uav] = m.body(uav).id
-            if rays == "sensor":
-                self._sensor_adr[uav] = np.array(
-                    [m.sensor_adr[m.sensor(names.rangefinder(uav, i)).id] for i in range(n_rays)]
-                )
-        h = config.lidar.height_km
-        self._ray_height = h
-        self._nstep = config.sim.n_substeps
-        self._dt = self._nstep * m.opt.timestep
-        self._limits = {u: UavLimits.of(config, u) for u in self.active_uavs}
+        self.sense_model = self._lidar.model
+        self._radii = self._lidar.radii
+        self._dt = config.sim.n_substeps * self.sense_model.opt.timestep
+        self._dynamics = None
+        if self.model_name == "dynamic":
+            self._dynamics = PackedDynamics(
+                config, self.active_uavs, self.n_worlds, pack, self.nthread, self.mujoco_seconds
+            )
+            self.pack = self._dynamics.pack
         self._default_starts = {u: default_start(config, u) for u in self.active_uavs}
         # the active UAVs are stacked on axis 1 of the per-step arrays, in active_uavs order:
         # each rule is one array call for all of them (docs/design.md §12)
-        lims = [self._limits[u] for u in self.active_uavs]
-        self._accel_u = np.array([lim.accel_max for lim in lims])
-        self._turn_u = np.array([lim.turn_max for lim in lims])
-        self._vmax_u = np.array([lim.speed_max for lim in lims])
-        self._range_u = np.array([lim.lidar_range for lim in lims])[:, None]
+        limits = [UavLimits.of(config, u) for u in self.active_uavs]
+        self._accel_max = np.array([lim.accel_max for lim in limits])
+        self._turn_max = np.array([lim.turn_max for lim in limits])
+        self._speed_max = np.array([lim.speed_max for lim in limits])
         self._uav_index = np.array([names.uav_index(u) for u in self.active_uavs])
         self._defender_cols = np.array(
             [self.active_uavs.index(d) for d in self.defenders], dtype=int
         )
-        self._attacker_cols = np.array(
-            [i for i, u in enumerate(self.active_uavs) if u == "attacker"], dtype=int
-        )
         self._n_uav = len(self.active_uavs)
-        self._qadr_cols = [(self.active_uavs.index(u), a) for u, a in self._qadr.items()]
-        self._arange = np.arange(self.n_worlds, dtype=np.int32)
-        # Broadphase: a geom that no ray of a world can reach within the lidar range is switched
-        # off for that world (alpha 0, which rays skip). Every reading it could give is at or
-        # beyond the range, i.e. "free", so the free fractions are exactly unchanged.
-        self._rgba = self._sense.expand("geom_rgba")
-        self._obstacle_geoms = np.array(
-            [m.geom(names.obstacle_geom(k)).id for k in range(m.nmocap)], dtype=int
-        )
-        self._wall_geoms = _as_slice(np.array([m.geom(w).id for w in names.WALLS]))
-        self._obstacle_geoms = _as_slice(self._obstacle_geoms)
-        self._hulls = []  # (defender, geom, radius) of the hulls the attacker's rays may hit
-        if defender_visible:
-            for d in self.defenders:
-                g = m.geom(names.hull_geom(d)).id
-                self._hulls.append((d, g, float(m.geom_size[g, 0])))
-        # a defender's rays never hit a team-mate's hull (§12): with several defenders and
-        # visible hulls the rangefinders are evaluated twice (_cast_split)
-        self._split = self._team and bool(self._hulls) and rays == "sensor"
-        self._hull_geoms = np.array([g for _, g, _ in self._hulls], dtype=int)
-        margin = _CULL_MARGIN_KM
-        self._reach2 = {
-            u: (self._limits[u].lidar_range + self._radii + margin) ** 2 for u in self.active_uavs
-        }
-        self._reach2_u = np.stack([self._reach2[u] for u in self.active_uavs])  # (U, n_obst)
-        self._reach_u = np.array(
-            [self._limits[u].lidar_range + margin for u in self.active_uavs]
-        )  # (U,)
-        self._rho = self._radii + margin  # obstacle radii with the margin
-        self._hit2 = self._rho**2
-        # the fan cull of _cull: (cos, sin) of the first and last ray offsets (convex fans only)
-        self._fan = None
-        if config.lidar.fov_deg < 180.0:
-            self._fan = (
-                (self._cos_off[0], self._sin_off[0]),
-                (self._cos_off[-1], self._sin_off[-1]),
-            )
-        self._hull_cols = np.array(
-            [self.active_uavs.index(d) for d, _, _ in self._hulls], dtype=int
-        )
-        att_range = self._limits["attacker"].lidar_range if self._hulls else 0.0
-        self._hull_rho = np.array([r + margin for _, _, r in self._hulls])
-        self._hull_reach2 = (att_range + self._hull_rho) ** 2
-
-        # per UAV column: the height of its rays (the attacker's, first, fly in the hulls'
-        # plane when they are lifted) and the body they exclude
-        self._ray_z = np.full(len(self.active_uavs), h)
-        if lift is not None:
-            self._ray_z[0] = h + lift
-        self._body_u = np.array([self._body[u] for u in self.active_uavs], dtype=np.int32)
-
-        if self.model_name == "dynamic":
-            self._setup_dynamics(pack)
 
         n = self.n_worlds
         self._obs_size = {u: rules.observation_size(u, config) for u in self.active_uavs}
@@ -341,127 +246,36 @@ class BatchEnv:
         #: so give restarted worlds episode labels, and several seeds sharing one batch their
         #: own words here. Unused while the lidar is noise-free.
         self.noise_seeds = np.full(n, self.seed, dtype=np.int64)
-        self._ids = np.zeros(0, dtype=np.int32)
-        self.obstacles = np.zeros((n, m.nmocap, 3))
+        self.obstacles = np.zeros((n, self.sense_model.nmocap, 3))
         self._clear()  # no world running until reset() or restart()
-        #: wall seconds this env has spent inside MuJoCo's C calls since it was made:
-        #: ``physics`` (the dynamic model's substeps) and ``rays`` (the lidar casts)
-        self.mujoco_seconds = {"physics": 0.0, "rays": 0.0}
 
-    @contextlib.contextmanager
-    def _in_mujoco(self, part: str) -> Iterator[None]:
-        """Add the wall time of the enclosed MuJoCo call to ``mujoco_seconds[part]``."""
-        t0 = time.perf_counter()
-        try:
-            yield
-        finally:
-            self.mujoco_seconds[part] += time.perf_counter() - t0
-
-    # ----------------------------------------------------------------------- dynamic model
-    def _setup_dynamics(self, pack: int | None) -> None:
-        active = self.active_uavs
-        self.pack = int(pack or max(1, _UAVS_PER_SIM // len(active)))
-        dm = packed_dynamics_model(self.config, active, self.pack)
-        self.dyn_model = dm
-        nsim = -(-self.n_worlds // self.pack)
-        self._dyn = mujoco.batch.Batch(dm, nsim, nthread=self.nthread)
-        nu_ = len(active)
-        # The layout of each simulation: slot k holds world k's active UAVs in order.
-        qadr = np.array(
-            [
-                [dm.jnt_qposadr[dm.joint(f"w{k}_{names.joint_x(u)}").id] for u in active]
-                for k in range(self.pack)
-            ]
+    def _zero_worlds(self, n: int, alive: bool = False) -> ActiveWorlds:
+        """``n`` rows of zeros in this env's shapes."""
+        return ActiveWorlds.zeros(
+            n,
+            self._n_uav,
+            self.sense_model.nmocap,
+            4 + self.config.lidar.n_rays,
+            self._obs_size,
+            self.defenders,
+            self._dynamics is not None,
+            alive,
         )
-        expect = np.arange(self.pack * nu_).reshape(self.pack, nu_) * 3
-        thrust = np.array(
-            [
-                [dm.actuator(f"w{k}_{names.thrust_actuator(u)}").id for u in active]
-                for k in range(self.pack)
-            ]
-        )
-        yaw = np.array(
-            [
-                [dm.actuator(f"w{k}_{names.yaw_actuator(u)}").id for u in active]
-                for k in range(self.pack)
-            ]
-        )
-        actadr = dm.actuator_actadr[thrust]
-        n_act = dm.nu // (self.pack * nu_)
-        if not (
-            np.array_equal(qadr, expect)
-            and dm.nq == dm.nv == 3 * self.pack * nu_
-            and np.array_equal(thrust, np.arange(self.pack * nu_).reshape(self.pack, nu_) * n_act)
-            and np.array_equal(actadr, np.arange(self.pack * nu_).reshape(self.pack, nu_))
-            and dm.na == self.pack * nu_
-        ):
-            raise RuntimeError("unexpected layout of the packed dynamics model")
-        self._n_act = n_act
-        self._yaw_col = int(yaw[0, 0] - thrust[0, 0])
-        self._actrange = {
-            u: tuple(dm.actuator_actrange[thrust[0, i]]) for i, u in enumerate(active)
-        }
-        b = self._dyn
-        self._dyn_views = {
-            "qpos": b.bind("qpos"),
-            "qvel": b.bind("qvel"),
-            "act": b.bind("act"),
-            "ctrl": b.bind("ctrl"),
-            "qacc_warmstart": b.bind("qacc_warmstart"),
-        }
-
-    def _dyn_advance(self, accel: dict[str, np.ndarray], turn: dict[str, np.ndarray]) -> None:
-        """Pack the active worlds' states into the first simulations, step them, unpack."""
-        active = self.active_uavs
-        nb = len(self._ids)
-        k = self.pack
-        nsim = -(-nb // k)
-        rows = nsim * k
-        nu_ = len(active)
-        qpos = np.zeros((rows, nu_, 3))
-        qvel = np.zeros((rows, nu_, 3))
-        act = np.zeros((rows, nu_))
-        warm = np.zeros((rows, nu_, 3))
-        ctrl = np.zeros((rows, nu_, self._n_act))
-        qpos[:nb] = self._q
-        qvel[:nb] = self._qv
-        for i, u in enumerate(active):
-            act[:nb, i] = self._act[u]
-            warm[:nb, i] = self._warm[u]
-            ctrl[:nb, i, 0] = accel[u]
-            ctrl[:nb, i, self._yaw_col] = turn[u]
-        v = self._dyn_views
-        v["qpos"][:nsim] = qpos.reshape(nsim, -1)
-        v["qvel"][:nsim] = qvel.reshape(nsim, -1)
-        v["act"][:nsim] = act.reshape(nsim, -1)
-        v["qacc_warmstart"][:nsim] = warm.reshape(nsim, -1)
-        v["ctrl"][:nsim] = ctrl.reshape(nsim, -1)
-        ids = None if nsim == self._dyn.nsim else np.arange(nsim, dtype=np.int32)
-        with self._in_mujoco("physics"):
-            self._dyn.step(ids, nstep=self._nstep)
-        qpos = v["qpos"][:nsim].reshape(rows, nu_, 3)
-        qvel = v["qvel"][:nsim].reshape(rows, nu_, 3)
-        act = v["act"][:nsim].reshape(rows, nu_)
-        warm = v["qacc_warmstart"][:nsim].reshape(rows, nu_, 3)
-        self._q, self._qv = qpos[:nb].copy(), qvel[:nb].copy()
-        for i, u in enumerate(active):
-            self._act[u] = act[:nb, i].copy()
-            self._warm[u] = warm[:nb, i].copy()
 
     # ------------------------------------------------------------------------ properties
     @property
     def active_ids(self) -> np.ndarray:
         """Sorted ids of the worlds still running (rows of the compact arrays)."""
-        return self._ids.copy()
+        return self._worlds.ids.copy()
 
     @property
     def n_active(self) -> int:
-        return len(self._ids)
+        return len(self._worlds)
 
     def active_obs(self) -> dict[str, np.ndarray]:
         """``{uav: (B, n)}`` current observations of the active worlds, in :attr:`active_ids`
         order (the 11-number states; a defender's team part follows, §12)."""
-        return {u: s.copy() for u, s in self._obs.items()}
+        return {u: s.copy() for u, s in self._worlds.obs.items()}
 
     def observation(self) -> dict[str, np.ndarray]:
         """``{uav: (N, n)}`` every world's latest observation (finished worlds: the final one)."""
@@ -487,13 +301,14 @@ class BatchEnv:
         (``tests/test_batch.py``); the readouts (rays, states) are recomputed from the poses,
         as :meth:`restart` does for the worlds that go on.
         """
+        w = self._worlds
         st: dict[str, np.ndarray] = {
             "n_worlds": np.array(self.n_worlds),
             "dynamic": np.array(self.model_name == "dynamic"),
-            "c/ids": self._ids,
-            "c/steps": self._steps_c,
-            "c/mocap": self._mocap,
-            "c/obstacles": self._obstacles,
+            "c/ids": w.ids,
+            "c/steps": w.steps,
+            "c/mocap": w.mocap,
+            "c/obstacles": w.obstacles,
             "f/done": self.done,
             "f/outcome": self.outcome,
             "f/steps": self.steps,
@@ -501,24 +316,26 @@ class BatchEnv:
             "f/obstacles": self.obstacles,
         }
         for i, u in enumerate(self.active_uavs):
-            st[f"c/qpos/{u}"] = self._q[:, i]
-            st[f"c/qvel/{u}"] = self._qv[:, i]
-            st[f"c/return/{u}"] = self._ret_c[:, i]
-            st[f"c/goal_distance/{u}"] = self._goal_distance_u[:, i]
+            st[f"c/qpos/{u}"] = w.qpos[:, i]
+            st[f"c/qvel/{u}"] = w.qvel[:, i]
+            st[f"c/return/{u}"] = w.returns[:, i]
+            st[f"c/goal_distance/{u}"] = w.goal_distance[:, i]
             st[f"f/obs/{u}"] = self._obs_full[u]
             st[f"f/returns/{u}"] = self.returns[u]
-            if self.model_name == "dynamic":
-                st[f"c/act/{u}"] = self._act[u]
-                st[f"c/warm/{u}"] = self._warm[u]
+            if w.act is not None:
+                st[f"c/act/{u}"] = w.act[:, i]
+                st[f"c/warm/{u}"] = w.warm[:, i]
             for t in REWARD_TERMS:
-                st[f"c/term/{t}/{u}"] = self._terms_c[t][:, i]
+                st[f"c/term/{t}/{u}"] = w.terms[t][:, i]
                 st[f"f/term/{t}/{u}"] = self.term_returns[u][t]
-        if self._team:  # several defenders (§12); a one-defender snapshot keeps its old keys
+        # the team's keys only with several defenders, so that one-defender snapshots of
+        # either kind load alike
+        if self._team:
             st["f/interceptor"] = self.interceptor
             for d in self.defenders:
-                st[f"c/alive/{d}"] = self._alive_c[d]
+                st[f"c/alive/{d}"] = w.alive[d]
                 st[f"f/alive/{d}"] = self.alive[d]
-                st[f"c/obs/{d}"] = self._obs[d]
+                st[f"c/obs/{d}"] = w.obs[d]
         return {key: np.array(v, copy=True) for key, v in st.items()}
 
     def set_state(self, state: Mapping[str, Any]) -> None:
@@ -545,55 +362,48 @@ class BatchEnv:
         def get(key: str, dtype: Any = float) -> np.ndarray:
             return np.array(st[key], dtype=dtype, copy=True)
 
+        def by_uav(name: str) -> np.ndarray:
+            return np.stack([get(f"c/{name}/{u}") for u in self.active_uavs], axis=1)
+
         self.done[:] = st["f/done"]
         self.outcome[:] = st["f/outcome"]
         self.steps[:] = st["f/steps"]
         self.episode[:] = st["f/episode"]
         self.obstacles[:] = st["f/obstacles"]
-        self._ids = get("c/ids", np.int32)
-        self._steps_c = get("c/steps", np.int64)
-        self._mocap = get("c/mocap")
-        self._obstacles = get("c/obstacles")
-        uavs = self.active_uavs
-        self._ret_c = np.stack([get(f"c/return/{u}") for u in uavs], axis=1)
-        self._terms_c = {
-            t: np.stack([get(f"c/term/{t}/{u}") for u in uavs], axis=1) for t in REWARD_TERMS
-        }
-        self._q = np.stack([get(f"c/qpos/{u}") for u in uavs], axis=1)
-        self._qv = np.stack([get(f"c/qvel/{u}") for u in uavs], axis=1)
+        ids = get("c/ids", np.int32)
+        nb = len(ids)
+        w = self._zero_worlds(nb)  # the readouts stay zero until _refresh
+        w.ids = ids
+        w.steps = get("c/steps", np.int64)
+        w.mocap = get("c/mocap")
+        w.obstacles = get("c/obstacles")
+        w.returns = by_uav("return")
+        w.terms = {t: by_uav(f"term/{t}") for t in REWARD_TERMS}
+        w.qpos, w.qvel = by_uav("qpos"), by_uav("qvel")
+        if self._dynamics is not None:
+            w.act, w.warm = by_uav("act"), by_uav("warm")
         for u in self.active_uavs:
             self._obs_full[u][:] = st[f"f/obs/{u}"]
             self.returns[u][:] = st[f"f/returns/{u}"]
-            if self.model_name == "dynamic":
-                self._act[u] = get(f"c/act/{u}")
-                self._warm[u] = get(f"c/warm/{u}")
             for t in REWARD_TERMS:
                 self.term_returns[u][t][:] = st[f"f/term/{t}/{u}"]
         if self._team:
             self.interceptor[:] = st["f/interceptor"]
             for d in self.defenders:
-                self._alive_c[d] = get(f"c/alive/{d}", bool)
+                w.alive[d] = get(f"c/alive/{d}", bool)
                 self.alive[d][:] = st[f"f/alive/{d}"]
         else:  # one defender: an interception is by defender 0
             self.interceptor[:] = np.where(self.outcome == CODE["intercepted"], 0, -1)
-            self._alive_c = {d: np.ones(len(self._ids), dtype=bool) for d in self.defenders}
-        self._ox = np.ascontiguousarray(self._mocap[:, :, 0])
-        self._oy = np.ascontiguousarray(self._mocap[:, :, 1])
-        nb = len(self._ids)
-        self._sense_mocap[:nb] = self._mocap
+            w.alive = {d: np.ones(nb, dtype=bool) for d in self.defenders}
+        self._worlds = w
+        self._lidar.set_layouts(w.mocap)
         if nb:
             self._refresh()
-            self._obs = self._compose()
+            w.obs = self._compose()
             if self._team:
                 for d in self.defenders:
-                    self._obs[d] = get(f"c/obs/{d}")
-        else:
-            self._heading_u = np.zeros((0, self._n_uav))
-            self._speed_u = np.zeros((0, self._n_uav))
-            n_state = 4 + self.config.lidar.n_rays
-            self._state = {u: np.zeros((0, n_state)) for u in self.active_uavs}
-            self._obs = {u: np.zeros((0, self._obs_size[u])) for u in self.active_uavs}
-        self._goal_distance_u = np.stack([get(f"c/goal_distance/{u}") for u in uavs], axis=1)
+                    w.obs[d] = get(f"c/obs/{d}")
+        w.goal_distance = by_uav("goal_distance")
 
     # --------------------------------------------------------------------------- episodes
     def scenario(self, episode: int) -> Scenario:
@@ -616,38 +426,25 @@ class BatchEnv:
         return self.observation()
 
     def _clear(self) -> None:
-        """Every world done, empty compact arrays (then :meth:`_start` adds worlds)."""
-        self.episode[:] = -1
+        """Every world done, no active world (then :meth:`_start` adds worlds)."""
+        self._reset_rows(slice(None), -1)
         self.done[:] = True
-        self.outcome[:] = RUNNING
-        self.steps[:] = 0
-        self.obstacles[:] = 0.0
-        for u in self.active_uavs:
-            self.returns[u][:] = 0.0
-            self._obs_full[u][:] = 0.0
-            for t in REWARD_TERMS:
-                self.term_returns[u][t][:] = 0.0
-        self.interceptor[:] = -1
+        self._worlds = self._zero_worlds(0)
+
+    def _reset_rows(self, rows: slice | np.ndarray, episodes: int | np.ndarray) -> None:
+        """The full-width arrays of worlds ``rows`` as at the start of episodes ``episodes``."""
+        self.episode[rows] = episodes
+        self.outcome[rows] = RUNNING
+        self.steps[rows] = 0
+        self.interceptor[rows] = -1
+        self.obstacles[rows] = 0.0
         for d in self.defenders:
-            self.alive[d][:] = True
-        nm = self.sense_model.nmocap
-        self._ids = np.zeros(0, dtype=np.int32)
-        self._mocap = np.zeros((0, nm, 3))
-        self._obstacles = np.zeros((0, nm, 3))
-        self._steps_c = np.zeros(0, dtype=np.int64)
-        n_uav = self._n_uav
-        self._ret_c = np.zeros((0, n_uav))  # (B, U) episode sums, active_uavs order
-        self._terms_c = {t: np.zeros((0, n_uav)) for t in REWARD_TERMS}
-        self._goal_distance_u = np.zeros((0, n_uav))
-        self._heading_u, self._speed_u = np.zeros((0, n_uav)), np.zeros((0, n_uav))
-        # (B, U, 3) x, y, yaw and their rates of the active UAVs (qpos / qvel of each)
-        self._q, self._qv = np.zeros((0, n_uav, 3)), np.zeros((0, n_uav, 3))
-        self._obs = {u: np.zeros((0, self._obs_size[u])) for u in self.active_uavs}
-        self._alive_c = {d: np.zeros(0, dtype=bool) for d in self.defenders}
-        self._act, self._warm = {}, {}
-        if self.model_name == "dynamic":
-            self._act = {u: np.zeros(0) for u in self.active_uavs}
-            self._warm = {u: np.zeros((0, 3)) for u in self.active_uavs}
+            self.alive[d][rows] = True
+        for u in self.active_uavs:
+            self.returns[u][rows] = 0.0
+            self._obs_full[u][rows] = 0.0
+            for t in REWARD_TERMS:
+                self.term_returns[u][t][rows] = 0.0
 
     def restart(
         self,
@@ -681,308 +478,93 @@ class BatchEnv:
         cfg = self.config
         nb = len(ids)
         obstacles = np.stack([sc.sorted_obstacles() for sc in scs])  # (nb, n_obstacles, 3)
-        self.episode[ids] = eps
+        self._reset_rows(ids, eps)
         self.done[ids] = False
-        self.outcome[ids] = RUNNING
-        self.steps[ids] = 0
-        self.interceptor[ids] = -1
-        for d in self.defenders:
-            self.alive[d][ids] = True
-        for u in self.active_uavs:
-            self.returns[u][ids] = 0.0
-            self._obs_full[u][ids] = 0.0
-            for t in REWARD_TERMS:
-                self.term_returns[u][t][ids] = 0.0
-        self.obstacles[ids] = 0.0
         self.obstacles[ids, :, :2] = obstacles[:, :, :2]
         self.obstacles[ids, :, 2] = self._radii
-        mocap = np.zeros((nb, self.sense_model.nmocap, 3))
-        mocap[:, :, :2] = obstacles[:, :, :2]
-        new: dict[str, dict[str, np.ndarray]] = {"qpos": {}, "qvel": {}, "act": {}, "warm": {}}
+        new = self._zero_worlds(nb, alive=True)
+        new.ids = ids.astype(np.int32)
+        new.mocap[:, :, :2] = obstacles[:, :, :2]
+        new.obstacles = self.obstacles[ids]
+        qpos, qvel, speed = [], [], []
         for u in self.active_uavs:
             default = self._default_starts[u]
             st = np.array(  # (nb, 4) x y heading v
                 [_start_tuple(sc.own_start(u, cfg) or default) for sc in scs]
             )
             x, y, hd, v = st.T
-            new["qpos"][u] = np.stack([x, y, hd], axis=-1)
+            qpos.append(np.stack([x, y, hd], axis=-1))
             # as UavPhysics.write_state: velocity along the heading, turn rate 0
-            new["qvel"][u] = np.stack([v * np.cos(hd), v * np.sin(hd), np.zeros(nb)], axis=-1)
-            if self.model_name == "dynamic":
-                lo, hi = self._actrange[u]
-                new["act"][u] = np.minimum(np.maximum(v, lo), hi)
-                new["warm"][u] = np.zeros((nb, 3))
-        all_ids = np.concatenate([self._ids, ids.astype(np.int32)])
-        order = np.argsort(all_ids, kind="stable")
-        n_old = len(self._ids)
-        self._ids = all_ids[order]
-
-        def merge(old: np.ndarray, add: np.ndarray) -> np.ndarray:
-            return np.concatenate([old, add])[order]
-
-        is_new = merge(np.zeros(n_old, dtype=bool), np.ones(nb, dtype=bool))
-        old_obs = {u: merge(o, np.zeros((nb, o.shape[1]))) for u, o in self._obs.items()}
-        for d in self.defenders:
-            self._alive_c[d] = merge(self._alive_c[d], np.ones(nb, dtype=bool))
-        self._mocap = merge(self._mocap, mocap)
-        self._obstacles = merge(self._obstacles, self.obstacles[ids])
-        self._steps_c = merge(self._steps_c, np.zeros(nb, dtype=np.int64))
-        self._ret_c = merge(self._ret_c, np.zeros((nb, self._n_uav)))
-        self._terms_c = {t: merge(v, np.zeros((nb, self._n_uav))) for t, v in self._terms_c.items()}
-        uavs = self.active_uavs
-        self._q = merge(self._q, np.stack([new["qpos"][u] for u in uavs], axis=1))
-        self._qv = merge(self._qv, np.stack([new["qvel"][u] for u in uavs], axis=1))
-        for u in self.active_uavs:
-            if self.model_name == "dynamic":
-                self._act[u] = merge(self._act[u], new["act"][u])
-                self._warm[u] = merge(self._warm[u], new["warm"][u])
-        self._ox = np.ascontiguousarray(self._mocap[:, :, 0])
-        self._oy = np.ascontiguousarray(self._mocap[:, :, 1])
-        # keep active world i in sensing simulation i
-        self._sense_mocap[: len(self._ids)] = self._mocap
+            qvel.append(np.stack([v * np.cos(hd), v * np.sin(hd), np.zeros(nb)], axis=-1))
+            speed.append(v)
+        new.qpos, new.qvel = np.stack(qpos, axis=1), np.stack(qvel, axis=1)
+        if self._dynamics is not None:
+            new.act = self._dynamics.start_act(np.stack(speed, axis=1))
+        self._worlds, is_new = self._worlds.merge(new)
+        w = self._worlds
+        kept_obs = w.obs  # zeros in the new rows
+        self._lidar.set_layouts(w.mocap)
         # the running worlds' poses are unchanged, so their readouts come out as they were; their
         # observations are kept (a crashed defender's is frozen, §12)
         self._refresh()
-        self._goal_distance_u = self._observed_u.goal_distance
+        w.goal_distance = self._observed.goal_distance
         fresh = self._compose()
-        self._obs = {u: np.where(is_new[:, None], fresh[u], old_obs[u]) for u in fresh}
+        w.obs = {u: np.where(is_new[:, None], fresh[u], kept_obs[u]) for u in fresh}
         for u in self.active_uavs:
-            self._obs_full[u][ids] = self._obs[u][np.searchsorted(self._ids, ids)]
+            self._obs_full[u][ids] = w.obs[u][np.searchsorted(w.ids, ids)]
 
     # ------------------------------------------------------------------------------ step
-    def _cast(self) -> np.ndarray:
-        """Rangefinder distances ``(B, U, n_rays)`` at the current poses (km; -1: miss), the
-        UAVs in :attr:`active_uavs` order.
-
-        Active world ``i`` (compact row) lives in sensing simulation ``i``. With several
-        defenders only the attacker's rays see the defender hulls (a defender's lidar sees no
-        UAV, §12): the ray backend casts them in the hulls' lifted plane
-        (:func:`~uavmj.batch.models.sensing_model`), the rangefinders are evaluated twice.
-        """
-        nb = len(self._ids)
-        call_ids = None if nb == self.n_worlds else self._arange[:nb]
-        for i, a in self._qadr_cols:
-            self._sense_qpos[:nb, a : a + 3] = self._q[:, i]
-        poses = self._q
-        yaw = np.ascontiguousarray(poses[:, :, 2:3])
-        c, s_ = np.cos(yaw), np.sin(yaw)  # (B, U, 1)
-        self._cull(poses, c[..., 0], s_[..., 0])
-        if self.rays == "sensor":
-            self._show(slice(None), hulls=True)
-            if self._split:
-                return self._cast_split(nb, call_ids)
-            with self._in_mujoco("rays"):
-                self._sense.forward(call_ids, stage=_STAGE_POS)
-            sd = self._sensordata[:nb]
-            return np.stack([sd[:, self._sensor_adr[u]] for u in self.active_uavs], axis=1)
-        return self._cast_rays(poses, c, s_)
-
-    def _cast_rays(self, poses: np.ndarray, c: np.ndarray, s_: np.ndarray) -> np.ndarray:
-        """``mj_ray`` for the ray backend: distances ``(B, U, n_rays)``, -1 for a miss.
-
-        Only the rays of UAVs with some geom in reach are cast (:meth:`_cull`); the others
-        would read a miss or a distance beyond the range, the same free fraction 1, so they
-        read -1. Worlds are grouped by how many of their UAVs cast (one ``mj_ray`` call per
-        group, the casting UAVs' rays first): every world's kinematics still run once, and a
-        world where no UAV casts is skipped.
-        ``c``, ``s_``: ``(B, U, 1)`` cosine and sine of the yaws.
-        """
-        nb, n_uav = poses.shape[:2]
-        n_rays = len(self._offsets)
-        co, so = self._cos_off, self._sin_off
-        dist = np.full((nb, n_uav, n_rays), -1.0)
-        self._show(slice(None), hulls=True)
-        need = self._casts  # (B, U)
-        count = need.sum(axis=1)
-        order = np.argsort(~need, axis=1, kind="stable")  # casting UAVs first, in column order
-        for k in range(1, n_uav + 1):
-            rows = np.flatnonzero(count == k)
-            if not len(rows):
-                continue
-            if k == n_uav:  # every UAV casts: no gather needed
-                cols = None
-                p, cc, ss = poses[rows], c[rows], s_[rows]
-                z, body = self._ray_z, self._body_u
-            else:
-                cols = order[rows, :k]  # (W, k)
-                p = poses[rows[:, None], cols]
-                cc, ss = c[rows[:, None], cols], s_[rows[:, None], cols]
-                z, body = self._ray_z[cols], self._body_u[cols]
-            w = len(rows)
-            pnt = np.empty((w, k, n_rays, 3))
-            # (x and y one at a time: numpy copies a broadcast pair of numbers slowly)
-            pnt[..., 0] = p[:, :, 0:1]
-            pnt[..., 1] = p[:, :, 1:2]
-            pnt[..., 2] = z[..., None]
-            vec = np.zeros((w, k, n_rays, 3))
-            # direction yaw + offset, by the angle-sum rule (2 trig calls a UAV, not 2 a ray)
-            np.subtract(cc * co, ss * so, out=vec[..., 0])
-            np.add(ss * co, cc * so, out=vec[..., 1])
-            exclude = np.broadcast_to(body[..., None], (w, k, n_rays)).reshape(w, k * n_rays)
-            with self._in_mujoco("rays"):
-                d, _ = self._sense.ray(
-                    pnt.reshape(w, k * n_rays, 3),
-                    vec.reshape(w, k * n_rays, 3),
-                    bodyexclude=exclude,
-                    ids=rows.astype(np.int32),
-                )
-            d = d.reshape(w, k, n_rays)
-            if cols is None:
-                dist[rows] = d
-            else:
-                dist[rows[:, None], cols] = d
-        return dist
-
-    def _cast_split(self, nb: int, call_ids: np.ndarray | None) -> np.ndarray:
-        """The rangefinders where several defenders fly: the attacker's readings from a pass
-        with the defender hulls it may see, the defenders' from one without (a defender's
-        lidar sees no UAV, §12), as the single env does."""
-        with self._in_mujoco("rays"):
-            self._sense.forward(call_ids, stage=_STAGE_POS)
-        sd = self._sensordata[:nb]
-        out = {"attacker": sd[:, self._sensor_adr["attacker"]].copy()}
-        self._show(slice(None), hulls=False)
-        with self._in_mujoco("rays"):
-            self._sense.forward(call_ids, stage=_STAGE_POS)
-        sd = self._sensordata[:nb]
-        out.update({u: sd[:, self._sensor_adr[u]] for u in self.active_uavs[1:]})
-        return np.stack([out[u] for u in self.active_uavs], axis=1)
-
-    def _cull(self, poses: np.ndarray, cos_yaw: np.ndarray, sin_yaw: np.ndarray) -> None:
-        """Which geoms each active UAV's rays can reach within its lidar range, per world.
-
-        ``poses``: ``(B, U, 3)`` the active UAVs' (x, y, yaw), in :attr:`active_uavs` order;
-        ``cos_yaw``, ``sin_yaw``: ``(B, U)`` of their yaws.
-        Sets ``_d2`` and ``_near`` ``(U, B, n_obstacles)`` (squared distances to the obstacle
-        centres, and which are in reach), ``_near_walls`` ``(U, B, 4)`` and ``_near_hulls``
-        ``(B, n_hulls)`` (a hull in the attacker's reach, of a defender still flying);
-        :meth:`_show` switches the geoms on for a call. (UAV-major, so that the union over
-        UAVs is an element-wise or.)
-
-        In reach means within range of the UAV *and*, when the field of view is below 180
-        degrees, not wholly outside the fan between its first and last rays: a disc of radius
-        ``rho`` that lies beyond one of the fan's edge lines by more than ``rho`` meets no ray,
-        and a wall whose side lies farther than the fan reaches towards it neither (the
-        extent of the fan along a direction is 1 when the fan holds that direction, else the
-        larger of its edge rays'). The margin keeps every test conservative by far more than
-        rounding.
-        """
-        a = self.config.arena
-        margin = _CULL_MARGIN_KM
-        by_uav = poses.transpose(1, 0, 2)  # (U, B, 3)
-        x, y = by_uav[:, :, 0:1], by_uav[:, :, 1:2]
-        dx = self._ox - x
-        dy = self._oy - y
-        d2 = dx * dx + dy * dy  # (U, B, n_obstacles)
-        self._d2 = d2
-        near = d2 <= self._reach2_u[:, None, :]
-        x, y = x[:, :, 0], y[:, :, 0]
-        gaps = (x - a.x_min_km, a.x_max_km - x, y - a.y_min_km, a.y_max_km - y)  # west .. north
-        reach = self._reach_u[:, None]  # (U, 1)
-        if self._fan is None:
-            walls = [g <= reach for g in gaps]
-        else:
-            c, s_ = cos_yaw.T, sin_yaw.T  # (U, B)
-            (c0, s0), (c1, s1) = self._fan
-            fx, fy = c * c0 - s_ * s0, s_ * c0 + c * s0  # the first ray's direction
-            lx, ly = c * c1 - s_ * s1, s_ * c1 + c * s1  # the last ray's
-            rho = self._rho[None, None, :]
-            # inward normals of the fan's edges: (-fy, fx) and (ly, -lx)
-            near &= fx[..., None] * dy - fy[..., None] * dx >= -rho
-            near &= ly[..., None] * dx - lx[..., None] * dy >= -rho
-            rng = self._range_u  # (U, 1)
-            walls = []
-            # towards -x, +x, -y, +y: (n_first . e, n_last . e, e . first, e . last)
-            for gap, (p0, p1, e0, e1) in zip(
-                gaps,
-                ((fy, -ly, -fx, -lx), (-fy, ly, fx, lx), (-fx, lx, -fy, -ly), (fx, -lx, fy, ly)),
-                strict=True,
-            ):
-                ext = np.where((p0 >= 0.0) & (p1 >= 0.0), 1.0, np.maximum(e0, e1))
-                walls.append((gap <= rng * ext + margin) | (gap <= margin))
-        self._near = near
-        self._near_walls = np.stack(walls, axis=2)
-        self._near_hulls = None
-        if self._hulls:  # a crashed defender's hull is gone (§12)
-            d = poses[:, self._hull_cols, :2] - poses[:, :1, :2]  # (B, H, 2) from the attacker
-            hx, hy = d[..., 0], d[..., 1]
-            near_hull = hx * hx + hy * hy <= self._hull_reach2
-            if self._fan is not None:
-                rho_h = self._hull_rho
-                near_hull &= fx[0][:, None] * hy - fy[0][:, None] * hx >= -rho_h
-                near_hull &= ly[0][:, None] * hx - lx[0][:, None] * hy >= -rho_h
-            if self._team:
-                near_hull &= np.stack([self._alive_c[u] for u, _, _ in self._hulls], axis=1)
-            self._near_hulls = near_hull
-        if self.rays == "ray":  # which UAVs have anything in reach at all (B, U)
-            casts = reduce_last(np.logical_or, near)
-            for w in walls:
-                casts |= w
-            if self._near_hulls is not None:
-                casts[0] |= reduce_last(np.logical_or, self._near_hulls)
-            self._casts = casts.T
-
-    def _show(self, cols: slice | np.ndarray, hulls: bool) -> None:
-        """Switch on, per world, the geoms in reach of the UAVs ``cols`` (columns of
-        :attr:`active_uavs`), the rest off (alpha 0, which rays skip); the defender hulls in
-        the attacker's reach when ``hulls``, else none. Every reading a switched-off geom
-        could give is at or beyond the range, i.e. "free", so the free fractions are exactly
-        unchanged."""
-        nb = len(self._ids)
-        alpha = self._rgba[:nb, :, 3]
-        alpha[:, self._obstacle_geoms] = np.any(self._near[cols], axis=0)
-        alpha[:, self._wall_geoms] = np.any(self._near_walls[cols], axis=0)
-        if self._near_hulls is not None:
-            alpha[:, self._hull_geoms] = self._near_hulls if hulls else False
-
     def _refresh(self) -> None:
         """Rays, readouts and 11-number states of the active worlds (:func:`rules.observe_uavs`
         on every UAV at once: arrays ``(B, U, ...)``)."""
-        dist = self._cast()
+        w = self._worlds
+        dist = self._lidar.cast(w.qpos, w.alive)
         uavs = self.active_uavs
-        poses, vel = self._q, self._qv
+        poses, vel = w.qpos, w.qvel
         lidar = self.config.lidar
         key = None
         if lidar.noisy:  # each world's stream: (noise seed, episode label, step), §3.9
-            ids = self._ids
-            key = rules.stream_key(self.noise_seeds[ids], self.episode[ids], self._steps_c)
+            key = rules.stream_key(self.noise_seeds[w.ids], self.episode[w.ids], w.steps)
         pos = poses[:, :, :2]
-        self._heading_u = rules.wrap_heading(poses[:, :, 2])
-        self._speed_u = np.hypot(vel[:, :, 0], vel[:, :, 1])
-        self._frac_u = rules.measured_fractions(dist, self._range_u, lidar, key, self._uav_index)
+        w.heading = rules.wrap_heading(poses[:, :, 2])
+        w.speed = np.hypot(vel[:, :, 0], vel[:, :, 1])
+        self._fractions = rules.measured_fractions(
+            dist, self._lidar.lidar_range, lidar, key, self._uav_index
+        )
         self._pos = {u: pos[:, i] for i, u in enumerate(uavs)}
         target = rules.target_position(self.config)
         goals = np.empty_like(pos)
         for i, u in enumerate(uavs):
             goals[:, i] = rules.goal_position(u, self._pos, target)
-        self._observed_u = rules.observe_uavs(
+        self._observed = rules.observe_uavs(
             pos,
-            self._heading_u,
-            self._speed_u,
-            self._frac_u,
+            w.heading,
+            w.speed,
+            self._fractions,
             goals,
-            self._vmax_u,
-            self._offsets,
+            self._speed_max,
+            self._lidar.offsets,
             self.config,
         )
-        state = self._observed_u.state
-        self._state = {u: state[:, i] for i, u in enumerate(uavs)}
+        state = self._observed.state
+        w.state = {u: state[:, i] for i, u in enumerate(uavs)}
 
     def _compose(self) -> dict[str, np.ndarray]:
         """The observations of the current states (:func:`rules.defender_observations`: a
         defender's team part masks the crashed team-mates, §12), compact rows."""
-        out = dict(self._state)
+        w = self._worlds
+        out = dict(w.state)
         if self._team:
             cols = self._defender_cols
-            flying = np.stack([self._alive_c[d] for d in self.defenders], axis=1)
+            flying = np.stack([w.alive[d] for d in self.defenders], axis=1)
             obs = rules.defender_observations(
-                self._observed_u.state[:, cols], self._q[:, cols, :2], flying, self.config
+                self._observed.state[:, cols], w.qpos[:, cols, :2], flying, self.config
             )
             out.update({d: obs[:, i] for i, d in enumerate(self.defenders)})
         return out
 
     def _actions(self, actions: Any) -> dict[str, np.ndarray]:
-        nb = len(self._ids)
+        nb = len(self._worlds)
         if not isinstance(actions, Mapping):
             if self.learner is None:
                 raise ValueError(
@@ -1007,17 +589,17 @@ class BatchEnv:
             if a.ndim == 1 and nb == 1:
                 a = a[None]
             if a.shape == (self.n_worlds, 2) and nb != self.n_worlds:
-                a = a[self._ids]
+                a = a[self._worlds.ids]
             if a.shape != (nb, 2):
                 raise ValueError(
                     f"{u} actions have shape {a.shape}: expected ({nb}, 2) for the active "
                     f"worlds or ({self.n_worlds}, 2)"
                 )
             out[u] = a
-        out.update(fly_policies(self.opponents, self._obs, 4 + self.config.lidar.n_rays))
+        out.update(fly_policies(self.opponents, self._worlds.obs, 4 + self.config.lidar.n_rays))
         for u, a in out.items():
             if not np.isfinite(a).all():
-                rows = self._ids[~np.isfinite(a).all(axis=1)]
+                rows = self._worlds.ids[~np.isfinite(a).all(axis=1)]
                 raise ValueError(f"{u} actions are not finite in worlds {rows[:5].tolist()}")
         return out
 
@@ -1026,17 +608,18 @@ class BatchEnv:
 
         ``actions``: ``(B, 2)`` rows for :attr:`active_ids` (or ``(N, 2)``), or ``{uav: ...}``.
         """
-        ids = self._ids
+        ids = self._worlds.ids
         rewards, code, interceptor = self._advance(actions)
+        w = self._worlds
         for d in self.defenders:
-            self.alive[d][ids] = self._alive_c[d]
+            self.alive[d][ids] = w.alive[d]
         for u in self.active_uavs:
-            self._obs_full[u][ids] = self._obs[u]
+            self._obs_full[u][ids] = w.obs[u]
         for i, u in enumerate(self.active_uavs):
-            self.returns[u][ids] = self._ret_c[:, i]
+            self.returns[u][ids] = w.returns[:, i]
             for t in REWARD_TERMS:
-                self.term_returns[u][t][ids] = self._terms_c[t][:, i]
-        self.steps[ids] = self._steps_c
+                self.term_returns[u][t][ids] = w.terms[t][:, i]
+        self.steps[ids] = w.steps
         reward_full = {}
         for u in self.learners:
             full = np.zeros(self.n_worlds)
@@ -1053,20 +636,20 @@ class BatchEnv:
         :attr:`returns`: the worlds that end are recorded and dropped as in :meth:`step`.
         ``actions`` as :meth:`step`. Returns the rows of the worlds active before the step.
         """
-        ids = self._ids
+        ids = self._worlds.ids
         rewards, code, interceptor = self._advance(actions)
-        flying = dict(self._alive_c) if self._team else None  # before _finish drops rows
+        flying = dict(self._worlds.alive) if self._team else None  # before _finish drops rows
         self._finish(code, interceptor)
         return CompactStep(ids, rewards, code, interceptor, flying)
 
     def flying(self) -> dict[str, np.ndarray]:
         """``{defender: (B,) bool}``: which defenders of the active worlds still fly (copies)."""
-        return {d: self._alive_c[d].copy() for d in self.defenders}
+        return {d: self._worlds.alive[d].copy() for d in self.defenders}
 
     def states(self) -> dict[str, np.ndarray]:
         """``{uav: (B, n)}`` read-only views of the active worlds' observations (no copy)."""
         out = {}
-        for u, s in self._obs.items():
+        for u, s in self._worlds.obs.items():
             v = s.view()
             v.flags.writeable = False
             out[u] = v
@@ -1075,85 +658,83 @@ class BatchEnv:
     def _advance(self, actions: Any) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
         """Step the active worlds; returns their rewards, outcome codes and interceptors
         (compact rows)."""
-        if len(self._ids) == 0:
+        if len(self._worlds) == 0:
             raise RuntimeError("every world is done: call reset()")
         acts = self._actions(actions)
+        w = self._worlds
         uavs = self.active_uavs
         u_all = np.stack([acts[u] for u in uavs], axis=1)  # (B, U, 2)
-        accel, turn = rules.scale_action(u_all, self._accel_u, self._turn_u)
-        if self.model_name == "dynamic":
-            self._dyn_advance(
-                {u: accel[:, i] for i, u in enumerate(uavs)},
-                {u: turn[:, i] for i, u in enumerate(uavs)},
+        accel, turn = rules.scale_action(u_all, self._accel_max, self._turn_max)
+        if self._dynamics is not None:
+            w.qpos, w.qvel, w.act, w.warm = self._dynamics.advance(
+                w.qpos, w.qvel, w.act, w.warm, accel, turn
             )
         else:
             # as KinematicModel.advance and UavPhysics.write_state
-            poses = self._q
             x, y, hd, v = kinematic_step(
-                poses[:, :, 0],
-                poses[:, :, 1],
-                self._heading_u,
-                self._speed_u,
+                w.qpos[:, :, 0],
+                w.qpos[:, :, 1],
+                w.heading,
+                w.speed,
                 accel,
                 turn,
                 self._dt,
-                self._vmax_u,
-                self._accel_u,
-                self._turn_u,
+                self._speed_max,
+                self._accel_max,
+                self._turn_max,
             )
-            self._q = np.stack([x, y, hd], axis=-1)
-            self._qv = np.stack([v * np.cos(hd), v * np.sin(hd), turn], axis=-1)
-        self._steps_c += 1
+            w.qpos = np.stack([x, y, hd], axis=-1)
+            w.qvel = np.stack([v * np.cos(hd), v * np.sin(hd), turn], axis=-1)
+        w.steps += 1
         self._refresh()
-        # broadphase of the obstacle test: the rows with a centre within radius + margin
-        maybe = reduce_last(np.logical_or, self._d2 <= self._hit2)  # (U, B)
+        maybe = self._lidar.obstacle_candidates()  # (U, B): the obstacle test's broadphase
         maybe_hit = {u: maybe[i] for i, u in enumerate(uavs)}
-        alive = self._alive_c  # the defenders flying before this step
+        alive = w.alive  # the defenders flying before this step
         ev = rules.events(
             self._pos,
-            self._obstacles,
+            w.obstacles,
             self.config,
             self.early_end,
-            self._steps_c,
+            w.steps,
             maybe_hit,
             alive if self._team else None,
         )
         code = ev.code
-        w = self.config.reward
-        sparse = rules.team_sparse_rewards(ev, alive, w)
-        o = self._observed_u
+        weights = self.config.reward
+        sparse = rules.team_sparse_rewards(ev, alive, weights)
+        o = self._observed
         rr = rules.reward(
-            self._goal_distance_u,
+            w.goal_distance,
             o.goal_distance,
-            self._frac_u,
-            self._speed_u,
-            self._vmax_u,
+            self._fractions,
+            w.speed,
+            self._speed_max,
             o.optimal_offset,
             np.stack([sparse[u] for u in uavs], axis=1),
-            w,
+            weights,
         )
-        self._goal_distance_u = o.goal_distance
+        w.goal_distance = o.goal_distance
         total, parts = rr.total, rr.parts
         all_alive = not self._team or all(a.all() for a in alive.values())
         if not all_alive:  # a crashed defender earns nothing more (§12)
             live = np.stack([alive.get(u, np.ones(len(code), bool)) for u in uavs], axis=1)
             total = np.where(live, total, 0.0)
             parts = {t: np.where(live, p, 0.0) for t, p in parts.items()}
-        self._ret_c += total
+        w.returns += total
         for t in REWARD_TERMS:
-            self._terms_c[t] += parts[t]
+            w.terms[t] += parts[t]
         rewards = {u: total[:, i] for i, u in enumerate(uavs)}
         if self._team:
-            self._alive_c = {d: alive[d] & ~ev.crashed[d] for d in self.defenders}
+            w.alive = {d: alive[d] & ~ev.crashed[d] for d in self.defenders}
             new = self._compose()
             if not all_alive:  # a crashed defender's observation stays its last
                 new = {
-                    u: np.where(alive[u][:, None], o, self._obs[u]) if u in alive else o
+                    u: np.where(alive[u][:, None], o, w.obs[u]) if u in alive else o
                     for u, o in new.items()
                 }
-            self._obs = new
+            w.obs = new
         else:
-            self._obs = dict(self._state)
+            w.obs = dict(w.state)
         return rewards, code, ev.interceptor
 
     def _finish(self, code: np.ndarray, interceptor: np.ndarray) -> None:
@@ -1161,43 +742,23 @@ class BatchEnv:
         finished = code != RUNNING
         if not finished.any():
             return
-        ids = self._ids[finished]
+        w = self._worlds
+        ids = w.ids[finished]
         self.outcome[ids] = code[finished]
         self.done[ids] = True
-        self.steps[ids] = self._steps_c[finished]
+        self.steps[ids] = w.steps[finished]
         self.interceptor[ids] = interceptor[finished]
         if self._team:
             for d in self.defenders:
-                self.alive[d][ids] = self._alive_c[d][finished]
+                self.alive[d][ids] = w.alive[d][finished]
         for i, u in enumerate(self.active_uavs):
-            self.returns[u][ids] = self._ret_c[finished, i]
-            self._obs_full[u][ids] = self._obs[u][finished]
+            self.returns[u][ids] = w.returns[finished, i]
+            self._obs_full[u][ids] = w.obs[u][finished]
             for t in REWARD_TERMS:
-                self.term_returns[u][t][ids] = self._terms_c[t][finished, i]
-        keep = ~finished
-        self._ret_c = self._ret_c[keep]
-        self._terms_c = {t: v[keep] for t, v in self._terms_c.items()}
-        self._goal_distance_u = self._goal_distance_u[keep]
-        self._heading_u, self._speed_u = self._heading_u[keep], self._speed_u[keep]
-        self._q, self._qv = self._q[keep], self._qv[keep]
-        self._ids = self._ids[keep]
-        self._obstacles = self._obstacles[keep]
-        self._mocap = self._mocap[keep]
-        self._ox, self._oy = self._ox[keep], self._oy[keep]
-        self._steps_c = self._steps_c[keep]
-        # the other readouts of _refresh are recomputed before their next use; heading and
-        # speed are inputs of the kinematic step
-        for store in (
-            self._act,
-            self._warm,
-            self._state,
-            self._obs,
-            self._alive_c,
-        ):
-            for u in list(store):
-                store[u] = store[u][keep]
-        # keep active world i in sensing simulation i
-        self._sense_mocap[: len(self._ids)] = self._mocap
+                self.term_returns[u][t][ids] = w.terms[t][finished, i]
+        # the readouts of _refresh outside the record are recomputed before their next use
+        self._worlds = w.take(~finished)
+        self._lidar.set_layouts(self._worlds.mocap)  # active world i in sensing simulation i
 
 
 def fly_policies(
@@ -1223,13 +784,6 @@ def fly_policies(
         for i, u in enumerate(uavs):
             out[u] = a[i * nb : (i + 1) * nb]
     return out
-
-
-def _as_slice(ids: np.ndarray) -> slice | np.ndarray:
-    """``ids`` as a slice when they are consecutive (faster indexing), else unchanged."""
-    if len(ids) and np.array_equal(ids, np.arange(ids[0], ids[0] + len(ids))):
-        return slice(int(ids[0]), int(ids[0]) + len(ids))
-    return ids
 
 
 def _start_tuple(s: UavStart) -> tuple[float, float, float, float]:

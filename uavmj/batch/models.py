@@ -1,19 +1,26 @@
-"""The MJCF surgery of the batch: its sensing model and its packed dynamics model, by MjSpec.
+"""The batch's MuJoCo models, cut from the world MJCF by MjSpec, and its packed dynamics.
 
-Both start from the world MJCF (:func:`uavmj.sim.world.world_xml`) and remove what their job
-never touches, so that every number they compute is the one the full world model computes.
+Both models start from the world MJCF (:func:`uavmj.sim.world.world_xml`) and remove what their
+job never touches, so that every number they compute is the one the full world model computes.
+:class:`PackedDynamics` steps the dynamic model of the active worlds on the packed model.
 """
 
 from __future__ import annotations
 
+import contextlib
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
+
 import mujoco
+import mujoco.batch
 import numpy as np
 
 from uavmj.sim import names
 from uavmj.sim.config import Config
 from uavmj.sim.world import world_xml
 
-__all__ = ["DYN_DISABLE", "packed_dynamics_model", "sensing_model"]
+__all__ = ["DYN_DISABLE", "PackedDynamics", "packed_dynamics_model", "sensing_model", "timed"]
 
 #: Pipeline stages the packed dynamics model has nothing for (no constraints, sensors, springs,
 #: joint dampers, collisions): skipping them changes no number.
@@ -91,7 +98,7 @@ def sensing_model(
         for uav in keep:
             spec.geom(names.hull_geom(uav)).pos[2] = hull_lift_km
     # Rays read a geom's alpha from its material when it has one: drop the materials so that
-    # per-world geom_rgba can switch far geoms off (BatchEnv._cull).
+    # per-world geom_rgba can switch far geoms off (BatchRays._cull).
     for geom in spec.geoms:
         geom.material = ""
     return spec.compile()
@@ -152,3 +159,118 @@ def packed_dynamics_model(config: Config, active: tuple[str, ...], pack: int) ->
     for flag in DYN_DISABLE:
         model.opt.disableflags |= int(flag)
     return model
+
+
+@contextlib.contextmanager
+def timed(seconds: dict[str, float], part: str) -> Iterator[None]:
+    """Add the wall time of the enclosed MuJoCo call to ``seconds[part]``."""
+    t0 = time.perf_counter()
+    try:
+        yield
+    finally:
+        seconds[part] += time.perf_counter() - t0
+
+
+#: UAV bodies per MuJoCo simulation of the packed dynamics model (fastest measured here).
+UAVS_PER_SIM = 12
+
+
+class PackedDynamics:
+    """The dynamic model of up to ``n_worlds`` worlds, ``pack`` of them per MuJoCo simulation.
+
+    The worlds' states live in the caller's compact arrays: :meth:`advance` packs the rows into
+    the first simulations, steps them ``config.sim.n_substeps`` times on a thread pool and
+    returns the new rows. Wall seconds inside MuJoCo are added to ``seconds["physics"]``.
+    """
+
+    def __init__(
+        self,
+        config: Config,
+        active: tuple[str, ...],
+        n_worlds: int,
+        pack: int | None,
+        nthread: int,
+        seconds: dict[str, float],
+    ) -> None:
+        self.pack = k = int(pack or max(1, UAVS_PER_SIM // len(active)))
+        model = packed_dynamics_model(config, active, k)
+        self._batch = mujoco.batch.Batch(model, -(-n_worlds // k), nthread=nthread)
+        self._n_substeps = config.sim.n_substeps
+        self._seconds = seconds
+        n_uav = len(active)
+        slots = np.arange(k * n_uav).reshape(k, n_uav)
+
+        def slot_ids(lookup: Callable[[str], Any], name: Callable[[str], str]) -> np.ndarray:
+            """``(pack, U)`` ids of an element of each slot's UAVs (slot s: world s's UAVs)."""
+            return np.array([[lookup(f"w{s}_{name(u)}").id for u in active] for s in range(k)])
+
+        qadr = model.jnt_qposadr[slot_ids(model.joint, names.joint_x)]
+        thrust = slot_ids(model.actuator, names.thrust_actuator)
+        yaw = slot_ids(model.actuator, names.yaw_actuator)
+        n_act = model.nu // (k * n_uav)
+        if not (
+            np.array_equal(qadr, slots * 3)
+            and model.nq == model.nv == 3 * k * n_uav
+            and np.array_equal(thrust, slots * n_act)
+            and np.array_equal(model.actuator_actadr[thrust], slots)
+            and model.na == k * n_uav
+        ):
+            raise RuntimeError("unexpected layout of the packed dynamics model")
+        self._n_act = n_act
+        self._yaw_col = int(yaw[0, 0] - thrust[0, 0])  # the yaw actuator's place in a UAV's
+        ranges = model.actuator_actrange[thrust[0]]  # (U, 2) of the thrust activations
+        self._act_lo, self._act_hi = ranges[:, 0], ranges[:, 1]
+        self._views = {
+            key: self._batch.bind(key) for key in ("qpos", "qvel", "act", "ctrl", "qacc_warmstart")
+        }
+
+    def start_act(self, speed: np.ndarray) -> np.ndarray:
+        """The thrust activations ``(B, U)`` of UAVs starting at ``speed`` ``(B, U)`` km/s."""
+        return np.minimum(np.maximum(speed, self._act_lo), self._act_hi)
+
+    def advance(
+        self,
+        qpos: np.ndarray,
+        qvel: np.ndarray,
+        act: np.ndarray,
+        warm: np.ndarray,
+        accel: np.ndarray,
+        turn: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """One control step: ``qpos``, ``qvel``, ``act``, ``warm`` after it (new arrays).
+
+        ``qpos`` / ``qvel`` ``(B, U, 3)``, thrust activations ``act`` ``(B, U)``, the warm
+        starts ``warm`` ``(B, U, 3)``; controls ``accel`` and ``turn`` ``(B, U)``.
+        """
+        nb, n_uav = act.shape
+        k = self.pack
+        nsim = -(-nb // k)
+        rows = nsim * k
+        packed = {
+            "qpos": np.zeros((rows, n_uav, 3)),
+            "qvel": np.zeros((rows, n_uav, 3)),
+            "act": np.zeros((rows, n_uav)),
+            "qacc_warmstart": np.zeros((rows, n_uav, 3)),
+            "ctrl": np.zeros((rows, n_uav, self._n_act)),
+        }
+        packed["qpos"][:nb] = qpos
+        packed["qvel"][:nb] = qvel
+        packed["act"][:nb] = act
+        packed["qacc_warmstart"][:nb] = warm
+        packed["ctrl"][:nb, :, 0] = accel
+        packed["ctrl"][:nb, :, self._yaw_col] = turn
+        v = self._views
+        for key, a in packed.items():
+            v[key][:nsim] = a.reshape(nsim, -1)
+        ids = None if nsim == self._batch.nsim else np.arange(nsim, dtype=np.int32)
+        with timed(self._seconds, "physics"):
+            self._batch.step(ids, nstep=self._n_substeps)
+        return tuple(
+            v[key][:nsim].reshape(shape)[:nb].copy()
+            for key, shape in (
+                ("qpos", (rows, n_uav, 3)),
+                ("qvel", (rows, n_uav, 3)),
+                ("act", (rows, n_uav)),
+                ("qacc_warmstart", (rows, n_uav, 3)),
+            )
+        )
