@@ -20,7 +20,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from uavmj.batch.env import BatchEnv, Policy, default_threads, fly_policies
+from uavmj.batch.actions import Policy, fly_policies
+from uavmj.batch.env import BatchEnv, default_threads
 from uavmj.sim import names
 from uavmj.sim.config import Config
 from uavmj.sim.outcomes import OUTCOMES, RUNNING
@@ -78,7 +79,7 @@ def run_episodes(
         active worlds of a worker's batch, or ``{uav or side: callable}`` (required in the
         duel). Every UAV of a side flies its side's policy, one call on all their rows; a
         policy gets the first ``obs_dim`` numbers of each observation when it has that
-        attribute, else the 11-number state (:func:`uavmj.batch.env.fly_policies`), so a
+        attribute, else the 11-number state (:func:`uavmj.batch.actions.fly_policies`), so a
         one-defender policy flies each of ``defender.count`` defenders (docs/design.md §12).
       batch_size: worlds stepped together, over all workers (default ``min(n_episodes, 10000)``).
       nthread: CPU threads in all (default: the CPUs this process may use).

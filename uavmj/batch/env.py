@@ -32,17 +32,18 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Mapping, Sequence
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
+from uavmj.batch.actions import Policy, check_finite, fly_policies, learner_actions
 from uavmj.batch.models import PackedDynamics
 from uavmj.batch.rays import RAY_BACKENDS, BatchRays
-from uavmj.batch.worlds import ActiveWorlds
+from uavmj.batch.worlds import ActiveWorlds, Layout, WorldRecords, from_state, to_state
 from uavmj.sim import names
 from uavmj.sim.config import Config, replace
 from uavmj.sim.models import kinematic_step
-from uavmj.sim.outcomes import CODE, RUNNING
+from uavmj.sim.outcomes import RUNNING
 from uavmj.sim.scenarios import (
     Scenario,
     UavStart,
@@ -53,12 +54,7 @@ from uavmj.sim.scenarios import (
 from uavmj.tasks import make_task, rules
 from uavmj.tasks.rules import REWARD_TERMS
 
-if TYPE_CHECKING:
-    from uavmj.tasks.task import UavTask
-
 __all__ = ["RAY_BACKENDS", "BatchEnv", "BatchStep", "CompactStep", "UavLimits"]
-
-Policy = Callable[[np.ndarray], np.ndarray]
 
 
 class BatchStep(NamedTuple):
@@ -104,11 +100,6 @@ def default_threads() -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # pragma: no cover - not Linux
         return max(1, os.cpu_count() or 1)
-
-
-def _task_settings(task_name: str, config: Config, opponent: Callable | None) -> UavTask:
-    """The single-env task of these settings: who learns, flies, sees whom, the opponents."""
-    return make_task(task_name, config=config, seed=0, opponent=opponent)
 
 
 # ---------------------------------------------------------------------------- the batch env
@@ -166,7 +157,8 @@ class BatchEnv:
             raise ValueError(f"rays = {rays!r} is not allowed: one of {', '.join(RAY_BACKENDS)}")
         if n_worlds < 1:
             raise ValueError(f"n_worlds = {n_worlds} must be >= 1")
-        task = _task_settings(task_name, config, opponent)
+        # the single-env task of these settings: who learns, flies, sees whom, the opponents
+        task = make_task(task_name, config=config, seed=0, opponent=opponent)
         self.task_name = task_name
         self.config = config
         self.model_name = config.sim.model
@@ -222,45 +214,36 @@ class BatchEnv:
         self._defender_cols = np.array(
             [self.active_uavs.index(d) for d in self.defenders], dtype=int
         )
-        self._n_uav = len(self.active_uavs)
 
-        n = self.n_worlds
-        self._obs_size = {u: rules.observation_size(u, config) for u in self.active_uavs}
-        self._obs_full = {u: np.zeros((n, self._obs_size[u])) for u in self.active_uavs}
-        self.done = np.ones(n, dtype=bool)
-        self.outcome = np.full(n, RUNNING, dtype=np.int64)
-        self.steps = np.zeros(n, dtype=np.int64)
-        self.returns = {u: np.zeros(n) for u in self.active_uavs}
+        self._layout = Layout(
+            uavs=self.active_uavs,
+            defenders=self.defenders,
+            n_obstacles=self.sense_model.nmocap,
+            state_size=4 + config.lidar.n_rays,
+            obs_size={u: rules.observation_size(u, config) for u in self.active_uavs},
+            dynamic=self._dynamics is not None,
+        )
+        # every world's record; the attributes below are its arrays, written in place only
+        self._records = rec = WorldRecords.new(self._layout, self.n_worlds)
+        self.done, self.outcome, self.steps = rec.done, rec.outcome, rec.steps
+        self.episode, self.returns = rec.episode, rec.returns
         #: ``{uav: {term: (N,)}}`` each flying UAV's episode sums of the weighted reward parts
         #: of :func:`uavmj.tasks.rules.reward` (:data:`~uavmj.tasks.rules.REWARD_TERMS`); they
         #: add up to :attr:`returns`. Recorded like ``returns``: final once a world is done.
-        self.term_returns = {u: {t: np.zeros(n) for t in REWARD_TERMS} for u in self.active_uavs}
-        self.episode = np.full(n, -1, dtype=np.int64)
+        self.term_returns = rec.terms
         #: ``(N,)`` index of the defender that intercepted (docs/design.md §12), -1 otherwise
-        self.interceptor = np.full(n, -1, dtype=np.int64)
+        self.interceptor = rec.interceptor
         #: ``{defender: (N,) bool}`` whether each defender still flies: updated by step(), by
         #: step_compact() when a world ends (final once done)
-        self.alive = {d: np.ones(n, dtype=bool) for d in self.defenders}
+        self.alive = rec.alive
+        #: ``(N, n_obstacles, 3)`` each world's obstacles: x, y, radius (km)
+        self.obstacles = rec.obstacles
         #: ``(N,)`` the first word of each world's lidar noise stream (docs/design.md §3.9),
         #: ``seed`` for every world; the stream of a step is (this, the episode label, step),
         #: so give restarted worlds episode labels, and several seeds sharing one batch their
         #: own words here. Unused while the lidar is noise-free.
-        self.noise_seeds = np.full(n, self.seed, dtype=np.int64)
-        self.obstacles = np.zeros((n, self.sense_model.nmocap, 3))
+        self.noise_seeds = np.full(self.n_worlds, self.seed, dtype=np.int64)
         self._clear()  # no world running until reset() or restart()
-
-    def _zero_worlds(self, n: int, alive: bool = False) -> ActiveWorlds:
-        """``n`` rows of zeros in this env's shapes."""
-        return ActiveWorlds.zeros(
-            n,
-            self._n_uav,
-            self.sense_model.nmocap,
-            4 + self.config.lidar.n_rays,
-            self._obs_size,
-            self.defenders,
-            self._dynamics is not None,
-            alive,
-        )
 
     # ------------------------------------------------------------------------ properties
     @property
@@ -279,64 +262,19 @@ class BatchEnv:
 
     def observation(self) -> dict[str, np.ndarray]:
         """``{uav: (N, n)}`` every world's latest observation (finished worlds: the final one)."""
-        return {u: o.copy() for u, o in self._obs_full.items()}
+        return {u: o.copy() for u, o in self._records.obs.items()}
 
     # --------------------------------------------------------------------------- snapshot
     def get_state(self) -> dict[str, np.ndarray]:
-        """A snapshot of every world, mid-episode included: ``{name: array}`` (copies).
-
-        Holds the compact arrays of the active worlds (``ids`` ``(B,)``, per UAV ``qpos`` /
-        ``qvel`` ``(B, 3)``, the dynamic model's ``act`` ``(B,)`` and ``warm`` ``(B, 3)``
-        warm start, ``return`` and ``term/<term>`` ``(B,)``, ``goal_distance`` ``(B,)`` km;
-        ``steps`` ``(B,)``, ``mocap`` / ``obstacles`` ``(B, n_obstacles, 3)``) and the
-        full-width ones (``done``, ``outcome``, ``steps``, ``episode`` ``(N,)``, ``obstacles``
-        ``(N, n_obstacles, 3)``, per UAV ``obs`` ``(N, 11)``, ``returns`` and ``term/<term>``
-        ``(N,)``), plus ``n_worlds`` and ``dynamic`` (0-d) to check the restoring env. With
-        several defenders also ``interceptor`` ``(N,)``, per defender ``alive`` (compact and
-        full) and its compact observation ``obs`` (a crashed defender's is frozen). Keys are
-        ``"c/..."`` (compact) and ``"f/..."`` (full), a UAV's ``"<name>/<uav>"``.
+        """A snapshot of every world, mid-episode included: ``{name: array}`` (copies; the
+        keys and arrays: :func:`uavmj.batch.worlds.to_state`).
 
         A :class:`BatchEnv` built with the same task, config, opponent and ray backend and
         given this by :meth:`set_state` continues the episodes bit for bit
         (``tests/test_batch.py``); the readouts (rays, states) are recomputed from the poses,
         as :meth:`restart` does for the worlds that go on.
         """
-        w = self._worlds
-        st: dict[str, np.ndarray] = {
-            "n_worlds": np.array(self.n_worlds),
-            "dynamic": np.array(self.model_name == "dynamic"),
-            "c/ids": w.ids,
-            "c/steps": w.steps,
-            "c/mocap": w.mocap,
-            "c/obstacles": w.obstacles,
-            "f/done": self.done,
-            "f/outcome": self.outcome,
-            "f/steps": self.steps,
-            "f/episode": self.episode,
-            "f/obstacles": self.obstacles,
-        }
-        for i, u in enumerate(self.active_uavs):
-            st[f"c/qpos/{u}"] = w.qpos[:, i]
-            st[f"c/qvel/{u}"] = w.qvel[:, i]
-            st[f"c/return/{u}"] = w.returns[:, i]
-            st[f"c/goal_distance/{u}"] = w.goal_distance[:, i]
-            st[f"f/obs/{u}"] = self._obs_full[u]
-            st[f"f/returns/{u}"] = self.returns[u]
-            if w.act is not None:
-                st[f"c/act/{u}"] = w.act[:, i]
-                st[f"c/warm/{u}"] = w.warm[:, i]
-            for t in REWARD_TERMS:
-                st[f"c/term/{t}/{u}"] = w.terms[t][:, i]
-                st[f"f/term/{t}/{u}"] = self.term_returns[u][t]
-        # the team's keys only with several defenders, so that one-defender snapshots of
-        # either kind load alike
-        if self._team:
-            st["f/interceptor"] = self.interceptor
-            for d in self.defenders:
-                st[f"c/alive/{d}"] = w.alive[d]
-                st[f"f/alive/{d}"] = self.alive[d]
-                st[f"c/obs/{d}"] = w.obs[d]
-        return {key: np.array(v, copy=True) for key, v in st.items()}
+        return to_state(self._layout, self._records, self._worlds)
 
     def set_state(self, state: Mapping[str, Any]) -> None:
         """Restore a :meth:`get_state` snapshot (arrays, or anything ``np.asarray`` takes).
@@ -359,51 +297,12 @@ class BatchEnv:
                 f"this env has {self.n_worlds} ({self.model_name})"
             )
 
-        def get(key: str, dtype: Any = float) -> np.ndarray:
-            return np.array(st[key], dtype=dtype, copy=True)
-
-        def by_uav(name: str) -> np.ndarray:
-            return np.stack([get(f"c/{name}/{u}") for u in self.active_uavs], axis=1)
-
-        self.done[:] = st["f/done"]
-        self.outcome[:] = st["f/outcome"]
-        self.steps[:] = st["f/steps"]
-        self.episode[:] = st["f/episode"]
-        self.obstacles[:] = st["f/obstacles"]
-        ids = get("c/ids", np.int32)
-        nb = len(ids)
-        w = self._zero_worlds(nb)  # the readouts stay zero until _refresh
-        w.ids = ids
-        w.steps = get("c/steps", np.int64)
-        w.mocap = get("c/mocap")
-        w.obstacles = get("c/obstacles")
-        w.returns = by_uav("return")
-        w.terms = {t: by_uav(f"term/{t}") for t in REWARD_TERMS}
-        w.qpos, w.qvel = by_uav("qpos"), by_uav("qvel")
-        if self._dynamics is not None:
-            w.act, w.warm = by_uav("act"), by_uav("warm")
-        for u in self.active_uavs:
-            self._obs_full[u][:] = st[f"f/obs/{u}"]
-            self.returns[u][:] = st[f"f/returns/{u}"]
-            for t in REWARD_TERMS:
-                self.term_returns[u][t][:] = st[f"f/term/{t}/{u}"]
-        if self._team:
-            self.interceptor[:] = st["f/interceptor"]
-            for d in self.defenders:
-                w.alive[d] = get(f"c/alive/{d}", bool)
-                self.alive[d][:] = st[f"f/alive/{d}"]
-        else:  # one defender: an interception is by defender 0
-            self.interceptor[:] = np.where(self.outcome == CODE["intercepted"], 0, -1)
-            w.alive = {d: np.ones(nb, dtype=bool) for d in self.defenders}
+        w, team_obs = from_state(self._layout, st, self._records)
         self._worlds = w
         self._lidar.set_layouts(w.mocap)
-        if nb:
+        if len(w):
             self._refresh()
-            w.obs = self._compose()
-            if self._team:
-                for d in self.defenders:
-                    w.obs[d] = get(f"c/obs/{d}")
-        w.goal_distance = by_uav("goal_distance")
+            w.obs = {**self._compose(), **team_obs}
 
     # --------------------------------------------------------------------------- episodes
     def scenario(self, episode: int) -> Scenario:
@@ -427,24 +326,9 @@ class BatchEnv:
 
     def _clear(self) -> None:
         """Every world done, no active world (then :meth:`_start` adds worlds)."""
-        self._reset_rows(slice(None), -1)
+        self._records.reset(slice(None), -1)
         self.done[:] = True
-        self._worlds = self._zero_worlds(0)
-
-    def _reset_rows(self, rows: slice | np.ndarray, episodes: int | np.ndarray) -> None:
-        """The full-width arrays of worlds ``rows`` as at the start of episodes ``episodes``."""
-        self.episode[rows] = episodes
-        self.outcome[rows] = RUNNING
-        self.steps[rows] = 0
-        self.interceptor[rows] = -1
-        self.obstacles[rows] = 0.0
-        for d in self.defenders:
-            self.alive[d][rows] = True
-        for u in self.active_uavs:
-            self.returns[u][rows] = 0.0
-            self._obs_full[u][rows] = 0.0
-            for t in REWARD_TERMS:
-                self.term_returns[u][t][rows] = 0.0
+        self._worlds = ActiveWorlds.zeros(self._layout, 0)
 
     def restart(
         self,
@@ -476,30 +360,18 @@ class BatchEnv:
         """The one start path: put worlds ``ids`` (done) at their scenarios' starts and merge
         them into the compact arrays (kept in world-id order), then read their states."""
         cfg = self.config
-        nb = len(ids)
         obstacles = np.stack([sc.sorted_obstacles() for sc in scs])  # (nb, n_obstacles, 3)
-        self._reset_rows(ids, eps)
+        self._records.reset(ids, eps)
         self.done[ids] = False
         self.obstacles[ids, :, :2] = obstacles[:, :, :2]
         self.obstacles[ids, :, 2] = self._radii
-        new = self._zero_worlds(nb, alive=True)
-        new.ids = ids.astype(np.int32)
-        new.mocap[:, :, :2] = obstacles[:, :, :2]
-        new.obstacles = self.obstacles[ids]
-        qpos, qvel, speed = [], [], []
-        for u in self.active_uavs:
-            default = self._default_starts[u]
-            st = np.array(  # (nb, 4) x y heading v
-                [_start_tuple(sc.own_start(u, cfg) or default) for sc in scs]
-            )
-            x, y, hd, v = st.T
-            qpos.append(np.stack([x, y, hd], axis=-1))
-            # as UavPhysics.write_state: velocity along the heading, turn rate 0
-            qvel.append(np.stack([v * np.cos(hd), v * np.sin(hd), np.zeros(nb)], axis=-1))
-            speed.append(v)
-        new.qpos, new.qvel = np.stack(qpos, axis=1), np.stack(qvel, axis=1)
+        starts = {  # (nb, 4) x y heading v
+            u: np.array([_start_tuple(sc.own_start(u, cfg) or default) for sc in scs])
+            for u, default in self._default_starts.items()
+        }
+        new, speed = ActiveWorlds.at_starts(self._layout, ids, self.obstacles[ids], starts)
         if self._dynamics is not None:
-            new.act = self._dynamics.start_act(np.stack(speed, axis=1))
+            new.act = self._dynamics.start_act(speed)
         self._worlds, is_new = self._worlds.merge(new)
         w = self._worlds
         kept_obs = w.obs  # zeros in the new rows
@@ -511,7 +383,7 @@ class BatchEnv:
         fresh = self._compose()
         w.obs = {u: np.where(is_new[:, None], fresh[u], kept_obs[u]) for u in fresh}
         for u in self.active_uavs:
-            self._obs_full[u][ids] = w.obs[u][np.searchsorted(w.ids, ids)]
+            self._records.obs[u][ids] = w.obs[u][np.searchsorted(w.ids, ids)]
 
     # ------------------------------------------------------------------------------ step
     def _refresh(self) -> None:
@@ -564,43 +436,13 @@ class BatchEnv:
         return out
 
     def _actions(self, actions: Any) -> dict[str, np.ndarray]:
-        nb = len(self._worlds)
-        if not isinstance(actions, Mapping):
-            if self.learner is None:
-                raise ValueError(
-                    f"task {self.task_name!r} has learners {list(self.learners)}: "
-                    "pass actions as a dict {uav: (B, 2) array}"
-                )
-            actions = {self.learner: actions}
-        if len(self.learners) > 1 and self.learner in actions:  # (B, N, 2): every defender
-            rows = np.asarray(actions[self.learner], dtype=float)
-            n = len(self.learners)
-            if rows.shape[1:] != (n, 2):
-                raise ValueError(
-                    f"{self.learner} actions have shape {rows.shape}: expected ({nb}, {n}, 2) "
-                    f"or ({self.n_worlds}, {n}, 2), a row per defender"
-                )
-            actions = {u: rows[:, i] for i, u in enumerate(self.learners)}
-        out = {}
-        for u in self.learners:
-            if u not in actions:
-                raise ValueError(f"actions lack {u!r}: need {list(self.learners)}")
-            a = np.asarray(actions[u], dtype=float)
-            if a.ndim == 1 and nb == 1:
-                a = a[None]
-            if a.shape == (self.n_worlds, 2) and nb != self.n_worlds:
-                a = a[self._worlds.ids]
-            if a.shape != (nb, 2):
-                raise ValueError(
-                    f"{u} actions have shape {a.shape}: expected ({nb}, 2) for the active "
-                    f"worlds or ({self.n_worlds}, 2)"
-                )
-            out[u] = a
-        out.update(fly_policies(self.opponents, self._worlds.obs, 4 + self.config.lidar.n_rays))
-        for u, a in out.items():
-            if not np.isfinite(a).all():
-                rows = self._worlds.ids[~np.isfinite(a).all(axis=1)]
-                raise ValueError(f"{u} actions are not finite in worlds {rows[:5].tolist()}")
+        """Every flying UAV's ``(B, 2)`` actions: the learners' given, the opponents' flown."""
+        w = self._worlds
+        out = learner_actions(
+            actions, self.task_name, self.learner, self.learners, w.ids, self.n_worlds
+        )
+        out.update(fly_policies(self.opponents, w.obs, self._layout.state_size))
+        check_finite(out, w.ids)
         return out
 
     def step(self, actions: Any) -> BatchStep:
@@ -610,16 +452,7 @@ class BatchEnv:
         """
         ids = self._worlds.ids
         rewards, code, interceptor = self._advance(actions)
-        w = self._worlds
-        for d in self.defenders:
-            self.alive[d][ids] = w.alive[d]
-        for u in self.active_uavs:
-            self._obs_full[u][ids] = w.obs[u]
-        for i, u in enumerate(self.active_uavs):
-            self.returns[u][ids] = w.returns[:, i]
-            for t in REWARD_TERMS:
-                self.term_returns[u][t][ids] = w.terms[t][:, i]
-        self.steps[ids] = w.steps
+        self._records.record(self._worlds)
         reward_full = {}
         for u in self.learners:
             full = np.zeros(self.n_worlds)
@@ -746,44 +579,11 @@ class BatchEnv:
         ids = w.ids[finished]
         self.outcome[ids] = code[finished]
         self.done[ids] = True
-        self.steps[ids] = w.steps[finished]
         self.interceptor[ids] = interceptor[finished]
-        if self._team:
-            for d in self.defenders:
-                self.alive[d][ids] = w.alive[d][finished]
-        for i, u in enumerate(self.active_uavs):
-            self.returns[u][ids] = w.returns[finished, i]
-            self._obs_full[u][ids] = w.obs[u][finished]
-            for t in REWARD_TERMS:
-                self.term_returns[u][t][ids] = w.terms[t][finished, i]
+        self._records.record(w, finished)
         # the readouts of _refresh outside the record are recomputed before their next use
         self._worlds = w.take(~finished)
         self._lidar.set_layouts(self._worlds.mocap)  # active world i in sensing simulation i
-
-
-def fly_policies(
-    policies: Mapping[str, Policy], obs: Mapping[str, np.ndarray], state_size: int
-) -> dict[str, np.ndarray]:
-    """Actions ``{uav: (B, 2)}`` of frozen policies on the UAVs' observations ``{uav: (B, n)}``.
-
-    UAVs that share a policy (the N defenders of a side) are flown by one call on their rows
-    stacked; each policy gets its ``obs_dim`` first numbers of an observation, or the
-    ``state_size``-number state (:func:`uavmj.tasks.task.frozen_action`).
-    """
-    groups: dict[int, list[str]] = {}
-    for u, p in policies.items():
-        groups.setdefault(id(p), []).append(u)
-    out = {}
-    for uavs in groups.values():
-        policy = policies[uavs[0]]
-        n = getattr(policy, "obs_dim", state_size)
-        rows = [np.ascontiguousarray(obs[u][:, :n]) for u in uavs]
-        x = rows[0] if len(rows) == 1 else np.concatenate(rows)
-        a = np.asarray(policy(x), dtype=float).reshape(len(x), 2)
-        nb = len(rows[0])
-        for i, u in enumerate(uavs):
-            out[u] = a[i * nb : (i + 1) * nb]
-    return out
 
 
 def _start_tuple(s: UavStart) -> tuple[float, float, float, float]:

@@ -86,7 +86,9 @@ class BatchRays:
         self._sense_mocap = self._sense.bind("mocap_pos")
         if rays == "sensor":
             self._sensordata = self._sense.bind("sensordata")
-        obstacle_geoms = np.array([m.geom(names.obstacle_geom(k)).id for k in range(m.nmocap)])
+        obstacle_geoms = np.array(
+            [m.geom(names.obstacle_geom(k)).id for k in range(m.nmocap)], dtype=int
+        )
         #: ``(n_obstacles,)`` the obstacle radii (km), in mocap order
         self.radii = m.geom_size[obstacle_geoms, 0]
         n_rays = config.lidar.n_rays
