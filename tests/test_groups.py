@@ -29,13 +29,8 @@ from uavmj.agents.checkpoint import load_checkpoint
 from uavmj.agents.curriculum import curriculum_specs
 from uavmj.agents.policy import load_policy
 from uavmj.cli import main
-from uavmj.experiments.groups import (
-    GroupError,
-    group_specs,
-    plan_groups,
-    read_groups,
-    split_seeds,
-)
+from uavmj.experiments.groups import group_specs
+from uavmj.experiments.seeds import GroupError, plan_groups, read_groups, split_seeds
 from uavmj.sim.config import Config, apply_overrides
 
 SMALL = [
@@ -229,9 +224,9 @@ def test_procs_is_checked(tmp_path, capsys):
 
 
 def test_plan_default_one_group_per_cpu(tmp_path, monkeypatch):
-    import uavmj.experiments.groups as groups
+    import uavmj.experiments.seeds as seeds
 
-    monkeypatch.setattr(groups, "available_cpus", lambda: 2)
+    monkeypatch.setattr(seeds, "available_cpus", lambda: 2)
     assert plan_groups(tmp_path, range(16)) == [tuple(range(8)), tuple(range(8, 16))]
     assert plan_groups(tmp_path, [3]) == [(3,)]  # never more groups than seeds
     assert split_seeds([5, 1, 3, 7, 9], 4) == [(1, 3), (5,), (7,), (9,)]

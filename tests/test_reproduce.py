@@ -346,6 +346,7 @@ def test_reproduce_trains_in_groups_of_seeds_as_curriculum_does(
     from uavmj.agents.presets import build_config
     from uavmj.agents.training import train
     from uavmj.cli import main
+    from uavmj.experiments.seeds import read_groups
 
     def tiny(preset, episodes=None):  # the fixture's --set flags (helpers.SMALL)
         return build_config(preset, overrides=list(SMALL), episodes=episodes)
@@ -363,7 +364,7 @@ def test_reproduce_trains_in_groups_of_seeds_as_curriculum_does(
     runs = tmp_path / "runs"
     assert main(_reproduce_args(runs, "--procs", "2")) == 130  # Ctrl-C in stage3_transfer
     assert "interrupted" in capsys.readouterr().err
-    assert groups.read_groups(runs) == groups.read_groups(curriculum) == [(0,), (2,)]
+    assert read_groups(runs) == read_groups(curriculum) == [(0,), (2,)]
     assert (runs / "seed_2/stage2/policy.pt").is_file()
     assert not (runs / "seed_0/stage3_transfer/policy.pt").exists()
     stop_at.clear()

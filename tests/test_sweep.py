@@ -19,16 +19,15 @@ from uavmj.agents.curriculum import run_curriculum
 from uavmj.agents.presets import build_config
 from uavmj.agents.training import train
 from uavmj.cli import main
-from uavmj.experiments.sweep import (
+from uavmj.experiments.seeds import (
     SweepError,
     default_group_size,
     group_name,
-    parse_runs,
     parse_seeds,
-    plan_sweep,
-    run_sweep,
     seed_groups,
 )
+from uavmj.experiments.sweep import run_sweep
+from uavmj.experiments.sweep_plan import parse_runs, plan_sweep
 
 TINY = [
     "ddpg.learning_starts=64",

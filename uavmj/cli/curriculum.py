@@ -33,7 +33,8 @@ from uavmj.cli.train import (
     report,
     seed_groups_of,
 )
-from uavmj.experiments.groups import GroupRunner, plan_groups
+from uavmj.experiments.groups import GroupRunner
+from uavmj.experiments.seeds import plan_groups
 
 __all__ = ["RUN_NAMES_HELP", "add_arguments", "curriculum_groups", "run"]
 
@@ -51,7 +52,7 @@ def curriculum_groups(
     out: Path, seeds: tuple[int, ...], procs: int | None, *, rounds: int = 3
 ) -> list[tuple[int, ...]]:
     """The groups of seeds a curriculum of ``seeds`` in ``out`` is trained in, as ``uavmj
-    curriculum`` plans them (:func:`uavmj.experiments.groups.plan_groups`): the recorded
+    curriculum`` plans them (:func:`uavmj.experiments.seeds.plan_groups`): the recorded
     grouping (``out/groups.json``), one group for a curriculum begun in one process, else
     ``procs`` groups (default one per CPU)."""
     return plan_groups(out, seeds, procs, one_process=one_process_files(out, rounds))

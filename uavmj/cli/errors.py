@@ -49,7 +49,7 @@ _BAD_INPUT = frozenset(
         "uavmj.agents.policy.PolicyError",
         "uavmj.agents.checkpoint.CheckpointError",
         "uavmj.agents.networks.ShapeMismatchError",
-        "uavmj.experiments.sweep.SweepError",
+        "uavmj.experiments.seeds.SweepError",
         "uavmj.experiments.report.ReportError",
         "uavmj.experiments.protocol.ProtocolError",
         "uavmj.experiments.status.StatusError",

@@ -5,9 +5,9 @@ Example::
     uavmj sweep --seeds 0-9 --runs curriculum --out sweeps/paper10 --preset paper
     uavmj sweep --seeds 0,3,5 --runs stage1,stage2 --out sweeps/s12 --address auto
 
-Groups (one per CPU by default, ``--group-size N`` to cap them), scheduling, resuming and the
-folder layout: :mod:`uavmj.experiments.sweep`. Exit status 1 when a
-job of the requested seeds and runs did not finish.
+Groups (one per CPU by default, ``--group-size N`` to cap them), scheduling and the folder
+layout: :mod:`uavmj.experiments.sweep_plan`; running and resuming: :mod:`uavmj.experiments.sweep`.
+Exit status 1 when a job of the requested seeds and runs did not finish.
 """
 
 from __future__ import annotations
@@ -19,7 +19,9 @@ from pathlib import Path
 from uavmj.agents.presets import build_config
 from uavmj.cli.errors import check_out_dir, nonnegative_int, positive_int
 from uavmj.cli.train import add_config_arguments, seed_range
-from uavmj.experiments.sweep import DEFAULT_EVAL_SEED, SweepError, parse_runs, run_sweep
+from uavmj.experiments.seeds import SweepError
+from uavmj.experiments.sweep import run_sweep
+from uavmj.experiments.sweep_plan import DEFAULT_EVAL_SEED, parse_runs
 
 __all__ = ["add_arguments", "run"]
 

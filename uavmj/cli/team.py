@@ -21,8 +21,9 @@ from pathlib import Path
 
 from uavmj.cli.errors import UsageError, add_quiet, check_out_dir, positive_int
 from uavmj.cli.train import seed_range
-from uavmj.experiments.groups import GroupRunner, plan_groups
+from uavmj.experiments.groups import GroupRunner
 from uavmj.experiments.protocol import seed_dirs
+from uavmj.experiments.seeds import plan_groups
 from uavmj.sim.names import MAX_DEFENDERS
 
 __all__ = ["add_arguments", "run"]

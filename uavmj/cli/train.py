@@ -37,8 +37,8 @@ from uavmj.cli.errors import (
     nonnegative_int,
     positive_int,
 )
-from uavmj.experiments.groups import plan_groups, train_groups
-from uavmj.experiments.sweep import SweepError, parse_seeds
+from uavmj.experiments.groups import train_groups
+from uavmj.experiments.seeds import SweepError, parse_seeds, plan_groups
 from uavmj.sim.config import Config
 from uavmj.tasks.stages import ALL_TASKS, STAGES
 
@@ -296,7 +296,7 @@ def report(result: RunResult) -> str:
 
 def seed_groups_of(args: argparse.Namespace, one_process: list[Path]) -> list[tuple[int, ...]]:
     """The groups of seeds ``--seeds`` / ``--procs`` give for the run in ``--out``
-    (:func:`uavmj.experiments.groups.plan_groups`; ``one_process``: the files of a run begun
+    (:func:`uavmj.experiments.seeds.plan_groups`; ``one_process``: the files of a run begun
     in one process); ``--seed`` is one group."""
     if args.seeds is None:
         if args.procs not in (None, 1):

@@ -1,13 +1,11 @@
 """K seeds as several OS processes, one group of seeds each (``uavmj train --seeds``,
 ``uavmj curriculum --seeds``; docs/design.md §10).
 
-The seeds are cut into ``procs`` consecutive groups of as equal sizes as possible
-(:func:`split_seeds`; by default one group per CPU this process may run on, never more groups
-than seeds: ``--seeds 0-15`` on 2 CPUs gives ``seeds_0-7`` and ``seeds_8-15``). Each group is
-one ``spawn``-ed process running the same :func:`uavmj.agents.training.train` on its seeds (the
-K-seed trainer, one torch thread by default). The trainer is seed-independent, so the grouping
-changes no seed's results; two processes of K/2 seeds ran 16 seeds 1.3x faster than one
-process on 2 quiet cores, but slower where other work takes the CPUs (docs/performance.md:
+The groups are planned in :mod:`uavmj.experiments.seeds` (by default one per CPU this process
+may run on: ``--seeds 0-15`` on 2 CPUs gives ``seeds_0-7`` and ``seeds_8-15``). Each group is
+one ``spawn``-ed process running :func:`uavmj.agents.training.train` on its seeds (the K-seed
+trainer, one torch thread by default). Two processes of K/2 seeds ran 16 seeds 1.3x faster than
+one process on 2 quiet cores, but slower where other work takes the CPUs (docs/performance.md:
 then ``--procs 1``).
 
 Layout of ``train`` with several groups (each seed's files as in one process)::
@@ -19,8 +17,7 @@ Layout of ``train`` with several groups (each seed's files as in one process)::
 and of ``curriculum``: ``OUT/seed_<k>/<run>/`` and ``OUT/groups/<group>/<run>/checkpoint.pt``
 (the layout of ``uavmj sweep``). With one group nothing changes: ``OUT/checkpoint.pt``
 (curriculum: ``OUT/groups/<run>/``) and no ``groups.json``, so runs begun in one process go on
-in one. A resume with another grouping (other ``--procs`` or ``--seeds``) is refused
-(:class:`GroupError`): a group's checkpoint continues exactly its seeds.
+in one.
 
 The parent shows one progress bar for all groups (episodes over all seeds, seed-updates/s), fed
 through a queue by each child's ``RunSpec.on_progress``; the children show none. A child that
@@ -33,7 +30,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
 import math
 import multiprocessing
 import os
@@ -48,134 +44,11 @@ from typing import Any
 from tqdm import tqdm
 
 from uavmj.agents.training import RunResult, RunSpec, train
-from uavmj.experiments.distributed import chunk_bounds
-from uavmj.experiments.sweep import SweepError, group_name
-from uavmj.sim.atomic import atomic_write_json
+from uavmj.experiments.seeds import GROUPS_FILE, GroupError, group_name, read_groups, write_groups
 
-__all__ = [
-    "GROUPS_FILE",
-    "GroupError",
-    "GroupRunner",
-    "available_cpus",
-    "format_seeds",
-    "plan_groups",
-    "read_groups",
-    "split_seeds",
-    "train_groups",
-    "write_groups",
-]
+__all__ = ["GroupRunner", "group_specs", "train_groups"]
 
-GROUPS_FILE = "groups.json"
-GROUPS_FORMAT = "uavmj-groups"
 _POLL_S = 0.2  # how often the parent looks at its children while no message comes
-
-
-class GroupError(SweepError):
-    """A run cannot be cut into processes as asked, or resumed with another grouping (exit 2,
-    as its base :class:`~uavmj.experiments.sweep.SweepError`)."""
-
-
-# ----------------------------------------------------------------------------- the plan
-def available_cpus() -> int:
-    """CPUs this process may run on (its affinity mask where the OS has one)."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except (AttributeError, OSError):  # pragma: no cover - not Linux
-        return max(1, os.cpu_count() or 1)
-
-
-def split_seeds(seeds: Sequence[int], procs: int) -> list[tuple[int, ...]]:
-    """The sorted ``seeds`` cut into ``min(procs, len(seeds))`` consecutive groups whose sizes
-    differ by at most one (the first ones one longer)."""
-    seeds = sorted(seeds)
-    return [tuple(seeds[a : a + c]) for a, c in chunk_bounds(len(seeds), procs)]
-
-
-def format_seeds(seeds: Sequence[int]) -> str:
-    """``0-15`` for a range, ``0,3,5`` otherwise (as ``--seeds`` reads them)."""
-    seeds = sorted(seeds)
-    if len(seeds) > 1 and seeds == list(range(seeds[0], seeds[-1] + 1)):
-        return f"{seeds[0]}-{seeds[-1]}"
-    return ",".join(map(str, seeds))
-
-
-def read_groups(out: str | Path) -> list[tuple[int, ...]] | None:
-    """The grouping ``out/groups.json`` recorded, or None when there is none."""
-    path = Path(out) / GROUPS_FILE
-    if not path.is_file():
-        return None
-    try:
-        data = json.loads(path.read_text())
-        if data.get("format") != GROUPS_FORMAT:
-            raise ValueError(f"format {data.get('format')!r}")
-        return [tuple(int(s) for s in g["seeds"]) for g in data["groups"]]
-    except (ValueError, KeyError, TypeError) as e:
-        raise GroupError(
-            f"{path} is not a uavmj groups file ({e}): repair or delete it (the runs are kept)"
-        ) from None
-
-
-def write_groups(out: str | Path, groups: Sequence[Sequence[int]]) -> Path:
-    """Record the grouping in ``out/groups.json`` (atomically)."""
-    seeds = sorted(s for g in groups for s in g)
-    return atomic_write_json(
-        Path(out) / GROUPS_FILE,
-        {
-            "format": GROUPS_FORMAT,
-            "version": 1,
-            "seeds": seeds,
-            "procs": len(groups),
-            "groups": [{"name": group_name(tuple(g)), "seeds": list(g)} for g in groups],
-        },
-    )
-
-
-def plan_groups(
-    out: str | Path,
-    seeds: Sequence[int],
-    procs: int | None = None,
-    *,
-    one_process: Sequence[Path] = (),
-) -> list[tuple[int, ...]]:
-    """The groups of a run of ``seeds`` in ``out``: those ``out/groups.json`` recorded (a run
-    begun in several processes), one group when a file of ``one_process`` exists (a run begun
-    in one process: ``OUT/checkpoint.pt``), else ``procs`` groups (default one per CPU).
-
-    Raises :class:`GroupError` for a ``procs`` outside 1 .. len(seeds), and for a grouping or
-    seed set that differs from the recorded one."""
-    seeds = sorted(seeds)
-    n = len(seeds)
-    if procs is not None and not 1 <= procs <= n:
-        raise GroupError(
-            f"--procs {procs} is out of range: allowed 1 to {n} (at most one process per seed "
-            f"of --seeds {format_seeds(seeds)})"
-        )
-    recorded = read_groups(out)
-    if recorded is not None:
-        old = sorted(s for g in recorded for s in g)
-        names = ", ".join(group_name(g) for g in recorded)
-        if old != seeds:
-            raise GroupError(
-                f"{out} holds a run of --seeds {format_seeds(old)} in {len(recorded)} processes "
-                f"({names}; {GROUPS_FILE}), not --seeds {format_seeds(seeds)}: give its --seeds "
-                "or choose another --out"
-            )
-        if procs is not None and procs != len(recorded):
-            raise GroupError(
-                f"{out} was begun with --procs {len(recorded)} ({names}; {GROUPS_FILE}), whose "
-                f"group checkpoints continue it: give --procs {len(recorded)} or choose another "
-                "--out"
-            )
-        return recorded
-    found = [Path(p) for p in one_process if Path(p).is_file()]
-    if found:
-        if procs not in (None, 1):
-            raise GroupError(
-                f"{out} was begun with --procs 1 ({found[0]} holds all its seeds): give --procs "
-                "1 or choose another --out"
-            )
-        return [tuple(seeds)]
-    return split_seeds(seeds, available_cpus() if procs is None else procs)
 
 
 # ----------------------------------------------------------------------------- the children
@@ -467,8 +340,8 @@ def train_groups(
     Args:
         spec: the whole run (all seeds; ``spec.out`` its folder, or with ``root`` a run folder
             ``root/groups/<run>`` of the curriculum's layout).
-        groups: the groups (:func:`plan_groups`); one group trains in this process, as
-            :func:`~uavmj.agents.training.train` does, in ``spec.out``.
+        groups: the groups (:func:`~uavmj.experiments.seeds.plan_groups`); one group trains
+            in this process, as :func:`~uavmj.agents.training.train` does, in ``spec.out``.
         root: the output folder the groups' folders go under (default ``spec.out``).
         progress: show the one bar (default ``spec.progress``).
 

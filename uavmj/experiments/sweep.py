@@ -1,29 +1,12 @@
-"""The curriculum over many seeds, each (group of seeds, run) a Ray task (``uavmj sweep``,
-:mod:`uavmj.cli.sweep`).
+"""Running a sweep's jobs (``uavmj sweep``, :mod:`uavmj.cli.sweep`): on Ray or in this process.
 
 Example::
 
     uavmj sweep --seeds 0-9 --runs curriculum --out sweeps/paper10 --preset paper
     uavmj sweep --seeds 0,3,5 --runs stage1,stage2 --out sweeps/s12 --address auto
 
-Groups: the seeds are cut into consecutive groups (:func:`seed_groups`), one per CPU of the Ray
-instance (or of this machine without Ray) unless ``--group-size N`` caps them at N seeds; each
-run of a group is one job that trains all its seeds at once (:mod:`uavmj.agents.trainer`,
-seed-independent, so the grouping does not change any seed's results). ``--seeds 0-15`` on 2
-CPUs gives 2 groups of 8. A folder keeps the group size its manifest recorded unless
-``--group-size`` is given.
-
-Layout (each seed's runs in the agents' layout, see :mod:`uavmj.agents.training`)::
-
-    sweeps/NAME/sweep.json              the manifest: config, seeds, groups, every job's status
-    sweeps/NAME/seed_<s>/<run>/         run.json, episodes.csv, policy.pt, ...
-    sweeps/NAME/seed_<s>/<run>/eval.json  with --eval-episodes N: Monte Carlo evaluation
-    sweeps/NAME/groups/<group>/<run>/   checkpoint.pt of the group (e.g. groups/seeds_0-7/)
-
-Scheduling: every job declares one CPU (torch runs one thread) and starts when its
-dependencies of the same group have finished: ``stage2`` waits for ``stage1``; both stage-3
-runs wait for ``stage2`` (and ``stage1``, whose actor the transfer run starts from); ``maddpg``
-has no dependency. Different groups never wait for each other.
+What runs in which order, and the folder layout: :mod:`uavmj.experiments.sweep_plan`. Every job
+declares one CPU (torch runs one thread) and starts when its dependencies have finished.
 
 Where it runs: with no ``--address`` a local Ray instance sized to this machine; with
 ``--address auto`` or ``ray://HOST:PORT`` an existing cluster, used as it is (every node needs
@@ -32,10 +15,9 @@ uavmj and must see ``--out`` at the same absolute path, e.g. on NFS). Without Ra
 this process.
 
 Interrupted and started again with the same command, a sweep skips the jobs that finished and
-resumes the others from their group checkpoints (:func:`uavmj.agents.training.train`); a run
-that a seed began in another group than the plan's is refused (give the ``--seeds`` and
-``--group-size`` of the call that began it). A sweep folder is tied to its config (only
-``ddpg.episodes`` may grow), and only one sweep at a time may run in a folder.
+resumes the others from their group checkpoints (:func:`uavmj.agents.training.train`). A sweep
+folder is tied to its config (only ``ddpg.episodes`` may grow), and only one sweep at a time may
+run in a folder.
 """
 
 from __future__ import annotations
@@ -49,257 +31,28 @@ import socket
 import sys
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from uavmj.agents.curriculum import CURRICULUM, RUN_NAMES, curriculum_specs
-from uavmj.agents.training import policy_paths, train
+from uavmj.agents.training import train
 from uavmj.experiments import distributed
 from uavmj.experiments.evaluation import evaluate
+from uavmj.experiments.seeds import SweepError, default_group_size
+from uavmj.experiments.sweep_plan import (
+    DEFAULT_EVAL_SEED,
+    EVAL_FILE,
+    Job,
+    eval_is_current,
+    evals_are_current,
+    plan_sweep,
+)
 from uavmj.sim.atomic import atomic_write_json
 from uavmj.sim.config import Config, config_diff, config_to_dict
-from uavmj.tasks.stages import stage_spec
 
-__all__ = [
-    "Job",
-    "SweepError",
-    "default_group_size",
-    "group_name",
-    "parse_runs",
-    "parse_seeds",
-    "plan_sweep",
-    "run_sweep",
-    "seed_groups",
-]
+__all__ = ["Manifest", "evaluate_job", "run_sweep", "train_job"]
 
 MANIFEST = "sweep.json"
 MANIFEST_FORMAT = "uavmj-sweep"
-EVAL_FILE = "eval.json"
-DEFAULT_EVAL_SEED = 1_000_000
-
-
-class SweepError(ValueError):
-    """A sweep cannot start as asked (the message says why)."""
-
-
-# ----------------------------------------------------------------------------- parsing
-def parse_seeds(text: str) -> list[int]:
-    """``"0-9"``, ``"0,3,5"``, ``"4"`` or mixtures (``"0-2,7"``) -> sorted distinct seeds."""
-    seeds: set[int] = set()
-    for part in str(text).split(","):
-        part = part.strip()
-        if not part:
-            continue
-        try:
-            if "-" in part:
-                lo, hi = (int(x) for x in part.split("-", 1))
-                if lo > hi:
-                    raise SweepError(f"seed range {part!r} runs backwards")
-                seeds.update(range(lo, hi + 1))
-            else:
-                seeds.add(int(part))
-        except ValueError as e:
-            if isinstance(e, SweepError):
-                raise
-            raise SweepError(
-                f"--seeds {text!r}: {part!r} is not a seed or range (examples: 0-9, 0,3,5, 4)"
-            ) from None
-    if not seeds:
-        raise SweepError(f"--seeds {text!r} names no seed")
-    if min(seeds) < 0:
-        raise SweepError(f"--seeds {text!r}: seeds must be non-negative")
-    return sorted(seeds)
-
-
-def parse_runs(text: str) -> tuple[str, ...]:
-    """``"curriculum"`` (all five runs) or a comma list of run names, in curriculum order."""
-    names = [x.strip() for x in str(text).split(",") if x.strip()]
-    if names == ["curriculum"]:
-        return RUN_NAMES
-    unknown = [n for n in names if n not in RUN_NAMES]
-    if unknown or not names:
-        raise SweepError(
-            f"--runs {text!r}: unknown run(s) {', '.join(unknown) or '(none given)'}; use "
-            f"'curriculum' or a comma list of {', '.join(RUN_NAMES)}"
-        )
-    return tuple(n for n in RUN_NAMES if n in names)
-
-
-# ----------------------------------------------------------------------------- planning
-def seed_groups(seeds: list[int], group_size: int) -> list[tuple[int, ...]]:
-    """The sorted ``seeds`` cut into ``ceil(n / group_size)`` consecutive groups of as equal
-    sizes as possible (the first ones one longer), each at most ``group_size`` seeds."""
-    seeds = sorted(seeds)
-    if group_size < 1:
-        raise SweepError(f"group size = {group_size} must be at least 1")
-    n_groups = -(-len(seeds) // group_size)
-    return [tuple(seeds[a : a + c]) for a, c in distributed.chunk_bounds(len(seeds), n_groups)]
-
-
-def default_group_size(n_seeds: int, cpus: int) -> int:
-    """Seeds per group so that ``cpus`` groups cover ``n_seeds`` seeds (one task per CPU)."""
-    return max(1, -(-n_seeds // max(1, cpus)))
-
-
-def group_name(seeds: tuple[int, ...]) -> str:
-    """``seeds_0-7`` for a range, ``seeds_0_3_5`` otherwise: the group's folder in ``groups/``."""
-    seeds = tuple(sorted(seeds))
-    if len(seeds) > 1 and seeds == tuple(range(seeds[0], seeds[-1] + 1)):
-        return f"seeds_{seeds[0]}-{seeds[-1]}"
-    return "seeds_" + "_".join(map(str, seeds))
-
-
-@dataclass
-class Job:
-    """One run of one group of seeds: a K-seed training run, then optionally its evaluations."""
-
-    seeds: tuple[int, ...]
-    run: str
-    stage: str
-    spec: Any  # uavmj.agents.training.RunSpec with seeds
-    deps: list[str] = field(default_factory=list)  # keys of jobs of this sweep it waits for
-    finished: bool = False  # done before this call (skipped)
-    eval_args: list[dict] | None = None  # per seed: evaluate keywords, or None
-
-    @property
-    def group(self) -> str:
-        return group_name(self.seeds)
-
-    @property
-    def key(self) -> str:
-        return f"{self.group}/{self.run}"
-
-    @property
-    def seed_dirs(self) -> list[Path]:
-        return self.spec.seed_dirs()
-
-
-def _dir_finished(run_dir: Path, spec) -> bool:
-    """Whether ``run_dir`` (one seed's folder of ``spec``) holds a finished run of its length."""
-    try:
-        info = json.loads((Path(run_dir) / "run.json").read_text())
-    except (OSError, ValueError):
-        return False
-    if info.get("status") != "done":
-        return False
-    if int(info.get("episodes_done", -1)) < spec.config.ddpg.episodes:
-        return False
-    sides = stage_spec(spec.stage).learners
-    return all(p.is_file() for p in policy_paths(Path(run_dir), spec.algo, sides).values())
-
-
-def run_is_finished(spec) -> bool:
-    """Whether every seed directory of ``spec`` holds a finished run of ``spec``'s length."""
-    return all(_dir_finished(d, spec) for d in spec.seed_dirs())
-
-
-def _eval_args(step, spec, seed: int, episodes: int, eval_seed: int, backend: str) -> dict:
-    """What :func:`uavmj.experiments.evaluation.evaluate` gets for one seed's run."""
-    i = spec.seed_list().index(seed)
-    run_dir = spec.seed_dirs()[i]
-    opponent = spec.per_seed(spec.opponent)[i]
-    if step.algo == "maddpg":
-        pol = policy_paths(run_dir, "maddpg", ("attacker", "defender"))
-        attacker, defender = pol["attacker"], pol["defender"]
-    elif step.stage == "stage1":
-        attacker, defender = run_dir / "policy.pt", None
-    elif step.stage == "stage2":
-        attacker, defender = opponent, run_dir / "policy.pt"
-    else:
-        attacker, defender = run_dir / "policy.pt", opponent
-    return dict(
-        stage=step.stage,
-        attacker=str(attacker),
-        defender=None if defender is None else str(defender),
-        episodes=episodes,
-        seed=eval_seed,
-        config=spec.config,
-        backend=backend,
-    )
-
-
-def _check_membership(job: Job) -> None:
-    """Refuse a job whose seed has trained part of this run in another group, whose checkpoint
-    alone can continue it (the group plan changed between two calls: other ``--group-size``,
-    seeds or CPUs); a fresh start would discard that seed's episodes."""
-    for seed, run_dir in zip(job.seeds, job.seed_dirs, strict=True):
-        try:
-            info = json.loads((run_dir / "run.json").read_text())
-        except (OSError, ValueError):
-            continue
-        old = info.get("group") or {}
-        if (
-            old.get("out")
-            and Path(old["out"]) != Path(job.spec.out)
-            and (Path(old["out"]) / "checkpoint.pt").is_file()
-        ):
-            raise SweepError(
-                f"seed {seed}'s {job.run} was trained in group {old['out']} (seeds "
-                f"{old.get('seeds')}), whose checkpoint continues it, not in {job.group}: use "
-                "the --seeds and --group-size of the call that started it"
-            )
-
-
-def plan_sweep(
-    out: Path,
-    config,
-    seeds: list[int],
-    runs: tuple[str, ...],
-    *,
-    group_size: int | None = None,
-    preset: str | None = None,
-    eval_episodes: int = 0,
-    eval_seed: int = DEFAULT_EVAL_SEED,
-    eval_backend: str = "batch",
-) -> list[Job]:
-    """The jobs of a sweep, one per (group of seeds, run), in dependency order (group-major).
-
-    ``group_size``: at most this many seeds per group (:func:`seed_groups`; default all seeds
-    in one group). Seed ``k`` of run ``name`` writes ``out/seed_<k>/name/``; the group's
-    checkpoint is ``out/groups/<group>/name/checkpoint.pt``. A dependency outside ``runs``
-    must already have finished in each seed's folder.
-    """
-    out = Path(out).resolve()
-    seeds = sorted(seeds)
-    jobs: list[Job] = []
-    for group in seed_groups(seeds, group_size or len(seeds)):
-        gname = group_name(group)
-        specs = curriculum_specs(
-            out, config, seeds=group, threads=1, progress=False, preset=preset, extend=True
-        )
-        for spec, step in zip(specs, CURRICULUM, strict=True):
-            spec.out = out / "groups" / gname / step.name
-            spec.name = f"{gname}/{step.name}"
-        by_name = {step.name: spec for step, spec in zip(CURRICULUM, specs, strict=True)}
-        for step, spec in zip(CURRICULUM, specs, strict=True):
-            if step.name not in runs:
-                continue
-            deps = []
-            for need in dict.fromkeys(n for n in (step.opponent_from, step.init_from) if n):
-                if need in runs:
-                    deps.append(f"{gname}/{need}")
-                elif not run_is_finished(by_name[need]):
-                    dirs = by_name[need].seed_dirs()
-                    missing = [
-                        s
-                        for s, d in zip(group, dirs, strict=True)
-                        if not _dir_finished(d, by_name[need])
-                    ]
-                    raise SweepError(
-                        f"run {step.name} of seed {missing[0]} needs {need}, which is not in "
-                        f"--runs and has not finished in {out / f'seed_{missing[0]}' / need}: "
-                        f"add {need} to --runs"
-                    )
-            job = Job(group, step.name, step.stage, spec, deps, finished=run_is_finished(spec))
-            if not job.finished:
-                _check_membership(job)
-            if eval_episodes > 0:
-                job.eval_args = [
-                    _eval_args(step, spec, s, eval_episodes, eval_seed, eval_backend) for s in group
-                ]
-            jobs.append(job)
-    return jobs
 
 
 # ----------------------------------------------------------------------------- the work
@@ -314,27 +67,6 @@ def _clean(x):
     if isinstance(x, (list, tuple)):
         return [_clean(v) for v in x]
     return x
-
-
-def eval_is_current(run_dir: Path, eval_args: dict) -> bool:
-    """Whether ``run_dir/eval.json`` evaluated the run's current policy with these settings."""
-    try:
-        ev = json.loads((Path(run_dir) / EVAL_FILE).read_text())
-        info = json.loads((Path(run_dir) / "run.json").read_text())
-    except (OSError, ValueError):
-        return False
-    return (
-        ev.get("episodes") == eval_args["episodes"]
-        and ev.get("seed") == eval_args["seed"]
-        and ev.get("trained_episodes") == info.get("episodes_done")
-    )
-
-
-def evals_are_current(job: Job) -> bool:
-    """Whether every seed of ``job`` has a current ``eval.json`` (or none is asked for)."""
-    if job.eval_args is None:
-        return True
-    return all(eval_is_current(d, a) for d, a in zip(job.seed_dirs, job.eval_args, strict=True))
 
 
 def train_job(spec, *_deps, eval_args: list[dict] | None = None) -> dict:
@@ -402,7 +134,7 @@ class Manifest:
                 ) from None
             if old.get("format") != MANIFEST_FORMAT:
                 raise SweepError(f"{self.path} is not a uavmj sweep manifest")
-            # a key the manifest lacks (written before the key existed) counts as its default
+            # a key missing from the manifest is read as its default, not as a difference
             diff = [
                 d
                 for d in config_diff(
@@ -574,7 +306,8 @@ def run_sweep(
     Args:
         out: the sweep folder.
         config: the config of every run (``uavmj.agents.presets.build_config``).
-        seeds, runs: what to run (:func:`parse_seeds`, :func:`parse_runs`).
+        seeds, runs: what to run (:func:`~uavmj.experiments.seeds.parse_seeds`,
+            :func:`~uavmj.experiments.sweep_plan.parse_runs`).
         preset: recorded in each run.json and the manifest.
         address: Ray address (None: a new local instance).
         use_ray: None: Ray if installed; False: in-process; True: Ray or an error.
