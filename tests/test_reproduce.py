@@ -16,7 +16,8 @@ from scipy import stats
 from uavmj.experiments import reproduce as rep
 from uavmj.experiments.evaluation import evaluate
 from uavmj.experiments.protocol import POLICIES, ROWS, ProtocolError, policy_file
-from uavmj.experiments.reproduce import representative_seed, reproduce, ship
+from uavmj.experiments.reproduce import reproduce
+from uavmj.experiments.ship import representative_seed, ship
 
 SEEDS = (0, 2)
 EPISODES = 12  # results layouts per row and seed

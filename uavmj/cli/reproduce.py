@@ -9,8 +9,8 @@ the grouping in ``RUNS/groups.json``; rerunning the same command resumes), or, w
 ``--episodes`` results layouts; ``results.json``, ``results.md`` and the figures go to
 ``--out``. ``--ship`` then copies the representative seed's policies (the median
 seed of stage-3 transfer, or ``--ship-seed``) with their provenance into the package's
-``assets/policies`` (:mod:`uavmj.experiments.reproduce`, the protocol in
-:mod:`uavmj.experiments.protocol`).
+``assets/policies`` (:mod:`uavmj.experiments.reproduce` and :mod:`uavmj.experiments.ship`, the
+protocol in :mod:`uavmj.experiments.protocol`).
 """
 
 from __future__ import annotations
@@ -23,7 +23,8 @@ from uavmj.cli.curriculum import curriculum_groups
 from uavmj.cli.errors import UsageError, add_quiet, check_out_dir, positive_int
 from uavmj.cli.train import report, seed_range
 from uavmj.experiments.groups import GroupRunner
-from uavmj.experiments.reproduce import DEFAULT_SEEDS, representative_seed, reproduce, ship
+from uavmj.experiments.reproduce import DEFAULT_SEEDS, reproduce
+from uavmj.experiments.ship import representative_seed, ship
 
 __all__ = ["add_arguments", "run"]
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from uavmj.experiments.evaluation import evaluate
+from uavmj.experiments.fmt import pct
 from uavmj.sim.config import Config, replace
 from uavmj.sim.scenarios import load_scenarios
 
@@ -93,6 +94,6 @@ def markdown_table(table: dict) -> str:
         for d in defs:
             c = table["cells"][a][d]
             lo, hi = c["attacker_win_ci95"]
-            row.append(f"{100 * c['attacker_win_rate']:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}]")
+            row.append(f"{pct(c['attacker_win_rate'], 1)} [{100 * lo:.1f}, {100 * hi:.1f}]")
         lines.append(f"| {a} | " + " | ".join(row) + " |")
     return "\n".join(lines)

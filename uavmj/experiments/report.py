@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from uavmj.agents.curriculum import CURRICULUM, RUN_NAMES
+from uavmj.experiments import fmt
 from uavmj.experiments.plots import pyplot, save_figure
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 from uavmj.tasks.stages import STAGES
@@ -300,7 +301,7 @@ def _fmt(stat: dict | None, *, pct: bool, floor: float | None = None) -> str:
         return "-"
 
     def f(x: float) -> str:
-        return f"{100 * x:.1f}%" if pct else f"{x:.0f}"
+        return fmt.pct(x, 1) if pct else f"{x:.0f}"
 
     def g(x: float) -> str:
         return f"{100 * x:.1f}" if pct else f"{x:.0f}"

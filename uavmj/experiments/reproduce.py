@@ -26,25 +26,24 @@ the paper rows over the seeds whose stage-1 run made any update (a reading aid t
 on the training log, labelled so).
 
 Each (row, seed) evaluation is cached in ``out/evals/<row>/seed_<k>.json`` under the SHA-256
-of its policy files, so an interrupted reproduce resumes and a re-run costs nothing.
-:func:`ship` copies one seed's policies with their provenance (``NAME.json``).
+of its policy files, so an interrupted reproduce resumes and a re-run costs nothing. The
+Markdown: :mod:`uavmj.experiments.results_md`; shipping a seed's policies:
+:mod:`uavmj.experiments.ship`.
 """
 
 from __future__ import annotations
 
 import copy
 import json
-import math
-import shutil
 from pathlib import Path
 
 from tqdm import tqdm
 
 from uavmj.agents.curriculum import run_curriculum
 from uavmj.agents.presets import build_config
-from uavmj.agents.runlog import episode_rows, machine_info, write_episode_rows
-from uavmj.assets import path as asset_path
+from uavmj.agents.runlog import machine_info
 from uavmj.experiments.evaluation import evaluate
+from uavmj.experiments.fmt import pct
 from uavmj.experiments.plots import plot_curves, plot_outcomes
 from uavmj.experiments.protocol import (
     HEURISTIC,
@@ -60,7 +59,6 @@ from uavmj.experiments.protocol import (
     policy_file,
     seed_dirs,
     sha256_file,
-    trained_against,
 )
 from uavmj.experiments.report import (
     bootstrap_ci,
@@ -70,6 +68,8 @@ from uavmj.experiments.report import (
     t_method,
 )
 from uavmj.experiments.report import plot_curves as plot_seed_bands
+from uavmj.experiments.results_md import ci_text, results_markdown
+from uavmj.experiments.ship import policies_dir
 from uavmj.experiments.status import last_logged_row
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 from uavmj.sim.config import Config, apply_overrides
@@ -82,20 +82,14 @@ __all__ = [
     "evaluate_rows",
     "pooled_outcomes",
     "ROWS",
-    "SHIPPED",
-    "policies_dir",
-    "representative_seed",
+    "paired_difference",
     "reproduce",
-    "ship",
 ]
 
 #: the training seeds when none are given
 DEFAULT_SEEDS = tuple(range(10))
 #: the results layouts' seed (results stream, :mod:`uavmj.sim.layouts`)
 RESULTS_SEED = 0
-#: the shipped policies: every policy of one seed's curriculum (the paper's and, where trained,
-#: the fine-tuned ones)
-SHIPPED = {name: (ref.run, ref.file, ref.side) for name, ref in POLICIES.items()}
 #: training success threshold of the episodes-to-threshold contrast
 THRESHOLD = 0.9
 
@@ -110,11 +104,6 @@ PAIRED: tuple[tuple[str, str, str], ...] = (
      "the stage-3 transfer attacker against pure pursuit minus against the stage-2 defender "
      "(above 0: the trained defender holds better than pursuit)"),
 )  # fmt: skip
-
-
-def policies_dir() -> Path:
-    """Where shipped policies live in the installed package."""
-    return asset_path("policies")
 
 
 # ----------------------------------------------------------------------------- sources
@@ -505,209 +494,11 @@ def reproduce(
     atomic_write_json(out / "results.json", result)
     atomic_write_text(out / "results.md", results_markdown(result))
     for row in result["rows"]:
-        print(f"{row['id']}: {_pct(row['mean'])} [{_ci(row)}] (paper {_pct(row['paper'], 1)})")
+        print(
+            f"{row['id']}: {pct(row['mean'])} [{ci_text(row)}] (paper {pct(row['paper'], scale=1)})"
+        )
     _figures(out, result, None if shipped else src)
     return result
-
-
-# ----------------------------------------------------------------------------- shipping
-def representative_seed(results: dict) -> int:
-    """The median seed of stage-3 transfer: the seed whose win rate is the lower median of the
-    seeds' rates (ties: the smaller seed)."""
-    row = next(r for r in results["rows"] if r["id"] == "stage3_transfer")
-    cells = sorted(row["per_seed"], key=lambda c: (c["rate"], c["seed"]))
-    return int(cells[(len(cells) - 1) // 2]["seed"])
-
-
-def _provenance(name: str, seed: int, seed_dir: Path, shipped_file: Path) -> dict:
-    ref = POLICIES[name]
-    run = seed_dir / ref.run
-    info = json.loads((run / "run.json").read_text())
-    opp = trained_against(run)
-    opp_path = opp["path"]
-    opp_sha = None
-    if opp_path and Path(opp_path).is_file():
-        opp_sha = sha256_file(Path(opp_path))
-    return {
-        "name": name,
-        "seed": seed,
-        "algo": info.get("algo"),
-        "stage": info.get("stage"),
-        "side": ref.side,
-        "block": ref.block,
-        "sha256": sha256_file(shipped_file),
-        "opponent": None if not opp_sha else opp_path,
-        "opponent_sha256": opp_sha,
-        "opponent_param_hash": opp["param_hash"],
-        "init_actor": info.get("init_actor"),
-        "init_agent": info.get("init_agent"),
-        "episodes": info.get("episodes"),
-        "preset": info.get("preset"),
-        "git": info.get("git"),
-    }
-
-
-def ship(runs: Path, dest: Path | None = None, *, seed: int | None = None) -> list[Path]:
-    """Copy one seed's policies (default: the only seed) of a curriculum to ``dest`` (default the
-    package's ``assets/policies``), each with its config (``NAME.toml``), provenance
-    (``NAME.json``: seed, algo, stage, sha256, opponent_sha256, ...) and its run's training log
-    (``<run>_episodes.csv``, ``<run>_evals.csv``). Older shipped files are replaced."""
-    src = seed_dirs(Path(runs))
-    if seed is None:
-        if len(src) != 1:
-            raise ProtocolError(f"{runs} holds seeds {sorted(src)}: say which one to ship")
-        seed = next(iter(src))
-    if seed not in src:
-        raise FileNotFoundError(f"{runs} holds no seed_{seed}/")
-    d = src[seed]
-    dest = Path(dest or policies_dir())
-    dest.mkdir(parents=True, exist_ok=True)
-    names = [n for n, ref in POLICIES.items() if ref.block == "paper"]
-    names += [
-        n for n, ref in POLICIES.items() if ref.block == "beyond" and policy_file(d, n).is_file()
-    ]
-    for name in names:
-        if not policy_file(d, name).is_file():
-            raise FileNotFoundError(
-                f"{policy_file(d, name)} is missing: finish the curriculum first"
-            )
-    for old in dest.glob("*"):
-        if old.suffix in (".pt", ".json", ".toml", ".csv") and old.is_file():
-            old.unlink()
-    written = []
-    for name in names:
-        ref = POLICIES[name]
-        run = d / ref.run
-        target = dest / f"{name}.pt"
-        shutil.copyfile(policy_file(d, name), target)
-        shutil.copyfile(run / "config.toml", dest / f"{name}.toml")
-        atomic_write_json(dest / f"{name}.json", _provenance(name, seed, d, target))
-        write_episode_rows(episode_rows(run), dest / f"{ref.run}_episodes.csv")
-        if (run / "evals.csv").is_file():
-            shutil.copyfile(run / "evals.csv", dest / f"{ref.run}_evals.csv")
-        written.append(target)
-    return written
-
-
-# ----------------------------------------------------------------------------- writing
-def _pct(x: float | None, scale: float = 100.0) -> str:
-    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{scale * x:.2f}%"
-
-
-def _ci(row: dict) -> str:
-    lo, hi = row["ci95"]
-    return f"{100 * lo:.2f}, {100 * hi:.2f}"
-
-
-BLOCK_TITLES = {
-    "paper": "The paper's recipe (Table 5, 1500 episodes a run, last actors; no fine-tuning)",
-    "baseline": "Scripted pilots under the same protocol",
-    "beyond": "Beyond the paper: fine-tuned with the pilot prior and best-actor selection",
-}
-
-
-def _table_lines(title: str, rows: list[dict]) -> list[str]:
-    lines = [f"### {title}", "",
-             "| row | ours | 95% interval | bootstrap 95% | per seed | paper |",
-             "|---|---|---|---|---|---|"]  # fmt: skip
-    for r in rows:
-        per = " ".join(f"{100 * c['rate']:.1f}" for c in r["per_seed"])
-        boot = r.get("ci95_bootstrap")
-        boot_text = f"[{100 * boot[0]:.2f}, {100 * boot[1]:.2f}]" if boot else "-"
-        lines.append(
-            f"| {r['description']} | {_pct(r['mean'])} | [{_ci(r)}] ({r['ci_method']}) | "
-            f"{boot_text} | {per} | {_pct(r['paper'], 1)} |"
-        )
-    return lines + [""]
-
-
-def _transfer_lines(t: dict | None) -> list[str]:
-    if not t or t["win_rate_difference"]["mean"] is None:
-        return []
-    d = t["win_rate_difference"]
-    ci = d["ci95"]
-    lines = [
-        f"Transfer minus non-transfer (stage-3 win rate, paired by seed, {len(t['seeds'])} "
-        f"seeds): {100 * d['mean']:+.2f} points"
-        + (f" [{100 * ci[0]:+.2f}, {100 * ci[1]:+.2f}] (Student t)" if ci else "")
-        + (
-            f", bootstrap [{100 * d['ci95_bootstrap'][0]:+.2f}, "
-            f"{100 * d['ci95_bootstrap'][1]:+.2f}]"
-            if d.get("ci95_bootstrap")
-            else ""
-        )
-        + f"; transfer better on {t['transfer_better_seeds']} of {len(t['seeds'])} seeds, "
-        f"worse on {t.get('transfer_worse_seeds', '-')}, tied on {t.get('tied_seeds', '-')}."
-    ]
-    e = t.get("episodes_to_threshold")
-    if e:
-        dd = e["difference"]
-        lines.append("")
-        lines.append(
-            f"Training episodes to a {e['threshold']:.0%} success share over {e['window']} "
-            f"episodes: reached by {e['reached']['stage3_transfer']} transfer and "
-            f"{e['reached']['stage3_scratch']} non-transfer seeds"
-            + (
-                f"; transfer minus non-transfer over the {dd['n']} seeds that reached it "
-                f"in both: {dd['mean']:+.0f} episodes"
-                + (f" [{dd['ci95'][0]:+.0f}, {dd['ci95'][1]:+.0f}]" if dd["ci95"] else "")
-                if dd["n"]
-                else ""
-            )
-            + "."
-        )
-    return lines
-
-
-def _paired_lines(paired: list[dict] | None) -> list[str]:
-    if not paired:
-        return []
-    lines = ["", "| paired by seed (a - b) | mean | 95% interval (t) | bootstrap 95% | "
-             "above / below / at 0 |", "|---|---|---|---|---|"]  # fmt: skip
-    for p in paired:
-        ci, boot = p["ci95"], p["ci95_bootstrap"]
-        lines.append(
-            f"| {p['description']} | {100 * p['mean']:+.2f} points | "
-            + (f"[{100 * ci[0]:+.2f}, {100 * ci[1]:+.2f}]" if ci else "-")
-            + " | "
-            + (f"[{100 * boot[0]:+.2f}, {100 * boot[1]:+.2f}]" if boot else "-")
-            + f" | {p['above']} / {p['below']} / {p['zero']} |"
-        )
-    return lines + [""]
-
-
-def results_markdown(result: dict) -> str:
-    """The results as Markdown: a table per block, then the transfer contrast, then the
-    reading aid over the seeds that updated."""
-    seeds = result["seeds"]
-    lines = [
-        f"{result['model']} model; every row evaluated on the same {result['episodes']:,} "
-        f"results layouts (seed {result['results_seed']}) for each training seed "
-        f"({', '.join(map(str, seeds))}){' (shipped policies)' if result['shipped'] else ''}. "
-        "Mean over seeds with its 95% interval (see the interval column's method; a Student-t "
-        "interval is cut to the rate's range [0, 100]%, and says so) and a percentile-bootstrap "
-        "95% interval over seeds (10,000 resamples), which stays inside the seeds' range and "
-        "suits seeds that split into learners and non-learners; per-seed values in "
-        "results.json.",
-        "",
-    ]
-    for block, title in BLOCK_TITLES.items():
-        rows = [r for r in result["rows"] if r["block"] == block]
-        if rows:
-            lines += _table_lines(title, rows)
-    lines += _transfer_lines(result.get("transfer"))
-    lines += _paired_lines(result.get("paired"))
-    u = result.get("updated_seeds_only")
-    if u:
-        lines += [""] + _table_lines(
-            f"Reading aid, not a protocol row: the paper's recipe over the {len(u['seeds'])} "
-            f"seeds whose stage-1 run made any update (left out: seeds "
-            f"{', '.join(map(str, u['left_out']))}; this conditions on the training log)",
-            u["rows"],
-        )
-        lines += _transfer_lines(u.get("transfer"))
-        lines += _paired_lines(u.get("paired"))
-    return "\n".join(lines) + "\n"
 
 
 def _figures(out: Path, result: dict, src: Source | None) -> None:

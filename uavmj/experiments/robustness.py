@@ -18,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from uavmj.experiments.fmt import pct
 from uavmj.experiments.protocol import ROWS, Row
 from uavmj.experiments.report import points_text
 from uavmj.experiments.reproduce import Source, evaluate_rows, paired_difference
@@ -94,7 +95,7 @@ def _rows(ids: tuple[str, ...]) -> list[Row]:
 
 def _fmt(row: dict) -> str:
     lo, hi = row["ci95"]
-    return f"{100 * row['mean']:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}]"
+    return f"{pct(row['mean'], 1)} [{100 * lo:.1f}, {100 * hi:.1f}]"
 
 
 def _markdown(intro: str, first: str, rows: tuple[str, ...], body: list[tuple[str, dict]]) -> str:

@@ -1,4 +1,4 @@
-"""Several defenders against one attacker, over seeds (``uavmj team``; issue 17, part 6).
+"""Several defenders against one attacker, over seeds (``uavmj team``, :mod:`uavmj.cli.team`).
 
 From a multi-seed curriculum (``uavmj curriculum --seeds`` / ``uavmj sweep``: ``RUNS/seed_<k>/``
 with ``stage2`` and ``stage3_transfer``), for each seed ``k`` and team size ``N`` of
@@ -57,6 +57,7 @@ from uavmj.agents.policy import TeamPolicy, load_policy
 from uavmj.agents.runlog import copy_run_folder
 from uavmj.agents.training import RunResult, RunSpec, train
 from uavmj.experiments.evaluation import evaluate
+from uavmj.experiments.fmt import pct
 from uavmj.experiments.protocol import (
     ProtocolError,
     cached_evaluation,
@@ -494,10 +495,6 @@ def paired_rows(rows: Sequence[dict]) -> list[dict]:
     ]
 
 
-def _pct(x: float | None) -> str:
-    return "-" if x is None else f"{100 * x:.1f}%"
-
-
 def team_markdown(result: dict) -> str:
     """The attacker's win rate per team (rows) and team size (columns), both attackers."""
     counts = result["counts"]
@@ -528,7 +525,8 @@ def team_markdown(result: dict) -> str:
                     continue
                 ci = r["ci95"]
                 cells.append(
-                    _pct(r["mean"]) + (f" [{_pct(ci[0])}, {_pct(ci[1])}]" if ci is not None else "")
+                    pct(r["mean"], 1)
+                    + (f" [{pct(ci[0], 1)}, {pct(ci[1], 1)}]" if ci is not None else "")
                 )
             if all(c == "-" for c in cells):
                 continue
