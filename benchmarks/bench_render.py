@@ -34,7 +34,8 @@ import uavmj  # noqa: F401  (MUJOCO_GL=egl)
 from uavmj import tasks
 from uavmj.experiments import episodes
 from uavmj.render.backend import backend_name
-from uavmj.render.renderer import RenderOptions, get_renderer, parse_frame_size
+from uavmj.render.options import RenderOptions, parse_frame_size
+from uavmj.render.renderer import get_renderer
 from uavmj.render.trails import TrailRecorder
 from uavmj.render.video import VideoWriter
 from uavmj.sim.config import Config

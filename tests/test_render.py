@@ -20,6 +20,7 @@ from uavmj.sim.scenarios import load_scenarios
 
 render = pytest.importorskip("uavmj.render.renderer")
 from uavmj.cli import render as commands  # noqa: E402
+from uavmj.render.hud import hud_text  # noqa: E402
 from uavmj.render.trails import TrailRecorder  # noqa: E402
 from uavmj.render.video import VideoWriter, video_format, write_still  # noqa: E402
 
@@ -138,7 +139,7 @@ def test_hud_text_names_outcome():
     p = _physics()
     trails = TrailRecorder(p)
     trails.finish("intercepted")
-    text = render.hud_text(p, trails)
+    text = hud_text(p, trails)
     assert "INTERCEPTED" in text and "km to target" in text and "t " in text
 
 
@@ -383,5 +384,19 @@ def test_every_defender_in_its_own_colour_and_a_crashed_one_keeps_its_trail():
     assert ((yellow[:, 0] > 200) & (yellow[:, 1] > 150) & (yellow[:, 2] < 90)).any()
     purple = colour_near("defender_2", 5)
     assert ((purple[:, 2] > 200) & (purple[:, 0] > 150) & (purple[:, 1] < 130)).any()
-    hud = render.hud_text(env.physics, trails)
+    hud = hud_text(env.physics, trails)
     assert "defender 0" in hud and "defender 2" in hud and "defender 1" not in hud
+
+
+def test_render_options_import_without_mujoco_or_gl():
+    """RenderOptions and the camera / size parsing load neither MuJoCo nor a GL backend."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; import uavmj.render.options as o; "
+        "assert not {'mujoco', 'OpenGL'} & {m.split('.')[0] for m in sys.modules}; "
+        "assert o.parse_camera('chase:defender') == ('chase', 'defender'); "
+        "assert o.parse_frame_size('320x240') == (320, 240) and o.RenderOptions().rays"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)

@@ -27,7 +27,7 @@ from tqdm import tqdm
 from uavmj import cli
 from uavmj.cli.errors import UsageError, add_quiet, check_out_file, positive_int
 from uavmj.experiments.episodes import make_env, play_episode, render_record
-from uavmj.render.renderer import RenderOptions, parse_camera, parse_frame_size
+from uavmj.render.options import RenderOptions, parse_camera, parse_frame_size
 from uavmj.render.video import VideoWriter, video_format, write_still
 from uavmj.sim.config import load_config
 from uavmj.sim.outcomes import OUTCOMES
@@ -58,7 +58,7 @@ def resolve_policy(spec: str, side: str, config=None) -> Callable[[np.ndarray], 
 
 # ---------------------------------------------------------------------- command line
 def parse_size(text: str) -> tuple[int, int]:
-    """``"640x480"`` -> (640, 480) (:func:`uavmj.render.renderer.parse_frame_size`); a
+    """``"640x480"`` -> (640, 480) (:func:`uavmj.render.options.parse_frame_size`); a
     :class:`RenderCommandError` names ``--size``."""
     try:
         return parse_frame_size(text, "--size")

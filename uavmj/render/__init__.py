@@ -31,11 +31,11 @@ __all__ = [
 _WHERE = {
     "RenderBackendError": "backend",
     "backend_name": "backend",
-    "RenderOptions": "renderer",
+    "RenderOptions": "options",
     "SceneRenderer": "renderer",
     "TopView": "renderer",
     "get_renderer": "renderer",
-    "hud_text": "renderer",
+    "hud_text": "hud",
     "render_frame": "renderer",
     "TrailRecorder": "trails",
     "VideoWriter": "video",

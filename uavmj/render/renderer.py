@@ -17,33 +17,27 @@ Every UAV on the map (:meth:`~uavmj.sim.physics.UavPhysics.present_uavs`) is dra
 trail, rays and, for a defender, its kill circle; each defender has its own colour
 (:func:`uavmj.sim.world.uav_rgba`). A defender that crashed and left the episode keeps its
 trail up to the crash (docs/design.md §12).
+
+What to draw: :class:`uavmj.render.options.RenderOptions`; the HUD's text: :mod:`uavmj.render.hud`.
 """
 
 from __future__ import annotations
 
 import math
 import weakref
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
 from uavmj.render.backend import gl_context
+from uavmj.render.hud import hud_fields, outcome_label, shown_uavs
+from uavmj.render.options import RenderOptions, parse_camera
 from uavmj.render.trails import TrailRecorder
 from uavmj.sim import names
 from uavmj.sim.world import uav_rgba
 
-__all__ = [
-    "COLORS",
-    "RenderOptions",
-    "SceneRenderer",
-    "TopView",
-    "get_renderer",
-    "hud_text",
-    "parse_camera",
-    "parse_frame_size",
-    "render_frame",
-]
+__all__ = ["COLORS", "SceneRenderer", "TopView", "get_renderer", "render_frame"]
 
 #: RGBA colours of the decorations; the sides match the model's attacker/defender materials.
 #: Lit from above they come out about 1.5 times brighter (headlight plus sun), so the ray and
@@ -85,45 +79,6 @@ _FONT_SCALES = {
 
 
 @dataclass(frozen=True)
-class RenderOptions:
-    """What to draw and how expensively. The defaults are the tuned, fast settings.
-
-    ``antialias`` is the number of MSAA samples of the off-screen buffer; ``slices``, ``stacks``
-    and ``quads`` are MuJoCo's tessellation of round and box primitives (``visual/quality``).
-    :meth:`mujoco_defaults` gives MuJoCo's own defaults (the slow baseline of the benchmark).
-    """
-
-    antialias: int = 0
-    shadows: bool = False
-    reflections: bool = False
-    skybox: bool = False
-    slices: int = 16
-    stacks: int = 6
-    quads: int = 1
-    shadow_size: int = 0
-    trails: bool = True
-    tick_every: int = 5  # a larger trail marker every this many steps (the paper's 5 s); 0: none
-    target_ring: bool = True
-    rays: bool = True
-    kill_circle: bool = True
-    font_scale: int | None = None  # 50, 100, 150 or 200; None picks one from the frame height
-
-    @classmethod
-    def mujoco_defaults(cls) -> RenderOptions:
-        """MuJoCo's default visuals: shadows, reflections, skybox, 4x MSAA, fine tessellation."""
-        return cls(
-            antialias=4,
-            shadows=True,
-            reflections=True,
-            skybox=True,
-            slices=28,
-            stacks=16,
-            quads=4,
-            shadow_size=4096,
-        )
-
-
-@dataclass(frozen=True)
 class TopView:
     """The top camera's pixel mapping: ``col = (x - left) * scale``, ``row = (top - y) * scale``."""
 
@@ -138,88 +93,6 @@ class TopView:
         col = (xy[..., 0] - self.left_km) * self.scale_px_per_km
         row = (self.top_km - xy[..., 1]) * self.scale_px_per_km
         return np.stack([np.floor(row), np.floor(col)], axis=-1).astype(int)
-
-
-def parse_camera(camera: str) -> tuple[str, str | None]:
-    """``"top"`` -> ("top", None); ``"chase:attacker"`` -> ("chase", "attacker"); other names
-    -> ("fixed", name)."""
-    if camera == names.TOP_CAMERA:
-        return "top", None
-    if camera.startswith("chase"):
-        _, _, uav = camera.partition(":")
-        uav = uav or "attacker"
-        if not names.is_uav(uav):
-            raise ValueError(
-                f"camera {camera!r}: chase needs one of {', '.join(names.UAVS)} or defender_<i>"
-            )
-        return "chase", uav
-    return "fixed", camera
-
-
-def parse_frame_size(text: str, label: str = "size") -> tuple[int, int]:
-    """``"640x480"`` -> (640, 480); a ValueError (naming ``label``) unless ``WxH`` with both
-    in [16, 4096]."""
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise ValueError(f"{label} {text!r} must look like 640x480") from None
-    if not (16 <= w <= 4096 and 16 <= h <= 4096):
-        raise ValueError(f"{label} {text!r}: width and height must be in [16, 4096]")
-    return w, h
-
-
-def _hud_fields(physics, trails: TrailRecorder | None, level: int) -> list[str]:
-    """HUD fields at a level of detail: 0 full, 1 compact, 2 no speeds, 3 time only."""
-    t = trails.time_s if trails is not None and len(trails) else float(physics.data.time)
-    parts = [f"t {t:3.0f} s"]
-    if level >= 3:
-        return parts
-    active = _shown(physics)
-    if "attacker" in active:
-        v, d = physics.speed("attacker") * 1000, physics.distance_to_target("attacker")
-        parts.append(
-            (
-                f"attacker {v:3.0f} m/s, {d:4.1f} km to target",
-                f"A {v:3.0f} m/s {d:4.1f} km",
-                f"A {d:4.1f} km",
-            )[level]
-        )
-    for uav in active:
-        if names.side(uav) != "defender":
-            continue
-        v = physics.speed(uav) * 1000
-        tag = "" if uav == "defender" else str(names.defender_index(uav))
-        full = "defender" if not tag else f"defender {tag}"
-        text = (f"{full} {v:3.0f} m/s", f"D{tag} {v:3.0f} m/s", f"D{tag}")[level]
-        if "attacker" in active:
-            d = physics.distance_between_uavs("attacker", uav)
-            text += (f", {d:4.1f} km to attacker", f" {d:4.1f} km", f" {d:4.1f} km")[level]
-        if level < 2 or "attacker" in active:
-            parts.append(text)
-    return parts
-
-
-def _shown(physics) -> tuple[str, ...]:
-    """The UAVs drawn: those on the map (a parked UAV is absent or has left, §12)."""
-    if hasattr(physics, "present_uavs"):
-        return physics.present_uavs()
-    return tuple(physics.active_uavs)
-
-
-def _outcome_label(outcome: str | None) -> str:
-    return outcome.replace("_", " ").upper() if outcome else ""
-
-
-def hud_text(physics, trails: TrailRecorder | None = None, outcome: str | None = None) -> str:
-    """The default HUD line: time, each active UAV's speed and distance, the outcome if known.
-
-    The attacker's distance is to the target centre, the defender's to the attacker.
-    """
-    outcome = outcome if outcome is not None else (trails.outcome if trails else None)
-    parts = _hud_fields(physics, trails, level=0)
-    if outcome:
-        parts.append(_outcome_label(outcome))
-    return "  |  ".join(parts)
 
 
 _EYE = np.eye(3).ravel()
@@ -360,11 +233,11 @@ class SceneRenderer:
         if isinstance(hud, str):
             return [(hud, "")]
         outcome = outcome if outcome is not None else (trails.outcome if trails else None)
-        right = _outcome_label(outcome)
+        right = outcome_label(outcome)
         pad = 6
         room = self.width - 2 * pad - (self._text_width(right) + 3 * pad if right else 0)
         for level, sep in ((0, "   "), (1, "  "), (2, "  "), (3, "")):
-            left = sep.join(_hud_fields(physics, trails, level))
+            left = sep.join(hud_fields(physics, trails, level))
             if self._text_width(left) <= room:
                 return [(left, right)]
         return [(left, ""), ("", right)] if right else [(left, "")]
@@ -520,7 +393,7 @@ class SceneRenderer:
 
     def _draw_rays(self, physics, z: float, width_km: float) -> None:
         offsets = physics.ray_offsets()
-        for uav in _shown(physics):
+        for uav in shown_uavs(physics):
             x, y = physics.position(uav)
             psi = physics.heading(uav)
             rng = physics.config.uav(uav).lidar_range_km
@@ -549,8 +422,8 @@ class SceneRenderer:
           physics: a UavPhysics built on this renderer's model.
           trails: past positions to draw (None: no trails).
           camera: ``"top"``, ``"chase:<uav>"`` or a model camera's name.
-          hud: True for the default HUD (see :func:`hud_text`), a string for a custom line,
-            False for none.
+          hud: True for the default HUD (:func:`uavmj.render.hud.hud_text`), a string for a
+            custom line, False for none.
           outcome: shown in the HUD (default ``trails.outcome``).
           out: optional ``(H, W, 3)`` uint8 array to write into.
         """
@@ -566,7 +439,7 @@ class SceneRenderer:
         h_ray = cfg.lidar.height_km
         cam = self._camera
         if kind == "chase":
-            if arg not in _shown(physics):
+            if arg not in shown_uavs(physics):
                 raise ValueError(f"camera {camera!r}: the {arg} is not active in this episode")
             cam.type = mujoco.mjtCamera.mjCAMERA_FREE
             x, y = physics.position(arg)
@@ -625,7 +498,7 @@ class SceneRenderer:
             self._draw_rays(physics, z_ray, ray_w)
         if o.kill_circle:
             r = cfg.target.kill_radius_km
-            for uav in _shown(physics):
+            for uav in shown_uavs(physics):
                 if names.side(uav) == "defender":
                     self._ring(
                         physics.position(uav), r, z_ring, ring_w, self._rgba["kill_circle"], 24
@@ -688,12 +561,3 @@ def render_frame(
     return get_renderer(physics, width, height, options).render(
         physics, trails, camera=camera, hud=hud, outcome=outcome
     )
-
-
-def options_with(options: RenderOptions | None = None, **changes) -> RenderOptions:
-    """A copy of ``options`` (default :class:`RenderOptions`) with some fields changed."""
-    known = {f.name for f in fields(RenderOptions)}
-    bad = set(changes) - known
-    if bad:
-        raise ValueError(f"unknown render option(s) {sorted(bad)}: allowed {sorted(known)}")
-    return replace(options or RenderOptions(), **changes)

@@ -63,11 +63,3 @@ def classify(
         )
     ]
     return np.select(conds, list(range(len(conds))), default=RUNNING)
-
-
-def is_attacker_win(outcome: str) -> bool:
-    return outcome in ATTACKER_WINS
-
-
-def is_defender_win(outcome: str) -> bool:
-    return outcome in DEFENDER_WINS
