@@ -33,7 +33,6 @@ from uavmj.sim.config import load_config
 from uavmj.sim.layouts import PURPOSES, assert_disjoint, padded_entropy
 
 __all__ = [
-    "BLOCKS",
     "HEURISTIC",
     "POLICIES",
     "ROWS",
@@ -108,7 +107,6 @@ class Row:
         return tuple(p for p in (self.attacker, self.defender) if p not in (None, HEURISTIC))
 
 
-BLOCKS = ("paper", "baseline", "beyond")
 ROWS: tuple[Row, ...] = (
     # the paper's recipe
     Row("stage1", "paper", "stage 1: the attacker reaches the target", "stage1",

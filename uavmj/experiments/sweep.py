@@ -70,12 +70,8 @@ def _clean(x):
 
 
 def train_job(spec, *_deps, eval_args: list[dict] | None = None) -> dict:
-    """Train (resume, or skip when finished) one group's run, then evaluate each seed's; the
-    worker's task.
-
-    ``_deps`` are the results of the jobs it waits for (Ray passes them once they finish; their
-    values are not used: the policies are read from disk).
-    """
+    """The worker's task: train (resume, or skip when finished) one group's run, then evaluate
+    each seed's. ``_deps``, the results of the jobs it waits for, only order the Ray tasks."""
     distributed._limit_threads(1)
     t0 = time.time()
     result = train(spec)

@@ -52,10 +52,8 @@ def outcome_label(outcome: str | None) -> str:
 
 
 def hud_text(physics, trails: TrailRecorder | None = None, outcome: str | None = None) -> str:
-    """The default HUD line: time, each active UAV's speed and distance, the outcome if known.
-
-    The attacker's distance is to the target centre, the defender's to the attacker.
-    """
+    """The default HUD line: time, each active UAV's speed and distance (the attacker's to the
+    target centre, a defender's to the attacker), the outcome if known."""
     outcome = outcome if outcome is not None else (trails.outcome if trails else None)
     parts = hud_fields(physics, trails, level=0)
     if outcome:
