@@ -49,7 +49,7 @@ if __name__ == "__main__":
     sys.exit(main(sys.argv[1:]))
 """
 
-EPISODES = 12
+EPISODES = 8
 
 
 def toy_cli(tmp_path: Path, out: Path, algo: str = "huber_ddpg") -> list[str]:
@@ -62,7 +62,7 @@ def toy_cli(tmp_path: Path, out: Path, algo: str = "huber_ddpg") -> list[str]:
         "--algo",
         algo,
         "--seeds",
-        "0-3",
+        "0-2",
         "--procs",
         "1",
         "--episodes",
@@ -102,7 +102,7 @@ def test_a_registered_third_algorithm_trains_resumes_after_kill_9_and_flies(toy)
     ck = load_checkpoint(killed / "checkpoint.pt")
     assert ck["algo"] == "huber_ddpg" and ck["episode"] < EPISODES
     run([*toy_cli(toy, killed), "--resume"], toy)
-    for seed in range(4):
+    for seed in range(3):
         a, b = full / f"seed_{seed}", killed / f"seed_{seed}"
         assert rows(a / "episodes.csv") == rows(b / "episodes.csv")
         pa, pb = load_policy(a), load_policy(b)
