@@ -3,7 +3,7 @@
 =================  ==========================================================================
 module             what it holds
 =================  ==========================================================================
-``buffer``         :class:`ReplayBuffer` (pre-allocated, uniform sampling, typed batches)
+``buffer``         :class:`Batch`, the typed minibatch
 ``networks``       MLP builder, :class:`Actor`, :class:`Critic`, soft update, shape-checked load
 ``exploration``    eq. 10-11 noise and epsilon-random actions, their linear schedules
 ``ddpg``           :class:`DDPG` (paper section 3.4)
@@ -36,7 +36,7 @@ _LAZY = {
     "PolicyError": "uavmj.agents.policy",
     "export_policy": "uavmj.agents.policy",
     "load_policy": "uavmj.agents.policy",
-    "ReplayBuffer": "uavmj.agents.buffer",
+    "Batch": "uavmj.agents.buffer",
     "RunSpec": "uavmj.agents.spec",
     "train": "uavmj.agents.training",
     "run_curriculum": "uavmj.agents.curriculum",

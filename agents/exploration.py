@@ -20,7 +20,6 @@ __all__ = [
     "StackedNoise",
     "linear_decay",
     "noise_scale",
-    "noisy_action",
     "schedule",
     "schedule_arrays",
     "schedule_summary",
@@ -67,21 +66,6 @@ def _end_words(cfg: DDPGConfig) -> str:
     if cfg.epsilon_end == 0 and cfg.noise_sigma_end == 0:
         return "0"
     return "their end values"
-
-
-def noisy_action(
-    mu: np.ndarray, epsilon: float, sigma: float, rng: np.random.Generator
-) -> np.ndarray:
-    """Eq. 10 then epsilon-random: ``(act_dim,)`` in [-1, 1] from the actor's ``mu``.
-
-    The generator is drawn the same number of times whatever the outcome, so that a run's random
-    stream does not depend on which branch was taken.
-    """
-    noise = rng.normal(0.0, 1.0, size=mu.shape) * sigma
-    uniform = rng.uniform(-1.0, 1.0, size=mu.shape)
-    take_random = rng.random() < epsilon
-    action = uniform if take_random else np.clip(mu + noise, -1.0, 1.0)
-    return action.astype(np.float32)
 
 
 def schedule_arrays(

@@ -30,8 +30,8 @@ class Lockstep:
     def _layout(self, i: int, episode: int):
         """Seed index ``i``'s layout of 0-based ``episode``."""
         if self.scenarios is not None:
-            sc = self.scenarios[int(self.scenario_index[i]) % len(self.scenarios)]
-            self.scenario_index[i] += 1
+            sc = self.scenarios[int(self.counts.scenario_index[i]) % len(self.scenarios)]
+            self.counts.scenario_index[i] += 1
             return sc
         return training_scenario(self.cfg, self.seeds[i], episode)
 
@@ -39,15 +39,11 @@ class Lockstep:
         """Start the next episode of the seeds ``rows`` in their worlds."""
         if len(rows) == 0:
             return
-        scs = [self._layout(int(i), int(self.done_eps[i])) for i in rows]
+        scs = [self._layout(int(i), int(self.counts.done_eps[i])) for i in rows]
         if len(self.pool) > 1:
             self._choose_pool(rows)
-        self.env.restart(rows, scs, episodes=self.done_eps[rows])
-        self._ep_step[rows] = 0
-        self._ep_return[rows] = 0.0
-        self._ep_updates[rows] = 0
-        for key in self.loss_names:
-            self._loss_sum[key][torch.from_numpy(np.asarray(rows, np.int64))] = 0.0
+        self.env.restart(rows, scs, episodes=self.counts.done_eps[rows])
+        self.counts.begin(rows)
 
     def run_loop(self) -> None:
         """Run every seed to ``end_episode`` completed episodes: lockstep steps, evaluations as
@@ -59,7 +55,7 @@ class Lockstep:
         if len(self.pool) > 1:  # worlds restored mid-episode keep their episode's member
             self._choose_pool(np.arange(k))
         # worlds restored running go on; the other seeds with episodes left start one
-        self._begin(np.flatnonzero(env.done & (self.done_eps < target)))
+        self._begin(np.flatnonzero(env.done & (self.counts.done_eps < target)))
         n = len(self.uavs)
         one_uav = n == 1  # one learning UAV: the paper's single learner
         stepped = np.zeros(k, bool)
@@ -73,7 +69,9 @@ class Lockstep:
                 for j, u in enumerate(self.uavs):
                     if u in fly:
                         self._fly[ids, j] = fly[u]
-            a = self.agent.explore(self._obs, ids, self.done_eps[ids], self._ep_step[ids])
+            a = self.agent.explore(
+                self._obs, ids, self.counts.done_eps[ids], self.counts.ep_step[ids]
+            )
             act = {u: a[:, j].astype(np.float64) for j, u in enumerate(self.uavs)}
             cs = env.step_compact(act[self.uavs[0]] if one_uav else act)
             code = cs.outcome
@@ -102,7 +100,7 @@ class Lockstep:
                 ]
                 raise NonFiniteError(
                     f"the environment returned a non-finite reward or observation for seed "
-                    f"{self.seeds[bad[0]]} at episode {self.done_eps[bad[0]]}"
+                    f"{self.seeds[bad[0]]} at episode {self.counts.done_eps[bad[0]]}"
                 )
             self._act[ids] = a
             stepped[:] = False
@@ -129,9 +127,9 @@ class Lockstep:
                     self._next,
                     mask=stepped,
                 )
-            self.env_steps[ids] += 1
-            self._ep_step[ids] += 1
-            self._ep_return[ids] += self._rew[ids]
+            self.counts.env_steps[ids] += 1
+            self.counts.ep_step[ids] += 1
+            self.counts.ep_return[ids] += self._rew[ids]
             self.session_steps += len(ids)
             self.world_steps += k
             self.idle_steps += k - len(ids)  # worlds of seeds that are done
@@ -143,7 +141,7 @@ class Lockstep:
             if len(ended):
                 for i, c in zip(ended, code[~alive], strict=True):
                     self._record(int(i), int(c))
-                self._begin(ended[self.done_eps[ended] < target])
+                self._begin(ended[self.counts.done_eps[ended] < target])
                 mark = self.episode // hp.checkpoint_every
                 if mark > self._ckpt_mark and env.n_active:
                     self._ckpt_mark = mark
@@ -162,21 +160,21 @@ class Lockstep:
         for _ in range(hp.updates_per_step):
             losses = self.agent.update(self.buffer.sample(hp.batch_size, ready), ready)
             for key in self.loss_names:
-                self._loss_sum[key] += torch.where(mask, losses[key], 0.0)
+                self.counts.loss_sum[key] += torch.where(mask, losses[key], 0.0)
         n = int(ready.sum())
-        self._ep_updates[ready] += hp.updates_per_step
+        self.counts.ep_updates[ready] += hp.updates_per_step
         self.session_updates += n * hp.updates_per_step
-        self.agent.update_targets(ready, self.env_steps)
+        self.agent.update_targets(ready, self.counts.env_steps)
 
     # ------------------------------------------------------------------------- logging
     def _record(self, i: int, code: int) -> None:
         """Log seed index ``i``'s finished episode (and check its losses are finite)."""
-        k = int(self.done_eps[i])
-        n = int(self._ep_updates[i])
+        k = int(self.counts.done_eps[i])
+        n = int(self.counts.ep_updates[i])
         losses: dict[str, float] = {}
         if n:
             for key in self.loss_names:
-                v = self._loss_sum[key][i].numpy() / n
+                v = self.counts.loss_sum[key][i].numpy() / n
                 if not np.isfinite(v).all():
                     raise NonFiniteError(
                         f"seed {self.seeds[i]}: {key} is not finite in episode {k}: stopping "
@@ -189,13 +187,13 @@ class Lockstep:
         outcome = OUTCOMES[code]
         success = outcome in self.stage.wins
         # a learner's return: the sum over its UAVs (the team's, for shared DDPG)
-        returns = np.array([self._ep_return[i, r].sum() for r in self.side_rows.values()])
+        returns = np.array([self.counts.ep_return[i, r].sum() for r in self.side_rows.values()])
         for j, s in enumerate(self.sides):
             self.returns[i][s].append(float(returns[j]))
         self.successes[i].append(success)
         eps_sigma = self.agent.exploration_at(k)
         wall = time.perf_counter() - self._seg_t0  # seconds since the last checkpoint
-        self.done_eps[i] = k + 1
+        self.counts.done_eps[i] = k + 1
         tr = self.env.term_returns
         terms = {
             s: {t: float(sum(tr[self.uavs[j]][t][i] for j in rows)) for t in REWARD_TERMS}
@@ -207,7 +205,7 @@ class Lockstep:
                 self.sides,
                 returns=returns,
                 terms=terms,
-                steps=int(self._ep_step[i]),
+                steps=int(self.counts.ep_step[i]),
                 outcome=outcome,
                 success=success,
                 windows=(self.returns[i], self.successes[i]),
@@ -215,7 +213,7 @@ class Lockstep:
                 updates=int(self.agent.updates[i]),
                 losses=losses,
                 loss_names=self.loss_names,
-                env_steps=int(self.env_steps[i]),
+                env_steps=int(self.counts.env_steps[i]),
                 wall_s=self.wall_s + wall,
             )
         )
@@ -246,7 +244,7 @@ class Lockstep:
     def evaluate(self, i: int) -> None:
         """Fly seed index ``i``'s actor(s) without noise (its own batch) into its ``evals.csv``;
         keep its best as ``policy_best.pt``. Runs before any checkpoint of the same step."""
-        spec, d, episode = self.spec, self.dirs[i], int(self.done_eps[i])
+        spec, d, episode = self.spec, self.dirs[i], int(self.counts.done_eps[i])
         r = evaluate_actors(
             spec.stage,
             self.actors(i),
@@ -267,7 +265,7 @@ class Lockstep:
         self.eval_logs[i].write(
             {
                 "episode": episode,
-                "env_steps": int(self.env_steps[i]),
+                "env_steps": int(self.counts.env_steps[i]),
                 "win_rate": r["win_rate"],
                 "ci95_lo": r["ci95_lo"],
                 "ci95_hi": r["ci95_hi"],
@@ -294,7 +292,7 @@ class Lockstep:
         wins = [np.mean(x) for x in self.successes if x]
         hook(
             {
-                "episodes": int(self.done_eps.sum()),
+                "episodes": int(self.counts.done_eps.sum()),
                 "updates": self.session_updates,
                 "env_steps": self.session_steps,
                 "world_steps": self.world_steps,

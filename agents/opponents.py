@@ -71,7 +71,7 @@ class Opponents:
         """Which pool member the seeds ``rows`` face in their current episode."""
         m = len(self.pool)
         for i in rows:
-            self.pool_choice[i] = pool_member(self.seeds[i], int(self.done_eps[i]), m)
+            self.counts.pool_choice[i] = pool_member(self.seeds[i], int(self.counts.done_eps[i]), m)
 
 
 def _param_hash(policy: Any) -> str | None:
@@ -123,7 +123,7 @@ class _PoolRows:
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         ids = self.trainer.env.active_ids
         nb = len(ids)
-        choice = self.trainer.pool_choice[ids]
+        choice = self.trainer.counts.pool_choice[ids]
         out = np.empty((len(obs), 2))
         for start in range(0, len(obs), nb):  # a block of rows per defender
             block = obs[start : start + nb]

@@ -69,10 +69,11 @@ class RunFiles:
                 f"{self.spec.stage} checkpoint but its contents do not load "
                 f"({type(e).__name__}: {e}); delete it or the run directory to start over"
             ) from None
-        self._open_logs(resume_from=self.done_eps)
+        self._open_logs(resume_from=self.counts.done_eps)
         at = f"episode {self.start_episode}"
-        if self.done_eps.max() > self.start_episode or self.env.n_active:
-            at = f"episodes {self.done_eps.tolist()} (mid-episode for {self.env.n_active} seeds)"
+        if self.counts.done_eps.max() > self.start_episode or self.env.n_active:
+            done = self.counts.done_eps.tolist()
+            at = f"episodes {done} (mid-episode for {self.env.n_active} seeds)"
         print(f"[{self.label}] resuming {self.out} at {at}", flush=True)
         if old_episodes != self.hp.episodes:
             self._extend(old_episodes)
@@ -81,18 +82,13 @@ class RunFiles:
         self.agent.load_state_dict(ck["agent"]["stacked"])
         self.buffer.load_state_dict(ck["buffer"])
         self.start_episode = int(ck["episode"])
-        self.done_eps[:] = self.start_episode
+        self.counts.done_eps[:] = self.start_episode
         tr = ck.get("trainer")
         if tr is not None:  # a mid-run checkpoint: per-seed counters, running worlds
-            self.done_eps[:] = tr["done_eps"].numpy()
-            self._ep_step[:] = tr["ep_step"].numpy()
-            self._ep_return[:] = tr["ep_return"].numpy()
-            self._ep_updates[:] = tr["ep_updates"].numpy()
-            for key in self.loss_names:
-                self._loss_sum[key][:] = tr["loss_sum"][key]
+            self.counts.load_episode_state(tr)
             self.env.set_state({key: v.numpy() for key, v in ck["env"].items()})
         self._ckpt_mark = self.episode // self.hp.checkpoint_every
-        self.env_steps[:] = np.asarray(ck["env_steps"], np.int64)
+        self.counts.env_steps[:] = np.asarray(ck["env_steps"], np.int64)
         self.wall_s = float(ck["wall_s"])
         for i, h in enumerate(ck["history"]):
             for s in self.sides:
@@ -100,7 +96,9 @@ class RunFiles:
             self.successes[i].extend(h["successes"])
         self.best = [dict(b) for b in ck["best"]]
         # one layout per episode, so a checkpoint without the position was at its episode count
-        self.scenario_index[:] = np.asarray(ck.get("scenario_index", self.start_episode), np.int64)
+        self.counts.scenario_index[:] = np.asarray(
+            ck.get("scenario_index", self.start_episode), np.int64
+        )
 
     def _extend(self, old_episodes: int) -> None:
         """Print and record the schedule a changed ``ddpg.episodes`` gives (``--extend``)."""
@@ -267,15 +265,9 @@ class RunFiles:
             {
                 **self.identity,
                 "episode": self.episode,
-                "trainer": {
-                    "done_eps": torch.from_numpy(self.done_eps.copy()),
-                    "ep_step": torch.from_numpy(self._ep_step.copy()),
-                    "ep_return": torch.from_numpy(self._ep_return.copy()),
-                    "ep_updates": torch.from_numpy(self._ep_updates.copy()),
-                    "loss_sum": {key: v.clone() for key, v in self._loss_sum.items()},
-                },
+                "trainer": self.counts.episode_state(),
                 "env": {key: torch.from_numpy(v) for key, v in self.env.get_state().items()},
-                "env_steps": torch.from_numpy(self.env_steps.copy()),
+                "env_steps": torch.from_numpy(self.counts.env_steps.copy()),
                 "agent": {"stacked": self.agent.state_dict(), "nets": self._eager_actors()},
                 "buffer": self.buffer.state_dict(),
                 "rng": {},  # every stream is counter-based on (seed, episode, step)
@@ -289,7 +281,7 @@ class RunFiles:
                 "wall_s": self.wall_s,
                 "config": self.cfg_dict,
                 "best": self.best,
-                "scenario_index": self.scenario_index.tolist(),
+                "scenario_index": self.counts.scenario_index.tolist(),
             },
         )
         for i in range(self.k):
@@ -324,7 +316,7 @@ class RunFiles:
                 stage=self.spec.stage,
                 algo=self.spec.algo,
                 config=self.cfg_dict,
-                episodes=int(self.done_eps[i]),
+                episodes=int(self.counts.done_eps[i]),
                 git=self.git,
                 extra={**(extra or {}), **uav} or None,
             )

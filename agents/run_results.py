@@ -50,7 +50,7 @@ class RunResults:
             init = inits[i]
             if "init_actor_hash" in info:
                 same_start = info["init_actor_hash"] == init_hashes[i]
-            else:  # written before the hash was recorded: the same source file
+            else:  # a run.json without the hash: the same source file
                 same_start = info.get("init_actor") == (None if init is None else str(init))
             agent = self.spec.init_agent
             same_start &= info.get("init_agent") == (None if agent is None else str(agent))
@@ -109,8 +109,8 @@ class RunResults:
         for i, d in enumerate(self.dirs):
             r = RunResult(
                 out=d,
-                episodes=int(self.done_eps[i]),
-                env_steps=int(self.env_steps[i]),
+                episodes=int(self.counts.done_eps[i]),
+                env_steps=int(self.counts.env_steps[i]),
                 updates=int(self.agent.updates[i]),
                 wall_s=self.wall_s,
                 mean100={s: _mean(self.returns[i][s]) for s in self.sides},

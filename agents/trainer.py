@@ -23,6 +23,7 @@ from tqdm import tqdm
 
 from uavmj.agents.algorithms import algorithm
 from uavmj.agents.checkpoint import CheckpointError
+from uavmj.agents.counters import SeedCounters
 from uavmj.agents.ddpg import NonFiniteError
 from uavmj.agents.lockstep import Lockstep
 from uavmj.agents.opponents import Opponents, _param_hash
@@ -72,14 +73,10 @@ class Trainer(Opponents, RunFiles, Lockstep, RunResults):
         self.paths = [policy_paths(d, spec.algo, self.sides) for d in self.dirs]
         k = self.k
         self.start_episode = 0  # episodes the slowest seed had completed at the session start
-        self.done_eps = np.zeros(k, np.int64)  # (K,) episodes completed
-        self.env_steps = np.zeros(k, np.int64)  # (K,) env steps, all sessions
         self.wall_s = 0.0  # training seconds, all sessions
         self.returns = [{s: deque(maxlen=WINDOW) for s in self.sides} for _ in range(k)]
         self.successes = [deque(maxlen=WINDOW) for _ in range(k)]
         self.best: list[dict[str, Any]] = [{"episode": None, "win_rate": None} for _ in range(k)]
-        self.scenario_index = np.zeros(k, np.int64)  # next line of a scenario file, per seed
-        self.pool_choice = np.zeros(k, np.int64)  # the pool member of each seed's episode
         self.session_t0 = time.perf_counter()
         self.session_steps = 0  # seed env steps this session
         self.session_updates = 0  # seed updates this session
@@ -95,7 +92,7 @@ class Trainer(Opponents, RunFiles, Lockstep, RunResults):
     @property
     def episode(self) -> int:
         """Episodes every seed has completed (the slowest seed's count)."""
-        return int(self.done_eps.min())
+        return int(self.counts.done_eps.min())
 
     @property
     def end_episode(self) -> int:
@@ -167,11 +164,9 @@ class Trainer(Opponents, RunFiles, Lockstep, RunResults):
         self._rew = np.zeros((k, n), np.float32)
         self._disc = np.ones((k, n), np.float32)
         self._fly = np.ones((k, n), bool)  # which of the learner's UAVs fly (before the step)
-        self._ep_step = np.zeros(k, np.int64)
-        self._ep_return = np.zeros((k, n))
-        self._ep_updates = np.zeros(k, np.int64)
-        shape = (k,) if not self.joint else (k, n)
-        self._loss_sum = {key: torch.zeros(shape) for key in self.loss_names}
+        loss_shape = (k,) if not self.joint else (k, n)
+        #: every per-seed counter (episodes, steps, the running episodes' sums)
+        self.counts = SeedCounters.zeros(k, n, loss_shape, self.loss_names)
 
         def hashes_of(opps: list[Any]) -> list[str | None]:
             return [_param_hash(o) for o in opps]
@@ -222,7 +217,7 @@ class Trainer(Opponents, RunFiles, Lockstep, RunResults):
         if self.spec.progress:
             self.bar = tqdm(
                 total=self.k * self.hp.episodes,
-                initial=int(self.done_eps.sum()),
+                initial=int(self.counts.done_eps.sum()),
                 desc=self.label + (f" ({self.k} seeds)" if self.k > 1 else ""),
                 unit="ep",
                 dynamic_ncols=True,

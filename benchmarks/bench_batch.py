@@ -289,7 +289,7 @@ def bench_ddpg(seconds: float = 2.0, batch: int = 64, obs_dim: int = 11, act_dim
 
 
 # ------------------------------------------------------------------------------- suite
-#: Targets of issue 7, as ratios of env-steps/s to the NumPy reference's (and a memory cap).
+#: The batch's targets, as ratios of env-steps/s to the NumPy reference's (and a memory cap).
 TARGETS = {"batch_kinematic": 1.0, "batch_dynamic": 0.25, "memory_mb": 4096}
 
 

@@ -8,7 +8,7 @@ UAV) through :func:`uavmj.batch.run_episodes`, with ``defender.count`` set to ea
 turn; counts are interleaved within each repeat so that a change of the machine's load hits
 them alike, and each row keeps its fastest repeat. An env-step is one world's control step,
 whatever the number of UAVs in it, so the ratio to the one-defender row is the cost of the
-extra defenders (their rays, kinematics, rules and policy rows). The target of issue 17 is at
+extra defenders (their rays, kinematics, rules and policy rows). The target is at
 least 0.5 for three defenders.
 """
 

@@ -1,4 +1,4 @@
-"""Training throughput of a defender team against one defender (issue 17, part 5).
+"""Training throughput of a defender team against one defender.
 
     python -m benchmarks.bench_team_train [--seeds 8] [--episodes 12] [--repeat 2] [--json P]
 

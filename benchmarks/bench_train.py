@@ -4,7 +4,7 @@ Every path does what the trainer does per env step once learning has started: dr
 of 64 from its replay buffer, one critic and one actor Adam step, and a soft update of both
 targets every ``c = 10`` updates (Table 5 networks and hyperparameters, :class:`DDPGConfig`):
 
-* ``eager``: :class:`uavmj.agents.ddpg.DDPG` with :class:`uavmj.agents.buffer.ReplayBuffer`;
+* ``eager``: :class:`uavmj.agents.ddpg.DDPG` on minibatches of a one-seed ``StackedReplay``;
 * ``stacked K=..``: :class:`uavmj.agents.stacked.StackedDDPG` with
   :class:`~uavmj.agents.stacked.StackedReplay`, K seeds per update, with the fused or the foreach
   :class:`~uavmj.agents.stacked.SeedAdam`, on 1 or 2 torch threads; ``stagger``: every seed at
@@ -71,7 +71,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from uavmj.agents.buffer import ReplayBuffer
+from uavmj.agents.buffer import Batch
 from uavmj.agents.ddpg import DDPG
 from uavmj.agents.stacked import StackedDDPG, StackedReplay
 from uavmj.agents.training import RunSpec, train
@@ -137,14 +137,14 @@ def make_eager(cfg: DDPGConfig):
     """An eager DDPG update step (sample, update, soft update every c) on a random buffer."""
     torch.manual_seed(0)
     agent = DDPG(OBS, ACT, cfg)
-    buf = ReplayBuffer(CAPACITY, (OBS,), (ACT,), seed=0)
+    buf = StackedReplay([0], CAPACITY, (OBS,), (ACT,), learning_starts=1)
     rows = _random_rows(np.random.default_rng(0), CAPACITY)
     for t in range(CAPACITY):
-        buf.add(*(x[t] for x in rows))
+        buf.add(*(x[t][None] for x in rows))
     n = [0]
 
     def step() -> None:
-        agent.update(buf.sample(cfg.batch_size))
+        agent.update(Batch(*(t[0] for t in buf.sample(cfg.batch_size))))
         n[0] += 1
         if n[0] % cfg.target_update_every == 0:
             agent.update_targets()

@@ -17,10 +17,10 @@ import pytest
 import torch
 from helpers import kill_9_when, start_uavmj
 
-from uavmj.agents.buffer import Batch, ReplayBuffer
+from uavmj.agents.buffer import Batch
 from uavmj.agents.checkpoint import CheckpointError, load_checkpoint
 from uavmj.agents.ddpg import DDPG, NonFiniteError
-from uavmj.agents.exploration import linear_decay, noise_scale, noisy_action, schedule
+from uavmj.agents.exploration import StackedNoise, linear_decay, noise_scale, schedule
 from uavmj.agents.maddpg import MADDPG
 from uavmj.agents.networks import Actor, ShapeMismatchError, param_hash, soft_update
 from uavmj.agents.policy import PolicyError, export_policy, load_policy
@@ -70,39 +70,6 @@ def random_batch(n=64, obs_shape=(OBS,), act_shape=(ACT,), reward_shape=(), seed
         discount=(torch.rand(n, generator=g) > 0.2).float(),
         next_obs=torch.rand(n, *obs_shape, generator=g),
     )
-
-
-# ----------------------------------------------------------------------------- buffer
-def test_buffer_shapes_ring_and_round_trip():
-    buf = ReplayBuffer(5, (3,), (2,), seed=1)
-    for i in range(7):
-        buf.add(np.full(3, i), np.full(2, -i), float(i), 1.0 if i % 2 else 0.0, np.full(3, i + 1))
-    assert len(buf) == 5 and buf.full
-    # the two oldest were overwritten
-    assert sorted(buf._data["reward"].tolist()) == [2, 3, 4, 5, 6]
-    b = buf.sample(8)
-    assert isinstance(b, Batch)
-    assert b.obs.shape == (8, 3) and b.action.shape == (8, 2) and b.reward.shape == (8,)
-    assert b.discount.shape == (8,) and b.next_obs.shape == (8, 3)
-    assert all(t.dtype == torch.float32 for t in b)
-    assert torch.equal(b.next_obs[:, 0], b.obs[:, 0] + 1)
-
-    state = buf.state_dict()
-    other = ReplayBuffer(5, (3,), (2,), seed=99)
-    other.load_state_dict(copy.deepcopy(state))
-    for _ in range(3):
-        x, y = buf.sample(4), other.sample(4)
-        assert all(torch.equal(p, q) for p, q in zip(x, y, strict=True))
-    with pytest.raises(ValueError, match="replay buffer mismatch"):
-        ReplayBuffer(6, (3,), (2,)).load_state_dict(state)
-
-
-def test_buffer_multi_agent_shapes():
-    buf = ReplayBuffer(10, (2, OBS), (2, ACT), reward_shape=(2,), seed=0)
-    buf.add(np.ones((2, OBS)), np.zeros((2, ACT)), [1.0, -1.0], 0.0, np.ones((2, OBS)))
-    b = buf.sample(3)
-    assert b.obs.shape == (3, 2, OBS) and b.action.shape == (3, 2, ACT)
-    assert b.reward.shape == (3, 2) and b.discount.shape == (3,)
 
 
 # ----------------------------------------------------------------------------- networks
@@ -203,8 +170,12 @@ def test_exploration_schedule_units():
     assert (eps_end, sig_end) == (0.0, 0.0)
     assert linear_decay(3.0, 0.0, 749, 1499) == pytest.approx(1.5)
     assert noise_scale(cfg.defender) == pytest.approx(1 / 20)
-    rng = np.random.default_rng(0)
-    acts = np.array([noisy_action(np.array([0.99, 0.0]), 0.0, 0.15, rng) for _ in range(500)])
+    noise = StackedNoise([0])
+    mu = np.array([[[0.99, 0.0]]])
+    acts = np.concatenate(
+        [noise(np.zeros(1, int), mu, np.zeros(1, int), np.array([t]), np.zeros((1, 1)),
+               np.full((1, 1), 0.15))[:, 0] for t in range(500)]
+    )  # fmt: skip
     assert acts.max() <= 1.0 and acts.min() >= -1.0
     assert acts[:, 1].std() == pytest.approx(0.15, rel=0.15)
 

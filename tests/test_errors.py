@@ -337,3 +337,16 @@ def test_every_progress_bar_is_switched_off_by_both_spellings():
         assert parser.parse_args(["curriculum", "--out", "x", flag]).no_progress
         assert parser.parse_args(["eval", flag]).quiet
     assert not parser.parse_args(["curriculum", "--out", "x"]).no_progress
+
+
+def test_every_error_the_exit_table_names_exists():
+    """The exit-status table names classes by module path: a moved class must move there too."""
+    import importlib
+
+    from uavmj.cli import errors
+
+    for name in sorted(errors._BAD_INPUT | errors._FAILURE):
+        module, _, cls = name.rpartition(".")
+        obj = getattr(importlib.import_module(module), cls, None)
+        assert isinstance(obj, type) and issubclass(obj, Exception), name
+        assert f"{obj.__module__}.{obj.__qualname__}" == name, name

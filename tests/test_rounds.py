@@ -168,7 +168,8 @@ def test_each_episode_faces_its_drawn_member_and_a_pool_run_resumes_bit_for_bit(
         class env:
             active_ids = np.array([1, 0, 2])
 
-        pool_choice = np.array([1, 0, 1])
+        class counts:
+            pool_choice = np.array([1, 0, 1])
 
     call = _PoolRows([_Turn(-1.0), _Turn(1.0)], _T)
     obs = np.zeros((6, 11))  # two defenders' blocks of the three worlds

@@ -25,9 +25,8 @@ class StackedReplay:
     Args:
         seeds: one per buffer.
         capacity: transitions kept per seed (``cfg.buffer_size``).
-        obs_shape, action_shape, reward_shape: one transition's shapes, as in
-            :class:`uavmj.agents.buffer.ReplayBuffer` (MADDPG with ``n`` agents:
-            ``(n, obs_dim)``, ``(n, act_dim)``, ``(n,)``).
+        obs_shape, action_shape, reward_shape: one transition's shapes (MADDPG with ``n``
+            agents: ``(n, obs_dim)``, ``(n, act_dim)``, ``(n,)``).
         discount_shape: ``()`` (default): one discount per transition, shared by its agents;
             ``(n,)``: one per agent (an agent out of the episode has 0 while the others go on).
         learning_starts: a seed is :attr:`ready` once it holds this many transitions (clamped to

@@ -43,7 +43,7 @@ class UsageError(ValueError):
 _BAD_INPUT = frozenset(
     {
         "uavmj.cli.errors.UsageError",
-        "uavmj.sim.config.ConfigError",
+        "uavmj.sim.fields.ConfigError",
         "uavmj.sim.scenarios.ScenarioError",
         "uavmj.tasks.stages.StageError",
         "uavmj.agents.policy.PolicyError",

@@ -546,7 +546,7 @@ def config_diff(
     """``"section.key: <label> old_value, now new_value"`` for each key where the nested config
     dicts ``old`` (a saved run's) and ``new`` (:func:`config_to_dict`) differ, sorted by key.
 
-    A key that one side lacks (written before the key existed, or after it was removed) counts
+    A key that one side lacks (a config of another version) counts
     as its value in ``defaults`` (e.g. ``config_to_dict(Config())``) when that has it; otherwise
     it differs from any value and shows as ``<absent>``.
     """
