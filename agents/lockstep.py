@@ -49,7 +49,7 @@ class Lockstep:
         """Run every seed to ``end_episode`` completed episodes: lockstep steps, evaluations as
         seeds reach them, checkpoints as the slowest seed passes a multiple of
         ``checkpoint_every``, and a last checkpoint at the end."""
-        env, hp, k = self.env, self.hp, self.k
+        env, hp, k = self.env, self.hp, self.n_seeds
         target = self.end_episode
         self._seg_t0 = time.perf_counter()
         if len(self.pool) > 1:  # worlds restored mid-episode keep their episode's member
@@ -169,7 +169,7 @@ class Lockstep:
     # ------------------------------------------------------------------------- logging
     def _record(self, i: int, code: int) -> None:
         """Log seed index ``i``'s finished episode (and check its losses are finite)."""
-        k = int(self.counts.done_eps[i])
+        episode = int(self.counts.done_eps[i])  # 0-based, the one that ended
         n = int(self.counts.ep_updates[i])
         losses: dict[str, float] = {}
         if n:
@@ -177,7 +177,7 @@ class Lockstep:
                 v = self.counts.loss_sum[key][i].numpy() / n
                 if not np.isfinite(v).all():
                     raise NonFiniteError(
-                        f"seed {self.seeds[i]}: {key} is not finite in episode {k}: stopping "
+                        f"seed {self.seeds[i]}: {key} is not finite in episode {episode}: stopping "
                         "without writing a checkpoint"
                     )
                 if not self.joint:
@@ -191,9 +191,9 @@ class Lockstep:
         for j, s in enumerate(self.sides):
             self.returns[i][s].append(float(returns[j]))
         self.successes[i].append(success)
-        eps_sigma = self.agent.exploration_at(k)
+        eps_sigma = self.agent.exploration_at(episode)
         wall = time.perf_counter() - self._seg_t0  # seconds since the last checkpoint
-        self.counts.done_eps[i] = k + 1
+        self.counts.done_eps[i] = episode + 1
         tr = self.env.term_returns
         terms = {
             s: {t: float(sum(tr[self.uavs[j]][t][i] for j in rows)) for t in REWARD_TERMS}
@@ -201,7 +201,7 @@ class Lockstep:
         }
         self.logs[i].write(
             _row(
-                k,
+                episode,
                 self.sides,
                 returns=returns,
                 terms=terms,
@@ -225,17 +225,17 @@ class Lockstep:
                 f"steps/s={self.session_steps / el:.0f} seed-upd/s={self.session_updates / el:.0f}"
             )
         self.report_progress()
-        if self.eval_due(k + 1):
+        if self.eval_due(episode + 1):
             t0 = time.perf_counter()
             self.evaluate(i)
             self._seg_t0 += time.perf_counter() - t0  # evaluations are not training time
 
     # ------------------------------------------------------------------------- evaluation
-    def eval_due(self, k: int) -> bool:
-        """Whether a seed that has just completed ``k`` episodes is evaluated (every
+    def eval_due(self, done: int) -> bool:
+        """Whether a seed that has just completed ``done`` episodes is evaluated (every
         ``eval_every`` and at the last episode)."""
         every = self.spec.eval_every
-        return bool(every) and k > 0 and (k % every == 0 or k == self.hp.episodes)
+        return bool(every) and done > 0 and (done % every == 0 or done == self.hp.episodes)
 
     def actors(self, i: int) -> dict[str, torch.nn.Module]:
         """Seed index ``i``'s current actors by side."""
@@ -304,7 +304,7 @@ class Lockstep:
 
 
 def _row(
-    k: int,
+    episode: int,
     sides: tuple[str, ...],
     *,
     returns: np.ndarray,
@@ -326,7 +326,7 @@ def _row(
     def col(name: str, side: str) -> str:
         return name if single else f"{name}_{side}"
 
-    row: dict[str, Any] = {"episode": k}
+    row: dict[str, Any] = {"episode": episode}
     for i, s in enumerate(sides):
         row[col("return", s)] = float(returns[i])
     for s in sides:

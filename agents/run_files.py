@@ -125,7 +125,7 @@ class RunFiles:
     def _open_logs(self, resume_from: np.ndarray | None) -> None:
         """Open the seeds' logs; on resume drop the rows after each seed's (K,) episode count."""
         tb = self.spec.tensorboard
-        at = [None] * self.k if resume_from is None else [int(x) for x in resume_from]
+        at = [None] * self.n_seeds if resume_from is None else [int(x) for x in resume_from]
         self.logs = [
             EpisodeLog(d / "episodes.csv", resume_from=r, tensorboard=d / "tb" if tb else None)
             for d, r in zip(self.dirs, at, strict=True)
@@ -218,11 +218,11 @@ class RunFiles:
         keys = ("algo", "stage", "learner", "obs_dim", "act_dim")
         ck = load_checkpoint(path, expect={key: self.identity[key] for key in keys})
         src = [int(s) for s in ck.get("seeds", [])]
-        want = [only] * self.k if only is not None else list(self.seeds)
-        if only is None and self.k == 1 and len(src) == 1:
+        want = [only] * self.n_seeds if only is not None else list(self.seeds)
+        if only is None and self.n_seeds == 1 and len(src) == 1:
             want = src  # a one-seed run continues a one-seed run (whatever its seed)
         missing = [s for s in want if s not in src]
-        if missing or (only is not None and self.k != 1):
+        if missing or (only is not None and self.n_seeds != 1):
             raise CheckpointError(
                 f"init_agent {path} holds seeds {src}, this run needs seeds {want}"
                 + (" (a seed_<k> directory starts a one-seed run)" if only is not None else "")
@@ -251,7 +251,7 @@ class RunFiles:
         self._seg_t0 = now
         for name, m in self.agent.modules().items():
             for pname, p in m.named_parameters():
-                finite = torch.isfinite(p).flatten(1).all(1).view(self.k, -1).all(1)
+                finite = torch.isfinite(p).flatten(1).all(1).view(self.n_seeds, -1).all(1)
                 if not bool(finite.all()):
                     seed = self.seeds[int(torch.nonzero(~finite)[0, 0])]
                     raise NonFiniteError(
@@ -276,7 +276,7 @@ class RunFiles:
                         "returns": {s: list(self.returns[i][s]) for s in self.sides},
                         "successes": list(self.successes[i]),
                     }
-                    for i in range(self.k)
+                    for i in range(self.n_seeds)
                 ],
                 "wall_s": self.wall_s,
                 "config": self.cfg_dict,
@@ -284,7 +284,7 @@ class RunFiles:
                 "scenario_index": self.counts.scenario_index.tolist(),
             },
         )
-        for i in range(self.k):
+        for i in range(self.n_seeds):
             self.export(i)
         self._dirty = False
 
@@ -294,8 +294,8 @@ class RunFiles:
         ``<side>_actor``). A group's checkpoint is no policy: its entries are a placeholder
         whose name tells a loader to take a seed's ``policy.pt`` (loading it fails with that
         name in a one-line error)."""
-        if self.k != 1:
-            hint = f"(a group of {self.k} seeds: load a seed_<k>/ run directory instead)"
+        if self.n_seeds != 1:
+            hint = f"(a group of {self.n_seeds} seeds: load a seed_<k>/ run directory instead)"
             names = ["actor"] if not self.joint else [f"{s}_actor" for s in self.sides]
             return {name: {hint: torch.zeros(0)} for name in names}
         actors = self.agent.exported_actors(0)

@@ -99,7 +99,7 @@ class RunResults:
         seed's ``run.json`` if episodes ran."""
         episode, start = self.episode, self.start_episode
         if episode == start and start > 0:
-            for i in range(self.k):
+            for i in range(self.n_seeds):
                 self.export(i)  # nothing left to run: make sure the policy files exist
         el = time.perf_counter() - self.session_t0
         done = episode >= self.hp.episodes
@@ -116,8 +116,8 @@ class RunResults:
                 mean100={s: _mean(self.returns[i][s]) for s in self.sides},
                 success100=_mean(self.successes[i]),
                 policies=self.paths[i],
-                env_steps_per_s=steps_s / self.k,
-                updates_per_s=upd_s / self.k,
+                env_steps_per_s=steps_s / self.n_seeds,
+                updates_per_s=upd_s / self.n_seeds,
                 done=done,
                 session_episodes=episode - start,
             )
@@ -136,7 +136,7 @@ class RunResults:
                     best=best if best["episode"] is not None else None,
                     last_session={
                         "episodes": [start, episode],
-                        "seeds": self.k,
+                        "seeds": self.n_seeds,
                         "env_steps_per_s": _round(steps_s),
                         "seed_updates_per_s": _round(upd_s),
                         "idle_fraction": round(self.idle_fraction, 4),
@@ -158,7 +158,7 @@ class RunResults:
         """The run's :class:`RunResult` over its seeds' (``per_seed``): the one seed's for
         K = 1, else the sums of steps and updates and the means of the last-100 figures, with
         ``fields`` (episodes, wall_s, rates, done, session_episodes) for the group."""
-        if self.k == 1:
+        if self.n_seeds == 1:
             result = dataclasses.replace(per_seed[0], out=self.out)
         else:
             result = RunResult(

@@ -53,7 +53,7 @@ class Trainer(Opponents, RunFiles, Lockstep, RunResults):
         self.spec, self.cfg, self.hp = spec, spec.config, spec.config.ddpg
         self.out = Path(spec.out)
         self.seeds: tuple[int, ...] = spec.seed_list()
-        self.k = len(self.seeds)
+        self.n_seeds = len(self.seeds)
         self.dirs = spec.seed_dirs()
         self.ckpt_path = self.out / "checkpoint.pt"
         stage = stage_spec(spec.stage)
@@ -71,7 +71,7 @@ class Trainer(Opponents, RunFiles, Lockstep, RunResults):
         self.cfg_dict = config_to_dict(self.cfg)
         self.label = spec.name or spec.stage
         self.paths = [policy_paths(d, spec.algo, self.sides) for d in self.dirs]
-        k = self.k
+        k = self.n_seeds
         self.start_episode = 0  # episodes the slowest seed had completed at the session start
         self.wall_s = 0.0  # training seconds, all sessions
         self.returns = [{s: deque(maxlen=WINDOW) for s in self.sides} for _ in range(k)]
@@ -104,7 +104,7 @@ class Trainer(Opponents, RunFiles, Lockstep, RunResults):
     # ------------------------------------------------------------------------- build
     def build(self) -> None:
         """The batch (with the frozen opponents), the stacked agent and replay, the noise."""
-        spec, cfg, hp, k = self.spec, self.cfg, self.hp, self.k
+        spec, cfg, hp, k = self.spec, self.cfg, self.hp, self.n_seeds
         torch.set_num_threads(spec.threads)
         for p in {self.out, *self.dirs}:
             p.mkdir(parents=True, exist_ok=True)
@@ -216,9 +216,9 @@ class Trainer(Opponents, RunFiles, Lockstep, RunResults):
         self.session_t0 = time.perf_counter()
         if self.spec.progress:
             self.bar = tqdm(
-                total=self.k * self.hp.episodes,
+                total=self.n_seeds * self.hp.episodes,
                 initial=int(self.counts.done_eps.sum()),
-                desc=self.label + (f" ({self.k} seeds)" if self.k > 1 else ""),
+                desc=self.label + (f" ({self.n_seeds} seeds)" if self.n_seeds > 1 else ""),
                 unit="ep",
                 dynamic_ncols=True,
                 mininterval=0.5,
