@@ -25,7 +25,8 @@ How the work is split:
 * the lidar is MuJoCo's ray casting on one sensing model of the world geometry, once per
   control step for the active worlds, with a per-world cull that changes no free fraction
   (:class:`uavmj.batch.rays.BatchRays`);
-* the active worlds' rows live in one :class:`uavmj.batch.worlds.ActiveWorlds`.
+* the running worlds' rows live in one :class:`uavmj.batch.worlds.ActiveWorlds`, every world's
+  record in a :class:`~uavmj.batch.worlds.WorldRecords`; the snapshot is made of both.
 """
 
 from __future__ import annotations

@@ -172,7 +172,7 @@ def timed(seconds: dict[str, float], part: str) -> Iterator[None]:
 
 
 #: UAV bodies per MuJoCo simulation of the packed dynamics model (fastest measured here).
-UAVS_PER_SIM = 12
+_UAVS_PER_SIM = 12
 
 
 class PackedDynamics:
@@ -192,7 +192,7 @@ class PackedDynamics:
         nthread: int,
         seconds: dict[str, float],
     ) -> None:
-        self.pack = k = int(pack or max(1, UAVS_PER_SIM // len(active)))
+        self.pack = k = int(pack or max(1, _UAVS_PER_SIM // len(active)))
         model = packed_dynamics_model(config, active, k)
         self._batch = mujoco.batch.Batch(model, -(-n_worlds // k), nthread=nthread)
         self._n_substeps = config.sim.n_substeps

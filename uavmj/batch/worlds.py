@@ -9,7 +9,7 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -126,7 +126,7 @@ class ActiveWorlds:
         merged = self._map(lambda a, b: np.concatenate([a, b])[order], new)
         return merged, order >= len(self)
 
-    def _map(self, f: Any, other: ActiveWorlds | None = None) -> ActiveWorlds:
+    def _map(self, f: Callable[..., np.ndarray], other: ActiveWorlds | None = None) -> ActiveWorlds:
         """Apply ``f`` to every array (with ``other``'s matching one as a second argument)."""
         out = {}
         for field in dataclasses.fields(self):
