@@ -9,12 +9,13 @@ overrides (``"attacker.max_speed_kmps=0.3"``, :func:`apply_overrides`).
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import tomlkit
 
 from uavmj.sim import names
 from uavmj.sim.atomic import atomic_write_text
@@ -442,47 +443,36 @@ def config_to_dict(config: Config) -> dict:
 # several lines, while dump_config writes each key on one line with its doc and allowed range as
 # a comment (assets/configs/*.toml). A config holds only booleans, integers, finite floats,
 # strings and lists of numbers; repr() of a float and json.dumps() of a string are valid TOML.
-def _toml_value(value: Any) -> str:
-    """One TOML value (inline) for the types a :class:`Config` holds."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (int, float)):
-        return (
-            repr(value)
-            if not isinstance(value, float) or math.isfinite(value)
-            else ("inf" if value > 0 else "-inf")
-        )
-    if isinstance(value, str):
-        # ensure_ascii=False: json's surrogate-pair escapes are not valid TOML; json leaves
-        # DEL unescaped, which TOML forbids in a basic string.
-        return json.dumps(value, ensure_ascii=False).replace("\x7f", "\\u007f")
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    raise TypeError(f"cannot write {value!r} as TOML")
-
-
 def dump_config(config: Config, path: str | Path | None = None, *, header: str = "") -> str:
     """Write ``config`` as commented TOML (atomically when ``path`` is given); return the text.
 
-    Every key carries its docstring and allowed range as a comment.
+    Every key carries its docstring and allowed range as a comment (tomlkit, which writes
+    comments; two spaces before each ``#``).
     """
-    lines = [f"# {line}" if line else "#" for line in header.splitlines()]
-    if lines:
-        lines.append("")
+    doc = tomlkit.document()
+    for line in header.splitlines():
+        doc.add(tomlkit.comment(line))
+    if header:
+        doc.add(tomlkit.nl())
     for name in _SECTIONS:
         section = getattr(config, name)
-        doc = (type(section).__doc__ or "").strip().splitlines()[0]
-        lines.append(f"[{name}]  # {doc}")
+        table = tomlkit.table()
+        table.comment((type(section).__doc__ or "").strip().splitlines()[0])
+        table.trivia.comment_ws = "  "
         for f in dataclasses.fields(section):
             value = getattr(section, f.name)
+            item = tomlkit.item(list(value) if isinstance(value, tuple) else value)
             note = f.metadata.get("doc", "")
             if f.metadata and not isinstance(value, (bool, str)):
                 note = f"{note}; allowed {_range_text(f.metadata)}" if note else ""
             elif f.metadata.get("choices"):
                 note = f"{note}; {_range_text(f.metadata)}"
-            lines.append(f"{f.name} = {_toml_value(value)}" + (f"  # {note}" if note else ""))
-        lines.append("")
-    text = "\n".join(lines)
+            if note:
+                item.comment(note)
+                item.trivia.comment_ws = "  "
+            table.add(f.name, item)
+        doc.add(name, table)
+    text = tomlkit.dumps(doc)
     if path is not None:
         atomic_write_text(Path(path), text)
     return text
