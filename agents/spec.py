@@ -184,7 +184,7 @@ class RunSpec:
         if self.config.ddpg.prior_weight > 0 and self.algo != default_algorithm(False):
             raise ValueError(
                 f"ddpg.prior_weight = {self.config.ddpg.prior_weight} applies to DDPG only; "
-                f"{self.algo} needs 0"
+                f"{self.algo.upper()} needs 0"
             )
         if self.init_agent is not None and self.init_actor is not None:
             raise ValueError(
