@@ -22,7 +22,6 @@ from ``(seed, 4)`` at ``u``, the exploring action of (episode, step) from ``(see
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -34,7 +33,6 @@ from uavmj.agents.stacked.learner import StackedLearner, eager_built
 from uavmj.agents.stacked.networks import StackedGaussianActor, StackedTwinCritic
 from uavmj.agents.stacked.td3 import UPDATE_STREAM, update_normals
 from uavmj.agents.streams import normals, seed_key
-from uavmj.sim.config import Config, UavConfig
 
 __all__ = ["StackedSAC", "squashed_log_prob"]
 
@@ -65,23 +63,11 @@ class StackedSAC(StackedLearner):
     sides = ("",)
     loss_names = ("critic_loss", "actor_loss", "temperature_loss", "temperature")
 
-    def __init__(
-        self,
-        seeds: Sequence[int],
-        obs_dim: int,
-        act_dim: int,
-        config: Config,
-        *,
-        uavs: Sequence[UavConfig] = (),
-        optimizer: str = "fused",
-    ) -> None:
-        self.sac = config.sac
-        super().__init__(seeds, obs_dim, act_dim, config, uavs=uavs, optimizer=optimizer)
+    def _build(self) -> None:
+        self.sac = self.config.sac
         self._keys = np.array([seed_key(s, UPDATE_STREAM) for s in self.seeds], np.uint64)
         self._explore_keys = np.array([seed_key(s, EXPLORE_STREAM) for s in self.seeds], np.uint64)
-        self.target_entropy = self.sac.target_entropy_per_dim * act_dim
-
-    def _build(self) -> None:
+        self.target_entropy = self.sac.target_entropy_per_dim * self.act_dim
         cfg, o, a = self.cfg, self.obs_dim, self.act_dim
 
         def build():

@@ -17,8 +17,6 @@ The smoothing noise of seed ``k``'s ``u``-th update is drawn from the counter-ba
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import numpy as np
 import torch
 
@@ -27,7 +25,6 @@ from uavmj.agents.networks import Actor, Critic
 from uavmj.agents.stacked.learner import StackedLearner, eager_built
 from uavmj.agents.stacked.networks import StackedActor, StackedTwinCritic
 from uavmj.agents.streams import normals, seed_key
-from uavmj.sim.config import Config, UavConfig
 
 __all__ = ["StackedTD3", "update_normals"]
 
@@ -60,22 +57,10 @@ class StackedTD3(StackedLearner):
 
     sides = ("",)
 
-    def __init__(
-        self,
-        seeds: Sequence[int],
-        obs_dim: int,
-        act_dim: int,
-        config: Config,
-        *,
-        uavs: Sequence[UavConfig] = (),
-        optimizer: str = "fused",
-    ) -> None:
-        self.td3 = config.td3
-        super().__init__(seeds, obs_dim, act_dim, config, uavs=uavs, optimizer=optimizer)
+    def _build(self) -> None:
+        self.td3 = self.config.td3
         self._keys = np.array([seed_key(s, UPDATE_STREAM) for s in self.seeds], np.uint64)
         self._last_actor_loss = torch.zeros(self.members)
-
-    def _build(self) -> None:
         cfg, o, a = self.cfg, self.obs_dim, self.act_dim
 
         def build():
