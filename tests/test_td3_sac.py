@@ -9,6 +9,7 @@ stack's closed form.
 from __future__ import annotations
 
 import copy
+import json
 import math
 
 import numpy as np
@@ -265,3 +266,37 @@ def test_a_seed_is_bitwise_the_same_in_any_stack_of_one_size(cls):
         n = 3
         assert torch.equal(p[1], second.state_dict()["nets"]["critic"][name][2])
         assert torch.equal(p[n + 1], second.state_dict()["nets"]["critic"][name][n + 2])
+
+
+def test_td3_and_sac_policies_fly_as_opponents_transfer_starts_and_teams(tmp_path):
+    """A TD3 stage-1 attacker is stage 2's frozen opponent and the start of a SAC defender
+    (transfer); a SAC team of two shared-parameter defenders trains through the same seam."""
+    from helpers import SMALL
+
+    from uavmj.agents.policy import load_policy
+    from uavmj.agents.training import RunSpec, train
+    from uavmj.sim.config import apply_overrides
+
+    small = [*SMALL, "ddpg.episodes=3", "td3.learning_starts=30", "sac.learning_starts=30"]
+    cfg = apply_overrides(Config(), small)
+    s1 = tmp_path / "s1"
+    train(RunSpec(stage="stage1", out=s1, config=cfg, algo="td3", seeds=(0, 1), progress=False))
+    attacker = str(s1 / "seed_{seed}" / "policy.pt")
+    s2 = tmp_path / "s2"
+    spec = RunSpec(stage="stage2", out=s2, config=cfg, algo="sac", seeds=(0, 1), progress=False,
+                   opponent=attacker, init_actor=attacker)  # fmt: skip
+    assert train(spec).done
+    for seed in (0, 1):
+        d = load_policy(s2 / f"seed_{seed}")
+        a = load_policy(s1 / f"seed_{seed}")
+        assert (d.algo, d.side, a.algo, a.side) == ("sac", "defender", "td3", "attacker")
+        info = json.loads((s2 / f"seed_{seed}" / "run.json").read_text())
+        assert info["init_actor_hash"] == a.param_hash()
+        assert info["opponent_hash"] == [load_policy(s1 / "seed_0").param_hash(),
+                                         load_policy(s1 / "seed_1").param_hash()]  # fmt: skip
+    team = apply_overrides(cfg, ["defender.count=2"])
+    spec = RunSpec(stage="stage2", out=tmp_path / "team", config=team, algo="sac", seeds=(0,),
+                   progress=False)  # fmt: skip
+    r = train(spec)
+    assert r.done and r.updates > 0
+    assert load_policy(tmp_path / "team" / "seed_0").obs_dim > 11  # the team-mate's numbers
