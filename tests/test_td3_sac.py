@@ -9,6 +9,7 @@ stack's closed form.
 from __future__ import annotations
 
 import copy
+import csv
 import json
 import math
 
@@ -300,3 +301,57 @@ def test_td3_and_sac_policies_fly_as_opponents_transfer_starts_and_teams(tmp_pat
     r = train(spec)
     assert r.done and r.updates > 0
     assert load_policy(tmp_path / "team" / "seed_0").obs_dim > 11  # the team-mate's numbers
+
+
+def episode_rows(path) -> list[dict]:
+    with open(path) as f:
+        return [{k: v for k, v in r.items() if k != "wall_s"} for r in csv.DictReader(f)]
+
+
+@pytest.mark.parametrize("algo", ["td3", "sac"])
+def test_kill_9_and_resume_k4_ends_with_the_same_weights(tmp_path, algo):
+    """K = 4 through the real command line: killed after a checkpoint, resumed, every seed's
+    log, policy and stacked state (networks, optimisers, SAC's temperature) equal to an
+    uninterrupted run's."""
+    from helpers import SMALL, kill_9_when, set_flags, start_uavmj
+
+    from uavmj.agents.checkpoint import load_checkpoint
+    from uavmj.agents.policy import load_policy
+    from uavmj.cli import main
+
+    def cli(out):
+        return ["train", "--stage", "stage1", "--algo", algo, "--seeds", "0-3", "--procs", "1",
+                "--episodes", "10", "--out", str(out), "--no-progress", *set_flags(SMALL),
+                "--set", f"{algo}.learning_starts=60"]  # fmt: skip
+
+    assert main(cli(tmp_path / "full")) == 0
+    out = tmp_path / "killed"
+    proc = start_uavmj(*cli(out))
+    log = out / "seed_3" / "episodes.csv"
+    kill_9_when(proc, lambda: log.exists() and len(log.read_text().splitlines()) - 1 >= 5, 120)
+    assert load_checkpoint(out / "checkpoint.pt")["episode"] < 10
+    assert main([*cli(out), "--resume"]) == 0
+    for seed in range(4):
+        a, b = tmp_path / "full" / f"seed_{seed}", out / f"seed_{seed}"
+        ra, rb = (episode_rows(p / "episodes.csv") for p in (a, b))
+        assert ra == rb
+        assert load_policy(a).param_hash() == load_policy(b).param_hash()
+    full = load_checkpoint(tmp_path / "full" / "checkpoint.pt")["agent"]["stacked"]
+    killed = load_checkpoint(out / "checkpoint.pt")["agent"]["stacked"]
+
+    def tensors(x, prefix=""):
+        if isinstance(x, torch.Tensor):
+            yield prefix, x
+        elif isinstance(x, dict):
+            for k, v in x.items():
+                yield from tensors(v, f"{prefix}.{k}")
+        elif isinstance(x, list):
+            for i, v in enumerate(x):
+                yield from tensors(v, f"{prefix}[{i}]")
+
+    fa, ka = dict(tensors(full)), dict(tensors(killed))
+    assert fa.keys() == ka.keys() and all(torch.equal(fa[k], ka[k]) for k in fa)
+    if algo == "sac":
+        assert "log_alpha" in full and not torch.equal(
+            full["log_alpha"], torch.zeros_like(full["log_alpha"])
+        )
