@@ -20,16 +20,21 @@ import multiprocessing
 import time
 
 import numpy as np
+import torch
+
+from uavmj.benchmarks.bench_algorithms import make, timed
+from uavmj.tasks.adapters import UavGymEnv
+
+try:  # the ``bench`` extra
+    from stable_baselines3 import SAC, TD3
+except ImportError:
+    SAC = TD3 = None
 
 BATCH, OBS, ACT = 64, 11, 2
 
 
 def _uavmj_rate(args: tuple[str, int, float]) -> float:
     """Seed-updates/s of one stacked learner of ``k`` seeds, in this process."""
-    import torch
-
-    from benchmarks.bench_algorithms import make, timed
-
     torch.set_num_threads(1)
     name, k, seconds = args
     return timed(make(name, k), seconds) * k
@@ -37,11 +42,6 @@ def _uavmj_rate(args: tuple[str, int, float]) -> float:
 
 def _sb3_rate(args: tuple[str, float]) -> float:
     """Updates/s of one SB3 model on a full buffer of random transitions, in this process."""
-    import torch
-    from stable_baselines3 import SAC, TD3
-
-    from uavmj.tasks.adapters import UavGymEnv
-
     torch.set_num_threads(1)
     name, seconds = args
     cls = {"td3": TD3, "sac": SAC}[name]
@@ -84,6 +84,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=5.0)
     parser.add_argument("--rounds", type=int, default=1, help="interleaved rounds")
     args = parser.parse_args(argv)
+    if SAC is None:
+        parser.error("needs stable-baselines3: pip install -e '.[bench]'")
     ctx = multiprocessing.get_context("spawn")
     print(f"{args.procs} processes a side, one torch thread each; uavmj K = {args.k} in all")
     print("| algorithm | round | uavmj seed-updates/s | SB3 seed-updates/s | ratio |")
