@@ -22,7 +22,7 @@ from uavmj.cli.errors import debug_enabled, error_line, exit_status
 #: subcommand -> (module, one-line help). Modules that do not exist yet are left out of --help.
 COMMANDS: dict[str, tuple[str, str]] = {
     "scenarios": ("uavmj.cli.scenarios", "sample obstacle layouts into a scenario file"),
-    "train": ("uavmj.cli.train", "train DDPG or MADDPG on one stage"),
+    "train": ("uavmj.cli.train", "train DDPG, TD3, SAC or MADDPG on one stage"),
     "curriculum": ("uavmj.cli.curriculum", "run the whole transfer curriculum"),
     "eval": ("uavmj.cli.eval", "Monte Carlo evaluation of a policy pair"),
     "crossplay": ("uavmj.cli.crossplay", "win-rate matrix of attackers against defenders"),
@@ -41,6 +41,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "report": (
         "uavmj.cli.report",
         "means and t-intervals over the seeds of a sweep: tables, curves",
+    ),
+    "arms": (
+        "uavmj.cli.arms",
+        "learning arms compared over seeds on stage 1 (IQM, P(improvement))",
     ),
 }
 

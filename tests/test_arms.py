@@ -1,0 +1,62 @@
+"""Arms compared over seeds: the per-seed evaluation under the protocol and the statistics
+(interquartile mean, bootstrap intervals, probability of improvement, performance profile),
+checked against scipy and hand-computed values."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from scipy.stats import trim_mean
+
+from uavmj.assets import path as asset
+from uavmj.experiments.arms import (
+    arm_row,
+    compare_arms,
+    iqm,
+    probability_of_improvement,
+    profile,
+)
+
+
+def test_statistics_against_references():
+    rates = [0.0, 0.5, 0.9, 0.95, 0.99, 1.0, 0.97, 0.93]
+    assert iqm(rates) == pytest.approx(trim_mean(rates, 0.25))
+    # the middle half of the sorted eight: 0.9, 0.93, 0.95, 0.97
+    assert iqm(rates) == pytest.approx(np.mean([0.9, 0.93, 0.95, 0.97]))
+    assert probability_of_improvement([1, 2], [0, 3]) == pytest.approx(0.5)
+    assert probability_of_improvement([2, 2], [2, 1]) == pytest.approx(0.75)
+    assert probability_of_improvement(rates, rates) == pytest.approx(0.5)
+    np.testing.assert_allclose(
+        profile([0.5, 0.95, 1.0], np.array([0.4, 0.9, 0.99])), [1, 2 / 3, 1 / 3]
+    )
+    row = arm_row("x", "td3", [{"seed": s, "rate": r} for s, r in enumerate(rates)], [0.0] * 8)
+    assert row["dead_or_weak"] == 2 and row["p_improvement"] > 0.9
+    lo, hi = row["iqm_ci95"]
+    assert min(rates) <= lo <= row["iqm"] <= hi <= max(rates)
+
+
+def test_compare_arms_flies_each_seeds_last_policy_and_caches(tmp_path):
+    for arm, seeds in (("a", (3, 4)), ("b", (3,))):
+        for seed in seeds:
+            d = tmp_path / arm / f"seed_{seed}"
+            d.mkdir(parents=True)
+            shutil.copy(asset("policies/stage1_attacker.pt"), d / "policy.pt")
+            (d / "run.json").write_text(json.dumps({"episodes_done": 1500}))
+    arms = [{"id": a, "algo": "ddpg", "folder": tmp_path / a} for a in ("a", "b")]
+    out = tmp_path / "out"
+    res = compare_arms(arms, out, episodes=30, baseline="a", progress=False)
+    data = json.loads((out / "results.json").read_text())
+    assert data == json.loads(json.dumps(res)) and (out / "profile.png").is_file()
+    a, b = data["rows"]
+    assert [c["seed"] for c in a["per_seed"]] == [3, 4]
+    # the same policy on the same results layouts: the same rate for every seed and arm
+    assert len({c["rate"] for c in a["per_seed"] + b["per_seed"]}) == 1
+    assert b["p_improvement"] == pytest.approx(0.5) and "p_improvement" not in a
+    assert set(a) >= {"id", "algo", "seeds", "per_seed", "mean", "ci95", "iqm", "iqm_ci95"}
+    cache = out / "evals" / "a" / "seed_3.json"
+    stamp = cache.stat().st_mtime_ns
+    compare_arms(arms, out, episodes=30, baseline="a", progress=False)
+    assert cache.stat().st_mtime_ns == stamp  # read back, not flown again
