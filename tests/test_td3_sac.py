@@ -23,8 +23,9 @@ from torch.distributions.transforms import TanhTransform
 
 from uavmj.agents.buffer import Batch
 from uavmj.agents.networks import Actor, Critic, mlp
+from uavmj.agents.stacked.learner import update_normals
 from uavmj.agents.stacked.sac import StackedSAC, squashed_log_prob
-from uavmj.agents.stacked.td3 import StackedTD3, update_normals
+from uavmj.agents.stacked.td3 import StackedTD3
 from uavmj.sim.config import Config, replace
 
 OBS, ACT, B = 11, 2, 32

@@ -22,9 +22,17 @@ from uavmj.agents.buffer import Batch
 from uavmj.agents.exploration import StackedNoise, schedule_arrays
 from uavmj.agents.networks import Actor
 from uavmj.agents.stacked.adam import OPTIMIZERS, SeedAdam
+from uavmj.agents.streams import normals
 from uavmj.sim.config import Config, DDPGConfig, UavConfig
 
-__all__ = ["Learner", "StackedLearner", "eager_built", "select_rows"]
+__all__ = [
+    "UPDATE_STREAM",
+    "Learner",
+    "StackedLearner",
+    "eager_built",
+    "select_rows",
+    "update_normals",
+]
 
 
 class Learner(Protocol):
@@ -66,6 +74,22 @@ class Learner(Protocol):
     def exported_actors(self, k: int) -> dict[str, Actor]: ...
 
     def init_actor(self, k: int, net: nn.Sequential, side: str = "") -> None: ...
+
+
+#: stream of the noise an update draws (TD3's target smoothing, SAC's policy samples)
+UPDATE_STREAM = 4
+
+
+def update_normals(
+    keys: np.ndarray, updates: np.ndarray, shape: tuple[int, ...], draw: int = 0, draws: int = 1
+) -> torch.Tensor:
+    """Standard normals ``(R, *shape)`` float32 for R seeds: row ``r`` is draw ``draw`` of
+    ``draws`` of that seed's update number ``updates[r]`` (counter-based, ``keys (R,)``)."""
+    n = int(np.prod(shape))
+    width = 2 * ((n + 1) // 2)  # counters one draw takes
+    base = (np.asarray(updates, np.uint64) * np.uint64(draws) + np.uint64(draw)) * np.uint64(width)
+    z = normals(keys, base, n).astype(np.float32)
+    return torch.from_numpy(z).view(len(keys), *shape)
 
 
 def eager_built(seed: int, build: Callable[[], Any]) -> Any:
@@ -241,6 +265,10 @@ class StackedLearner:
                 full[torch.from_numpy(members)] = v
                 losses[key] = full
         return {key: v.view(shape) for key, v in losses.items()}
+
+    def _computed_rows(self) -> np.ndarray:
+        """The seed rows of the members the current update computes on (all, or a sub-stack)."""
+        return np.arange(self.k) if self._rows is None else self._rows
 
     def _descend(
         self, loss: torch.Tensor, weight: torch.Tensor, params: list, opt: SeedAdam, active

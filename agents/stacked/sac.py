@@ -29,9 +29,8 @@ import torch.nn.functional as F
 
 from uavmj.agents.buffer import Batch
 from uavmj.agents.networks import Critic, mlp
-from uavmj.agents.stacked.learner import StackedLearner, eager_built
+from uavmj.agents.stacked.learner import UPDATE_STREAM, StackedLearner, eager_built, update_normals
 from uavmj.agents.stacked.networks import StackedGaussianActor, StackedTwinCritic
-from uavmj.agents.stacked.td3 import UPDATE_STREAM, update_normals
 from uavmj.agents.streams import normals, seed_key
 
 __all__ = ["StackedSAC", "squashed_log_prob"]
@@ -127,7 +126,7 @@ class StackedSAC(StackedLearner):
         return log_alpha.exp() if self._rows is None else log_alpha[self._rows].exp()
 
     def _noise(self, batch: Batch, draw: int) -> torch.Tensor:
-        rows = np.arange(self.k) if self._rows is None else self._rows
+        rows = self._computed_rows()
         return update_normals(
             self._keys[rows], self.updates[rows], batch.action.shape[1:], draw=draw, draws=2
         )

@@ -22,26 +22,11 @@ import torch
 
 from uavmj.agents.buffer import Batch
 from uavmj.agents.networks import Actor, Critic
-from uavmj.agents.stacked.learner import StackedLearner, eager_built
+from uavmj.agents.stacked.learner import UPDATE_STREAM, StackedLearner, eager_built, update_normals
 from uavmj.agents.stacked.networks import StackedActor, StackedTwinCritic
-from uavmj.agents.streams import normals, seed_key
+from uavmj.agents.streams import seed_key
 
-__all__ = ["StackedTD3", "update_normals"]
-
-#: stream of the target-smoothing noise (TD3) and the policy samples (SAC)
-UPDATE_STREAM = 4
-
-
-def update_normals(
-    keys: np.ndarray, updates: np.ndarray, shape: tuple[int, ...], draw: int = 0, draws: int = 1
-) -> torch.Tensor:
-    """Standard normals ``(R, *shape)`` float32 for R seeds: row ``r`` is draw ``draw`` of
-    ``draws`` of that seed's update number ``updates[r]`` (counter-based, ``keys (R,)``)."""
-    n = int(np.prod(shape))
-    width = 2 * ((n + 1) // 2)  # counters one draw takes
-    base = (np.asarray(updates, np.uint64) * np.uint64(draws) + np.uint64(draw)) * np.uint64(width)
-    z = normals(keys, base, n).astype(np.float32)
-    return torch.from_numpy(z).view(len(keys), *shape)
+__all__ = ["StackedTD3"]
 
 
 class StackedTD3(StackedLearner):
@@ -84,13 +69,9 @@ class StackedTD3(StackedLearner):
         self.actor_opt = self._adam(self.actor_params, cfg.actor_lr)
         self.critic_opt = self._adam(self.critic_params, cfg.critic_lr, 2 * self.members)
 
-    def _noise_rows(self) -> np.ndarray:
-        """The seed rows of the members this update computes on."""
-        return np.arange(self.k) if self._rows is None else self._rows
-
     def _critic_loss(self, batch: Batch) -> torch.Tensor:
         """``(M',)``: both twins' ``mean_B (Q_j(s, a) - y)^2``, summed."""
-        rows = self._noise_rows()
+        rows = self._computed_rows()
         with torch.no_grad():
             eps = update_normals(self._keys[rows], self.updates[rows], batch.action.shape[1:])
             eps = (eps * self.td3.target_noise).clamp(
@@ -114,7 +95,7 @@ class StackedTD3(StackedLearner):
         # the delayed actor: seeds whose update (counted from 1) is a multiple of the delay
         delayed = (self.updates + 1) % self.td3.policy_delay == 0
         actor_active = active & delayed
-        rows = self._noise_rows()
+        rows = self._computed_rows()
         computed = torch.from_numpy(actor_active[rows].astype(np.float32))
         actor_loss = self._last_actor_loss[torch.from_numpy(rows)]
         if actor_active.any():

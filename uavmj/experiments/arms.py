@@ -12,7 +12,6 @@ over all (seed of X, seed of Y) pairs, ties counting a half, with its bootstrap 
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from pathlib import Path
 
@@ -22,6 +21,7 @@ from tqdm import tqdm
 from uavmj.experiments.evaluation import evaluate
 from uavmj.experiments.protocol import cached_evaluation, seed_dirs, sha256_file
 from uavmj.experiments.report import mean_ci
+from uavmj.experiments.reproduce import RESULTS_SEED
 from uavmj.sim.atomic import atomic_write_json
 
 __all__ = [
@@ -33,7 +33,6 @@ __all__ = [
     "profile",
 ]
 
-RESULTS_SEED = 0  # the protocol's results layouts (uavmj.experiments.reproduce)
 #: a seed below this win rate is "dead or weak"
 WEAK = 0.90
 _BOOT = {"n_resamples": 10_000, "confidence_level": 0.95, "method": "percentile"}
@@ -137,14 +136,12 @@ def compare_arms(
 
         def fly(policy=policy, digest=digest, seed=seed) -> dict:
             r = evaluate("stage1", attacker=str(policy), episodes=episodes, seed=RESULTS_SEED)
-            info = json.loads((policy.parent / "run.json").read_text())
             return {
                 "seed": seed,
                 "rate": r["attacker_win_rate"],
                 "episodes": episodes,
                 "outcomes": r["outcomes"],
                 "policies": {"attacker": digest},
-                "trained_episodes": info.get("episodes_done"),
             }
 
         cell = cached_evaluation(out / "evals" / arm["id"] / f"seed_{seed}.json", key, fly)

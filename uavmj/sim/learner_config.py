@@ -47,17 +47,22 @@ class DDPGConfig(Validated):
     _prefix = "ddpg."
 
 
-@dataclass(frozen=True)
-class TD3Config(Validated):
-    """TD3's own keys (Fujimoto et al. 2018); the numbers it shares are in [ddpg] (Table 5)."""
-
-    learning_starts: int = _f(
+def _early_start():
+    """The ``learning_starts`` of TD3 and SAC: 5,000 transitions, not a full buffer."""
+    return _f(
         5_000,
         0,
         10**8,
         doc="transitions stored before updates begin (a full buffer leaves "
         "seeds dead, docs/design.md §7)",
     )
+
+
+@dataclass(frozen=True)
+class TD3Config(Validated):
+    """TD3's own keys (Fujimoto et al. 2018); the numbers it shares are in [ddpg] (Table 5)."""
+
+    learning_starts: int = _early_start()
     policy_delay: int = _f(2, 1, 1000, doc="critic steps per actor step and target update (d)")
     target_noise: float = _f(
         0.2, 0.0, 10.0, doc="std of the target-policy smoothing noise, normalised action units"
@@ -76,13 +81,7 @@ class TD3Config(Validated):
 class SACConfig(Validated):
     """SAC's own keys (Haarnoja et al. 2018); the numbers it shares are in [ddpg] (Table 5)."""
 
-    learning_starts: int = _f(
-        5_000,
-        0,
-        10**8,
-        doc="transitions stored before updates begin (a full buffer leaves "
-        "seeds dead, docs/design.md §7)",
-    )
+    learning_starts: int = _early_start()
     init_temperature: float = _f(
         1.0, 0.0, 1e3, lo_open=True, doc="the entropy temperature alpha at the start"
     )
