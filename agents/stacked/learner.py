@@ -298,10 +298,10 @@ class StackedLearner:
         if due is None:
             torch._foreach_lerp_(self._targets, self._online, tau)
             return
+        per_member = self._member_mask(due) * np.float32(tau)
         weights = []
         for m in self._online_modules():
-            w = self._member_weight(m, self._member_mask(due) * np.float32(tau))
-            weights += [w] * len(list(m.parameters()))
+            weights += [self._member_weight(m, per_member)] * len(list(m.parameters()))
         torch._foreach_lerp_(self._targets, self._online, weights)
 
     @staticmethod
