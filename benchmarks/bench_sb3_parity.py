@@ -32,7 +32,21 @@ import sys
 import time
 from pathlib import Path
 
+import torch
+
+from uavmj.agents.networks import Actor
+from uavmj.agents.policy import export_policy
+from uavmj.experiments.arms import compare_arms
+from uavmj.experiments.report import mean_ci
 from uavmj.experiments.seeds import parse_seeds
+from uavmj.sim.atomic import atomic_write_json
+from uavmj.sim.scenarios import training_scenario
+from uavmj.tasks.adapters import UavGymEnv
+
+try:  # the ``bench`` extra
+    from stable_baselines3 import SAC
+except ImportError:
+    SAC = None
 from uavmj.sim.config import Config, config_to_dict
 
 #: what uavmj's SAC arm is trained with
@@ -75,8 +89,6 @@ class _TrainingLayouts:
         self.seed, self.episode = seed, 0
 
     def next(self, config, random):
-        from uavmj.sim.scenarios import training_scenario
-
         sc = training_scenario(config, self.seed, self.episode)
         self.episode += 1
         return sc
@@ -84,13 +96,6 @@ class _TrainingLayouts:
 
 def _sb3_seed(job: tuple[int, int, str]) -> dict:
     """Train SB3's SAC for seed ``seed`` over ``steps`` env steps; export its mean actor."""
-    import torch
-    from stable_baselines3 import SAC
-
-    from uavmj.agents.networks import Actor
-    from uavmj.agents.policy import export_policy
-    from uavmj.tasks.adapters import UavGymEnv
-
     seed, steps, out = job
     out = Path(out)
     if (out / "policy.pt").is_file():
@@ -167,9 +172,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("results/algorithms/sb3_parity"))
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
-    try:
-        import stable_baselines3  # noqa: F401
-    except ImportError:
+    if SAC is None:
         parser.error("needs stable-baselines3: pip install -e '.[bench]'")
     seeds = parse_seeds(args.seeds)
     ours, theirs = args.runs / "uavmj_sac", args.runs / "sb3_sac"
@@ -180,9 +183,6 @@ def main(argv: list[str] | None = None) -> int:
     ctx = multiprocessing.get_context("spawn")
     with ctx.Pool(min(args.procs, len(jobs))) as pool:
         infos = pool.map(_sb3_seed, jobs)
-    from uavmj.experiments.arms import compare_arms
-    from uavmj.experiments.report import mean_ci
-
     result = compare_arms(
         [
             {"id": "uavmj_sac", "algo": "sac", "folder": ours, "preset": PRESET},
@@ -221,8 +221,6 @@ def main(argv: list[str] | None = None) -> int:
         "sb3_ci95": list(ci_sb3),
         "parity": verdict == "holds",
     }
-    from uavmj.sim.atomic import atomic_write_json
-
     atomic_write_json(args.out / "parity.json", summary)
     return 0
 

@@ -46,6 +46,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "uavmj.cli.arms",
         "learning arms compared over seeds on stage 1 (IQM, P(improvement))",
     ),
+    "loops": ("uavmj.cli.loops", "why stage-1 attackers time out: loops, turns away, detours"),
 }
 
 

@@ -27,6 +27,7 @@ from uavmj.sim.atomic import atomic_write_json
 __all__ = [
     "WEAK",
     "arm_row",
+    "arm_seeds",
     "compare_arms",
     "iqm",
     "probability_of_improvement",
@@ -96,7 +97,7 @@ def arm_row(arm_id: str, algo: str, cells: list[dict], baseline: list[float] | N
     return row
 
 
-def _arm_seeds(folder: Path, run: str | None) -> dict[int, Path]:
+def arm_seeds(folder: Path, run: str | None = None) -> dict[int, Path]:
     """Seed -> the run folder holding that seed's ``policy.pt``."""
     dirs = seed_dirs(folder)
     return {s: d / run if run else d for s, d in dirs.items()}
@@ -121,7 +122,7 @@ def compare_arms(
     todo = [
         (a, s, d)
         for a in arms
-        for s, d in sorted(_arm_seeds(Path(a["folder"]), a.get("run")).items())
+        for s, d in sorted(arm_seeds(Path(a["folder"]), a.get("run")).items())
     ]
     bar = tqdm(total=len(todo), desc="arms", unit="eval", disable=not progress)
     for arm, seed, run_dir in todo:
