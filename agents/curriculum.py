@@ -45,6 +45,7 @@ from uavmj.agents.algorithms import algorithm, default_algorithm, single_algorit
 from uavmj.agents.spec import RunResult, RunSpec, policy_paths
 from uavmj.agents.training import train
 from uavmj.sim.config import Config, apply_overrides
+from uavmj.sim.locks import folder_lock
 from uavmj.tasks.stages import stage_spec
 
 __all__ = [
@@ -307,22 +308,23 @@ def run_curriculum(
         algo=algo,
         **run_options,
     )
-    for step, spec in zip(steps, specs, strict=True):
-        if only is not None and step.name not in only:
-            continue
-        needs = [spec.opponent, spec.init_actor, *spec.opponent_pool]
-        if spec.init_agent is not None and train_fn is train:
-            needs.append(Path(spec.init_agent) / "checkpoint.pt")
-        for need in [n for x in needs for n in spec.per_seed(x if x is None else str(x))]:
-            if need is not None and not Path(need).is_file():
-                raise FileNotFoundError(
-                    f"curriculum run {step.name} needs {need}: run "
-                    f"{Path(need).parent.name} first (it has not finished)"
-                )
-        result = train_fn(replace(spec))
-        results[step.name] = result
-        if on_result is not None:
-            on_result(step.name, result)
-        if not result.done:
-            break  # stopped early (stop_after): later runs would use an unfinished policy
+    with folder_lock(out):  # each run then holds its own folders inside (same thread)
+        for step, spec in zip(steps, specs, strict=True):
+            if only is not None and step.name not in only:
+                continue
+            needs = [spec.opponent, spec.init_actor, *spec.opponent_pool]
+            if spec.init_agent is not None and train_fn is train:
+                needs.append(Path(spec.init_agent) / "checkpoint.pt")
+            for need in [n for x in needs for n in spec.per_seed(x if x is None else str(x))]:
+                if need is not None and not Path(need).is_file():
+                    raise FileNotFoundError(
+                        f"curriculum run {step.name} needs {need}: run "
+                        f"{Path(need).parent.name} first (it has not finished)"
+                    )
+            result = train_fn(replace(spec))
+            results[step.name] = result
+            if on_result is not None:
+                on_result(step.name, result)
+            if not result.done:
+                break  # stopped early (stop_after): later runs would use an unfinished policy
     return results

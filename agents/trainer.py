@@ -37,6 +37,7 @@ from uavmj.sim import names
 from uavmj.sim.config import (
     config_to_dict,
 )
+from uavmj.sim.locks import folder_locks
 from uavmj.sim.scenarios import scenario_list
 from uavmj.tasks.heuristics import HEURISTICS
 from uavmj.tasks.rules import observation_size
@@ -205,7 +206,13 @@ class Trainer(Opponents, RunFiles, Lockstep, RunResults):
 
     # ------------------------------------------------------------------------- the run
     def run(self) -> RunResult:
-        """Build, start, run every seed to the end (evaluating, checkpointing), finish."""
+        """Build, start, run every seed to the end (evaluating, checkpointing), finish; the
+        group folder and the seeds' folders are locked for one writer throughout
+        (:mod:`uavmj.sim.locks`)."""
+        with folder_locks([self.out, *self.dirs]):
+            return self._run()
+
+    def _run(self) -> RunResult:
         self.build()
         if self.spec.resume and not self.ckpt_path.exists():
             recorded = self.recorded_finish()

@@ -41,6 +41,7 @@ from uavmj.cli.errors import (
 from uavmj.experiments.groups import train_groups
 from uavmj.experiments.seeds import SweepError, parse_seeds, plan_groups
 from uavmj.sim.config import Config
+from uavmj.sim.locks import folder_lock
 from uavmj.tasks.stages import ALL_TASKS, STAGES
 
 __all__ = [
@@ -314,8 +315,10 @@ def run(args: argparse.Namespace) -> int:
     """Train one run; errors are reported by :func:`uavmj.cli.main` (one line, exit 2 / 1)."""
     check_out_dir(args.out, "--out")
     spec = spec_from_args(args)
-    groups = seed_groups_of(args, [Path(args.out) / "checkpoint.pt"])
-    check_policies(spec)
-    result = train(spec) if args.seeds is None else train_groups(spec, groups)
+    # one writer per run folder, refused before torch loads (the trainer takes it again)
+    with folder_lock(args.out):
+        groups = seed_groups_of(args, [Path(args.out) / "checkpoint.pt"])
+        check_policies(spec)
+        result = train(spec) if args.seeds is None else train_groups(spec, groups)
     print(report(result))
     return 0

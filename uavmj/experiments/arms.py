@@ -23,6 +23,7 @@ from uavmj.experiments.protocol import cached_evaluation, seed_dirs, sha256_file
 from uavmj.experiments.report import mean_ci
 from uavmj.experiments.reproduce import RESULTS_SEED
 from uavmj.sim.atomic import atomic_write_json
+from uavmj.sim.locks import holds_folder
 
 __all__ = [
     "WEAK",
@@ -102,6 +103,7 @@ def _arm_seeds(folder: Path, run: str | None) -> dict[int, Path]:
     return {s: d / run if run else d for s, d in dirs.items()}
 
 
+@holds_folder("out")
 def compare_arms(
     arms: list[dict],
     out: Path,

@@ -45,6 +45,7 @@ from tqdm import tqdm
 
 from uavmj.agents.training import RunResult, RunSpec, train
 from uavmj.experiments.seeds import GROUPS_FILE, GroupError, group_name, read_groups, write_groups
+from uavmj.sim.locks import folder_lock
 
 __all__ = ["GroupRunner", "group_specs", "train_groups"]
 
@@ -357,6 +358,14 @@ def train_groups(
         )
     spec.validate()
     root_path = Path(root if root is not None else spec.out).absolute()
+    # the parent holds the root folder, each child its group folder and its seeds' folders
+    with folder_lock(root_path):
+        return _train_groups(spec, groups, root_path, progress)
+
+
+def _train_groups(
+    spec: RunSpec, groups: list[tuple[int, ...]], root_path: Path, progress: bool | None
+) -> RunResult:
     recorded = read_groups(root_path)
     if recorded is not None and recorded != groups:
         raise GroupError(

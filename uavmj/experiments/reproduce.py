@@ -73,6 +73,7 @@ from uavmj.experiments.ship import policies_dir
 from uavmj.experiments.status import last_logged_row
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 from uavmj.sim.config import Config, apply_overrides
+from uavmj.sim.locks import holds_folder
 from uavmj.sim.stats import wilson_interval
 
 __all__ = [
@@ -423,6 +424,7 @@ def _transfer(rows: dict[str, dict], src: Source) -> dict | None:
     return out
 
 
+@holds_folder("out")
 def reproduce(
     out: Path,
     *,

@@ -24,6 +24,7 @@ from uavmj.experiments.report import points_text
 from uavmj.experiments.reproduce import Source, evaluate_rows, paired_difference
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 from uavmj.sim.config import Config
+from uavmj.sim.locks import holds_folder
 
 __all__ = [
     "CONDITIONS",
@@ -120,6 +121,7 @@ def changes(table: dict[str, dict[str, dict]], nominal: str) -> dict[str, dict[s
     }
 
 
+@holds_folder("out")
 def robustness(
     out: Path,
     *,
@@ -182,6 +184,7 @@ def robustness(
     return result
 
 
+@holds_folder("out")
 def sim_to_sim(
     out: Path,
     *,

@@ -28,6 +28,7 @@ from uavmj.experiments.protocol import Row
 from uavmj.experiments.report import points_text
 from uavmj.experiments.reproduce import Source, evaluate_rows, paired_difference
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
+from uavmj.sim.locks import holds_folder
 
 __all__ = ["matrix_rows", "round_matrix"]
 
@@ -58,6 +59,7 @@ def matrix_rows(rounds: int, pool: bool = False) -> list[Row]:
     ]
 
 
+@holds_folder("out")
 def round_matrix(
     out: Path,
     *,

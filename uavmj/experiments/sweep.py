@@ -16,21 +16,20 @@ this process.
 
 Interrupted and started again with the same command, a sweep skips the jobs that finished and
 resumes the others from their group checkpoints (:func:`uavmj.agents.training.train`). A sweep
-folder is tied to its config (only ``ddpg.episodes`` may grow), and only one sweep at a time may
-run in a folder.
+folder is tied to its config (only ``ddpg.episodes`` may grow), and only one writer at a time may
+use it (:mod:`uavmj.sim.locks`: the sweep holds its folder, each job its run's folders).
 """
 
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import json
 import math
 import os
 import socket
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +47,7 @@ from uavmj.experiments.sweep_plan import (
 )
 from uavmj.sim.atomic import atomic_write_json
 from uavmj.sim.config import Config, config_diff, config_to_dict
+from uavmj.sim.locks import folder_lock
 
 __all__ = ["Manifest", "evaluate_job", "run_sweep", "train_job"]
 
@@ -164,21 +164,6 @@ class Manifest:
     def write(self) -> None:
         self.data["updated"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
         atomic_write_json(self.path, self.data)
-
-
-@contextlib.contextmanager
-def _folder_lock(out: Path) -> Iterator[None]:
-    """One sweep at a time in a folder (an advisory lock on ``out/.sweep.lock``)."""
-    out.mkdir(parents=True, exist_ok=True)
-    with open(out / ".sweep.lock", "a+") as f:
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise SweepError(f"another sweep is running in {out}") from None
-        try:
-            yield
-        finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
 
 
 # ----------------------------------------------------------------------------- running
@@ -350,7 +335,7 @@ def run_sweep(
 
     Manifest(out, config_to_dict(config))  # another config is refused before anything else
     size, jobs = plan(local_cpus)  # errors (a missing dependency) before Ray starts
-    with _folder_lock(out), contextlib.ExitStack() as stack:
+    with folder_lock(out), contextlib.ExitStack() as stack:
         mode = "ray" if use_ray else "in-process"
         info: dict[str, Any] = {}
         if use_ray:

@@ -71,6 +71,7 @@ from uavmj.experiments.report import bootstrap_ci, mean_ci, points_text, t_metho
 from uavmj.experiments.reproduce import RESULTS_SEED, paired_difference, pooled_outcomes
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 from uavmj.sim.config import Config, apply_overrides, config_to_dict, load_config
+from uavmj.sim.locks import holds_folder
 
 __all__ = [
     "ATTACKERS",
@@ -350,6 +351,7 @@ def _cell(
     return cached_evaluation(cache, key, compute)
 
 
+@holds_folder("out")
 def team_experiment(
     runs: str | Path,
     out: str | Path,
