@@ -182,6 +182,21 @@ ROWS: list[tuple[str, int, tuple[str, ...]]] = [
     ("rounds --runs {d} --rounds 1", 2, ("--rounds", "[2, 12]")),
     ("curriculum --out {d}/c --pool", 2, ("--pool", "--rounds 4")),
     ("team --runs {d} --counts 0,1", 2, ("--counts",)),
+    # ---- two writers (issue 29 class 1): {d}/held and {d}/held_seed/seed_1 are held by
+    # another process (the held_folders fixture); each command is refused before it writes
+    ("train --stage stage1 --episodes 2 --out {d}/held", 2, ("held is in use", "pid ")),
+    ("train --stage stage1 --resume --out {d}/held", 2, ("held is in use", "pid ")),
+    ("train --seeds 0-1 --procs 2 --out {d}/held", 2, ("held is in use", "pid ")),
+    ("train --seeds 0-1 --procs 1 --out {d}/held_seed", 2, ("seed_1 is in use", "pid ")),
+    ("curriculum --episodes 2 --out {d}/held", 2, ("held is in use", "another writer")),
+    ("curriculum --seeds 0-1 --procs 2 --out {d}/held", 2, ("held is in use", "pid ")),
+    ("sweep --seeds 0 --no-ray --out {d}/held", 2, ("held is in use", "pid ")),
+    ("reproduce --shipped --out {d}/held", 2, ("held is in use", "pid ")),
+    ("reproduce --seeds 0 --runs {d}/held --out {d}/rep", 2, ("held is in use", "pid ")),
+    ("team --runs {d} --out {d}/held", 2, ("held is in use", "pid ")),
+    ("rounds --runs {d} --rounds 4 --out {d}/held", 2, ("held is in use", "pid ")),
+    ("robustness --shipped --out {d}/held", 2, ("held is in use", "pid ")),
+    ("arms --arm a=td3:{d} --out {d}/held", 2, ("held is in use", "pid ")),
 ]
 
 
@@ -356,3 +371,44 @@ def test_every_error_the_exit_table_names_exists():
         obj = getattr(importlib.import_module(module), cls, None)
         assert isinstance(obj, type) and issubclass(obj, Exception), name
         assert f"{obj.__module__}.{obj.__qualname__}" == name, name
+
+
+#: a process that holds the folders of its arguments until its stdin closes
+_HOLDER = """
+import sys
+from uavmj.sim.locks import folder_locks
+with folder_locks(sys.argv[1:]):
+    print("held", flush=True)
+    sys.stdin.read()
+"""
+
+
+@pytest.fixture(scope="module", autouse=True)
+def held_folders(files):
+    """The two-writer rows' folders, held by another process for this module's tests."""
+    held = [files / "held", files / "held_seed" / "seed_1"]
+    p = subprocess.Popen(
+        [sys.executable, "-c", _HOLDER, *map(str, held)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
+    assert p.stdout.readline() == "held\n"
+    yield p.pid
+    p.stdin.close()
+    assert p.wait(timeout=30) == 0
+
+
+def test_a_refused_writer_names_the_holder_and_leaves_the_folders_as_they_were(
+    files, held_folders, capsys
+):
+    before = sorted(str(p.relative_to(files)) for p in files.rglob("*"))
+    argv = ["train", "--seeds", "0-1", "--procs", "1", "--out", str(files / "held_seed")]
+    assert main(argv) == 2
+    line = capsys.readouterr().err.strip()
+    assert f"{files / 'held_seed' / 'seed_1'} is in use" in line and f"pid {held_folders} " in line
+    assert main(["reproduce", "--seeds", "0", "--runs", str(files / "held"), "--out",
+                 str(files / "rep")]) == 2  # fmt: skip
+    assert f"pid {held_folders} " in capsys.readouterr().err
+    assert sorted(str(p.relative_to(files)) for p in files.rglob("*")) == before
