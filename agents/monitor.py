@@ -45,6 +45,7 @@ def actor_policy(actor: torch.nn.Module):
             return actor(x).numpy().astype(np.float64)
 
     policy.obs_dim = actor.obs_dim  # a team learner reads its team-mates' numbers too
+    policy.thread_safe = True  # torch inference on an actor nothing changes meanwhile
     return policy
 
 

@@ -75,6 +75,10 @@ class Policy:
         source: the file or spec it came from.
     """
 
+    #: may be called from several threads at once (numpy on frozen weights, torch inference):
+    #: :func:`uavmj.batch.run_episodes` gives it several workers
+    thread_safe = True
+
     def __init__(self, actor: Actor, meta: dict[str, Any], source: str = "") -> None:
         self.actor = actor.eval().requires_grad_(False)
         self.meta = meta
@@ -137,6 +141,7 @@ class TeamPolicy(dict):
     """
 
     side = "defender"
+    thread_safe = True  # its members are (Policy.thread_safe)
 
     def __init__(self, members: Mapping[str, Policy], source: str = "") -> None:
         super().__init__(members)

@@ -24,6 +24,9 @@ class OptimalRayPilot:
       throttle: action u0 in [-1, 1] (1 = full acceleration).
     """
 
+    #: no state is written by a call: several threads may fly it at once
+    thread_safe = True
+
     def __init__(
         self, uav: str = "attacker", config: Config | None = None, throttle: float = 1.0
     ) -> None:

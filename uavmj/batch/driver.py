@@ -28,10 +28,23 @@ from uavmj.sim.outcomes import OUTCOMES, RUNNING
 from uavmj.sim.scenarios import Scenario
 from uavmj.tasks.stages import stage_spec
 
-__all__ = ["evaluate_batched", "run_episodes"]
+__all__ = ["evaluate_batched", "run_episodes", "thread_safe"]
 
 #: Worlds a worker of run_episodes should have at least before a second worker is used.
 _MIN_WORKER_BATCH = 1000
+
+
+def thread_safe(policy: Any) -> bool:
+    """Whether ``policy`` may be called from several threads at once: it says so with a
+    ``thread_safe = True`` attribute (uavmj's :class:`~uavmj.agents.policy.Policy` and
+    ``TeamPolicy``, the scripted pilots of :mod:`uavmj.tasks.heuristics`), or it is a mapping
+    of such policies, or None (the task's own pilots). Anything else is not assumed to be: a
+    Stable-Baselines3 model's ``predict`` is not."""
+    if policy is None:
+        return True
+    if isinstance(policy, Mapping):
+        return all(thread_safe(p) for p in policy.values())
+    return getattr(policy, "thread_safe", False) is True
 
 
 def _policies(env: BatchEnv, policy: Any) -> dict[str, Policy]:
@@ -86,9 +99,14 @@ def run_episodes(
       workers: Python threads, each stepping its own :class:`BatchEnv` of ``batch_size /
         workers`` worlds with ``nthread / workers`` MuJoCo threads, so that numpy work and
         MuJoCo work of different worlds overlap (default 2 when there are 2 CPUs and at least
-        2000 worlds, else 1). With more
-        than one worker the policy is called from several threads: it must be thread-safe
-        (numpy functions and torch modules in ``no_grad`` are); pass ``workers=1`` otherwise.
+        2000 worlds, else 1). Several workers call the policies and the opponent from several
+        threads at once, so they are used only when every one of them declares itself
+        thread-safe (:func:`thread_safe`: a ``thread_safe = True`` attribute, as uavmj's
+        policies and scripted pilots have); with any other callable (a Stable-Baselines3
+        model's ``predict``, a plain function) the run takes one worker, whatever ``workers``
+        says. A callable of your own that is safe to call concurrently (numpy functions and
+        torch modules in ``no_grad`` are) may set ``f.thread_safe = True``. The result's
+        ``workers`` is the number used.
       Other arguments as :class:`BatchEnv`.
 
     Returns:
@@ -108,6 +126,8 @@ def run_episodes(
     if workers is None:
         # a second worker pays when each has enough worlds to amortise its per-step overhead
         workers = min(nthread, 2) if size >= 2 * _MIN_WORKER_BATCH else 1
+    if not (thread_safe(policy) and thread_safe(opponent)):
+        workers = 1  # called from one thread only
     workers = max(1, min(int(workers), size))
     per_worker = -(-size // workers)
     envs = [
