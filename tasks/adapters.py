@@ -12,6 +12,11 @@
 Both use the same task, physics and rules as :func:`uavmj.tasks.load`. Seeding follows each API:
 ``reset(seed=s)`` reseeds the task's layout generator. ``render_mode="rgb_array"`` returns the
 frames of :mod:`uavmj.render`.
+
+A policy trained on these adapters by another library can be evaluated on many worlds at once
+with :func:`uavmj.batch.run_episodes` as ``lambda obs: model.predict(obs, deterministic=True)[0]``
+(Stable-Baselines3). Such a callable runs with one worker thread: several are used only for a
+callable that declares ``thread_safe = True``, and SB3's ``predict`` is not thread-safe.
 """
 
 from __future__ import annotations

@@ -412,3 +412,5 @@ def test_a_refused_writer_names_the_holder_and_leaves_the_folders_as_they_were(
                  str(files / "rep")]) == 2  # fmt: skip
     assert f"pid {held_folders} " in capsys.readouterr().err
     assert sorted(str(p.relative_to(files)) for p in files.rglob("*")) == before
+    # the table's refused writers (train, --resume, curriculum, sweep, ...) wrote nothing either
+    assert [p.name for p in (files / "held").iterdir()] == [".uavmj.lock"]
