@@ -6,6 +6,7 @@ processes on one folder leave one whole episode log."""
 from __future__ import annotations
 
 import csv
+import json
 import os
 import signal
 import subprocess
@@ -103,6 +104,13 @@ def test_another_process_is_refused_and_a_dead_holder_is_taken_over(tmp_path, ca
     with folder_lock(folder):  # a clean release leaves no record: no note
         pass
     assert capsys.readouterr().err == ""
+    # a lock file copied in with its folder (rsync of a running run): nobody holds it
+    rec = {"pid": child.pid, "host": "elsewhere", "started": "2026-01-01T00:00:00+0000"}
+    (folder / LOCK_FILE).write_text(json.dumps(rec))
+    with folder_lock(folder):
+        pass
+    (err,) = capsys.readouterr().err.splitlines()
+    assert f"pid {child.pid} on elsewhere, since 2026-01-01" in err and "taking over" in err
 
 
 def test_curriculum_stages_hold_their_folders_inside_the_curriculum(tmp_path):

@@ -51,6 +51,7 @@ LOCK_FILE = ".uavmj.lock"
 #: how long a refused writer waits for the holder's record to appear (the holder writes it
 #: right after taking the lock), seconds
 _RECORD_WAIT_S = 1.0
+_NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)  # a symlink planted as the lock file is not followed
 
 
 class FolderLockedError(RuntimeError):
@@ -129,7 +130,7 @@ def _lock_file(folder: Path) -> int | None:
     where the filesystem cannot lock. Raises :class:`_Busy` when another process holds it."""
     lock = folder / LOCK_FILE
     for _ in range(100):
-        fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC | _NOFOLLOW, 0o644)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
