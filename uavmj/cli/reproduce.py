@@ -11,6 +11,11 @@ the grouping in ``RUNS/groups.json``; rerunning the same command resumes), or, w
 seed of stage-3 transfer, or ``--ship-seed``) with their provenance into the package's
 ``assets/policies`` (:mod:`uavmj.experiments.reproduce` and :mod:`uavmj.experiments.ship`, the
 protocol in :mod:`uavmj.experiments.protocol`).
+
+``--algo td3`` (or any one-side algorithm of the registry) reads a curriculum whose stages 1-3
+that algorithm trained (``uavmj sweep --algo td3``; the duel stays MADDPG's) and writes its
+rows as the block "beyond: td3 recipe" (ids ``td3_stage1``, ...) into ``--out``: give it an
+``--out`` of its own, beside the paper's ``results/``.
 """
 
 from __future__ import annotations
@@ -19,9 +24,10 @@ import argparse
 import json
 from pathlib import Path
 
+from uavmj.agents.algorithms import default_algorithm
 from uavmj.cli.curriculum import curriculum_groups
 from uavmj.cli.errors import UsageError, add_quiet, check_out_dir, positive_int
-from uavmj.cli.train import report, seed_range
+from uavmj.cli.train import add_algo_argument, report, seed_range
 from uavmj.experiments.groups import GroupRunner
 from uavmj.experiments.reproduce import DEFAULT_SEEDS, reproduce
 from uavmj.experiments.ship import representative_seed, ship
@@ -53,6 +59,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--train-episodes", type=positive_int, default=None, help="episodes per training run"
     )
     p.add_argument("--preset", choices=("paper", "tuned"), default="paper")
+    add_algo_argument(p)
     p.add_argument("--model", choices=("kinematic", "dynamic"), default=None)
     p.add_argument(
         "--no-train",
@@ -89,6 +96,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run ``uavmj reproduce``; errors are reported by :func:`uavmj.cli.main`."""
     train = not args.shipped and not args.no_train
+    if args.algo != default_algorithm(False):
+        clash = [f for f, on in (("--shipped", args.shipped), ("--finetune", args.finetune),
+                                 ("--ship", args.ship)) if on]  # fmt: skip
+        if clash:
+            raise UsageError(
+                f"--algo {args.algo} does not go with {clash[0]}: the shipped policies and the "
+                f"fine-tuning runs are the paper recipe's ({default_algorithm(False)})"
+            )
     if args.procs is not None and not train:
         flag = "--shipped" if args.shipped else "--no-train"
         raise UsageError(f"--procs {args.procs} trains: it does not go with {flag}")
@@ -113,6 +128,7 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         train_fn=train_fn,
         on_result=lambda name, r: print(f"[{name}] " + report(r), flush=True),
+        algo=args.algo,
     )
     if args.ship and not args.shipped:
         seed = args.ship_seed if args.ship_seed is not None else representative_seed(result)

@@ -4,6 +4,7 @@ Example::
 
     uavmj sweep --seeds 0-9 --runs curriculum --out sweeps/paper10 --preset paper
     uavmj sweep --seeds 0,3,5 --runs stage1,stage2 --out sweeps/s12 --address auto
+    uavmj sweep --seeds 6-15 --algo td3 --out sweeps/td3_10    # stages 1-3 by TD3
 
 Groups (one per CPU by default, ``--group-size N`` to cap them), scheduling and the folder
 layout: :mod:`uavmj.experiments.sweep_plan`; running and resuming: :mod:`uavmj.experiments.sweep`.
@@ -18,7 +19,7 @@ from pathlib import Path
 
 from uavmj.agents.presets import build_config
 from uavmj.cli.errors import check_out_dir, nonnegative_int, positive_int
-from uavmj.cli.train import add_config_arguments, seed_range
+from uavmj.cli.train import add_algo_argument, add_config_arguments, seed_range
 from uavmj.experiments.seeds import SweepError
 from uavmj.experiments.sweep import run_sweep
 from uavmj.experiments.sweep_plan import DEFAULT_EVAL_SEED, parse_runs
@@ -41,6 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="'curriculum' (all five runs) or a comma list of stage1, stage2, stage3_transfer, "
         "stage3_scratch, maddpg (default curriculum)",
     )
+    add_algo_argument(parser)
     r = parser.add_argument_group("where the jobs run")
     r.add_argument(
         "--address",
@@ -98,6 +100,7 @@ def run(args: argparse.Namespace) -> int:
         seeds,
         runs,
         preset=args.preset,
+        algo=args.algo,
         address=args.address,
         use_ray=False if args.no_ray else None,
         num_cpus=args.num_cpus,

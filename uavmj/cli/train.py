@@ -27,7 +27,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from uavmj.agents.algorithms import ALGORITHMS, default_algorithm
+from uavmj.agents.algorithms import ALGORITHMS, algorithm, default_algorithm, single_algorithms
 from uavmj.agents.presets import PRESETS, build_config
 from uavmj.agents.training import RunResult, RunSpec, train
 from uavmj.cli.errors import (
@@ -44,6 +44,7 @@ from uavmj.sim.config import Config
 from uavmj.tasks.stages import ALL_TASKS, STAGES
 
 __all__ = [
+    "add_algo_argument",
     "add_arguments",
     "add_common_arguments",
     "add_config_arguments",
@@ -70,6 +71,34 @@ def add_config_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--model", choices=("kinematic", "dynamic"), help="UAV model (sim.model)")
     g.add_argument(
         "--episodes", type=positive_int, metavar="N", help="training episodes (ddpg.episodes)"
+    )
+
+
+def one_side_algorithm(text: str) -> str:
+    """argparse ``type=``: a registered algorithm that trains one side (the curriculum's
+    stages 1-3), e.g. ``td3``; the message of anything else lists them."""
+    choices = ", ".join(single_algorithms())
+    if text not in ALGORITHMS:
+        raise argparse.ArgumentTypeError(f"{text!r} is not one of {choices}")
+    if algorithm(text).joint:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} trains both sides (the duel, which the curriculum trains with it "
+            f"anyway): the one-side runs take one of {choices}"
+        )
+    return text
+
+
+def add_algo_argument(parser: argparse.ArgumentParser) -> None:
+    """``--algo`` of the curriculum's one-side runs (``uavmj sweep``, ``uavmj reproduce``)."""
+    one = default_algorithm(False)
+    parser.add_argument(
+        "--algo",
+        type=one_side_algorithm,
+        default=one,
+        metavar="|".join(single_algorithms()),
+        help=f"the algorithm of stages 1-3 (the duel stays {default_algorithm(True)}'s): "
+        + "; ".join(f"{a}: {algorithm(a).summary}" for a in single_algorithms())
+        + f" (default {one})",
     )
 
 

@@ -13,6 +13,10 @@ on the same results layouts, and the rows fall in three labelled blocks:
   under the same protocol: against each seed's trained policies, on the same layouts.
 - ``beyond``: our additions (the fine-tuning runs with the pilot prior and best-actor selection
   on the selection layouts), only where they were trained.
+- ``beyond_<algo>`` ("beyond: <algo> recipe"): the paper's rows for a curriculum whose one-side
+  runs (stages 1-3) another algorithm trained, e.g. TD3 (``uavmj sweep --algo td3``, then
+  ``uavmj reproduce --algo td3``): :func:`recipe_rows`, ids prefixed (``td3_stage1``, ...); the
+  duel stays MADDPG's. Its baselines fly that algorithm's policies under prefixed ids too.
 
 Layouts: training, selection and results layouts come from disjoint streams by construction
 (:mod:`uavmj.sim.layouts`, asserted by :func:`check_layouts`).
@@ -27,10 +31,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from uavmj.agents.algorithms import algorithm, default_algorithm, single_algorithms
 from uavmj.agents.runlog import machine_info
 from uavmj.sim.atomic import atomic_write_json
 from uavmj.sim.config import load_config
 from uavmj.sim.layouts import PURPOSES, assert_disjoint, padded_entropy
+from uavmj.tasks.stages import stage_spec
 
 __all__ = [
     "HEURISTIC",
@@ -42,9 +48,13 @@ __all__ = [
     "cached_evaluation",
     "check_equal_budget",
     "check_finished",
+    "check_algorithm",
     "check_layouts",
     "check_stage2_opponent",
     "policy_file",
+    "recipe_block",
+    "recipe_rows",
+    "row_id",
     "seed_dirs",
     "sha256_file",
 ]
@@ -150,6 +160,87 @@ ROWS: tuple[Row, ...] = (
         "non-transfer attacker beats the stage-2 defender", "stage3",
         "stage3_scratch_finetune_attacker", "stage2_defender", "attacker", None),
 )  # fmt: skip
+
+
+def _recipe_algo(algo: str) -> str:
+    """``algo`` checked against the registry: a one-side algorithm (ProtocolError otherwise)."""
+    try:
+        if not algorithm(algo).joint:
+            return algo
+    except ValueError as e:
+        raise ProtocolError(str(e)) from None
+    raise ProtocolError(
+        f"algo = {algo!r} trains both sides: the curriculum's one-side runs need one of "
+        + ", ".join(map(repr, single_algorithms()))
+    )
+
+
+def recipe_block(algo: str) -> str:
+    """The block of the paper's rows when ``algo`` trained the one-side runs: ``paper`` for the
+    paper's DDPG, else ``beyond_<algo>``."""
+    return "paper" if _recipe_algo(algo) == default_algorithm(False) else f"beyond_{algo}"
+
+
+def row_id(algo: str, base: str) -> str:
+    """The id of row ``base`` of :data:`ROWS` in ``algo``'s block: ``base`` for DDPG, else
+    its ``ddpg`` words renamed ``algo`` and the whole prefixed with ``algo`` where it does not
+    begin so already (``stage1`` -> ``td3_stage1``, ``maddpg_attacker_vs_ddpg_defender`` ->
+    ``td3_maddpg_attacker_vs_td3_defender``, ``ddpg_attacker_vs_maddpg_defender`` ->
+    ``td3_attacker_vs_maddpg_defender``)."""
+    if recipe_block(algo) == "paper":
+        return base
+    ddpg = default_algorithm(False)
+    renamed = "_".join(algo if w == ddpg else w for w in base.split("_"))
+    return renamed if renamed.startswith(f"{algo}_") else f"{algo}_{renamed}"
+
+
+def recipe_rows(algo: str) -> tuple[Row, ...]:
+    """The rows of a curriculum whose one-side runs ``algo`` trained: :data:`ROWS` for the
+    paper's DDPG; else every paper and baseline row that flies a trained policy, renamed
+    (:func:`row_id`; "DDPG" in the text becomes the algorithm's name, and the text says whose
+    recipe), the paper rows in block :func:`recipe_block`, then the scripted stage-1 row as
+    it is (it flies no trained policy). No fine-tuned rows: the fine-tuning runs tune DDPG's
+    settings."""
+    block = recipe_block(algo)
+    if block == "paper":
+        return ROWS
+    name = algo.upper()
+    rows = [
+        Row(
+            row_id(algo, r.id),
+            block if r.block == "paper" else r.block,
+            f"{name} recipe, " + re.sub(r"\bDDPG\b", name, r.description),
+            r.stage,
+            r.attacker,
+            r.defender,
+            r.side,
+            r.paper,
+        )
+        for r in ROWS
+        if r.block in ("paper", "baseline") and r.policies
+    ]
+    return (*rows, *(r for r in ROWS if r.block == "baseline" and not r.policies))
+
+
+def check_algorithm(seed_dir: Path, names: tuple[str, ...] | list[str], algo: str) -> None:
+    """Raise :class:`ProtocolError` unless every run behind the policies ``names`` was trained
+    by ``algo``, or by the joint default (MADDPG) for the duel, as its ``run.json`` records (a
+    ``run.json`` without ``algo`` predates the registry: the paper's DDPG or MADDPG)."""
+    for name in names:
+        run = Path(policy_file(seed_dir, name)).parent
+        info = _run_info(run)
+        joint = stage_spec(info.get("stage", "stage1")).joint
+        want = default_algorithm(True) if joint else algo
+        got = info.get("algo") or default_algorithm(joint)
+        if got != want:
+            raise ProtocolError(
+                f"{run} was trained by {got} (run.json), not {want}: "
+                + (
+                    f"evaluate it with --algo {got}"
+                    if not algorithm(got).joint
+                    else "the duel must be MADDPG's"
+                )
+            )
 
 
 def seed_dirs(runs: Path) -> dict[int, Path]:

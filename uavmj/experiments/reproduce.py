@@ -25,6 +25,12 @@ stage-3 arms by seed, for the win rate and for the training episodes to a succes
 the paper rows over the seeds whose stage-1 run made any update (a reading aid that conditions
 on the training log, labelled so).
 
+With ``algo`` other than DDPG (``uavmj reproduce --algo td3``) the curriculum's one-side runs are
+that algorithm's (checked in each ``run.json``; the duel stays MADDPG's) and the rows are
+:func:`~uavmj.experiments.protocol.recipe_rows`: block ``beyond_<algo>``, ids prefixed
+(``td3_stage1``, ...); ``transfer`` and ``paired`` pair those ids by seed and name them (``a``,
+``b``), and the file records ``algo``. The default writes what it always wrote.
+
 Each (row, seed) evaluation is cached in ``out/evals/<row>/seed_<k>.json`` under the SHA-256
 of its policy files, so an interrupted reproduce resumes and a re-run costs nothing. The
 Markdown: :mod:`uavmj.experiments.results_md`; shipping a seed's policies:
@@ -52,11 +58,15 @@ from uavmj.experiments.protocol import (
     ProtocolError,
     Row,
     cached_evaluation,
+    check_algorithm,
     check_equal_budget,
     check_finished,
     check_layouts,
     check_stage2_opponent,
     policy_file,
+    recipe_block,
+    recipe_rows,
+    row_id,
     seed_dirs,
     sha256_file,
 )
@@ -155,14 +165,16 @@ def _row_available(row: Row, src: Source) -> bool:
     return all(src.has(s, p) for s in src.seeds for p in row.policies)
 
 
-def _check_protocol(rows: list[Row], src: Source) -> None:
+def _check_protocol(rows: list[Row], src: Source, algo: str) -> None:
     """The protocol's rules for the rows about to be evaluated (:mod:`.protocol`)."""
     from uavmj.agents.policy import load_policy  # torch: only when rows are evaluated
 
     check_layouts(RESULTS_SEED)
     for seed, d in src.seeds.items():
+        if not src.shipped:
+            check_algorithm(d, sorted({p for row in rows for p in row.policies}), algo)
         for row in rows:
-            if row.id == "stage2":
+            if row.id == row_id(algo, "stage2"):
                 attacker = load_policy(src.file(seed, "stage1_attacker"), side="attacker")
                 if src.shipped:
                     want = src.meta["stage2_defender"].get("opponent_sha256")
@@ -338,7 +350,7 @@ def stage1_updates(seed_dir: Path) -> int | None:
 
 
 def _updated_block(
-    rows: list[Row], src: Source, out: Path, episodes: int, model: str | None
+    rows: list[Row], src: Source, out: Path, episodes: int, model: str | None, algo: str
 ) -> dict | None:
     """The paper rows again over only the seeds whose stage-1 run made an update: a reading aid
     (it conditions on the training log, not on any evaluation), or None when that leaves out
@@ -349,14 +361,14 @@ def _updated_block(
     if not updated or len(updated) == len(src.seeds):
         return None
     sub = src.subset(updated)
-    paper = [r for r in rows if r.block == "paper"]
+    paper = [r for r in rows if r.block == recipe_block(algo)]
     table = evaluate_rows(paper, sub, out, episodes=episodes, model=model, progress=False)
     return {
         "seeds": updated,
         "left_out": [s for s in src.seeds if s not in updated],
         "rows": list(table.values()),
-        "transfer": _transfer(table, sub),
-        "paired": _paired(table),
+        "transfer": _transfer(table, sub, algo),
+        "paired": _paired(table, algo),
     }
 
 
@@ -379,21 +391,28 @@ def paired_difference(a: dict, b: dict) -> dict:
     }
 
 
-def _paired(rows: dict[str, dict]) -> list[dict]:
+def _paired(rows: dict[str, dict], algo: str) -> list[dict]:
+    """:data:`PAIRED` over ``algo``'s rows (:func:`~uavmj.experiments.protocol.row_id`)."""
+    prefix = "" if recipe_block(algo) == "paper" else f"{algo.upper()} recipe, "
+    pairs = [(row_id(algo, a), row_id(algo, b), prefix + text) for a, b, text in PAIRED]
     return [
         {"a": a, "b": b, "description": text, **paired_difference(rows[a], rows[b])}
-        for a, b, text in PAIRED
+        for a, b, text in pairs
         if a in rows and b in rows and len(rows[a]["per_seed"]) > 1
     ]
 
 
-def _transfer(rows: dict[str, dict], src: Source) -> dict | None:
-    """The transfer claim, paired by seed: win-rate difference and episodes to threshold."""
-    if "stage3_transfer" not in rows or "stage3_scratch" not in rows:
+def _transfer(rows: dict[str, dict], src: Source, algo: str) -> dict | None:
+    """The transfer claim, paired by seed: win-rate difference and episodes to threshold (for
+    another algorithm than DDPG: of its rows, named in ``algo``, ``a`` and ``b``)."""
+    a, b = (row_id(algo, arm) for arm in ("stage3_transfer", "stage3_scratch"))
+    if a not in rows or b not in rows:
         return None
-    d = paired_difference(rows["stage3_transfer"], rows["stage3_scratch"])
+    d = paired_difference(rows[a], rows[b])
     seeds = d.pop("seeds")
+    named = {} if recipe_block(algo) == "paper" else {"algo": algo, "a": a, "b": b}
     out = {
+        **named,
         "seeds": seeds,
         "transfer_better_seeds": d.pop("above"),
         "transfer_worse_seeds": d.pop("below"),
@@ -439,6 +458,7 @@ def reproduce(
     shipped_dir: Path | None = None,
     train_fn=None,
     on_result=None,
+    algo: str = "ddpg",
 ) -> dict:
     """Train (unless ``shipped`` or not ``train``), evaluate every available row for every seed,
     write ``out`` (see the module docstring).
@@ -449,8 +469,18 @@ def reproduce(
         train_fn: how each curriculum run is trained (default :func:`uavmj.agents.training
             .train`; the command line passes its process-group runner).
         on_result: called after each curriculum run with its name and result.
+        algo: the algorithm of the curriculum's one-side runs (stages 1-3; the duel is
+            MADDPG's): the paper's ``ddpg``, or another whose rows form the block
+            ``beyond_<algo>`` (see the module docstring).
     """
     out = Path(out)
+    block = recipe_block(algo)  # a ProtocolError names the one-side algorithms
+    if block != "paper" and (shipped or finetune):
+        raise ProtocolError(
+            f"algo = {algo!r}: "
+            + ("the shipped policies are the paper recipe's (DDPG); evaluate a curriculum "
+               "folder instead" if shipped else "the fine-tuning runs tune DDPG's settings")
+        )  # fmt: skip
     if not shipped and train:
         config = build_config(preset, episodes=train_episodes)
         kwargs = {} if train_fn is None else {"train_fn": train_fn}
@@ -463,6 +493,7 @@ def reproduce(
             preset=preset,
             on_result=on_result,
             **kwargs,
+            **({} if block == "paper" else {"algo": algo}),
         )
     src = Source(None if shipped else Path(runs), shipped_dir)
     if seeds is not None and not shipped:
@@ -470,10 +501,11 @@ def reproduce(
         if missing:
             raise FileNotFoundError(f"{runs} holds no seed_{missing[0]}/: train it first")
         src = src.subset(list(seeds))
-    rows = [r for r in ROWS if _row_available(r, src)]
-    if not any(r.block == "paper" for r in rows):
-        raise FileNotFoundError(f"{runs} holds none of the paper-recipe policies: train first")
-    _check_protocol(rows, src)
+    rows = [r for r in recipe_rows(algo) if _row_available(r, src)]
+    if not any(r.block == block for r in rows):
+        recipe = "paper-recipe" if block == "paper" else f"{algo} recipe's"
+        raise FileNotFoundError(f"{runs} holds none of the {recipe} policies: train first")
+    _check_protocol(rows, src, algo)
     seed_list = list(src.seeds)
     table = evaluate_rows(rows, src, out, episodes=episodes, model=model, progress=progress)
     model_name = next(iter(table.values()))["model"]
@@ -485,10 +517,11 @@ def reproduce(
         "model": model_name,
         "seeds": seed_list,
         "shipped": shipped,
+        **({} if block == "paper" else {"algo": algo}),
         "rows": list(table.values()),
-        "transfer": _transfer(table, src),
-        "paired": _paired(table),
-        "updated_seeds_only": _updated_block(rows, src, out, episodes, model),
+        "transfer": _transfer(table, src, algo),
+        "paired": _paired(table, algo),
+        "updated_seeds_only": _updated_block(rows, src, out, episodes, model, algo),
         "machine": machine_info(),  # that wrote this file; each cached cell records its own
     }
     atomic_write_json(out / "results.json", result)

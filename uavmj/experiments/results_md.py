@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from uavmj.experiments.fmt import pct
 
-__all__ = ["BLOCK_TITLES", "ci_text", "results_markdown"]
+__all__ = ["BLOCK_TITLES", "block_title", "ci_text", "results_markdown"]
 
 
 def ci_text(row: dict) -> str:
@@ -18,6 +18,19 @@ BLOCK_TITLES = {
     "baseline": "Scripted pilots under the same protocol",
     "beyond": "Beyond the paper: fine-tuned with the pilot prior and best-actor selection",
 }
+#: the block of the paper's rows trained by another one-side algorithm: ``beyond_<algo>``
+RECIPE_PREFIX = "beyond_"
+
+
+def block_title(block: str) -> str:
+    """The heading of a block: :data:`BLOCK_TITLES`, or that of ``beyond_<algo>``."""
+    if block in BLOCK_TITLES or not block.startswith(RECIPE_PREFIX):
+        return BLOCK_TITLES[block]
+    name = block[len(RECIPE_PREFIX) :].upper()
+    return (
+        f"Beyond the paper: the {name} recipe (stages 1-3 trained by {name}, Table 5's shared "
+        "numbers; the duel MADDPG's; last actors, no fine-tuning, no selection)"
+    )
 
 
 def _table_lines(title: str, rows: list[dict]) -> list[str]:
@@ -40,8 +53,9 @@ def _transfer_lines(t: dict | None) -> list[str]:
         return []
     d = t["win_rate_difference"]
     ci = d["ci95"]
+    whose = f"{t['algo'].upper()} recipe: t" if t.get("algo") else "T"
     lines = [
-        f"Transfer minus non-transfer (stage-3 win rate, paired by seed, {len(t['seeds'])} "
+        f"{whose}ransfer minus non-transfer (stage-3 win rate, paired by seed, {len(t['seeds'])} "
         f"seeds): {100 * d['mean']:+.2f} points"
         + (f" [{100 * ci[0]:+.2f}, {100 * ci[1]:+.2f}] (Student t)" if ci else "")
         + (
@@ -105,16 +119,20 @@ def results_markdown(result: dict) -> str:
         "results.json.",
         "",
     ]
-    for block, title in BLOCK_TITLES.items():
+    # another algorithm's recipe where the paper's would be: first, before the baselines
+    recipes = [r["block"] for r in result["rows"] if r["block"] not in BLOCK_TITLES]
+    for block in dict.fromkeys(["paper", *recipes, *BLOCK_TITLES]):
         rows = [r for r in result["rows"] if r["block"] == block]
         if rows:
-            lines += _table_lines(title, rows)
+            lines += _table_lines(block_title(block), rows)
     lines += _transfer_lines(result.get("transfer"))
     lines += _paired_lines(result.get("paired"))
     u = result.get("updated_seeds_only")
     if u:
+        algo = result.get("algo")
+        recipe = f"the {algo.upper()} recipe" if algo else "the paper's recipe"
         lines += [""] + _table_lines(
-            f"Reading aid, not a protocol row: the paper's recipe over the {len(u['seeds'])} "
+            f"Reading aid, not a protocol row: {recipe} over the {len(u['seeds'])} "
             f"seeds whose stage-1 run made any update (left out: seeds "
             f"{', '.join(map(str, u['left_out']))}; this conditions on the training log)",
             u["rows"],

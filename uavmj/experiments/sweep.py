@@ -16,8 +16,9 @@ this process.
 
 Interrupted and started again with the same command, a sweep skips the jobs that finished and
 resumes the others from their group checkpoints (:func:`uavmj.agents.training.train`). A sweep
-folder is tied to its config (only ``ddpg.episodes`` may grow), and only one sweep at a time may
-run in a folder.
+folder is tied to its config (only ``ddpg.episodes`` may grow) and to the algorithm of its
+one-side runs (``--algo``, default DDPG; ``sweep.json`` records it), and only one sweep at a
+time may run in a folder.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+from uavmj.agents.algorithms import default_algorithm
 from uavmj.agents.training import train
 from uavmj.experiments import distributed
 from uavmj.experiments.evaluation import evaluate
@@ -116,9 +118,11 @@ def evaluate_job(run_dir: Path, eval_args: dict) -> dict:
 
 # ----------------------------------------------------------------------------- the manifest
 class Manifest:
-    """``sweep.json``: written atomically by the driver after every change."""
+    """``sweep.json``: written atomically by the driver after every change. A folder's config
+    (but ``ddpg.episodes``) and ``algo`` stay those it was begun with."""
 
-    def __init__(self, out: Path, config_dict: dict, **fields) -> None:
+    def __init__(self, out: Path, config_dict: dict, algo: str | None = None, **fields) -> None:
+        algo = algo or default_algorithm(False)
         self.path = Path(out) / MANIFEST
         old: dict = {}
         if self.path.is_file():
@@ -146,10 +150,18 @@ class Manifest:
                     f"{out} holds a sweep with another config ({'; '.join(diff)}): choose "
                     "another --out"
                 )
+            # a manifest without algo predates --algo: DDPG's
+            begun = old.get("algo") or default_algorithm(False)
+            if begun != algo:
+                raise SweepError(
+                    f"{out} holds a sweep of --algo {begun} ({self.path}), not {algo}: resume "
+                    f"it with --algo {begun}, or choose another --out"
+                )
         self.data = {
             "format": MANIFEST_FORMAT,
             "version": 1,
             "created": old.get("created", time.strftime("%Y-%m-%dT%H:%M:%S%z")),
+            "algo": algo,
             **fields,
             "config": config_dict,
             "seeds": sorted(set(old.get("seeds", [])) | set(fields.get("seeds", []))),
@@ -288,6 +300,7 @@ def run_sweep(
     runs: tuple[str, ...],
     *,
     preset: str | None = None,
+    algo: str | None = None,
     address: str | None = None,
     use_ray: bool | None = None,
     num_cpus: int | None = None,
@@ -305,6 +318,8 @@ def run_sweep(
         seeds, runs: what to run (:func:`~uavmj.experiments.seeds.parse_seeds`,
             :func:`~uavmj.experiments.sweep_plan.parse_runs`).
         preset: recorded in each run.json and the manifest.
+        algo: the algorithm of the one-side runs (stages 1-3; default DDPG; the ``maddpg`` run
+            stays MADDPG), recorded in the manifest: a folder keeps the one it was begun with.
         address: Ray address (None: a new local instance).
         use_ray: None: Ray if installed; False: in-process; True: Ray or an error.
         num_cpus: CPUs of a new local Ray instance (default: this machine's); without Ray,
@@ -342,13 +357,15 @@ def run_sweep(
             runs,
             group_size=size,
             preset=preset,
+            algo=algo,
             eval_episodes=eval_episodes,
             eval_seed=eval_seed,
             eval_backend=eval_backend,
         )
         return size, jobs
 
-    Manifest(out, config_to_dict(config))  # another config is refused before anything else
+    # another config or algorithm is refused before anything else
+    Manifest(out, config_to_dict(config), algo=algo)
     size, jobs = plan(local_cpus)  # errors (a missing dependency) before Ray starts
     with _folder_lock(out), contextlib.ExitStack() as stack:
         mode = "ray" if use_ray else "in-process"
@@ -364,6 +381,7 @@ def run_sweep(
         manifest = Manifest(
             out,
             config_to_dict(config),
+            algo=algo,
             preset=preset,
             runs=list(dict.fromkeys([*_old(out).get("runs", []), *runs])),
             seeds=seeds,

@@ -14,6 +14,10 @@ Layout (each seed's runs in the agents' layout, see :mod:`uavmj.agents.training`
     sweeps/NAME/seed_<s>/<run>/eval.json  with --eval-episodes N: Monte Carlo evaluation
     sweeps/NAME/groups/<group>/<run>/   checkpoint.pt of the group (e.g. groups/seeds_0-7/)
 
+Algorithm: ``algo`` (``uavmj sweep --algo td3``) trains the one-side runs (stages 1-3); the
+``maddpg`` run stays MADDPG. Each seed's ``run.json`` records it; a run folder holding another
+algorithm's run is refused (the folder's ``sweep.json`` records the algo as well).
+
 Order: a job waits for its dependencies of the same group: ``stage2`` for ``stage1``; both
 stage-3 runs for ``stage2`` (and ``stage1``, whose actor the transfer run starts from);
 ``maddpg`` has none. Different groups never wait for each other. A run that a seed began in
@@ -88,12 +92,13 @@ class Job:
 
 
 def _dir_finished(run_dir: Path, spec) -> bool:
-    """Whether ``run_dir`` (one seed's folder of ``spec``) holds a finished run of its length."""
+    """Whether ``run_dir`` (one seed's folder of ``spec``) holds a finished run of its length
+    and algorithm."""
     try:
         info = json.loads((Path(run_dir) / "run.json").read_text())
     except (OSError, ValueError):
         return False
-    if info.get("status") != "done":
+    if info.get("status") != "done" or info.get("algo", spec.algo) != spec.algo:
         return False
     if int(info.get("episodes_done", -1)) < spec.config.ddpg.episodes:
         return False
@@ -111,8 +116,8 @@ def _eval_args(step, spec, seed: int, episodes: int, eval_seed: int, backend: st
     i = spec.seed_list().index(seed)
     run_dir = spec.seed_dirs()[i]
     opponent = spec.per_seed(spec.opponent)[i]
-    if step.algo == "maddpg":
-        pol = policy_paths(run_dir, "maddpg", ("attacker", "defender"))
+    if stage_spec(step.stage).joint:
+        pol = policy_paths(run_dir, spec.algo, ("attacker", "defender"))
         attacker, defender = pol["attacker"], pol["defender"]
     elif step.stage == "stage1":
         attacker, defender = run_dir / "policy.pt", None
@@ -134,12 +139,18 @@ def _eval_args(step, spec, seed: int, episodes: int, eval_seed: int, backend: st
 def _check_membership(job: Job) -> None:
     """Refuse a job whose seed has trained part of this run in another group, whose checkpoint
     alone can continue it (the group plan changed between two calls: other ``--group-size``,
-    seeds or CPUs); a fresh start would discard that seed's episodes."""
+    seeds or CPUs), or whose seed folder holds another algorithm's run; a fresh start would
+    discard that seed's episodes."""
     for seed, run_dir in zip(job.seeds, job.seed_dirs, strict=True):
         try:
             info = json.loads((run_dir / "run.json").read_text())
         except (OSError, ValueError):
             continue
+        if info.get("algo", job.spec.algo) != job.spec.algo:
+            raise SweepError(
+                f"{run_dir} holds a {info['algo']} run, not {job.spec.algo}: choose another "
+                f"--out (or --algo {info['algo']})"
+            )
         old = info.get("group") or {}
         if (
             old.get("out")
@@ -161,6 +172,7 @@ def plan_sweep(
     *,
     group_size: int | None = None,
     preset: str | None = None,
+    algo: str | None = None,
     eval_episodes: int = 0,
     eval_seed: int = DEFAULT_EVAL_SEED,
     eval_backend: str = "batch",
@@ -170,7 +182,7 @@ def plan_sweep(
     ``group_size``: at most this many seeds per group (default all seeds in one group). Seed
     ``k`` of run ``name`` writes ``out/seed_<k>/name/``; the group's checkpoint is
     ``out/groups/<group>/name/checkpoint.pt``. A dependency outside ``runs`` must already have
-    finished in each seed's folder.
+    finished in each seed's folder. ``algo``: that of the one-side runs (default DDPG).
     """
     out = Path(out).resolve()
     seeds = sorted(seeds)
@@ -178,7 +190,14 @@ def plan_sweep(
     for group in seed_groups(seeds, group_size or len(seeds)):
         gname = group_name(group)
         specs = curriculum_specs(
-            out, config, seeds=group, threads=1, progress=False, preset=preset, extend=True
+            out,
+            config,
+            seeds=group,
+            algo=algo,
+            threads=1,
+            progress=False,
+            preset=preset,
+            extend=True,
         )
         for spec, step in zip(specs, CURRICULUM, strict=True):
             spec.out = out / "groups" / gname / step.name
