@@ -182,6 +182,15 @@ ROWS: list[tuple[str, int, tuple[str, ...]]] = [
     ("rounds --runs {d} --rounds 1", 2, ("--rounds", "[2, 12]")),
     ("curriculum --out {d}/c --pool", 2, ("--pool", "--rounds 4")),
     ("team --runs {d} --counts 0,1", 2, ("--counts",)),
+    # ---- --algo for sweep and reproduce (issue 28)
+    ("sweep --algo ppo --out {d}/sw", 2, ("--algo", "'ppo' is not one of ddpg, td3, sac")),
+    ("sweep --algo maddpg --out {d}/sw", 2, ("--algo", "trains both sides", "ddpg, td3, sac")),
+    ("reproduce --algo ppo --out {d}/r", 2, ("--algo", "'ppo' is not one of ddpg, td3, sac")),
+    ("reproduce --algo maddpg --out {d}/r", 2, ("--algo", "trains both sides")),
+    ("reproduce --algo td3 --shipped --out {d}/r", 2, ("--algo td3", "--shipped")),
+    ("reproduce --algo sac --finetune --out {d}/r", 2, ("--algo sac", "--finetune")),
+    ("reproduce --algo td3 --ship --no-train --out {d}/r", 2, ("--algo td3", "--ship")),
+    ("reproduce --algo td3 --no-train --runs {d}/none --out {d}/r", 2, ("td3 recipe's",)),
 ]
 
 

@@ -106,6 +106,29 @@ def test_rows_are_per_seed_evaluations_on_the_results_layouts(curriculum, result
     assert "### The paper's recipe" in (out / "results.md").read_text()
 
 
+def test_the_paper_recipe_writes_what_it_wrote_before_algo(result):
+    """The default (``--algo ddpg``) output is unchanged: no ``algo`` keys, the paper's ids,
+    and the Markdown of every committed results.json is its committed results.md, byte for
+    byte (the TD3/SAC blocks: tests/test_recipe_algo.py)."""
+    from pathlib import Path
+
+    from uavmj.experiments.results_md import results_markdown
+
+    _, res = result
+    assert list(res) == ["format", "version", "episodes", "results_seed", "model", "seeds",
+                         "shipped", "rows", "transfer", "paired", "updated_seeds_only",
+                         "machine"]  # fmt: skip
+    assert list(res["transfer"]) == ["seeds", "transfer_better_seeds", "transfer_worse_seeds",
+                                     "tied_seeds", "win_rate_difference",
+                                     "episodes_to_threshold"]  # fmt: skip
+    assert {r["block"] for r in res["rows"]} == {"paper", "baseline"}
+    assert [p["description"] for p in res["paired"]] == [text for _, _, text in rep.PAIRED]
+    results = Path(__file__).resolve().parents[1] / "results"
+    for folder in ("", "beyond", "dynamic"):
+        committed = json.loads((results / folder / "results.json").read_text())
+        assert results_markdown(committed) == (results / folder / "results.md").read_text()
+
+
 def test_a_second_run_reads_every_cell_from_the_cache(curriculum, result, monkeypatch):
     out, res = result
 

@@ -29,6 +29,7 @@ from uavmj.experiments.seeds import (
 from uavmj.experiments.sweep import run_sweep
 from uavmj.experiments.sweep_plan import parse_runs, plan_sweep
 
+RUN_ORDER = ("stage1", "stage2", "stage3_transfer", "stage3_scratch", "maddpg")
 TINY = [
     "ddpg.learning_starts=64",
     "ddpg.batch_size=32",
@@ -103,6 +104,26 @@ def test_plan_respects_the_curriculum_dependencies(tmp_path):
     # a dependency outside --runs must have finished already
     with pytest.raises(SweepError, match="add stage2 to --runs"):
         plan_sweep(tmp_path, tiny_config(2), [0], ("stage3_scratch",))
+
+
+@pytest.mark.parametrize("algo", ["ddpg", "sac"])
+def test_plan_evaluates_each_run_with_its_own_policies(tmp_path, algo):
+    """``--eval-episodes``: each job's evaluation flies that run's policies (the duel both of
+    MADDPG's), whichever algorithm trains the one-side runs (``--algo``)."""
+    jobs = plan_sweep(tmp_path, tiny_config(2), [3], RUN_ORDER, algo=algo, eval_episodes=2)
+    d = tmp_path / "seed_3"
+    flown = {j.run: (j.spec.algo, j.eval_args[0]["stage"], j.eval_args[0]["attacker"],
+                     j.eval_args[0]["defender"]) for j in jobs}  # fmt: skip
+    assert flown == {
+        "stage1": (algo, "stage1", f"{d}/stage1/policy.pt", None),
+        "stage2": (algo, "stage2", f"{d}/stage1/policy.pt", f"{d}/stage2/policy.pt"),
+        "stage3_transfer": (algo, "stage3", f"{d}/stage3_transfer/policy.pt",
+                            f"{d}/stage2/policy.pt"),
+        "stage3_scratch": (algo, "stage3", f"{d}/stage3_scratch/policy.pt",
+                           f"{d}/stage2/policy.pt"),
+        "maddpg": ("maddpg", "duel", f"{d}/maddpg/policy_attacker.pt",
+                   f"{d}/maddpg/policy_defender.pt"),
+    }  # fmt: skip
 
 
 # ----------------------------------------------------------------------------- running

@@ -492,8 +492,8 @@ def reproduce(
             progress=progress,
             preset=preset,
             on_result=on_result,
+            algo=algo,
             **kwargs,
-            **({} if block == "paper" else {"algo": algo}),
         )
     src = Source(None if shipped else Path(runs), shipped_dir)
     if seeds is not None and not shipped:
