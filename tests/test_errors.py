@@ -197,6 +197,15 @@ ROWS: list[tuple[str, int, tuple[str, ...]]] = [
     ("rounds --runs {d} --rounds 4 --out {d}/held", 2, ("held is in use", "pid ")),
     ("robustness --shipped --out {d}/held", 2, ("held is in use", "pid ")),
     ("arms --arm a=td3:{d} --out {d}/held", 2, ("held is in use", "pid ")),
+    # ---- --algo for sweep and reproduce (issue 28)
+    ("sweep --algo ppo --out {d}/sw", 2, ("--algo", "'ppo' is not one of ddpg, td3, sac")),
+    ("sweep --algo maddpg --out {d}/sw", 2, ("--algo", "trains both sides", "ddpg, td3, sac")),
+    ("reproduce --algo ppo --out {d}/r", 2, ("--algo", "'ppo' is not one of ddpg, td3, sac")),
+    ("reproduce --algo maddpg --out {d}/r", 2, ("--algo", "trains both sides")),
+    ("reproduce --algo td3 --shipped --out {d}/r", 2, ("--algo td3", "--shipped")),
+    ("reproduce --algo sac --finetune --out {d}/r", 2, ("--algo sac", "--finetune")),
+    ("reproduce --algo td3 --ship --no-train --out {d}/r", 2, ("--algo td3", "--ship")),
+    ("reproduce --algo td3 --no-train --runs {d}/none --out {d}/r", 2, ("td3 recipe's",)),
 ]
 
 
