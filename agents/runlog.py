@@ -19,6 +19,7 @@ are dropped, so that no episode appears twice.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import functools
 import io
 import json
@@ -27,18 +28,26 @@ import platform
 import shutil
 import subprocess
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import uavmj
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
+from uavmj.sim.inputs import InputFileError, load_json_file, read_csv_rows
+from uavmj.sim.learner_config import DDPGConfig
 
 __all__ = [
+    "EPISODE_LOG_ROWS",
+    "RUN_INFO_LIMIT",
     "EpisodeLog",
     "copy_run_folder",
+    "episode_number",
     "episode_rows",
     "git_revision",
     "machine_info",
+    "read_episode_log",
+    "read_run_info",
     "update_run_info",
     "write_episode_rows",
 ]
@@ -208,38 +217,75 @@ class EpisodeLog:
             self._tb.close()
 
 
-def episode_rows(run_dir: str | Path) -> list[dict[str, str]]:
+#: Largest ``run.json`` read: 1 MiB, about 500 times the largest a run writes (2 kB, a team
+#: MADDPG run's).
+RUN_INFO_LIMIT = 1 << 20
+#: Most rows of an ``episodes.csv``: the largest ``ddpg.episodes`` allowed (each row at most
+#: :data:`uavmj.sim.inputs.CSV_ROW_LIMIT` bytes).
+EPISODE_LOG_ROWS = next(
+    f.metadata["hi"] for f in dataclasses.fields(DDPGConfig) if f.name == "episodes"
+)
+
+
+def read_run_info(path: str | Path) -> dict[str, Any]:
+    """A run's ``run.json`` as a dict: a regular file of at most :data:`RUN_INFO_LIMIT` bytes
+    holding a JSON object, else :class:`~uavmj.sim.inputs.InputFileError` naming the file."""
+    return load_json_file(path, "run file", RUN_INFO_LIMIT)
+
+
+def read_episode_log(path: str | Path) -> Iterator[dict[str, str]]:
+    """The rows of an ``episodes.csv`` (``csv.DictReader``), streamed with the bounds of
+    :func:`uavmj.sim.inputs.read_csv_rows`."""
+    return read_csv_rows(path, "episode log", EPISODE_LOG_ROWS)
+
+
+def episode_number(row: dict[str, str], path: str | Path) -> int:
+    """The ``episode`` column of an ``episodes.csv`` row, or an error naming the file."""
+    text = row.get("episode") or ""
+    if not text.strip().isdigit():
+        raise InputFileError(f"episode log {path}: episode = {text[:40]!r} is not a count")
+    return int(text)
+
+
+def episode_rows(run_dir: str | Path, _seen: frozenset[Path] = frozenset()) -> list[dict[str, str]]:
     """The ``episodes.csv`` rows of a run, preceded by those of the run it fine-tuned.
 
     A run started with ``init_agent`` (``run.json``) continues another run's training, so its
     curve continues that run's: the source's rows come first (followed back recursively) and
     this run's episodes are numbered on from the source's last. Columns are this run's, plus
     ``segment`` (0 for the first run of the chain, 1 for its fine-tuning, ...) when there is a
-    chain.
+    chain. A chain that leads back to a run already in it is an error.
     """
     run_dir = Path(run_dir)
     path = run_dir / "episodes.csv"
-    if not path.is_file():
+    if not os.path.lexists(path):
         raise FileNotFoundError(f"no episodes.csv at {path}")
-    with path.open(newline="") as f:
-        rows = list(csv.DictReader(f))
+    rows = list(read_episode_log(path))
     info_path = run_dir / "run.json"
-    info = json.loads(info_path.read_text()) if info_path.is_file() else {}
+    info = read_run_info(info_path) if os.path.lexists(info_path) else {}
     source = info.get("init_agent")
     if not source:
         return rows
+    if not isinstance(source, str):
+        raise InputFileError(f"run file {info_path}: init_agent = {source!r} is not a path")
     source = Path(source)
     if source.suffix == ".pt":
         source = source.parent
     if not source.is_absolute() and not source.is_dir():
         source = run_dir / source
-    before = episode_rows(source)
-    offset = int(before[-1]["episode"]) + 1 if before else 0
+    seen = _seen | {run_dir.resolve()}
+    if source.resolve() in seen:
+        raise InputFileError(
+            f"run file {info_path}: init_agent {source} leads back to a run of its own chain"
+        )
+    before = episode_rows(source, seen)
+    offset = episode_number(before[-1], source / "episodes.csv") + 1 if before else 0
     segment = int(before[-1].get("segment", 0)) + 1 if before else 0
     columns = list(rows[0]) if rows else [k for k in before[0] if k != "segment"] if before else []
     out = [{**{k: r.get(k, "") for k in columns}, "segment": r.get("segment", "0")} for r in before]
     for r in rows:
-        out.append({**r, "episode": str(int(r["episode"]) + offset), "segment": str(segment)})
+        episode = episode_number(r, path) + offset
+        out.append({**r, "episode": str(episode), "segment": str(segment)})
     return out
 
 

@@ -17,7 +17,7 @@ import importlib
 import sys
 
 from uavmj import __version__
-from uavmj.cli.errors import debug_enabled, error_line, exit_status
+from uavmj.cli.errors import BAD_INPUT, debug_enabled, error_line, exit_status
 
 #: subcommand -> (module, one-line help). Modules that do not exist yet are left out of --help.
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -58,8 +58,33 @@ def _load(module: str):
         raise
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse with the one-line error of :mod:`uavmj.cli.errors`: no usage block, just
+    ``uavmj <command>: error: <message>; see `uavmj <command> --help``` and exit status 2. Every
+    subparser is one too (``add_subparsers`` makes parsers of its parser's class)."""
+
+    def parse_known_args(self, args=None, namespace=None):
+        ns, extras = super().parse_known_args(args, namespace)
+        if not hasattr(ns, "_parser"):  # the innermost parser that ran (a subcommand's)
+            ns._parser = self
+        return ns, extras
+
+    def parse_args(self, args=None, namespace=None):
+        ns, extras = self.parse_known_args(args, namespace)
+        parser = vars(ns).pop("_parser", self)
+        if extras:  # name the command whose options they were not
+            parser.error(f"unrecognized arguments: {' '.join(extras)}")
+        return ns
+
+    def error(self, message: str):
+        words = self.prog.split()
+        head = " ".join(words[:2])  # uavmj plot curves: the line starts "uavmj plot:"
+        line = " ".join(message.split())
+        self.exit(BAD_INPUT, f"{head}: error: {line}; see `{self.prog} --help`\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="uavmj", description=__doc__.splitlines()[0])
+    parser = Parser(prog="uavmj", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"uavmj {__version__}")
     parser.add_argument(
         "--debug",

@@ -45,6 +45,7 @@ _BAD_INPUT = frozenset(
         "uavmj.cli.errors.UsageError",
         "uavmj.sim.fields.ConfigError",
         "uavmj.sim.scenarios.ScenarioError",
+        "uavmj.sim.inputs.InputFileError",
         "uavmj.tasks.stages.StageError",
         "uavmj.agents.policy.PolicyError",
         "uavmj.agents.checkpoint.CheckpointError",

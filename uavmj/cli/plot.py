@@ -7,12 +7,17 @@
 from __future__ import annotations
 
 import argparse
-import json
 from collections.abc import Sequence
 from pathlib import Path
 
-from uavmj.cli.errors import UsageError, check_out_file
-from uavmj.experiments.plots import plot_crossplay, plot_curves, plot_outcomes
+from uavmj.cli.errors import check_out_file
+from uavmj.experiments.plots import (
+    plot_crossplay,
+    plot_curves,
+    plot_outcomes,
+    read_crossplay,
+    read_outcomes,
+)
 
 __all__ = ["add_arguments", "run"]
 
@@ -40,27 +45,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         s.add_argument("--title")
 
 
-def _read_json(path: str, flag: str) -> dict:
-    """A JSON file given on the command line; a named error if it is missing or not JSON."""
-    try:
-        return json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise UsageError(f"{flag} {path} does not exist") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise UsageError(f"{flag} {path} is not a JSON file ({e})") from None
-
-
 def run(args: argparse.Namespace) -> int:
     """Run ``uavmj plot``; errors are reported by :func:`uavmj.cli.main`."""
     check_out_file(args.out, "--out")
     if args.kind == "curves":
         path = plot_curves(_labelled(args.runs), args.out, column=args.column, title=args.title)
     elif args.kind == "outcomes":
-        results = [(label, _read_json(f, "results")) for label, f in _labelled(args.results)]
+        results = [(label, read_outcomes(f)) for label, f in _labelled(args.results)]
         path = plot_outcomes(results, args.out, title=args.title)
     else:
-        data = _read_json(args.table, "table")
-        tables = data.get("tables", {"": data})  # uavmj crossplay --json writes {"tables": ..}
+        tables = read_crossplay(args.table)
         for model, table in tables.items():
             out = Path(args.out)
             if len(tables) > 1:

@@ -6,13 +6,16 @@ display), imported when the first figure is drawn.
 
 from __future__ import annotations
 
-import csv
+import os
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from uavmj.agents.runlog import episode_rows
+from uavmj.agents.runlog import episode_rows, read_episode_log
+from uavmj.sim.fields import shown
+from uavmj.sim.inputs import RESULT_FILE_LIMIT, InputFileError, load_json_file
 from uavmj.sim.outcomes import OUTCOMES
 
 __all__ = [
@@ -20,7 +23,9 @@ __all__ = [
     "plot_curves",
     "plot_outcomes",
     "pyplot",
+    "read_crossplay",
     "read_curve",
+    "read_outcomes",
     "save_figure",
 ]
 
@@ -58,27 +63,107 @@ def read_curve(run_dir: str | Path, column: str = "mean100_return") -> dict[str,
         rows = episode_rows(path)
         path = path / "episodes.csv"
     else:
-        if not path.is_file():
+        if not os.path.lexists(path):
             raise FileNotFoundError(f"no episodes.csv at {path}")
-        with path.open() as f:
-            rows = list(csv.DictReader(f))
+        rows = list(read_episode_log(path))
+    if rows and None in rows[-1].values():
+        rows = rows[:-1]  # a row still being written by a running training
     if not rows:
-        raise ValueError(f"{path} has no episodes")
-    keys = rows[0].keys()
+        raise InputFileError(f"episode log {path} has no episodes")
+    keys = [k for k in rows[0] if k is not None]
     col = column if column in keys else next((k for k in keys if k.startswith(column)), None)
     if col is None:
-        raise ValueError(f"{path} has no column {column!r}; columns: {', '.join(keys)}")
-    out = {
-        "episode": np.array([float(r["episode"]) for r in rows]),
-        "value": np.array([float(r[col]) for r in rows]),
-    }
+        raise InputFileError(
+            f"episode log {path} has no column {column!r}; columns: {', '.join(keys)}"
+        )
+    if "episode" not in keys:
+        raise InputFileError(f"episode log {path} has no column 'episode'")
+    out = {"episode": _numbers(rows, "episode", path), "value": _numbers(rows, col, path)}
     if "success" in keys:
-        out["success"] = np.array([float(r["success"]) for r in rows])
+        out["success"] = _numbers(rows, "success", path)
     out["column"] = col
     # episodes where a fine-tuning run takes over (a chained log, see episode_rows)
     seg = [r.get("segment", "0") for r in rows]
     out["starts"] = [float(rows[i]["episode"]) for i in range(1, len(rows)) if seg[i] != seg[i - 1]]
     return out
+
+
+def _numbers(rows: list[dict], key: str, path: Path) -> np.ndarray:
+    """Column ``key`` of CSV ``rows`` as floats, or an error naming the file and the row."""
+    try:
+        return np.array([float(r[key]) for r in rows])
+    except (TypeError, ValueError):
+        for i, r in enumerate(rows):
+            try:
+                float(r[key])
+            except (TypeError, ValueError):
+                raise InputFileError(
+                    f"episode log {path}: data row {i + 1}: {key} = {shown(r[key])} is not a number"
+                ) from None
+        raise
+
+
+def read_outcomes(path: str | Path) -> dict:
+    """An evaluation JSON (``uavmj eval --json``) for :func:`plot_outcomes`: a JSON object with
+    ``episodes`` and ``outcomes`` (label -> count; a label left out counts 0)."""
+    where = f"evaluation file {path}"
+    r = load_json_file(path, "evaluation file", RESULT_FILE_LIMIT)
+    if not _count(r.get("episodes")):
+        raise InputFileError(f"{where}: episodes = {shown(r.get('episodes'))} must be a count")
+    counts = r.get("outcomes")
+    if not isinstance(counts, dict):
+        raise InputFileError(f"{where}: outcomes must be an object of outcome counts")
+    for label in OUTCOMES:
+        if not _count(counts.get(label, 0)):
+            raise InputFileError(
+                f"{where}: outcomes.{label} = {shown(counts[label])} must be a count"
+            )
+    return {**r, "outcomes": {label: counts.get(label, 0) for label in OUTCOMES}}
+
+
+def read_crossplay(path: str | Path) -> dict[str, dict]:
+    """The tables of a cross-play JSON (``uavmj crossplay --json`` writes ``{"tables": {model:
+    table}}``; one bare table reads as ``{"": table}``), each checked for
+    :func:`plot_crossplay`."""
+    where = f"cross-play file {path}"
+    data = load_json_file(path, "cross-play file", RESULT_FILE_LIMIT)
+    tables = data.get("tables", {"": data})
+    if not isinstance(tables, dict) or not tables:
+        raise InputFileError(f"{where}: tables must be an object of model -> table")
+    for model, table in tables.items():
+        _check_table(table, f"{where}: tables.{model}" if model else where)
+    return tables
+
+
+def _check_table(table: Any, where: str) -> None:
+    if not isinstance(table, dict):
+        raise InputFileError(f"{where} must be an object with attackers, defenders, cells")
+    for key in ("attackers", "defenders"):
+        names = table.get(key)
+        if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
+            raise InputFileError(f"{where}: {key} must be a list of names")
+    cells = table.get("cells")
+    for a in table["attackers"]:
+        for d in table["defenders"]:
+            row = cells.get(a) if isinstance(cells, dict) else None
+            cell = row.get(d) if isinstance(row, dict) else None
+            if not isinstance(cell, dict):
+                raise InputFileError(f"{where}: cells.{a}.{d} is missing")
+            rate, ci = cell.get("attacker_win_rate"), cell.get("attacker_win_ci95")
+            ok = _rate(rate) and isinstance(ci, list) and len(ci) == 2 and all(map(_rate, ci))
+            if not ok:
+                raise InputFileError(
+                    f"{where}: cells.{a}.{d} needs attacker_win_rate and attacker_win_ci95 "
+                    f"[lo, hi] in [0, 1]; it has {shown(rate)} and {shown(ci)}"
+                )
+
+
+def _count(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v >= 0
+
+
+def _rate(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and 0 <= v <= 1
 
 
 def plot_curves(

@@ -28,18 +28,20 @@ the sweep folder).
 
 from __future__ import annotations
 
-import csv
-import json
 import math
+import os
 import re
 from pathlib import Path
 
 import numpy as np
 
 from uavmj.agents.curriculum import CURRICULUM, RUN_NAMES
+from uavmj.agents.runlog import read_episode_log, read_run_info
 from uavmj.experiments import fmt
 from uavmj.experiments.plots import pyplot, save_figure
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
+from uavmj.sim.fields import shown
+from uavmj.sim.inputs import RESULT_FILE_LIMIT, InputFileError, load_json_file
 from uavmj.tasks.stages import STAGES
 
 
@@ -159,40 +161,55 @@ def _float(x) -> float:
 
 
 def read_run(run_dir: Path) -> dict | None:
-    """One run folder's episodes (successes, curve columns), run.json and eval.json."""
+    """One run folder's episodes (successes, curve columns), run.json and eval.json; a file
+    that is not what it should be raises :class:`~uavmj.sim.inputs.InputFileError` naming
+    it."""
     log = run_dir / "episodes.csv"
-    if not log.is_file():
+    if not os.path.lexists(log):
         return None
-    with log.open(newline="") as f:
-        rows = [r for r in csv.DictReader(f) if r.get("episode", "").strip().isdigit()]
+    rows = [r for r in read_episode_log(log) if (r.get("episode") or "").strip().isdigit()]
     rows.sort(key=lambda r: int(r["episode"]))
-    info = {}
-    if (run_dir / "run.json").is_file():
-        try:
-            info = json.loads((run_dir / "run.json").read_text())
-        except ValueError:
-            info = {}
+    info_file = run_dir / "run.json"
+    info = read_run_info(info_file) if os.path.lexists(info_file) else {}
+    for key in ("stage", "status"):
+        if not isinstance(info.get(key, ""), str):
+            raise InputFileError(f"run file {info_file}: {key} = {shown(info[key])} is not a name")
     cols = rows[0].keys() if rows else []
     curves = {}
     for c in cols:
         if c == "mean100_return":
             curves["return"] = [_float(r[c]) for r in rows]
-        elif c.startswith("mean100_"):
+        elif c and c.startswith("mean100_"):
             curves[f"return_{c[len('mean100_') :]}"] = [_float(r[c]) for r in rows]
     if "success100" in cols:
         curves["success"] = [_float(r["success100"]) for r in rows]
     ev = None
-    if (run_dir / "eval.json").is_file():
-        try:
-            ev = json.loads((run_dir / "eval.json").read_text())
-        except ValueError:
-            ev = None
+    eval_file = run_dir / "eval.json"
+    if os.path.lexists(eval_file):
+        ev = load_json_file(eval_file, "evaluation file", RESULT_FILE_LIMIT)
+        _check_eval(ev, eval_file)
     return {
         "successes": [_truthy(r.get("success", "")) for r in rows],
         "curves": curves,
         "info": info,
         "eval": ev,
     }
+
+
+def _check_eval(ev: dict, path: Path) -> None:
+    """The fields of an ``eval.json`` the report reads: win rates in [0, 1], an episode
+    count."""
+    for key, value in ev.items():
+        if not key.endswith("_win_rate"):
+            continue
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if not ok or not 0 <= value <= 1:
+            raise InputFileError(
+                f"evaluation file {path}: {key} = {shown(value)} must be in [0, 1]"
+            )
+    n = ev.get("episodes")
+    if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 0):
+        raise InputFileError(f"evaluation file {path}: episodes = {shown(n)} must be a count >= 0")
 
 
 def read_sweep(folder: Path) -> dict[str, dict[int, dict]]:

@@ -9,11 +9,14 @@ folder or a single run.
 
 from __future__ import annotations
 
-import csv
-import json
+import os
 import re
 from collections import deque
 from pathlib import Path
+
+from uavmj.agents.runlog import read_episode_log, read_run_info
+from uavmj.sim.fields import shown
+from uavmj.sim.inputs import InputFileError
 
 __all__ = [
     "StatusError",
@@ -28,6 +31,8 @@ __all__ = [
 
 
 SEED_DIR = re.compile(r"^seed_\d+$")
+#: Largest count (an episode count or a seed) a run.json may give: an int64.
+MAX_COUNT = 2**63 - 1
 
 
 class StatusError(ValueError):
@@ -36,12 +41,12 @@ class StatusError(ValueError):
 
 def last_logged_rows(log: Path, n: int) -> list[dict]:
     """The last ``n`` episode rows of a run log (``episodes.csv``), oldest first; [] without
-    one."""
-    if not log.is_file():
+    one. A row still being written (no episode number yet) is left out; a file that is not a
+    bounded CSV text file raises :class:`~uavmj.sim.inputs.InputFileError`."""
+    if not os.path.lexists(log):
         return []
-    with log.open(newline="") as f:
-        return list(deque((r for r in csv.DictReader(f) if r.get("episode", "").strip().isdigit()),
-                          maxlen=n))  # fmt: skip
+    rows = read_episode_log(log)
+    return list(deque((r for r in rows if (r.get("episode") or "").strip().isdigit()), maxlen=n))
 
 
 def last_logged_row(log: Path) -> dict | None:
@@ -71,6 +76,19 @@ def _float(x) -> float | None:
         return None
 
 
+def _count(info: dict, key: str, path: Path) -> int | None:
+    """``info[key]`` as a count in [0, :data:`MAX_COUNT`] (None when absent), else an error
+    naming the file and the field."""
+    value = info.get(key)
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_COUNT:
+        raise InputFileError(
+            f"run file {path}: {key} = {shown(value)} must be an integer in [0, 2^63 - 1]"
+        )
+    return value
+
+
 def run_rows(folder: Path) -> list[dict]:
     """One dict per run under ``folder``: ``name``, ``seed``, ``status``, ``episodes_done``,
     ``episodes`` (the run's budget), ``updates``, ``success100`` (last 100 episodes' success
@@ -82,27 +100,24 @@ def run_rows(folder: Path) -> list[dict]:
         rel = info_file.parent.relative_to(folder)
         if "groups" in rel.parts:
             continue
-        try:
-            info = json.loads(info_file.read_text())
-        except ValueError:
-            info = {}
+        info = read_run_info(info_file)
         recent = last_logged_rows(info_file.parent / "episodes.csv", PACE_EPISODES + 1)
         last = recent[-1] if recent else None
-        done = int(last["episode"]) + 1 if last else int(info.get("episodes_done") or 0)
+        done = int(last["episode"]) + 1 if last else _count(info, "episodes_done", info_file) or 0
         updates = _float(last.get("updates")) if last else _float(info.get("updates"))
         success = _float(last.get("success100")) if last else _float(info.get("success100"))
         wall = _float(last.get("wall_s")) if last else _float(info.get("wall_s"))
-        seed = info.get("seed")
+        seed = _count(info, "seed", info_file)
         run_dir = info_file.parent if rel.parts else folder
         # uavmj train --seeds writes DIR/seed_<k>/ itself: the run is DIR
         name = run_dir.parent.name if SEED_DIR.match(run_dir.name) else run_dir.name
         rows.append(
             {
                 "name": name,
-                "seed": None if seed is None else int(seed),
-                "status": info.get("status", "unknown"),
+                "seed": seed,
+                "status": str(info.get("status", "unknown")),
                 "episodes_done": done,
-                "episodes": info.get("episodes"),
+                "episodes": _count(info, "episodes", info_file),
                 "updates": None if updates is None else int(updates),
                 "success100": success,
                 "wall_s": wall,

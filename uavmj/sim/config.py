@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,6 +24,7 @@ from uavmj.sim.fields import ConfigError
 from uavmj.sim.fields import Validated as _Validated
 from uavmj.sim.fields import range_text as _range_text
 from uavmj.sim.fields import ranged as _f
+from uavmj.sim.inputs import read_input_text
 from uavmj.sim.learner_config import DDPGConfig, SACConfig, TD3Config
 
 __all__ = [
@@ -107,6 +109,11 @@ class ObstacleConfig(_Validated):
     _prefix = "obstacles."
 
     def _check_relations(self) -> None:
+        if len(self.radii_km) > names.MAX_OBSTACLES:
+            raise ConfigError(
+                f"obstacles.radii_km lists {len(self.radii_km)} obstacles; at most "
+                f"{names.MAX_OBSTACLES} are allowed"
+            )
         for name in ("region_x_km", "region_y_km"):
             lo_hi = getattr(self, name)
             if len(lo_hi) != 2 or lo_hi[1] < lo_hi[0]:
@@ -488,24 +495,47 @@ def load_config(
     paper's defaults), then apply ``overrides``."""
     config = base or Config()
     if path is not None:
-        path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"config file {path} does not exist") from None
-        except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"config file {path} is not valid TOML: {e}") from None
-        config = config_from_dict(data, config)
+        config = config_from_dict(read_config_file(path), config)
     if overrides:
         config = apply_overrides(config, overrides)
     return config
 
 
-def _parse_value(text: str) -> Any:
+#: Largest config file read: 1 MiB, about 100 times the commented default config that
+#: ``dump_config`` writes (9.2 kB) and room for a 64-obstacle ``radii_km`` many times over.
+CONFIG_FILE_LIMIT = 1 << 20
+
+
+def read_config_file(path: str | Path) -> dict[str, Any]:
+    """The TOML of a config file as a dict: a regular file of at most
+    :data:`CONFIG_FILE_LIMIT` bytes of UTF-8 (:mod:`uavmj.sim.inputs`); :class:`ConfigError`
+    naming the file otherwise."""
+    text = read_input_text(path, "config file", CONFIG_FILE_LIMIT, ConfigError)
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"config file {path} is not valid TOML: {e}") from None
+    except RecursionError:
+        raise ConfigError(f"config file {path}: TOML nested too deeply") from None
+    except ValueError:  # an integer longer than Python converts (4300 digits)
+        raise ConfigError(
+            f"config file {path}: an integer of more than {sys.get_int_max_str_digits()} "
+            "digits; no value can be that long"
+        ) from None
+
+
+def _parse_value(text: str, key: str = "value") -> Any:
     try:
         return tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
         return text  # a bare word such as dynamic
+    except RecursionError:
+        raise ConfigError(f"override {key}: the value is nested too deeply") from None
+    except ValueError:  # an integer longer than Python converts (4300 digits)
+        raise ConfigError(
+            f"override {key}: an integer of more than {sys.get_int_max_str_digits()} digits; no "
+            "value can be that long"
+        ) from None
 
 
 def apply_overrides(config: Config, overrides: list[str]) -> Config:
@@ -518,7 +548,7 @@ def apply_overrides(config: Config, overrides: list[str]) -> Config:
         parts = key.strip().split(".")
         if len(parts) != 2:
             raise ConfigError(f"override key {key!r} must be section.key, e.g. sim.model")
-        data.setdefault(parts[0], {})[parts[1]] = _parse_value(value.strip())
+        data.setdefault(parts[0], {})[parts[1]] = _parse_value(value.strip(), key.strip())
     return config_from_dict(data, config)
 
 

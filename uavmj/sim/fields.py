@@ -7,7 +7,7 @@ import math
 from dataclasses import field
 from typing import Any
 
-__all__ = ["ConfigError", "Validated", "range_text", "ranged"]
+__all__ = ["ConfigError", "Validated", "range_text", "ranged", "shown"]
 
 
 class ConfigError(ValueError):
@@ -49,34 +49,53 @@ def range_text(meta: dict) -> str:
     return f"{left}{lo_s}, {hi_s}{right}"
 
 
+def shown(value: Any) -> str:
+    """``repr(value)`` for a message, but an integer of more than 20 digits or a string of more
+    than 60 characters as its start and its length (a 400-digit value would fill the
+    terminal)."""
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) >= 10**20:
+        text = str(value)
+        return f"{text[:8]}... (an integer of {len(text.lstrip('-'))} digits)"
+    if isinstance(value, str) and len(value) > 60:
+        return f"{value[:40]!r}... ({len(value)} characters)"
+    return repr(value)
+
+
 def _check_scalar(key: str, value: Any, meta: dict, kind: type) -> Any:
     if kind is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{key} = {value!r} must be true or false")
+            raise ConfigError(f"{key} = {shown(value)} must be true or false")
         return value
     if kind is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{key} = {value!r} must be a string, {range_text(meta)}")
+            raise ConfigError(f"{key} = {shown(value)} must be a string, {range_text(meta)}")
         if meta.get("choices") and value not in meta["choices"]:
-            raise ConfigError(f"{key} = {value!r} is not allowed: {range_text(meta)}")
+            raise ConfigError(f"{key} = {shown(value)} is not allowed: {range_text(meta)}")
         return value
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{key} = {value!r} must be a number in {range_text(meta)}")
+        raise ConfigError(f"{key} = {shown(value)} must be a number in {range_text(meta)}")
     if kind is int:
         if isinstance(value, float):
             if not value.is_integer():
-                raise ConfigError(f"{key} = {value!r} must be an integer in {range_text(meta)}")
+                raise ConfigError(
+                    f"{key} = {shown(value)} must be an integer in {range_text(meta)}"
+                )
             value = int(value)
     else:
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:  # an integer beyond any float
+            raise ConfigError(
+                f"{key} = {shown(value)} is out of range: allowed {range_text(meta)}"
+            ) from None
     if isinstance(value, float) and not math.isfinite(value):
-        raise ConfigError(f"{key} = {value!r} must be finite, in {range_text(meta)}")
+        raise ConfigError(f"{key} = {shown(value)} must be finite, in {range_text(meta)}")
     lo, hi = meta["lo"], meta["hi"]
     bad = (lo is not None and (value < lo or (meta["lo_open"] and value == lo))) or (
         hi is not None and (value > hi or (meta["hi_open"] and value == hi))
     )
     if bad:
-        raise ConfigError(f"{key} = {value!r} is out of range: allowed {range_text(meta)}")
+        raise ConfigError(f"{key} = {shown(value)} is out of range: allowed {range_text(meta)}")
     return value
 
 

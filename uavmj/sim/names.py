@@ -14,6 +14,9 @@ UAVS = ("attacker", "defender")
 SIDES = UAVS
 #: Most defenders a world can hold (``defender.count``).
 MAX_DEFENDERS = 4
+#: Most obstacles a world can hold (the length of ``obstacles.radii_km``, and of a scenario's
+#: ``obstacles``; the paper has 9). It bounds a scenario file's lines (docs/design.md §9.2).
+MAX_OBSTACLES = 64
 
 
 def defenders(count: int) -> tuple[str, ...]:

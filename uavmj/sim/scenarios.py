@@ -36,8 +36,13 @@ import numpy as np
 from uavmj.sim import names
 from uavmj.sim.atomic import atomic_write_text
 from uavmj.sim.config import Config
+from uavmj.sim.fields import shown
+from uavmj.sim.inputs import iter_input_lines, open_input, parse_json
 
 __all__ = [
+    "MAX_SCENARIOS",
+    "SCENARIO_FILE_LIMIT",
+    "SCENARIO_LINE_LIMIT",
     "TRAINING_STREAM",
     "Scenario",
     "ScenarioError",
@@ -225,9 +230,15 @@ def training_scenario(config: Config, seed: int, episode: int) -> Scenario:
 
 
 def _number(value: Any, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ScenarioError(f"{where} = {value!r} must be a finite number")
-    return float(value)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ScenarioError(f"{where} = {shown(value)} must be a finite number")
+    try:
+        number = float(value)
+    except OverflowError:  # an integer beyond any float
+        number = math.inf
+    if not math.isfinite(number):
+        raise ScenarioError(f"{where} = {shown(value)} must be a finite number")
+    return number
 
 
 def _parse_start(value: Any, where: str) -> UavStart:
@@ -280,6 +291,11 @@ def parse_scenario(data: Any, where: str = "scenario", config: Config | None = N
     obs = data["obstacles"]
     if not isinstance(obs, list):
         raise ScenarioError(f"{where}: field 'obstacles' must be a list of [x_km, y_km, r_km]")
+    if len(obs) > names.MAX_OBSTACLES:
+        raise ScenarioError(
+            f"{where}: field 'obstacles' lists {len(obs)} obstacles; at most "
+            f"{names.MAX_OBSTACLES} are allowed"
+        )
     rows = []
     for i, row in enumerate(obs):
         if not isinstance(row, list) or len(row) != 3:
@@ -387,26 +403,38 @@ def validate_scenario(sc: Scenario, config: Config, where: str = "scenario") -> 
     return sc
 
 
+#: Most scenarios (lines) a scenario file may hold: ten times the 10,000 layouts of the
+#: results protocol and the README's example.
+MAX_SCENARIOS = 100_000
+#: Longest line of a scenario file: 8 KiB. The longest line uavmj writes has
+#: ``names.MAX_OBSTACLES`` obstacles and 1 + ``names.MAX_DEFENDERS`` starts, 212 numbers: 4.5 kB
+#: with every number at its longest (``-9999.123456789012``; tests/test_errors.py).
+SCENARIO_LINE_LIMIT = 8 << 10
+#: Largest scenario file: :data:`MAX_SCENARIOS` lines of :data:`SCENARIO_LINE_LIMIT` bytes
+#: (800 MiB; a file of the paper's 9 obstacles takes about 600 bytes a line).
+SCENARIO_FILE_LIMIT = MAX_SCENARIOS * SCENARIO_LINE_LIMIT
+
+
 def iter_scenarios(path: str | Path, config: Config | None = None) -> Iterator[Scenario]:
     """Yield the scenarios of a JSON-lines file, checked against ``config`` if given; blank
-    lines are skipped, and a file without scenarios raises :class:`ScenarioError`."""
+    lines are skipped, and a file without scenarios raises :class:`ScenarioError`. The file
+    must be a regular file within the bounds above (:mod:`uavmj.sim.inputs`)."""
     path = Path(path)
-    if not path.exists():
-        raise ScenarioError(f"scenario file {path} does not exist")
-    if path.is_dir():
-        raise ScenarioError(f"scenario file {path} is a directory")
+    what = "scenario file"
     count = 0
-    with path.open(encoding="utf-8", errors="replace") as f:
-        for lineno, line in enumerate(f, start=1):
+    with open_input(path, what, SCENARIO_FILE_LIMIT, ScenarioError) as f:
+        lines = iter_input_lines(f, str(path), SCENARIO_LINE_LIMIT, None, ScenarioError)
+        for lineno, line in lines:
             if not line.strip():
                 continue
             where = f"{path}:{lineno}"
-            try:
-                data = json.loads(line)
-            except json.JSONDecodeError as e:
-                raise ScenarioError(f"{where}: not valid JSON ({e.msg})") from None
             count += 1
-            yield parse_scenario(data, where, config)
+            if count > MAX_SCENARIOS:
+                raise ScenarioError(
+                    f"scenario file {path} holds more than {MAX_SCENARIOS:,} scenarios, the most "
+                    "allowed"
+                )
+            yield parse_scenario(parse_json(line, where, ScenarioError), where, config)
     if count == 0:
         raise ScenarioError(f"scenario file {path} has no scenarios (a JSON object per line)")
 
