@@ -7,8 +7,10 @@ reaches the terminal. Every row must fail before any long work.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -70,7 +72,62 @@ def files(tmp_path_factory) -> Path:
     (d / "broken.toml").write_text("[lidar\nn_rays = 9\n")
     (d / "plain.txt").write_text("a file, not a folder\n")
     (d / "adir").mkdir()
+    _special_files(d)
     return d
+
+
+DIGITS = "9" * 400  # converts to int, but no field's range holds it
+
+
+def _special_files(d: Path) -> None:
+    """Issue 29 classes 4-5: special files, parser limits, broken run folders and results."""
+    os.mkfifo(d / "fifo.jsonl")  # a read would block for ever: it must be refused unopened
+    (d / "zero.toml").symlink_to("/dev/zero")  # a read would never end
+    (d / "loop.jsonl").symlink_to(d / "loop.toml")
+    (d / "loop.toml").symlink_to(d / "loop.jsonl")
+    (d / "dangling.jsonl").symlink_to(d / "gone.jsonl")
+    (d / "binary.toml").write_bytes(b"\x8b\x1f" + bytes(range(256)))
+    (d / "binary.jsonl").write_bytes(b'{"obstacles": []}\n\xff\xfe{}\n')
+    (d / "digits400.toml").write_text(f"[ddpg]\nepisodes = {DIGITS}\n")
+    (d / "digits5000.toml").write_text(f"[ddpg]\nepisodes = {'9' * 5000}\n")
+    (d / "digits400.jsonl").write_text(f'{{"obstacles": [[20, {DIGITS}, 4]]}}\n')
+    (d / "deep.jsonl").write_text("[" * 100 + "]" * 100 + "\n")  # 200 bytes, 100 levels
+    (d / "deep100k.jsonl").write_text("[" * 100_000 + "]" * 100_000 + "\n")
+    (d / "deep100k.json").write_text("[" * 100_000 + "]" * 100_000 + "\n")
+    (d / "dup.jsonl").write_text('{"obstacles": [], "obstacles": [[20, 30, 4]]}\n')
+    (d / "lines.jsonl").write_text('{"obstacles": []}\n' + "\n" * 100_000)  # 100,001 lines
+    (d / "large.toml").write_text("# padding\n" * 110_000)  # 1.05 MiB
+    many = [[10 + i % 8 * 10, 10 + i // 8 * 7, 0.5] for i in range(65)]
+    (d / "many.jsonl").write_text(json.dumps({"obstacles": many}) + "\n")
+    (d / "array.json").write_text("[1, 2]\n")
+    (d / "badcount.json").write_text('{"episodes": 3, "outcomes": {"timeout": -1}}\n')
+    cell = {"attacker_win_rate": 1.5, "attacker_win_ci95": [0.9, 1.0]}
+    table = {"attackers": ["a"], "defenders": ["d"], "cells": {"a": {"d": cell}}}
+    (d / "badcell.json").write_text(json.dumps({"tables": {"kinematic": table}}))
+    good_log = "episode,success,mean100_return,success100\n0,1,0.5,1\n1,0,0.25,0.5\n"
+    runs = {  # folder -> (episodes.csv, run.json); None: leave the file out
+        "runs/binlog": (b"episode,success\n\x00\x9e\xff\n", b"{}"),
+        "runs/bininfo": (good_log, os.urandom(64) + b"\xff"),
+        "runs/array": (good_log, "[1, 2]"),
+        "runs/badseed": (good_log, '{"seed": "zero"}'),
+        "runs/textvalue": (good_log + "2,x,0.1,0.3\n", "{}"),
+        "runs/loop_a": (good_log, '{"init_agent": "../loop_b"}'),
+        "runs/loop_b": (good_log, '{"init_agent": "../loop_a"}'),
+        "runs/fifolog": (None, "{}"),
+        "sweep_bin/seed_0/stage1": (good_log, b"\x80" * 32),
+        "sweep_eval/seed_0/stage1": (good_log, "{}"),
+        "sweep_evalarr/seed_0/stage1": (good_log, "{}"),
+    }
+    for folder, (log, info) in runs.items():
+        run = d / folder
+        run.mkdir(parents=True)
+        for name, data in (("episodes.csv", log), ("run.json", info)):
+            if data is not None:
+                path = run / name
+                path.write_bytes(data) if isinstance(data, bytes) else path.write_text(data)
+    os.mkfifo(d / "runs/fifolog/episodes.csv")
+    (d / "sweep_eval/seed_0/stage1/eval.json").write_text('{"attacker_win_rate": "high"}')
+    (d / "sweep_evalarr/seed_0/stage1/eval.json").write_text("[0.5]")
 
 
 # (argv with {d} for the folder, exit status, fragments of the error line)
@@ -182,11 +239,70 @@ ROWS: list[tuple[str, int, tuple[str, ...]]] = [
     ("rounds --runs {d} --rounds 1", 2, ("--rounds", "[2, 12]")),
     ("curriculum --out {d}/c --pool", 2, ("--pool", "--rounds 4")),
     ("team --runs {d} --counts 0,1", 2, ("--counts",)),
+    # ---- error boundaries, special files and parser limits (issue 29 class 4-5)
+    ("eval --scenarios {d}/fifo.jsonl", 2, ("scenario file", "fifo.jsonl", "FIFO", "regular")),
+    ("eval --config {d}/zero.toml", 2, ("config file", "zero.toml", "character device")),
+    ("eval --scenarios {d}/loop.jsonl", 2, ("loop.jsonl", "symlink loop")),
+    ("eval --config {d}/loop.toml", 2, ("config file", "loop.toml", "symlink loop")),
+    ("eval --scenarios {d}/dangling.jsonl", 2, ("symlink to", "gone.jsonl", "does not exist")),
+    ("eval --config {d}/adir", 2, ("config file", "adir", "is a directory")),
+    ("eval --config {d}/binary.toml", 2, ("binary.toml", "not UTF-8", "offset 0")),
+    ("eval --scenarios {d}/binary.jsonl", 2, ("binary.jsonl:2", "not UTF-8")),
+    ("eval --config {d}/digits400.toml", 2, ("ddpg.episodes", "400 digits", "[1, 1e+07]")),
+    (f"eval --set ddpg.gamma={DIGITS}", 2, ("ddpg.gamma", "400 digits", "[0, 1]")),
+    ("eval --config {d}/digits5000.toml", 2, ("digits5000.toml", "more than 4300 digits")),
+    ("eval --scenarios {d}/digits400.jsonl", 2, ("'obstacles[0]'", "400 digits", "finite")),
+    ("eval --scenarios {d}/deep.jsonl", 2, ("deep.jsonl:1", "nested more than 64")),
+    ("eval --scenarios {d}/deep100k.jsonl", 2, ("deep100k.jsonl:1", "longer than 8 KiB")),
+    ("eval --scenarios {d}/dup.jsonl", 2, ("dup.jsonl:1", "'obstacles' appears twice")),
+    ("eval --scenarios {d}/many.jsonl", 2, ("many.jsonl:1", "65 obstacles", "at most 64")),
+    ("eval --scenarios {d}/lines.jsonl", 2, ("lines.jsonl", "more than 100,000 lines")),
+    ("eval --config {d}/large.toml", 2, ("large.toml", "1.05 MiB", "at most 1 MiB")),
+    ("eval --bogus", 2, ("unrecognized arguments: --bogus", "see `uavmj eval --help`")),
+    ("plot outcomes {d}/deep100k.json --out {d}/o.png", 2, ("deep100k.json", "more than 64")),
+    ("plot outcomes {d}/fifo.jsonl --out {d}/o.png", 2, ("evaluation file", "FIFO")),
+    ("plot outcomes {d}/zero.toml --out {d}/o.png", 2, ("zero.toml", "character device")),
+    ("plot outcomes {d}/array.json --out {d}/o.png", 2, ("JSON array", "object is expected")),
+    ("plot outcomes {d}/badcount.json --out {d}/o.png", 2, ("outcomes.timeout = -1", "count")),
+    ("plot crossplay {d}/badcell.json --out {d}/o.png", 2, ("cells.a.d", "1.5", "[0, 1]")),
+    ("plot crossplay {d}/plain.txt --out {d}/o.png", 2, ("plain.txt", "not a JSON file")),
+    ("plot curves {d}/runs/binlog --out {d}/o.png", 2, ("binlog/episodes.csv", "UTF-8")),
+    ("plot curves {d}/runs/array --out {d}/o.png", 2, ("array/run.json", "JSON array")),
+    ("plot curves {d}/runs/textvalue --out {d}/o.png", 2, ("success = 'x'", "not a number")),
+    ("plot curves {d}/runs/loop_a --out {d}/o.png", 2, ("init_agent", "leads back")),
+    ("plot curves {d}/runs/fifolog --out {d}/o.png", 2, ("fifolog/episodes.csv", "FIFO")),
+    ("plot curves {d}/runs --out {d}/o.png --zz", 2, ("--zz", "see `uavmj plot curves --help`")),
+    ("status {d}/runs/bininfo", 2, ("bininfo/run.json", "not UTF-8")),
+    ("status {d}/runs/binlog", 2, ("binlog/episodes.csv", "not UTF-8")),
+    ("status {d}/runs/array", 2, ("array/run.json", "JSON array", "object is expected")),
+    ("status {d}/runs/badseed", 2, ("badseed/run.json", "seed = 'zero'", "integer")),
+    ("status {d}/runs/fifolog", 2, ("fifolog/episodes.csv", "FIFO")),
+    ("report {d}/sweep_bin --no-plots", 2, ("stage1/run.json", "not UTF-8")),
+    ("report {d}/sweep_eval --no-plots", 2, ("eval.json", "attacker_win_rate = 'high'", "[0, 1]")),
+    ("report {d}/sweep_evalarr --no-plots", 2, ("eval.json", "JSON array")),
+    ("status {d} --no-such-option", 2, ("unrecognized arguments: --no-such-option",)),
 ]
 
 
 def _error_lines(err: str) -> list[str]:
     return [line for line in err.splitlines() if "error:" in line]
+
+
+@contextlib.contextmanager
+def _time_limit(seconds: float):
+    """A TimeoutError after ``seconds`` (SIGALRM interrupts a blocking open or read, PEP 475):
+    a FIFO row that regressed into a blocking read fails instead of hanging the suite."""
+
+    def expired(signum, frame):
+        raise TimeoutError(f"the row ran past {seconds} s (a read that blocks?)")
+
+    old = signal.signal(signal.SIGALRM, expired)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
 
 
 @pytest.mark.parametrize("row", ROWS, ids=[r[0][:60] for r in ROWS])
@@ -196,7 +312,8 @@ def test_bad_input_is_one_line_and_an_exit_status(files, capsys, row):
     if args[0] == "eval":
         args += ["--quiet", "--episodes", "2"] if "--episodes" not in args else ["--quiet"]
     try:
-        rc = main(args)
+        with _time_limit(30):
+            rc = main(args)
     except SystemExit as e:  # argparse
         rc = e.code
     err = capsys.readouterr().err
@@ -356,3 +473,67 @@ def test_every_error_the_exit_table_names_exists():
         obj = getattr(importlib.import_module(module), cls, None)
         assert isinstance(obj, type) and issubclass(obj, Exception), name
         assert f"{obj.__module__}.{obj.__qualname__}" == name, name
+
+
+def test_argparse_errors_of_every_command_are_one_line(capsys):
+    """No usage block: the one line names the bad option and the command's --help, on the
+    root parser and every subparser (plot's kinds too)."""
+    from uavmj.cli import COMMANDS
+
+    commands = [[name] for name in COMMANDS] + [["plot", k] for k in ("curves", "outcomes")]
+    for words in [[], *commands]:
+        with pytest.raises(SystemExit) as e:
+            main([*words, "--no-such-option"])
+        err = capsys.readouterr().err
+        assert e.value.code == 2, (words, err)
+        head = " ".join(["uavmj", *words[:1]])
+        assert err.count("\n") == 1 and err.startswith(f"{head}: error: "), (words, err)
+        assert "--no-such-option" in err and "usage:" not in err, (words, err)
+        assert err.rstrip().endswith(f"see `{' '.join(['uavmj', *words])} --help`"), err
+    with pytest.raises(SystemExit):
+        main(["eval", "--episodes", "many"])
+    err = capsys.readouterr().err
+    assert err.startswith("uavmj eval: error: argument --episodes: 'many' is not an integer")
+
+
+def test_special_files_end_in_a_real_process_in_bounded_time_and_memory(files):
+    """A FIFO and /dev/zero, read by a real process under a 3 GiB address-space ulimit and a
+    timeout: one line each, no traceback, nothing hangs or fills memory."""
+    import resource
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_AS, (3 << 30, 3 << 30))
+
+    for args, fragment in (
+        (["eval", "--quiet", "--scenarios", str(files / "fifo.jsonl")], "FIFO"),
+        (["eval", "--quiet", "--config", str(files / "zero.toml")], "character device"),
+        (["status", str(files / "runs" / "fifolog")], "FIFO"),
+    ):
+        r = subprocess.run(
+            [sys.executable, "-m", "uavmj", *args],
+            capture_output=True, text=True, timeout=60, cwd=ROOT, preexec_fn=limit,
+            env={**os.environ, "UAVMJ_DEBUG": ""},
+        )  # fmt: skip
+        assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+        assert "Traceback" not in r.stderr and fragment in r.stderr, r.stderr
+
+
+def test_the_longest_scenario_line_fits_the_line_bound(tmp_path):
+    """The line bound holds the longest line uavmj writes: MAX_OBSTACLES obstacles and every
+    start, each number at its longest repr; one obstacle more is refused by name."""
+    from uavmj.sim import names
+    from uavmj.sim.scenarios import SCENARIO_LINE_LIMIT, load_scenarios
+
+    longest = -9999.123456789012  # the obstacle region's bound, with 17 significant digits
+    start = {"x": longest, "y": longest, "heading": 6.283185307179586, "speed": 0.3400000000000001}
+    line = {"obstacles": [[longest, longest, 999.1234567890123]] * names.MAX_OBSTACLES,
+            "attacker": start, "defenders": [start] * names.MAX_DEFENDERS}  # fmt: skip
+    text = json.dumps(line) + "\n"
+    assert 4000 < len(text) < SCENARIO_LINE_LIMIT
+    (tmp_path / "long.jsonl").write_text(text)
+    (sc,) = load_scenarios(tmp_path / "long.jsonl")  # no config: the arena is not checked
+    assert sc.obstacles.shape == (names.MAX_OBSTACLES, 3) and len(sc.defenders) == 4
+    line["obstacles"].append([0.0, 0.0, 1.0])
+    (tmp_path / "more.jsonl").write_text(json.dumps(line) + "\n")
+    with pytest.raises(ScenarioError, match="65 obstacles; at most 64"):
+        load_scenarios(tmp_path / "more.jsonl")

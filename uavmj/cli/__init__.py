@@ -64,6 +64,7 @@ class Parser(argparse.ArgumentParser):
     subparser is one too (``add_subparsers`` makes parsers of its parser's class)."""
 
     def parse_known_args(self, args=None, namespace=None):
+        self._given = list(sys.argv[1:] if args is None else args)
         ns, extras = super().parse_known_args(args, namespace)
         if not hasattr(ns, "_parser"):  # the innermost parser that ran (a subcommand's)
             ns._parser = self
@@ -76,9 +77,28 @@ class Parser(argparse.ArgumentParser):
             parser.error(f"unrecognized arguments: {' '.join(extras)}")
         return ns
 
+    def _unknown_options(self) -> list[str]:
+        """The options given to this parser that it does not know (argparse reports a missing
+        required argument before them, though the misspelt option is the likelier mistake)."""
+        known = self._option_string_actions
+        out = []
+        for arg in getattr(self, "_given", []):
+            if arg == "--":
+                break
+            name = arg.split("=", 1)[0]
+            if not arg.startswith("-") or self._negative_number_matcher.match(arg):
+                continue
+            if name in known or (name.startswith("--") and any(k.startswith(name) for k in known)):
+                continue
+            out.append(name)
+        return out
+
     def error(self, message: str):
-        words = self.prog.split()
-        head = " ".join(words[:2])  # uavmj plot curves: the line starts "uavmj plot:"
+        if message.endswith("is required") or message.startswith("the following arguments are"):
+            unknown = self._unknown_options()
+            if unknown:
+                message = f"unrecognized arguments: {' '.join(unknown)}; {message}"
+        head = " ".join(self.prog.split()[:2])  # uavmj plot curves: the line starts "uavmj plot:"
         line = " ".join(message.split())
         self.exit(BAD_INPUT, f"{head}: error: {line}; see `{self.prog} --help`\n")
 

@@ -403,8 +403,8 @@ def validate_scenario(sc: Scenario, config: Config, where: str = "scenario") -> 
     return sc
 
 
-#: Most scenarios (lines) a scenario file may hold: ten times the 10,000 layouts of the
-#: results protocol and the README's example.
+#: Most lines (scenarios and blank lines) a scenario file may hold: ten times the 10,000
+#: layouts of the results protocol and the README's example.
 MAX_SCENARIOS = 100_000
 #: Longest line of a scenario file: 8 KiB. The longest line uavmj writes has
 #: ``names.MAX_OBSTACLES`` obstacles and 1 + ``names.MAX_DEFENDERS`` starts, 212 numbers: 4.5 kB
@@ -423,17 +423,12 @@ def iter_scenarios(path: str | Path, config: Config | None = None) -> Iterator[S
     what = "scenario file"
     count = 0
     with open_input(path, what, SCENARIO_FILE_LIMIT, ScenarioError) as f:
-        lines = iter_input_lines(f, str(path), SCENARIO_LINE_LIMIT, None, ScenarioError)
+        lines = iter_input_lines(f, str(path), SCENARIO_LINE_LIMIT, MAX_SCENARIOS, ScenarioError)
         for lineno, line in lines:
             if not line.strip():
                 continue
             where = f"{path}:{lineno}"
             count += 1
-            if count > MAX_SCENARIOS:
-                raise ScenarioError(
-                    f"scenario file {path} holds more than {MAX_SCENARIOS:,} scenarios, the most "
-                    "allowed"
-                )
             yield parse_scenario(parse_json(line, where, ScenarioError), where, config)
     if count == 0:
         raise ScenarioError(f"scenario file {path} has no scenarios (a JSON object per line)")
