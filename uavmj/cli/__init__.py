@@ -17,7 +17,7 @@ import importlib
 import sys
 
 from uavmj import __version__
-from uavmj.cli.errors import debug_enabled, error_line, exit_status
+from uavmj.cli.errors import BAD_INPUT, debug_enabled, error_line, exit_status
 
 #: subcommand -> (module, one-line help). Modules that do not exist yet are left out of --help.
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -59,8 +59,53 @@ def _load(module: str):
         raise
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse with the one-line error of :mod:`uavmj.cli.errors`: no usage block, just
+    ``uavmj <command>: error: <message>; see `uavmj <command> --help``` and exit status 2. Every
+    subparser is one too (``add_subparsers`` makes parsers of its parser's class)."""
+
+    def parse_known_args(self, args=None, namespace=None):
+        self._given = list(sys.argv[1:] if args is None else args)
+        ns, extras = super().parse_known_args(args, namespace)
+        if not hasattr(ns, "_parser"):  # the innermost parser that ran (a subcommand's)
+            ns._parser = self
+        return ns, extras
+
+    def parse_args(self, args=None, namespace=None):
+        ns, extras = self.parse_known_args(args, namespace)
+        parser = vars(ns).pop("_parser", self)
+        if extras:  # name the command whose options they were not
+            parser.error(f"unrecognized arguments: {' '.join(extras)}")
+        return ns
+
+    def _unknown_options(self) -> list[str]:
+        """The options given to this parser that it does not know (argparse reports a missing
+        required argument before them, though the misspelt option is the likelier mistake)."""
+        known = self._option_string_actions
+        out = []
+        for arg in getattr(self, "_given", []):
+            if arg == "--":
+                break
+            name = arg.split("=", 1)[0]
+            if not arg.startswith("-") or self._negative_number_matcher.match(arg):
+                continue
+            if name in known or (name.startswith("--") and any(k.startswith(name) for k in known)):
+                continue
+            out.append(name)
+        return out
+
+    def error(self, message: str):
+        if message.endswith("is required") or message.startswith("the following arguments are"):
+            unknown = self._unknown_options()
+            if unknown:
+                message = f"unrecognized arguments: {' '.join(unknown)}; {message}"
+        head = " ".join(self.prog.split()[:2])  # uavmj plot curves: the line starts "uavmj plot:"
+        line = " ".join(message.split())
+        self.exit(BAD_INPUT, f"{head}: error: {line}; see `{self.prog} --help`\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="uavmj", description=__doc__.splitlines()[0])
+    parser = Parser(prog="uavmj", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"uavmj {__version__}")
     parser.add_argument(
         "--debug",

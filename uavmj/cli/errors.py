@@ -46,6 +46,7 @@ _BAD_INPUT = frozenset(
         "uavmj.sim.fields.ConfigError",
         "uavmj.sim.scenarios.ScenarioError",
         "uavmj.sim.locks.FolderLockedError",
+        "uavmj.sim.inputs.InputFileError",
         "uavmj.tasks.stages.StageError",
         "uavmj.agents.policy.PolicyError",
         "uavmj.agents.checkpoint.CheckpointError",
