@@ -16,7 +16,7 @@ import argparse
 import importlib
 import sys
 
-from uavmj import __version__
+from uavmj import __version__, gl_backend_error
 from uavmj.cli.errors import debug_enabled, error_line, exit_status
 
 #: subcommand -> (module, one-line help). Modules that do not exist yet are left out of --help.
@@ -79,6 +79,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run one ``uavmj`` command; returns its exit status (see the module docstring)."""
+    gl_error = gl_backend_error()  # before the commands' modules import mujoco, which would fail
+    if gl_error is not None:
+        words = sys.argv[1:] if argv is None else argv
+        command = next((w for w in words if not w.startswith("-")), None)
+        prog = f"uavmj {command}" if command in COMMANDS else "uavmj"
+        print(f"{prog}: error: {gl_error}", file=sys.stderr)
+        return 2
     try:
         parser = build_parser()
         args = parser.parse_args(argv)

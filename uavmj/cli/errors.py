@@ -7,27 +7,51 @@ or unwritable file), 1 for other failures (training diverged, a disk error, no G
 
 Errors are recognised by their class's qualified name, so that this module imports nothing
 heavy (``uavmj --help`` stays free of torch).
+
+The argument checks run before a command does any work (docs/design.md §9): output paths
+(:func:`check_out_file` with its suffixes, :func:`check_out_dir`, :func:`check_distinct`), seeds
+and counts (:func:`seed_int`, :func:`count_int`), what a request needs of this machine's memory
+and disk (:func:`check_memory`, :func:`check_disk`), and a warning for a setting that would
+make a run absurdly slow (:func:`warn_slow_substeps`).
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
 import os
+import shutil
+import sys
+from collections.abc import Iterable, Mapping
 from pathlib import Path
+
+from uavmj.sim.layouts import SEED_LIMIT
 
 __all__ = [
     "BAD_INPUT",
     "FAILURE",
+    "FIGURE_SUFFIXES",
     "INTERRUPTED",
+    "MAX_EPISODES",
+    "SLOW_SUBSTEPS",
+    "SUBSTEP_COST_S",
     "UsageError",
+    "add_quiet",
+    "available_disk",
+    "available_memory",
+    "check_disk",
+    "check_distinct",
+    "check_memory",
     "check_out_dir",
     "check_out_file",
+    "count_int",
     "debug_enabled",
     "error_line",
     "exit_status",
-    "positive_int",
     "nonnegative_int",
-    "add_quiet",
+    "positive_int",
+    "seed_int",
+    "warn_slow_substeps",
 ]
 
 BAD_INPUT = 2
@@ -54,6 +78,7 @@ _BAD_INPUT = frozenset(
         "uavmj.experiments.protocol.ProtocolError",
         "uavmj.experiments.status.StatusError",
         "uavmj.experiments.distributed.RayUnavailableError",
+        "uavmj.experiments.distributed.RayAddressError",
         "uavmj.cli.render.RenderCommandError",
     }
 )
@@ -72,6 +97,9 @@ _BAD_PATH = (
     NotADirectoryError,
     PermissionError,
 )
+#: errnos of a path that cannot name a file at all (a symlink loop, a name or path too long):
+#: exit 2 like the classes above
+_BAD_PATH_ERRNOS = frozenset({errno.ELOOP, errno.ENAMETOOLONG})
 
 
 def _names(exc: BaseException) -> set[str]:
@@ -87,7 +115,7 @@ def exit_status(exc: BaseException) -> int | None:
         return BAD_INPUT
     if names & _FAILURE:
         return FAILURE
-    if isinstance(exc, _BAD_PATH):
+    if isinstance(exc, _BAD_PATH) or (isinstance(exc, OSError) and exc.errno in _BAD_PATH_ERRNOS):
         return BAD_INPUT
     if isinstance(exc, OSError):
         return FAILURE
@@ -111,14 +139,27 @@ def debug_enabled(flag: bool = False) -> bool:
 
 
 # ----------------------------------------------------------------------------- argument checks
-def _int_at_least(minimum: int, text: str) -> int:
+#: the most episodes (and scenario lines) one option may ask for: episode ``k``'s layout is drawn
+#: from the 32-bit word ``k`` (:data:`uavmj.sim.layouts.SEED_LIMIT`)
+MAX_EPISODES = SEED_LIMIT
+#: suffixes of a figure (``--png``, ``plot --out``): formats matplotlib writes without extras
+FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
+
+
+def _int_between(lo: int, hi: int, text: str, what: str = "") -> int:
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < minimum:
-        raise argparse.ArgumentTypeError(f"{value} must be at least {minimum}")
+    if value < lo:
+        raise argparse.ArgumentTypeError(f"{value} must be at least {lo}{what}")
+    if value > hi:
+        raise argparse.ArgumentTypeError(f"{value} is too large: at most {hi}{what}")
     return value
+
+
+def _int_at_least(minimum: int, text: str) -> int:
+    return _int_between(minimum, sys.maxsize, text)
 
 
 def add_quiet(parser, dest: str = "quiet") -> None:
@@ -139,6 +180,18 @@ def nonnegative_int(text: str) -> int:
     return _int_at_least(0, text)
 
 
+def seed_int(text: str) -> int:
+    """argparse ``type=``: a seed, an integer in ``[0, 2**32)`` (one word of a layout's
+    entropy, :data:`uavmj.sim.layouts.SEED_LIMIT`)."""
+    return _int_between(0, SEED_LIMIT - 1, text, " (a seed is an integer in [0, 2**32))")
+
+
+def count_int(text: str) -> int:
+    """argparse ``type=``: a number of episodes or layouts, in ``[1, 2**32]`` (episode ``k``'s
+    layout is drawn from the 32-bit word ``k``)."""
+    return _int_between(1, MAX_EPISODES, text, " (episodes are counted in 32 bits: <= 2**32)")
+
+
 def int_in_range(lo: int, hi: int):
     """argparse ``type=``: an integer in ``[lo, hi]``, else "'X' is not allowed: an integer in
     [lo, hi]"."""
@@ -155,12 +208,54 @@ def int_in_range(lo: int, hi: int):
     return parse
 
 
-def _writable_ancestor(path: Path) -> Path | None:
+# ----------------------------------------------------------------------------- output paths
+def _show(path: str | Path) -> str:
+    """A path for an error line: a very long one is shortened (its length said)."""
+    text = str(path)
+    return text if len(text) <= 120 else f"{text[:60]}...{text[-40:]} ({len(text)} characters)"
+
+
+def _unusable(path: Path, flag: str, e: OSError) -> UsageError:
+    """The :class:`UsageError` of a path that names no file (a symlink loop, a long name)."""
+    reason = e.strerror or type(e).__name__
+    if e.errno == errno.ELOOP:
+        reason = f"a symlink loop ({reason})"
+    elif e.errno == errno.ENAMETOOLONG:
+        longest = max((len(os.fsencode(part)) for part in path.parts), default=0)
+        reason = (
+            f"{reason}: its longest name has {longest} bytes, the path "
+            f"{len(os.fsencode(str(path)))} (at most {_pathconf('PC_NAME_MAX', 255)} a name and "
+            f"{_pathconf('PC_PATH_MAX', 4096)} a path here)"
+        )
+    return UsageError(f"{flag} {_show(path)}: {reason}")
+
+
+def _pathconf(name: str, default: int) -> int:
+    try:
+        return int(os.pathconf("/", name))
+    except (OSError, ValueError, AttributeError):  # pragma: no cover - not POSIX
+        return default
+
+
+def _stat(path: Path, flag: str) -> os.stat_result | None:
+    """``os.stat(path)``; None where nothing is there (or a parent is a file); a
+    :class:`UsageError` naming ``flag`` where the path cannot name a file at all."""
+    try:
+        return os.stat(path)
+    except (FileNotFoundError, NotADirectoryError):
+        return None
+    except PermissionError:
+        raise UsageError(f"{flag} {_show(path)}: a folder on the way cannot be entered") from None
+    except OSError as e:
+        raise _unusable(path, flag, e) from None
+
+
+def _writable_ancestor(path: Path, flag: str) -> Path | None:
     """The nearest existing ancestor of ``path`` if it is a writable directory, else None."""
     p = path.absolute().parent
-    while not p.exists():
+    while _stat(p, flag) is None:
         p = p.parent
-    return p if p.is_dir() and os.access(p, os.W_OK | os.X_OK) else None
+    return p if os.path.isdir(p) and os.access(p, os.W_OK | os.X_OK) else None
 
 
 def check_out_dir(path: str | Path | None, flag: str = "--out") -> None:
@@ -168,26 +263,184 @@ def check_out_dir(path: str | Path | None, flag: str = "--out") -> None:
     if path is None:
         return
     p = Path(path)
-    if p.exists():
-        if not p.is_dir():
-            raise UsageError(f"{flag} {p} is an existing file, but a directory is expected")
+    st = _stat(p, flag)
+    if st is not None:
+        if not os.path.isdir(p):
+            raise UsageError(f"{flag} {_show(p)} is an existing file, but a directory is expected")
         if not os.access(p, os.W_OK | os.X_OK):
-            raise UsageError(f"{flag} {p}: the directory cannot be written")
+            raise UsageError(f"{flag} {_show(p)}: the directory cannot be written")
         return
-    if _writable_ancestor(p) is None:
-        raise UsageError(f"{flag} {p}: the directory cannot be created (no writable parent)")
+    if _writable_ancestor(p, flag) is None:
+        raise UsageError(f"{flag} {_show(p)}: the directory cannot be created (no writable parent)")
 
 
-def check_out_file(path: str | Path | None, flag: str = "--out") -> None:
-    """A file to write: not an existing directory, its folder creatable (:class:`UsageError`)."""
+def check_out_file(
+    path: str | Path | None, flag: str = "--out", suffixes: Iterable[str] | None = None
+) -> None:
+    """A file to write: with one of ``suffixes`` (lower case, with the dot; None: any), not an
+    existing directory, its folder creatable (:class:`UsageError` naming ``flag``)."""
     if path is None:
         return
     p = Path(path)
-    if p.is_dir():
-        raise UsageError(f"{flag} {p} is a directory, but a file is expected")
-    if p.exists():
+    if suffixes is not None:
+        allowed = tuple(suffixes)
+        if p.suffix.lower() not in allowed:
+            got = repr(p.suffix) if p.suffix else "none"
+            raise UsageError(
+                f"{flag} {_show(p)}: the file must end in {' or '.join(allowed)} (its suffix: "
+                f"{got})"
+            )
+    st = _stat(p, flag)
+    if st is not None and os.path.isdir(p):
+        raise UsageError(f"{flag} {_show(p)} is a directory, but a file is expected")
+    if st is not None:
         if not os.access(p, os.W_OK) or not os.access(p.parent, os.W_OK | os.X_OK):
-            raise UsageError(f"{flag} {p}: the file cannot be written")
+            raise UsageError(f"{flag} {_show(p)}: the file cannot be written")
         return
-    if _writable_ancestor(p) is None:
-        raise UsageError(f"{flag} {p}: the file cannot be written (no writable folder)")
+    if _writable_ancestor(p, flag) is None:
+        raise UsageError(f"{flag} {_show(p)}: the file cannot be written (no writable folder)")
+
+
+def check_distinct(paths: Mapping[str, str | Path | None]) -> None:
+    """A :class:`UsageError` if two of ``{flag: path}`` (None: not given) name one file or
+    folder (after symlinks), e.g. ``--json`` and ``--scenarios``: one would overwrite the other."""
+    seen: dict[str, str] = {}
+    for flag, path in paths.items():
+        if path is None:
+            continue
+        real = os.path.realpath(os.path.abspath(os.fspath(path)))
+        if real in seen:
+            raise UsageError(
+                f"{seen[real]} and {flag} both name {_show(path)}: give each its own file"
+            )
+        seen[real] = flag
+
+
+# ----------------------------------------------------------------------------- machine limits
+def _gib(n: float) -> str:
+    return f"{n / 1024**3:.1f} GiB" if n >= 1024**3 / 10 else f"{n / 1024**2:.0f} MiB"
+
+
+def _meminfo(key: str) -> int | None:
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                name, _, rest = line.partition(":")
+                if name == key:
+                    return int(rest.split()[0]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def _read_int(path: str) -> int | None:
+    try:
+        with open(path) as f:
+            text = f.read().strip()
+        return None if text == "max" else int(text)
+    except (OSError, ValueError):
+        return None
+
+
+def available_memory() -> tuple[int, str]:
+    """Bytes this process may still allocate, and where the number comes from: the least of
+    the machine's available memory (``/proc/meminfo``'s MemAvailable, else ``os.sysconf``'s
+    free pages), the address-space limit (``ulimit -v``) less what the process maps already,
+    and the cgroup's ``memory.max`` less its ``memory.current``."""
+    found: list[tuple[int, str]] = []
+    avail = _meminfo("MemAvailable")
+    if avail is not None:
+        found.append((avail, "MemAvailable of /proc/meminfo"))
+    else:  # pragma: no cover - not Linux
+        try:
+            found.append((os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"), "free pages"))
+        except (ValueError, OSError, AttributeError):
+            pass
+    try:
+        import resource  # POSIX only
+
+        soft, _ = resource.getrlimit(resource.RLIMIT_AS)
+        if soft != resource.RLIM_INFINITY:
+            mapped = 0
+            with open("/proc/self/status") as f:
+                for line in f:
+                    if line.startswith("VmSize:"):
+                        mapped = int(line.split()[1]) * 1024
+            found.append((max(0, soft - mapped), f"ulimit -v of {_gib(soft)}, less what is mapped"))
+    except (ImportError, OSError, ValueError):  # pragma: no cover - not POSIX
+        pass
+    limit = _read_int("/sys/fs/cgroup/memory.max")
+    if limit is not None:
+        used = _read_int("/sys/fs/cgroup/memory.current") or 0
+        found.append((max(0, limit - used), f"cgroup memory.max of {_gib(limit)}, less its use"))
+    if not found:  # pragma: no cover - nothing readable: do not refuse
+        return sys.maxsize, "unknown"
+    return min(found)
+
+
+def check_memory(need: int, what: str) -> None:
+    """A :class:`UsageError` with the estimate if ``need`` bytes (``what`` needs them, e.g.
+    ``"--seeds 0-15: 16 replay buffers of 1e+08 x 26 float32"``) exceed :func:`available_memory`."""
+    avail, source = available_memory()
+    if need > avail:
+        raise UsageError(
+            f"{what} need about {_gib(need)} of memory, but this machine has {_gib(avail)} "
+            f"available ({source}): ask for less"
+        )
+
+
+def available_disk(path: str | Path) -> int:
+    """Free bytes of the file system ``path`` would be written to (its nearest existing
+    ancestor, ``shutil.disk_usage``)."""
+    p = Path(path).absolute()
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return shutil.disk_usage(p).free
+
+
+def check_disk(need: int, path: str | Path, what: str) -> None:
+    """A :class:`UsageError` with the estimate if ``need`` bytes (``what`` writes them to
+    ``path``) exceed the free space of ``path``'s file system."""
+    free = available_disk(path)
+    if need > free:
+        raise UsageError(
+            f"{what} need about {_gib(need)} of disk, but {_show(path)}'s file system has "
+            f"{_gib(free)} free: ask for less"
+        )
+
+
+# ----------------------------------------------------------------------------- slow settings
+#: physics substeps per control step past which a dynamic run is "absurdly slow": 12.5 x the
+#: finest step of the convergence study (80), which already agrees with finer ones to 0.03% of
+#: the path (results/substeps.md), so more substeps buy no accuracy
+SLOW_SUBSTEPS = 1000
+#: seconds of one physics substep of one world: the dynamic rows of results/substeps.md (9,576
+#: control steps/s at 80 substeps, 121,283 at 5: (1/9576 - 1/121283) / 75 = 1.3e-6 s)
+SUBSTEP_COST_S = 1.3e-6
+
+
+def _duration(seconds: float) -> str:
+    for unit, size in (("days", 86400), ("h", 3600), ("min", 60)):
+        if seconds >= size:
+            return f"{seconds / size:.1f} {unit}"
+    return f"{seconds:.1f} s"
+
+
+def warn_slow_substeps(config, command: str, control_steps: int, model: str | None = None) -> bool:
+    """Print one warning line on stderr, with the estimated cost, if the dynamic model (``model``
+    or ``config.sim.model``) steps more than :data:`SLOW_SUBSTEPS` physics substeps per control
+    step; ``control_steps``: the control steps the request flies at most (world-steps). The run
+    goes on; returns whether it warned."""
+    sim = config.sim
+    if (model or sim.model) != "dynamic" or sim.n_substeps <= SLOW_SUBSTEPS:
+        return False
+    per_step = sim.n_substeps * SUBSTEP_COST_S
+    print(
+        f"uavmj {command}: warning: sim.sim_dt_s = {sim.sim_dt_s:g} s makes "
+        f"{sim.n_substeps} physics substeps per {sim.ctrl_dt_s:g}-s control step (more than "
+        f"{SLOW_SUBSTEPS} buy no accuracy, results/substeps.md): about {_duration(per_step)} "
+        f"per control step and world, up to {_duration(per_step * control_steps)} for the "
+        f"{control_steps} control steps asked",
+        file=sys.stderr,
+    )
+    return True

@@ -13,6 +13,10 @@ Addresses (``address=``):
 - If Ray is already initialised in this process (a test, a notebook), that instance is used and
   left running, whatever the address.
 
+A cluster address is probed before Ray is asked to connect (:func:`check_address`): a TCP
+connection to its host and port must open within :data:`CONNECT_TIMEOUT_S` seconds, else a
+:class:`RayAddressError` names the address (Ray itself would wait a minute or more, retrying).
+
 On a multi-node cluster every node needs uavmj installed (the same version) and every path the
 work reads or writes (policy files, scenario files, sweep folders) on a filesystem that all nodes
 see at the same absolute path. Paths given relative to the current directory are made absolute
@@ -34,12 +38,18 @@ from __future__ import annotations
 
 import contextlib
 import os
+import socket
+import tempfile
+import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 __all__ = [
+    "CONNECT_TIMEOUT_S",
+    "RayAddressError",
     "RayUnavailableError",
+    "check_address",
     "chunk_bounds",
     "cluster_cpus",
     "map_ray",
@@ -53,8 +63,62 @@ INSTALL_HINT = "pip install 'uavmj[ray]'  (or: pip install 'ray[default]')"
 LOCAL_OBJECT_STORE_BYTES = 256 * 1024**2
 
 
+#: seconds a cluster address has to accept a TCP connection (:func:`check_address`)
+CONNECT_TIMEOUT_S = 5.0
+
+
 class RayUnavailableError(RuntimeError):
     """Ray is needed but not installed (the message says how to install it)."""
+
+
+class RayAddressError(ValueError):
+    """A Ray cluster address does not parse or does not answer (the message names it)."""
+
+
+def _host_port(address: str, flag: str) -> tuple[str, int] | None:
+    """``(host, port)`` of ``ray://HOST:PORT`` or ``HOST:PORT`` (``[::1]:PORT`` for IPv6);
+    ``auto`` resolves as Ray does (``RAY_ADDRESS``, then the address file of a cluster started
+    on this machine); None where there is nothing to probe (Ray then says so itself)."""
+    if address == "auto":
+        address = os.environ.get("RAY_ADDRESS", "").strip()
+        if not address or address == "auto":
+            tmp = os.environ.get("RAY_TMPDIR") or tempfile.gettempdir()
+            try:
+                address = (Path(tmp) / "ray" / "ray_current_cluster").read_text().strip()
+            except (OSError, UnicodeDecodeError):
+                return None
+    rest = address.removeprefix("ray://")
+    host, sep, port = rest.rpartition(":")
+    host = host.strip("[]")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise RayAddressError(
+            f"{flag} {address!r} is not an address: give auto, local, HOST:PORT or ray://HOST:PORT"
+        )
+    return host, int(port)
+
+
+def check_address(
+    address: str | None, *, timeout: float = CONNECT_TIMEOUT_S, flag: str = "--address"
+) -> None:
+    """A :class:`RayAddressError` unless the cluster at ``address`` accepts a TCP connection
+    within ``timeout`` seconds (a new local instance, ``None`` or ``local``: nothing to probe)."""
+    if is_local(address):
+        return
+    hp = _host_port(str(address), flag)
+    if hp is None:
+        return
+    t0 = time.monotonic()
+    try:
+        with socket.create_connection(hp, timeout=timeout):
+            pass
+    except OSError as e:
+        waited = time.monotonic() - t0
+        why = "no answer" if isinstance(e, TimeoutError) else (e.strerror or type(e).__name__)
+        raise RayAddressError(
+            f"{flag} {address}: no Ray cluster answers at {hp[0]}:{hp[1]} ({why} after "
+            f"{waited:.1f} s, timeout {timeout:g} s); start one with ray start --head, or "
+            "check the address"
+        ) from None
 
 
 def ray_available() -> bool:
@@ -96,6 +160,7 @@ def ray_session(
     if ray.is_initialized():
         yield ray
         return
+    check_address(address)
     if is_local(address):
         n = num_cpus if num_cpus is not None else (os.cpu_count() or 1)
         if n < 1:

@@ -19,10 +19,12 @@ from pathlib import Path
 
 from uavmj.experiments.distributed import chunk_bounds
 from uavmj.sim.atomic import atomic_write_json
+from uavmj.sim.layouts import SEED_LIMIT
 
 __all__ = [
     "GROUPS_FILE",
     "GroupError",
+    "MAX_SEEDS",
     "SweepError",
     "available_cpus",
     "default_group_size",
@@ -37,6 +39,11 @@ __all__ = [
 ]
 
 GROUPS_FILE = "groups.json"
+#: the most seeds one ``--seeds`` may name: every seed is a member of the stacked learners with
+#: its own replay (about 10 MB at the paper's buffer) and world, so a thousand is already far
+#: past any machine's sweep (16 here); the bound stops a typo such as ``0-99999999`` before a
+#: range of 10**8 integers is built
+MAX_SEEDS = 1000
 GROUPS_FORMAT = "uavmj-groups"
 
 
@@ -50,30 +57,37 @@ class GroupError(SweepError):
 
 # ----------------------------------------------------------------------------- ranges
 def parse_seeds(text: str) -> list[int]:
-    """``"0-9"``, ``"0,3,5"``, ``"4"`` or mixtures (``"0-2,7"``) -> sorted distinct seeds."""
+    """``"0-9"``, ``"0,3,5"``, ``"4"`` or mixtures (``"0-2,7"``) -> sorted distinct seeds.
+
+    Every seed is in ``[0, 2**32)`` (:data:`~uavmj.sim.layouts.SEED_LIMIT`) and at most
+    :data:`MAX_SEEDS` are named, both checked before a range is built (:class:`SweepError`).
+    """
     seeds: set[int] = set()
     for part in str(text).split(","):
         part = part.strip()
         if not part:
             continue
         try:
-            if "-" in part:
-                lo, hi = (int(x) for x in part.split("-", 1))
-                if lo > hi:
-                    raise SweepError(f"seed range {part!r} runs backwards")
-                seeds.update(range(lo, hi + 1))
-            else:
-                seeds.add(int(part))
-        except ValueError as e:
-            if isinstance(e, SweepError):
-                raise
+            lo, sep, hi = part.partition("-") if not part.startswith("-") else (part, "", "")
+            lo, hi = int(lo), int(hi if sep else lo)
+        except ValueError:
             raise SweepError(
                 f"--seeds {text!r}: {part!r} is not a seed or range (examples: 0-9, 0,3,5, 4)"
             ) from None
+        if lo > hi:
+            raise SweepError(f"seed range {part!r} runs backwards")
+        if lo < 0 or hi >= SEED_LIMIT:
+            raise SweepError(
+                f"--seeds {text!r}: seeds must be non-negative integers below 2**32 = {SEED_LIMIT}"
+            )
+        if hi - lo + 1 <= MAX_SEEDS:
+            seeds.update(range(lo, hi + 1))
+        if hi - lo + 1 > MAX_SEEDS or len(seeds) > MAX_SEEDS:
+            raise SweepError(
+                f"--seeds {text!r} names more than {MAX_SEEDS} seeds: at most {MAX_SEEDS}"
+            )
     if not seeds:
         raise SweepError(f"--seeds {text!r} names no seed")
-    if min(seeds) < 0:
-        raise SweepError(f"--seeds {text!r}: seeds must be non-negative")
     return sorted(seeds)
 
 

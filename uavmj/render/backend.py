@@ -15,6 +15,8 @@ import sys
 # it happens here, before _choose, so that a fallback there can undo it.
 import mujoco  # noqa: F401
 
+from uavmj import GL_BACKENDS, available_gl_backends
+
 __all__ = ["RenderBackendError", "backend_name", "gl_context"]
 
 
@@ -69,8 +71,10 @@ def _choose() -> tuple[str, type]:
     elif requested in ("egl", "enable", "enabled", "on", "true", "1"):
         order = ["egl", "osmesa"]
     else:
+        here = ", ".join(available_gl_backends()) or "none"
         raise RenderBackendError(
-            f"MUJOCO_GL={requested!r} does not render off-screen here; use egl or osmesa. {_HELP}"
+            f"MUJOCO_GL={requested!r} does not render off-screen here; use one of "
+            f"{', '.join(GL_BACKENDS)} (available here: {here}). {_HELP}"
         )
     errors = []
     for name in order:

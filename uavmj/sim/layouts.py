@@ -40,6 +40,7 @@ from uavmj.sim.scenarios import (
 
 __all__ = [
     "PURPOSES",
+    "SEED_LIMIT",
     "SELECTION_STREAM",
     "STREAM_WORD",
     "assert_disjoint",
@@ -54,13 +55,15 @@ SELECTION_STREAM = 0x73656C65
 #: purpose -> the last word of its padded 4-word entropy
 STREAM_WORD: dict[str, int] = {"results": 0, "training": 1, "selection": 2}
 PURPOSES: tuple[str, ...] = tuple(STREAM_WORD)
-_WORD = 2**32
+#: seeds and episode indices are below this: each is one 32-bit word of a layout's entropy (a
+#: larger integer would become two words and shift the stream's last word); every ``--seed``
+#: and episode count of the command line is checked against it (:mod:`uavmj.cli.errors`)
+SEED_LIMIT = 2**32
 
 
 def _check(name: str, value: int) -> int:
     value = int(value)
-    if not 0 <= value < _WORD:
-        # a larger integer would become two entropy words and shift the stream's last word
+    if not 0 <= value < SEED_LIMIT:
         raise ValueError(f"{name} = {value} is not allowed: an integer in [0, 2**32)")
     return value
 
@@ -89,7 +92,7 @@ def assert_disjoint() -> None:
     words = list(STREAM_WORD.values())
     assert len(set(words)) == len(words), f"two purposes share a last word: {STREAM_WORD}"
     for purpose, word in STREAM_WORD.items():
-        for seed, episode in ((0, 0), (1, 2), (_WORD - 1, _WORD - 1)):
+        for seed, episode in ((0, 0), (1, 2), (SEED_LIMIT - 1, SEED_LIMIT - 1)):
             got = padded_entropy(purpose, seed, episode)[-1]
             if purpose == "results":
                 assert padded_entropy(purpose, seed, episode)[2:] == (0, 0), purpose
