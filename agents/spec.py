@@ -16,7 +16,9 @@ from uavmj.agents.algorithms import (
     default_algorithm,
     single_algorithms,
 )
+from uavmj.sim import names
 from uavmj.sim.config import Config
+from uavmj.tasks.rules import observation_size
 from uavmj.tasks.stages import stage_spec
 
 __all__ = [
@@ -128,6 +130,21 @@ class RunSpec:
             return [Path(self.out)]
         fmt = self.seed_out or str(Path(self.out) / "seed_{seed}")
         return [Path(fmt.format(seed=s)) for s in self.seed_list()]
+
+    def replay_bytes(self) -> int:
+        """Bytes of the run's replay buffers, as :class:`uavmj.agents.stacked.replay.StackedReplay`
+        holds them (and ``checkpoint.pt`` writes them): K seeds x ``ddpg.buffer_size``
+        transitions of float32 numbers, each the observation, action, reward, discount and next
+        observation (MADDPG: every learner's, with one discount per UAV of a defender team)."""
+        cfg = self.config
+        uavs = stage_spec(self.stage).learner_uavs(cfg.defender.count)
+        obs, act, n = max(observation_size(u, cfg) for u in uavs), 2, len(uavs)
+        if algorithm(self.algo).joint:
+            own_discount = any(names.side(u) != u for u in uavs)
+            width = n * (2 * obs + act + 1) + (n if own_discount else 1)
+        else:  # a shared-parameter team stores each defender's transitions as its own row
+            width = 2 * obs + act + 2
+        return len(self.seed_list()) * cfg.ddpg.buffer_size * width * 4
 
     def per_seed(self, value: Any) -> list[Any]:
         """``value`` for each seed: a list of K, a string with ``{seed}``, or one for all."""

@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from uavmj.sim.atomic import atomic_write_text
+from uavmj.sim.layouts import SEED_LIMIT
 
 from .bench_batch import format_report, run_suite
 
@@ -28,6 +29,19 @@ def _positive(text: str) -> int:
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"{value} must be at least 1")
+    return value
+
+
+def _seed(text: str) -> int:
+    """argparse ``type=``: a layout seed in ``[0, 2**32)`` (``uavmj.sim.layouts.SEED_LIMIT``)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if not 0 <= value < SEED_LIMIT:
+        raise argparse.ArgumentTypeError(
+            f"{value} is not allowed: a seed is an integer in [0, 2**32)"
+        )
     return value
 
 
@@ -51,7 +65,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--quick", action="store_true", help="small run: 500 episodes, 1 single-env episode"
     )
     parser.add_argument("--json", type=Path, default=None, metavar="PATH", help="write results")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the layouts")
+    parser.add_argument("--seed", type=_seed, default=0, help="seed of the layouts, in [0, 2**32)")
     parser.add_argument(
         "--models",
         type=model_list,

@@ -8,6 +8,8 @@ first).
 
 from __future__ import annotations
 
+import ctypes.util
+import importlib.util
 import os
 import sys
 
@@ -25,9 +27,6 @@ _GL_OFF = ("disable", "disabled", "off", "false", "0")
 def available_gl_backends() -> tuple[str, ...]:
     """The backends of :data:`GL_BACKENDS` whose libraries are found here (``egl``: libEGL,
     ``osmesa``: libOSMesa, ``glfw``: the glfw package and a display); found, not started."""
-    import ctypes.util  # only on the error path: runs ldconfig
-    import importlib.util
-
     found = {
         "egl": ctypes.util.find_library("EGL") is not None,
         "osmesa": ctypes.util.find_library("OSMesa") is not None,

@@ -19,7 +19,7 @@ import argparse
 from pathlib import Path
 
 from uavmj.agents.algorithms import ALGORITHMS
-from uavmj.cli.errors import UsageError, add_quiet, check_out_dir, int_in_range
+from uavmj.cli.errors import UsageError, add_quiet, check_distinct, check_out_dir, int_in_range
 from uavmj.experiments.arms import compare_arms
 from uavmj.experiments.fmt import pct
 
@@ -73,6 +73,7 @@ def run(args: argparse.Namespace) -> int:
     if args.baseline is not None and args.baseline not in ids:
         raise UsageError(f"--baseline {args.baseline!r} is not an arm id: one of {', '.join(ids)}")
     check_out_dir(args.out, "--out")
+    check_distinct({"--out": args.out}, {f"--arm {a['id']}": a["folder"] for a in arms})
     res = compare_arms(
         arms, args.out, episodes=args.episodes, baseline=args.baseline, progress=not args.quiet
     )

@@ -11,8 +11,23 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from uavmj.cli.errors import UsageError, add_quiet, check_out_file, positive_int
+from uavmj.cli.errors import (
+    FIGURE_SUFFIXES,
+    JSON_SUFFIXES,
+    MD_SUFFIXES,
+    UsageError,
+    add_quiet,
+    check_distinct,
+    check_memory,
+    check_out_file,
+    count_int,
+    positive_int,
+    seed_int,
+    warn_slow_substeps,
+)
 from uavmj.experiments.crossplay import crossplay, markdown_table
+from uavmj.experiments.distributed import check_address
+from uavmj.experiments.evaluation import EPISODE_BYTES
 from uavmj.experiments.plots import plot_crossplay
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 from uavmj.sim.config import load_config
@@ -45,14 +60,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``uavmj crossplay``."""
     p.add_argument("--attackers", required=True, help="comma list of LABEL=SPEC or SPEC")
     p.add_argument("--defenders", required=True, help="comma list of LABEL=SPEC or SPEC")
-    p.add_argument("--episodes", type=positive_int, default=1000, help="episodes per cell")
+    p.add_argument("--episodes", type=count_int, default=1000, help="episodes per cell")
     p.add_argument(
         "--models",
         default=None,
         help="comma list of UAV models, e.g. kinematic,dynamic (default: config's)",
     )
     p.add_argument("--stage", choices=("duel", "stage3", "stage2"), default="duel")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_int, default=0, help="layout seed, in [0, 2**32)")
     p.add_argument("--scenarios", help="JSON-lines scenario file; episode k uses line k")
     p.add_argument("--config", help="TOML config file")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
@@ -70,15 +85,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``uavmj crossplay``; errors are reported by :func:`uavmj.cli.main`."""
-    for flag, path in (("--json", args.json), ("--md", args.md), ("--png", args.png)):
-        check_out_file(path, flag)
+    outputs = {"--json": args.json, "--md": args.md, "--png": args.png}
+    for flag, suffixes in (("--json", JSON_SUFFIXES), ("--md", MD_SUFFIXES)):
+        check_out_file(outputs[flag], flag, suffixes)
+    check_out_file(args.png, "--png", FIGURE_SUFFIXES)
+    check_distinct(outputs, {"--scenarios": args.scenarios, "--config": args.config})
     attackers = parse_entries(args.attackers, "--attackers")
     defenders = parse_entries(args.defenders, "--defenders")
     models = [m.strip() for m in args.models.split(",") if m.strip()] if args.models else [None]
     bad = [m for m in models if m not in (None, "kinematic", "dynamic")]
     if bad or not models:
         raise UsageError(f"--models {args.models}: each one of kinematic, dynamic")
+    check_address(args.address)
+    if not args.address:  # a cluster's memory is not this machine's; the cells run in turn
+        check_memory(
+            EPISODE_BYTES * args.episodes,
+            f"--episodes {args.episodes}: a cell's layouts and outcomes ({EPISODE_BYTES} B each)",
+        )
     config = load_config(args.config, args.set)
+    steps = len(attackers) * len(defenders) * args.episodes * config.sim.max_steps
+    for model in dict.fromkeys(models):
+        warn_slow_substeps(config, "crossplay", steps, model)
     tables = {}
     for model in models:
         t = crossplay(

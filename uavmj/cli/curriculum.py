@@ -23,12 +23,14 @@ from uavmj.agents.algorithms import algorithm, default_algorithm, single_algorit
 from uavmj.agents.curriculum import (
     ALL_RUN_NAMES,
     MAX_ROUNDS,
+    curriculum_specs,
     run_curriculum,
     run_names,
 )
-from uavmj.cli.errors import UsageError, check_out_dir, int_in_range
+from uavmj.cli.errors import UsageError, check_out_dir, exit_status, int_in_range
 from uavmj.cli.train import (
     add_common_arguments,
+    check_resources,
     config_from_args,
     eval_options,
     report,
@@ -128,6 +130,22 @@ def run(args: argparse.Namespace) -> int:
     check_out_dir(args.out, "--out")
     config = config_from_args(args)
     groups = seed_groups_of(args, one_process_files(args.out, args.rounds))
+    try:
+        specs = curriculum_specs(
+            args.out,
+            config,
+            seed=args.seed,
+            seeds=args.seeds,
+            finetune=args.finetune,
+            rounds=args.rounds,
+            pool=args.pool,
+            algo=args.algo,
+        )
+    except ValueError as e:
+        if exit_status(e) is None:  # a plain ValueError: an --algo the runs do not take
+            raise UsageError(f"--algo {args.algo}: {e}") from None
+        raise
+    check_resources([s for s in specs if only is None or s.name in only], args.out, "curriculum")
     run_curriculum(
         args.out,
         config,

@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import errno
 import os
+import resource
 import shutil
 import sys
 from collections.abc import Iterable, Mapping
@@ -32,8 +33,12 @@ __all__ = [
     "FAILURE",
     "FIGURE_SUFFIXES",
     "INTERRUPTED",
+    "JSON_SUFFIXES",
     "MAX_EPISODES",
+    "MD_SUFFIXES",
+    "SCENARIO_SUFFIXES",
     "SLOW_SUBSTEPS",
+    "STILL_SUFFIXES",
     "SUBSTEP_COST_S",
     "UsageError",
     "add_quiet",
@@ -142,8 +147,14 @@ def debug_enabled(flag: bool = False) -> bool:
 #: the most episodes (and scenario lines) one option may ask for: episode ``k``'s layout is drawn
 #: from the 32-bit word ``k`` (:data:`uavmj.sim.layouts.SEED_LIMIT`)
 MAX_EPISODES = SEED_LIMIT
-#: suffixes of a figure (``--png``, ``plot --out``): formats matplotlib writes without extras
+#: suffixes of each kind of output file (checked before any work by :func:`check_out_file`):
+#: a figure (``--png``, ``plot --out``: formats matplotlib writes without extras), a still
+#: frame (imageio), a JSON result, a Markdown table, a scenario file (JSON lines)
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
+STILL_SUFFIXES = (".png", ".jpg", ".jpeg")
+JSON_SUFFIXES = (".json",)
+MD_SUFFIXES = (".md",)
+SCENARIO_SUFFIXES = (".jsonl", ".ndjson")
 
 
 def _int_between(lo: int, hi: int, text: str, what: str = "") -> int:
@@ -189,7 +200,7 @@ def seed_int(text: str) -> int:
 def count_int(text: str) -> int:
     """argparse ``type=``: a number of episodes or layouts, in ``[1, 2**32]`` (episode ``k``'s
     layout is drawn from the 32-bit word ``k``)."""
-    return _int_between(1, MAX_EPISODES, text, " (episodes are counted in 32 bits: <= 2**32)")
+    return _int_between(1, MAX_EPISODES, text, " (an episode's index is a 32-bit word)")
 
 
 def int_in_range(lo: int, hi: int):
@@ -274,6 +285,10 @@ def check_out_dir(path: str | Path | None, flag: str = "--out") -> None:
         raise UsageError(f"{flag} {_show(p)}: the directory cannot be created (no writable parent)")
 
 
+def _one_of(items: tuple[str, ...]) -> str:
+    return items[0] if len(items) == 1 else f"{', '.join(items[:-1])} or {items[-1]}"
+
+
 def check_out_file(
     path: str | Path | None, flag: str = "--out", suffixes: Iterable[str] | None = None
 ) -> None:
@@ -282,17 +297,16 @@ def check_out_file(
     if path is None:
         return
     p = Path(path)
+    st = _stat(p, flag)
+    if st is not None and os.path.isdir(p):
+        raise UsageError(f"{flag} {_show(p)} is a directory, but a file is expected")
     if suffixes is not None:
         allowed = tuple(suffixes)
         if p.suffix.lower() not in allowed:
             got = repr(p.suffix) if p.suffix else "none"
             raise UsageError(
-                f"{flag} {_show(p)}: the file must end in {' or '.join(allowed)} (its suffix: "
-                f"{got})"
+                f"{flag} {_show(p)}: the file must end in {_one_of(allowed)} (its suffix: {got})"
             )
-    st = _stat(p, flag)
-    if st is not None and os.path.isdir(p):
-        raise UsageError(f"{flag} {_show(p)} is a directory, but a file is expected")
     if st is not None:
         if not os.access(p, os.W_OK) or not os.access(p.parent, os.W_OK | os.X_OK):
             raise UsageError(f"{flag} {_show(p)}: the file cannot be written")
@@ -301,17 +315,25 @@ def check_out_file(
         raise UsageError(f"{flag} {_show(p)}: the file cannot be written (no writable folder)")
 
 
-def check_distinct(paths: Mapping[str, str | Path | None]) -> None:
-    """A :class:`UsageError` if two of ``{flag: path}`` (None: not given) name one file or
-    folder (after symlinks), e.g. ``--json`` and ``--scenarios``: one would overwrite the other."""
+def check_distinct(
+    outputs: Mapping[str, str | Path | None], inputs: Mapping[str, str | Path | None] | None = None
+) -> None:
+    """A :class:`UsageError` if two of the ``{flag: path}`` outputs, or an output and one of the
+    inputs, name one file or folder (after symlinks; None: not given), e.g. ``--json`` and
+    ``--scenarios``: one would overwrite the other."""
     seen: dict[str, str] = {}
-    for flag, path in paths.items():
+    for flag, path in (inputs or {}).items():
+        if path is not None:
+            seen.setdefault(os.path.realpath(os.path.abspath(os.fspath(path))), flag)
+    inputs_seen = set(seen)
+    for flag, path in outputs.items():
         if path is None:
             continue
         real = os.path.realpath(os.path.abspath(os.fspath(path)))
         if real in seen:
+            first, second = (seen[real], flag) if real not in inputs_seen else (flag, seen[real])
             raise UsageError(
-                f"{seen[real]} and {flag} both name {_show(path)}: give each its own file"
+                f"{first} and {second} both name {_show(path)}: give each its own path"
             )
         seen[real] = flag
 
@@ -357,8 +379,6 @@ def available_memory() -> tuple[int, str]:
         except (ValueError, OSError, AttributeError):
             pass
     try:
-        import resource  # POSIX only
-
         soft, _ = resource.getrlimit(resource.RLIMIT_AS)
         if soft != resource.RLIM_INFINITY:
             mapped = 0
@@ -367,7 +387,7 @@ def available_memory() -> tuple[int, str]:
                     if line.startswith("VmSize:"):
                         mapped = int(line.split()[1]) * 1024
             found.append((max(0, soft - mapped), f"ulimit -v of {_gib(soft)}, less what is mapped"))
-    except (ImportError, OSError, ValueError):  # pragma: no cover - not POSIX
+    except (OSError, ValueError):  # pragma: no cover - no /proc
         pass
     limit = _read_int("/sys/fs/cgroup/memory.max")
     if limit is not None:

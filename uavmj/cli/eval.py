@@ -9,8 +9,20 @@ from __future__ import annotations
 
 import argparse
 
-from uavmj.cli.errors import UsageError, add_quiet, check_out_file, positive_int
-from uavmj.experiments.evaluation import evaluate
+from uavmj.cli.errors import (
+    JSON_SUFFIXES,
+    UsageError,
+    add_quiet,
+    check_distinct,
+    check_memory,
+    check_out_file,
+    count_int,
+    positive_int,
+    seed_int,
+    warn_slow_substeps,
+)
+from uavmj.experiments.distributed import check_address
+from uavmj.experiments.evaluation import EPISODE_BYTES, evaluate
 from uavmj.sim.atomic import atomic_write_json
 from uavmj.sim.config import load_config
 from uavmj.sim.stats import format_summary
@@ -32,14 +44,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="as --attacker (default heuristic); not for stage1, where no defender flies",
     )
-    p.add_argument("--episodes", type=positive_int, default=1000)
+    p.add_argument("--episodes", type=count_int, default=1000)
     p.add_argument(
         "--model",
         choices=("kinematic", "dynamic"),
         default=None,
         help="UAV model (default: the config's, kinematic)",
     )
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_int, default=0, help="layout seed, in [0, 2**32)")
     p.add_argument("--scenarios", help="JSON-lines scenario file; episode k uses line k")
     p.add_argument("--config", help="TOML config file")
     p.add_argument(
@@ -75,8 +87,16 @@ def check_defender(stage: str, defender, flag: str = "--defender") -> None:
 def run(args: argparse.Namespace) -> int:
     """Run ``uavmj eval``; errors are reported by :func:`uavmj.cli.main`."""
     check_defender(args.stage, args.defender)
-    check_out_file(args.json, "--json")
+    check_out_file(args.json, "--json", JSON_SUFFIXES)
+    check_distinct({"--json": args.json}, {"--scenarios": args.scenarios, "--config": args.config})
+    check_address(args.address)
+    if not args.address:  # a cluster's memory is not this machine's
+        check_memory(
+            EPISODE_BYTES * args.episodes,
+            f"--episodes {args.episodes}: their layouts and outcomes ({EPISODE_BYTES} B each)",
+        )
     config = load_config(args.config, args.set)
+    warn_slow_substeps(config, "eval", args.episodes * config.sim.max_steps, args.model)
     result = evaluate(
         args.stage,
         attacker=args.attacker,

@@ -11,7 +11,7 @@ import json
 from collections.abc import Sequence
 from pathlib import Path
 
-from uavmj.cli.errors import UsageError, check_out_file
+from uavmj.cli.errors import FIGURE_SUFFIXES, UsageError, check_distinct, check_out_file
 from uavmj.experiments.plots import plot_crossplay, plot_curves, plot_outcomes
 
 __all__ = ["add_arguments", "run"]
@@ -52,7 +52,11 @@ def _read_json(path: str, flag: str) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``uavmj plot``; errors are reported by :func:`uavmj.cli.main`."""
-    check_out_file(args.out, "--out")
+    check_out_file(args.out, "--out", FIGURE_SUFFIXES)
+    inputs = {"curves": "runs", "outcomes": "results", "crossplay": "table"}[args.kind]
+    given = getattr(args, inputs)
+    given = [path for _, path in _labelled(given)] if isinstance(given, list) else [given]
+    check_distinct({"--out": args.out}, {f"{inputs} {i + 1}": p for i, p in enumerate(given)})
     if args.kind == "curves":
         path = plot_curves(_labelled(args.runs), args.out, column=args.column, title=args.title)
     elif args.kind == "outcomes":

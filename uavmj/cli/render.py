@@ -25,7 +25,16 @@ import numpy as np
 from tqdm import tqdm
 
 from uavmj import cli
-from uavmj.cli.errors import UsageError, add_quiet, check_out_file, positive_int
+from uavmj.cli.errors import (
+    STILL_SUFFIXES,
+    UsageError,
+    add_quiet,
+    check_distinct,
+    check_out_file,
+    count_int,
+    seed_int,
+    warn_slow_substeps,
+)
 from uavmj.experiments.episodes import make_env, play_episode, render_record
 from uavmj.render.options import RenderOptions, parse_camera, parse_frame_size
 from uavmj.render.video import VideoWriter, video_format, write_still
@@ -40,6 +49,10 @@ __all__ = [
     "resolve_policy",
     "run",
 ]
+
+
+#: the highest ``--fps``: far past the rate of any display
+MAX_FPS = 1000.0
 
 
 class RenderCommandError(UsageError):
@@ -94,14 +107,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=("kinematic", "dynamic"),
         help="UAV model (default: the config's sim.model, kinematic)",
     )
-    g.add_argument("--seed", type=int, default=0, help="seed of the sampled layouts")
+    g.add_argument(
+        "--seed", type=seed_int, default=0, help="seed of the sampled layouts, in [0, 2**32)"
+    )
     g.add_argument("--scenarios", metavar="FILE", help="JSON-lines scenario file (uavmj scenarios)")
     g.add_argument(
         "--index", type=int, metavar="K", help="use only line K (0-based) of --scenarios"
     )
-    g.add_argument(
-        "--episodes", type=positive_int, default=1, help="episodes to render (default 1)"
-    )
+    g.add_argument("--episodes", type=count_int, default=1, help="episodes to render (default 1)")
     g.add_argument(
         "--only-outcome",
         choices=OUTCOMES,
@@ -110,7 +123,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--max-tries",
-        type=positive_int,
+        type=count_int,
         metavar="N",
         help="episodes to play at most while looking for --only-outcome (default 50 x --episodes)",
     )
@@ -176,8 +189,8 @@ def run(args: argparse.Namespace) -> int:
         raise RenderCommandError(
             f"--defender {args.defender}: no defender flies in {args.stage} (only the attacker)"
         )
-    if args.fps <= 0:
-        raise RenderCommandError(f"--fps {args.fps} must be > 0")
+    if not 0 < args.fps <= MAX_FPS:
+        raise RenderCommandError(f"--fps {args.fps} is not allowed: a number in (0, {MAX_FPS}]")
     kind, chased = parse_camera(args.camera)
     flying = stage_spec(args.stage).flying
     out = Path(args.out) if args.out else None
@@ -189,9 +202,14 @@ def run(args: argparse.Namespace) -> int:
         except ValueError as e:
             raise RenderCommandError(f"--out: {e}") from None
         check_out_file(out, "--out")
-    if args.still is not None:
-        check_out_file(args.still, "--still")
+    check_out_file(args.still, "--still", STILL_SUFFIXES)
+    check_distinct(
+        {"--out": out, "--still": args.still},
+        {"--scenarios": args.scenarios, "--config": args.config},
+    )
     config = _config(args)
+    max_tries = args.max_tries or (50 * args.episodes if args.only_outcome else args.episodes)
+    warn_slow_substeps(config, "render", max_tries * config.sim.max_steps, args.model)
     uavs = stage_spec(args.stage).flying_uavs(config.defender.count)
     if kind == "chase" and chased not in uavs:
         raise RenderCommandError(
@@ -210,7 +228,6 @@ def run(args: argparse.Namespace) -> int:
         config=config,
     )
     options = RenderOptions(antialias=args.antialias, rays=not args.no_rays)
-    max_tries = args.max_tries or (50 * args.episodes if args.only_outcome else args.episodes)
     many = args.episodes > 1
     writer = None
     if out is not None and not args.split:

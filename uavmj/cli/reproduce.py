@@ -19,9 +19,19 @@ import argparse
 import json
 from pathlib import Path
 
+from uavmj.agents.curriculum import curriculum_specs
+from uavmj.agents.presets import build_config
 from uavmj.cli.curriculum import curriculum_groups
-from uavmj.cli.errors import UsageError, add_quiet, check_out_dir, positive_int
-from uavmj.cli.train import report, seed_range
+from uavmj.cli.errors import (
+    UsageError,
+    add_quiet,
+    check_distinct,
+    check_out_dir,
+    count_int,
+    positive_int,
+    seed_int,
+)
+from uavmj.cli.train import check_resources, report, seed_range
 from uavmj.experiments.groups import GroupRunner
 from uavmj.experiments.reproduce import DEFAULT_SEEDS, reproduce
 from uavmj.experiments.ship import representative_seed, ship
@@ -45,7 +55,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--episodes",
-        type=positive_int,
+        type=count_int,
         default=10_000,
         help="Monte Carlo episodes per row and seed",
     )
@@ -71,7 +81,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--ship-seed",
-        type=int,
+        type=seed_int,
         default=None,
         help="the seed --ship copies (default: the median seed of stage-3 transfer)",
     )
@@ -95,9 +105,15 @@ def run(args: argparse.Namespace) -> int:
     check_out_dir(args.out, "--out")
     if not args.shipped:
         check_out_dir(args.runs, "--runs")
+        check_distinct({"--out": args.out}, {"--runs": args.runs})
     train_fn = None
     if train:
         seeds = args.seeds if args.seeds is not None else DEFAULT_SEEDS
+        config = build_config(args.preset, episodes=args.train_episodes)
+        specs = curriculum_specs(
+            Path(args.runs), config, seeds=tuple(seeds), finetune=args.finetune
+        )
+        check_resources(specs, Path(args.runs), "reproduce")
         train_fn = GroupRunner(args.runs, curriculum_groups(Path(args.runs), seeds, args.procs))
     result = reproduce(
         Path(args.out),

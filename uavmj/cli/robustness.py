@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from uavmj.cli.errors import UsageError, add_quiet, check_out_dir, positive_int
+from uavmj.cli.errors import UsageError, add_quiet, check_distinct, check_out_dir, count_int
 from uavmj.experiments.robustness import CONDITIONS, ROBUST_ROWS, robustness, sim_to_sim
 
 __all__ = ["add_arguments", "run"]
@@ -39,7 +39,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="with --dynamic-runs: write only the sim-to-sim table, not the robustness one",
     )
     p.add_argument("--out", type=Path, default=Path("results/robustness"))
-    p.add_argument("--episodes", type=positive_int, default=2000, help="episodes per cell, seed")
+    p.add_argument("--episodes", type=count_int, default=2000, help="episodes per cell, seed")
     p.add_argument(
         "--conditions",
         metavar="NAMES",
@@ -68,6 +68,7 @@ def _subset(flag: str, text: str, allowed) -> tuple[str, ...]:
 def run(args: argparse.Namespace) -> int:
     """Run ``uavmj robustness``; errors are reported by :func:`uavmj.cli.main`."""
     check_out_dir(args.out, "--out")
+    check_distinct({"--out": args.out}, {"--runs": args.runs, "--dynamic-runs": args.dynamic_runs})
     known = {c.name: c for c in CONDITIONS}
     conditions = CONDITIONS
     if args.conditions:

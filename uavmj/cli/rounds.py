@@ -15,7 +15,7 @@ import argparse
 from pathlib import Path
 
 from uavmj.agents.curriculum import MAX_ROUNDS
-from uavmj.cli.errors import add_quiet, check_out_dir, int_in_range, positive_int
+from uavmj.cli.errors import add_quiet, check_distinct, check_out_dir, count_int, int_in_range
 from uavmj.experiments.rounds import round_matrix
 
 __all__ = ["add_arguments", "run"]
@@ -37,13 +37,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="the rounds trained with --pool (round4_defender_pool...)",
     )
     p.add_argument("--out", type=Path, default=Path("results/rounds"))
-    p.add_argument("--episodes", type=positive_int, default=2000, help="episodes per cell, seed")
+    p.add_argument("--episodes", type=count_int, default=2000, help="episodes per cell, seed")
     add_quiet(p)
 
 
 def run(args: argparse.Namespace) -> int:
     """Run ``uavmj rounds``; errors are reported by :func:`uavmj.cli.main`."""
     check_out_dir(args.out, "--out")
+    check_distinct({"--out": args.out}, {"--runs": args.runs})
     round_matrix(
         args.out,
         runs=args.runs,

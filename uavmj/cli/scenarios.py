@@ -16,18 +16,33 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from uavmj.cli.errors import UsageError, add_quiet, check_out_file
+from uavmj.cli.errors import (
+    MAX_EPISODES,
+    SCENARIO_SUFFIXES,
+    UsageError,
+    add_quiet,
+    check_disk,
+    check_distinct,
+    check_out_file,
+    seed_int,
+)
 from uavmj.sim.atomic import atomic_write
 from uavmj.sim.config import load_config
 from uavmj.sim.scenarios import sample_scenario, validate_scenario
 
-__all__ = ["add_arguments", "run", "write_scenarios"]
+__all__ = ["add_arguments", "line_bytes", "run", "write_scenarios"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--n", type=int, required=True, metavar="N", help="number of layouts")
-    parser.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
-    parser.add_argument("--out", type=Path, required=True, metavar="FILE.jsonl", help="output")
+    parser.add_argument(
+        "--n", type=int, required=True, metavar="N", help="number of layouts, 1 to 2**32"
+    )
+    parser.add_argument(
+        "--seed", type=seed_int, default=0, help="sampling seed, in [0, 2**32) (default 0)"
+    )
+    parser.add_argument(
+        "--out", type=Path, required=True, metavar="FILE.jsonl", help="output (.jsonl, .ndjson)"
+    )
     parser.add_argument("--config", metavar="FILE.toml", help="TOML file of config sections")
     parser.add_argument(
         "--set",
@@ -56,11 +71,27 @@ def write_scenarios(config, n: int, seed: int, out: Path, progress: bool = True)
     return atomic_write(out, write)
 
 
+def line_bytes(config, seed: int, n: int = 32) -> float:
+    """Mean bytes of a line of a scenario file of ``config`` (``n`` layouts of ``seed`` sampled
+    and written as :func:`write_scenarios` writes them)."""
+    rng = np.random.default_rng(seed)
+    return float(
+        np.mean([len(json.dumps(sample_scenario(config, rng).to_dict())) + 1 for _ in range(n)])
+    )
+
+
 def run(args: argparse.Namespace) -> int:
-    if args.n < 1:
-        raise UsageError(f"--n = {args.n} must be at least 1")
-    check_out_file(args.out, "--out")
+    if not 1 <= args.n <= MAX_EPISODES:
+        raise UsageError(f"--n = {args.n} is not allowed: an integer in [1, 2**32]")
+    check_out_file(args.out, "--out", SCENARIO_SUFFIXES)
+    check_distinct({"--out": args.out}, {"--config": args.config})
     config = load_config(args.config, args.set)
+    per_line = line_bytes(config, args.seed, min(args.n, 32))
+    check_disk(
+        round(per_line * args.n),
+        args.out,
+        f"--n {args.n}: the layouts, {per_line:.0f} bytes a line (the first {min(args.n, 32)})",
+    )
     path = write_scenarios(config, args.n, args.seed, args.out, not args.no_progress)
     print(f"wrote {args.n} layouts to {path}")
     return 0

@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from uavmj.cli.errors import UsageError
+from uavmj.cli.errors import JSON_SUFFIXES, UsageError, check_out_file
 from uavmj.experiments.status import duration_text, folder_status, status_markdown
 from uavmj.sim.atomic import atomic_write_json
 
@@ -34,6 +34,7 @@ def run(args: argparse.Namespace) -> int:
     """Run ``uavmj status``; errors are reported by :func:`uavmj.cli.main`."""
     if not args.folder.is_dir():
         raise UsageError(f"folder: {args.folder} is not a folder")
+    check_out_file(args.json, "--json", JSON_SUFFIXES)
     summary = folder_status(args.folder)
     print(status_markdown(summary), end="")
     if args.seeds:

@@ -16,9 +16,11 @@ import argparse
 import sys
 from pathlib import Path
 
+from uavmj.agents.curriculum import curriculum_specs
 from uavmj.agents.presets import build_config
-from uavmj.cli.errors import check_out_dir, nonnegative_int, positive_int
-from uavmj.cli.train import add_config_arguments, seed_range
+from uavmj.cli.errors import MAX_EPISODES, check_out_dir, int_in_range, positive_int, seed_int
+from uavmj.cli.train import add_config_arguments, check_resources, seed_range
+from uavmj.experiments.distributed import check_address
 from uavmj.experiments.seeds import SweepError
 from uavmj.experiments.sweep import run_sweep
 from uavmj.experiments.sweep_plan import DEFAULT_EVAL_SEED, parse_runs
@@ -66,14 +68,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     e = parser.add_argument_group("evaluation of each run after training")
     e.add_argument(
         "--eval-episodes",
-        type=nonnegative_int,
+        type=int_in_range(0, MAX_EPISODES),
         default=0,
         metavar="N",
         help="Monte Carlo episodes per run into its eval.json (default 0: none)",
     )
     e.add_argument(
         "--eval-seed",
-        type=int,
+        type=seed_int,
         default=DEFAULT_EVAL_SEED,
         help=f"layout seed of every evaluation (default {DEFAULT_EVAL_SEED})",
     )
@@ -89,9 +91,12 @@ def run(args: argparse.Namespace) -> int:
     if args.no_ray and args.address:
         raise SweepError("--no-ray and --address exclude each other")
     check_out_dir(args.out, "--out")
+    check_address(args.address)
     config = build_config(
         args.preset, args.config, args.set, model=args.model, episodes=args.episodes
     )
+    specs = [s for s in curriculum_specs(args.out, config, seeds=tuple(seeds)) if s.name in runs]
+    check_resources(specs, args.out, "sweep", memory=not args.address)
     manifest = run_sweep(
         args.out,
         config,

@@ -19,7 +19,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from uavmj.cli.errors import UsageError, add_quiet, check_out_dir, positive_int
+from uavmj.cli.errors import (
+    UsageError,
+    add_quiet,
+    check_distinct,
+    check_out_dir,
+    count_int,
+    positive_int,
+)
 from uavmj.cli.train import seed_range
 from uavmj.experiments.groups import GroupRunner
 from uavmj.experiments.protocol import seed_dirs
@@ -55,7 +62,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="training episodes of every run (default: the curriculum's ddpg.episodes)",
     )
     p.add_argument(
-        "--eval-episodes", type=positive_int, default=2000, help="results layouts per cell, seed"
+        "--eval-episodes", type=count_int, default=2000, help="results layouts per cell, seed"
     )
     p.add_argument(
         "--set",
@@ -99,6 +106,7 @@ def run(args: argparse.Namespace) -> int:
     ]
     kinds = _list(args.kinds, "--kinds", KINDS_HELP)
     check_out_dir(args.out, "--out")
+    check_distinct({"--out": args.out}, {"--runs": args.runs})
     if not args.runs.is_dir():
         raise UsageError(f"--runs {args.runs}: no such folder (a uavmj curriculum --seeds run)")
     seeds = list(args.seeds) if args.seeds else sorted(seed_dirs(args.runs))

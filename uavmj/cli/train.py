@@ -33,13 +33,17 @@ from uavmj.agents.training import RunResult, RunSpec, train
 from uavmj.cli.errors import (
     UsageError,
     add_quiet,
+    check_disk,
+    check_memory,
     check_out_dir,
     exit_status,
     nonnegative_int,
     positive_int,
+    seed_int,
+    warn_slow_substeps,
 )
 from uavmj.experiments.groups import train_groups
-from uavmj.experiments.seeds import SweepError, parse_seeds, plan_groups
+from uavmj.experiments.seeds import MAX_SEEDS, SweepError, parse_seeds, plan_groups
 from uavmj.sim.config import Config
 from uavmj.tasks.stages import ALL_TASKS, STAGES
 
@@ -48,6 +52,7 @@ __all__ = [
     "add_common_arguments",
     "add_config_arguments",
     "check_policies",
+    "check_resources",
     "config_from_args",
     "run",
     "spec_from_args",
@@ -86,13 +91,16 @@ def add_common_arguments(parser: argparse.ArgumentParser, *, resume: bool = True
     add_config_arguments(parser)
     r = parser.add_argument_group("run")
     seeds = r.add_mutually_exclusive_group()
-    seeds.add_argument("--seed", type=nonnegative_int, default=0, help="run seed (default 0)")
+    seeds.add_argument(
+        "--seed", type=seed_int, default=0, help="run seed, in [0, 2**32) (default 0)"
+    )
     seeds.add_argument(
         "--seeds",
         type=seed_range,
         metavar="RANGE",
         help="train these seeds, e.g. 0-15, 0,3,5 or 0-3,8, each into OUT/seed_<k>/ "
-        "(curriculum: OUT/seed_<k>/<run>/), in --procs processes",
+        f"(curriculum: OUT/seed_<k>/<run>/), in --procs processes; at most {MAX_SEEDS} seeds, "
+        "each below 2**32",
     )
     r.add_argument(
         "--procs",
@@ -129,7 +137,9 @@ def add_common_arguments(parser: argparse.ArgumentParser, *, resume: bool = True
         metavar="N",
         help="episodes per evaluation (default 1000; curriculum fine-tuning runs: 2000)",
     )
-    e.add_argument("--eval-seed", type=int, help="layout seed of the evaluations (default 1e6)")
+    e.add_argument(
+        "--eval-seed", type=seed_int, help="layout seed of the evaluations (default 1e6)"
+    )
 
 
 def eval_options(args: argparse.Namespace) -> dict:
@@ -283,6 +293,35 @@ def check_policies(spec: RunSpec) -> None:
             )
 
 
+def check_resources(specs: list[RunSpec], out: Path, command: str, *, memory: bool = True) -> None:
+    """Before any run of ``specs`` starts (they train one after another, all into ``out``):
+    refuse them if the largest one's replay buffers (:meth:`RunSpec.replay_bytes`) do not fit
+    this machine's memory, or the checkpoints, which hold them, its disk (every run keeps its
+    own, and an atomic replace needs a second copy of the largest; checkpoints already in
+    ``out`` count as written); warn of an absurdly slow substep (one line, the run goes on).
+    ``memory=False``: the runs train elsewhere (a Ray cluster), only the disk is checked."""
+    sizes = [s.replay_bytes() for s in specs]
+    big = max(sizes)
+    spec = specs[sizes.index(big)]
+    k, hp = len(spec.seed_list()), spec.config.ddpg
+    if memory:
+        check_memory(
+            big,
+            f"{k} replay buffer{'s' * (k > 1)} of ddpg.buffer_size = {hp.buffer_size} "
+            f"transitions ({spec.stage}, {spec.algo}; {big // (k * hp.buffer_size)} bytes a "
+            "transition)",
+        )
+    root = Path(out)
+    have = sum(p.stat().st_size for p in root.rglob("checkpoint.pt")) if root.is_dir() else 0
+    check_disk(
+        max(0, sum(sizes) + big - have),
+        root,
+        f"the checkpoints of {len(specs)} run{'s' * (len(specs) > 1)} (each holds its replay)",
+    )
+    steps = sum(s.config.ddpg.episodes * s.config.sim.max_steps * len(s.seed_list()) for s in specs)
+    warn_slow_substeps(spec.config, command, steps)
+
+
 def report(result: RunResult) -> str:
     """One line summarising a run."""
     if result.session_episodes == 0:
@@ -316,6 +355,7 @@ def run(args: argparse.Namespace) -> int:
     spec = spec_from_args(args)
     groups = seed_groups_of(args, [Path(args.out) / "checkpoint.pt"])
     check_policies(spec)
+    check_resources([spec], args.out, "train")
     result = train(spec) if args.seeds is None else train_groups(spec, groups)
     print(report(result))
     return 0

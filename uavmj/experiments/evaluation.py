@@ -37,6 +37,10 @@ from uavmj.tasks.task import learner_actions
 
 Policy = Callable[[np.ndarray], np.ndarray]
 
+#: bytes an evaluation keeps per episode until it ends (its layout, outcome and length):
+#: tracemalloc measured 750 for the paper's 9 obstacles (1,000 and 3,000 stage-1 episodes)
+EPISODE_BYTES = 750
+
 
 def episode_scenarios(
     config: Config, seed: int, start: int, count: int, scenarios: list[Scenario] | None = None
