@@ -70,6 +70,7 @@ def files(tmp_path_factory) -> Path:
     (d / "broken.toml").write_text("[lidar\nn_rays = 9\n")
     (d / "plain.txt").write_text("a file, not a folder\n")
     (d / "adir").mkdir()
+    (d / "outloop").symlink_to("outloop")  # a symlink loop
     return d
 
 
@@ -182,7 +183,62 @@ ROWS: list[tuple[str, int, tuple[str, ...]]] = [
     ("rounds --runs {d} --rounds 1", 2, ("--rounds", "[2, 12]")),
     ("curriculum --out {d}/c --pool", 2, ("--pool", "--rounds 4")),
     ("team --runs {d} --counts 0,1", 2, ("--counts",)),
-]
+    # ---- arguments checked before work (issue 29 class 6)
+    # output suffixes and outputs naming the same path as another option
+    ("crossplay --attackers heuristic --defenders heuristic --png {d}/m.jpg", 2,
+     ("--png", "m.jpg", ".png, .pdf or .svg", "'.jpg'")),
+    ("crossplay --attackers heuristic --defenders heuristic --json {d}/m.txt", 2,
+     ("--json", "must end in .json")),
+    ("crossplay --attackers heuristic --defenders heuristic --md {d}/m.json", 2,
+     ("--md", "must end in .md")),
+    ("crossplay --attackers heuristic --defenders heuristic --json {d}/x.json --scenarios "
+     "{d}/x.json", 2, ("--json and --scenarios both name", "x.json")),
+    ("eval --scenarios {d}/s.json --json {d}/s.json", 2, ("--json and --scenarios both name",)),
+    ("eval --json {d}/broken.json --config {d}/broken.json", 2, ("--json and --config",)),
+    ("render --quiet --still {d}/frame.gif", 2, ("--still", ".png, .jpg or .jpeg")),
+    ("render --quiet --out {d}/c.gif --still {d}/c.png --config {d}/c.png", 2,
+     ("--still and --config both name",)),
+    ("plot outcomes {d}/plain.txt --out {d}/o.jpg", 2, ("--out", "o.jpg", ".png")),
+    ("plot outcomes {d}/r.png --out {d}/r.png", 2, ("--out and results 1 both name",)),
+    ("scenarios --n 3 --out {d}/s.txt", 2, ("--out", ".jsonl or .ndjson")),
+    ("status {d} --json {d}/status.md", 2, ("--json", "must end in .json")),
+    ("reproduce --no-train --runs {d}/same --out {d}/same", 2, ("--out and --runs both name",)),
+    ("team --runs {d} --out {d}", 2, ("--out and --runs both name",)),
+    ("rounds --runs {d} --rounds 2 --out {d}", 2, ("--out and --runs",)),
+    # seeds: non-negative and below 2**32 on every command
+    ("eval --seed -1", 2, ("--seed", "-1 must be at least 0", "[0, 2**32)")),
+    ("eval --seed 4294967296", 2, ("--seed", "at most 4294967295")),
+    ("scenarios --n 2 --seed -1 --out {d}/s.jsonl", 2, ("--seed", "at least 0")),
+    ("crossplay --attackers heuristic --defenders heuristic --seed -5", 2, ("--seed",)),
+    ("render --quiet --seed -1", 2, ("--seed", "[0, 2**32)")),
+    ("train --seed -1 --out {d}/t", 2, ("--seed",)),
+    ("train --eval-seed -1 --out {d}/t", 2, ("--eval-seed",)),
+    ("sweep --eval-seed 4294967296 --out {d}/sw", 2, ("--eval-seed", "at most")),
+    ("reproduce --ship-seed -1", 2, ("--ship-seed",)),
+    ("bench --seed -1", 2, ("--seed", "[0, 2**32)")),
+    ("train --seeds 0,4294967296 --out {d}/t", 2, ("--seeds", "below 2**32")),
+    ("curriculum --seeds 0-99999999 --out {d}/cu", 2, ("--seeds", "more than 1000")),
+    # counts: episodes are 32-bit indices; memory and disk of this machine
+    ("eval --episodes 4294967297", 2, ("--episodes", "at most 4294967296")),
+    ("scenarios --n 4294967297 --out {d}/s.jsonl", 2, ("--n", "[1, 2**32]")),
+    ("robustness --shipped --episodes 4294967297 --out {d}/rb", 2, ("--episodes",)),
+    ("eval --episodes 4294967296", 2, ("--episodes 4294967296", "of memory", "available")),
+    ("crossplay --attackers heuristic --defenders heuristic --episodes 4294967296", 2,
+     ("--episodes", "of memory")),
+    ("scenarios --n 4294967296 --out {d}/big.jsonl", 2, ("--n 4294967296", "of disk", "free")),
+    ("train --seeds 0-999 --set ddpg.buffer_size=100000000 --out {d}/big", 2,
+     ("1000 replay buffers", "ddpg.buffer_size = 100000000", "104 bytes", "of memory")),
+    ("curriculum --seeds 0-999 --set ddpg.buffer_size=100000000 --out {d}/bigc", 2,
+     ("maddpg", "of memory")),
+    # path errors of every kind name their option
+    ("eval --json {d}/outloop", 2, ("--json", "outloop", "symlink loop")),
+    ("train --out {d}/outloop/run", 2, ("--out", "symlink loop")),
+    ("crossplay --attackers heuristic --defenders heuristic --md {d}/" + "m" * 300 + ".md", 2,
+     ("--md", "File name too long", "longest name has 303 bytes")),
+    ("eval --address localhost:port", 2, ("--address", "is not an address")),
+    ("render --quiet --fps nan", 2, ("--fps",)),
+    ("curriculum --algo td3 --finetune --out {d}/cu", 2, ("--algo td3", "drop --finetune")),
+]  # fmt: skip
 
 
 def _error_lines(err: str) -> list[str]:

@@ -27,7 +27,7 @@ from uavmj.cli.errors import (
 )
 from uavmj.experiments.crossplay import crossplay, markdown_table
 from uavmj.experiments.distributed import check_address
-from uavmj.experiments.evaluation import EPISODE_BYTES
+from uavmj.experiments.evaluation import BATCH_SIZE, EPISODE_BYTES
 from uavmj.experiments.plots import plot_crossplay
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 from uavmj.sim.config import load_config
@@ -104,8 +104,9 @@ def run(args: argparse.Namespace) -> int:
         )
     config = load_config(args.config, args.set)
     steps = len(attackers) * len(defenders) * args.episodes * config.sim.max_steps
+    worlds = min(args.episodes, BATCH_SIZE) if args.backend == "batch" else 1
     for model in dict.fromkeys(models):
-        warn_slow_substeps(config, "crossplay", steps, model)
+        warn_slow_substeps(config, "crossplay", steps, model, worlds)
     tables = {}
     for model in models:
         t = crossplay(

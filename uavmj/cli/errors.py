@@ -40,6 +40,7 @@ __all__ = [
     "SLOW_SUBSTEPS",
     "STILL_SUFFIXES",
     "SUBSTEP_COST_S",
+    "SUBSTEP_WORLD_COST_S",
     "UsageError",
     "add_quiet",
     "available_disk",
@@ -340,7 +341,11 @@ def check_distinct(
 
 # ----------------------------------------------------------------------------- machine limits
 def _gib(n: float) -> str:
-    return f"{n / 1024**3:.1f} GiB" if n >= 1024**3 / 10 else f"{n / 1024**2:.0f} MiB"
+    """``n`` bytes in GiB, MiB (from a tenth of one) or bytes."""
+    for unit, size in (("GiB", 1024**3), ("MiB", 1024**2)):
+        if n >= size / 10:
+            return f"{n / size:.1f} {unit}"
+    return f"{n:.0f} bytes"
 
 
 def _meminfo(key: str) -> int | None:
@@ -434,9 +439,13 @@ def check_disk(need: int, path: str | Path, what: str) -> None:
 #: finest step of the convergence study (80), which already agrees with finer ones to 0.03% of
 #: the path (results/substeps.md), so more substeps buy no accuracy
 SLOW_SUBSTEPS = 1000
-#: seconds of one physics substep of one world: the dynamic rows of results/substeps.md (9,576
-#: control steps/s at 80 substeps, 121,283 at 5: (1/9576 - 1/121283) / 75 = 1.3e-6 s)
+#: seconds of one physics substep of one world, in a batch of ``worlds`` worlds:
+#: ``SUBSTEP_COST_S + SUBSTEP_WORLD_COST_S / worlds``. The first is the full batch's, from the
+#: dynamic rows of results/substeps.md (9,576 control steps/s at 80 substeps, 121,283 at 5:
+#: (1/9576 - 1/121283) / 75 = 1.3e-6 s); the second what a small batch adds, measured here at
+#: 1 and 64 worlds (30 and 2.9 us a world-substep)
 SUBSTEP_COST_S = 1.3e-6
+SUBSTEP_WORLD_COST_S = 28e-6
 
 
 def _duration(seconds: float) -> str:
@@ -446,15 +455,17 @@ def _duration(seconds: float) -> str:
     return f"{seconds:.1f} s"
 
 
-def warn_slow_substeps(config, command: str, control_steps: int, model: str | None = None) -> bool:
+def warn_slow_substeps(
+    config, command: str, control_steps: int, model: str | None = None, worlds: int = 1
+) -> bool:
     """Print one warning line on stderr, with the estimated cost, if the dynamic model (``model``
     or ``config.sim.model``) steps more than :data:`SLOW_SUBSTEPS` physics substeps per control
-    step; ``control_steps``: the control steps the request flies at most (world-steps). The run
-    goes on; returns whether it warned."""
+    step; ``control_steps``: the world-steps the request flies at most, ``worlds`` at a time.
+    The run goes on; returns whether it warned."""
     sim = config.sim
     if (model or sim.model) != "dynamic" or sim.n_substeps <= SLOW_SUBSTEPS:
         return False
-    per_step = sim.n_substeps * SUBSTEP_COST_S
+    per_step = sim.n_substeps * (SUBSTEP_COST_S + SUBSTEP_WORLD_COST_S / max(1, worlds))
     print(
         f"uavmj {command}: warning: sim.sim_dt_s = {sim.sim_dt_s:g} s makes "
         f"{sim.n_substeps} physics substeps per {sim.ctrl_dt_s:g}-s control step (more than "

@@ -22,7 +22,7 @@ from uavmj.cli.errors import (
     warn_slow_substeps,
 )
 from uavmj.experiments.distributed import check_address
-from uavmj.experiments.evaluation import EPISODE_BYTES, evaluate
+from uavmj.experiments.evaluation import BATCH_SIZE, EPISODE_BYTES, evaluate
 from uavmj.sim.atomic import atomic_write_json
 from uavmj.sim.config import load_config
 from uavmj.sim.stats import format_summary
@@ -65,7 +65,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--batch-size",
         type=positive_int,
-        default=10_000,
+        default=BATCH_SIZE,
         help="worlds stepped together (memory grows with it)",
     )
     p.add_argument(
@@ -96,7 +96,9 @@ def run(args: argparse.Namespace) -> int:
             f"--episodes {args.episodes}: their layouts and outcomes ({EPISODE_BYTES} B each)",
         )
     config = load_config(args.config, args.set)
-    warn_slow_substeps(config, "eval", args.episodes * config.sim.max_steps, args.model)
+    steps = args.episodes * config.sim.max_steps
+    worlds = min(args.episodes, args.batch_size) if args.backend == "batch" else 1
+    warn_slow_substeps(config, "eval", steps, args.model, worlds)
     result = evaluate(
         args.stage,
         attacker=args.attacker,

@@ -319,7 +319,7 @@ def check_resources(specs: list[RunSpec], out: Path, command: str, *, memory: bo
         f"the checkpoints of {len(specs)} run{'s' * (len(specs) > 1)} (each holds its replay)",
     )
     steps = sum(s.config.ddpg.episodes * s.config.sim.max_steps * len(s.seed_list()) for s in specs)
-    warn_slow_substeps(spec.config, command, steps)
+    warn_slow_substeps(spec.config, command, steps, worlds=k)
 
 
 def report(result: RunResult) -> str:
@@ -354,8 +354,8 @@ def run(args: argparse.Namespace) -> int:
     check_out_dir(args.out, "--out")
     spec = spec_from_args(args)
     groups = seed_groups_of(args, [Path(args.out) / "checkpoint.pt"])
-    check_policies(spec)
     check_resources([spec], args.out, "train")
+    check_policies(spec)
     result = train(spec) if args.seeds is None else train_groups(spec, groups)
     print(report(result))
     return 0

@@ -37,6 +37,8 @@ from uavmj.tasks.task import learner_actions
 
 Policy = Callable[[np.ndarray], np.ndarray]
 
+#: worlds the batch backend steps together by default (``uavmj eval --batch-size``)
+BATCH_SIZE = 10_000
 #: bytes an evaluation keeps per episode until it ends (its layout, outcome and length):
 #: tracemalloc measured 750 for the paper's 9 obstacles (1,000 and 3,000 stage-1 episodes)
 EPISODE_BYTES = 750
@@ -118,7 +120,7 @@ def run_episodes(
     seed: int = 0,
     scenarios: list[Scenario] | None = None,
     backend: str = "batch",
-    batch_size: int = 10_000,
+    batch_size: int = BATCH_SIZE,
     progress: bool = False,
 ) -> dict:
     """Raw results of episodes ``start .. start + count - 1``: the unit of work of a chunk.
@@ -161,7 +163,7 @@ def evaluate(
     scenarios: str | Path | list[Scenario] | None = None,
     config: Config | None = None,
     backend: str = "batch",
-    batch_size: int = 10_000,
+    batch_size: int = BATCH_SIZE,
     progress: bool = False,
     address: str | None = None,
     chunks: int | None = None,
