@@ -18,6 +18,7 @@ from uavmj.cli.errors import (
     UsageError,
     add_quiet,
     check_distinct,
+    check_in_paths,
     check_memory,
     check_out_file,
     count_int,
@@ -92,6 +93,9 @@ def run(args: argparse.Namespace) -> int:
     check_distinct(outputs, {"--scenarios": args.scenarios, "--config": args.config})
     attackers = parse_entries(args.attackers, "--attackers")
     defenders = parse_entries(args.defenders, "--defenders")
+    check_in_paths({"--scenarios": args.scenarios, "--config": args.config,
+                    **{f"--attackers {label}": spec for label, spec in attackers},
+                    **{f"--defenders {label}": spec for label, spec in defenders}})  # fmt: skip
     models = [m.strip() for m in args.models.split(",") if m.strip()] if args.models else [None]
     bad = [m for m in models if m not in (None, "kinematic", "dynamic")]
     if bad or not models:

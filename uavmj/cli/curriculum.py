@@ -27,7 +27,7 @@ from uavmj.agents.curriculum import (
     run_curriculum,
     run_names,
 )
-from uavmj.cli.errors import UsageError, check_out_dir, exit_status, int_in_range
+from uavmj.cli.errors import UsageError, check_in_paths, check_out_dir, exit_status, int_in_range
 from uavmj.cli.train import (
     add_common_arguments,
     check_resources,
@@ -128,6 +128,7 @@ def run(args: argparse.Namespace) -> int:
                 + ("" if args.finetune else " (the *_finetune runs need --finetune)")
             )
     check_out_dir(args.out, "--out")
+    check_in_paths({"--config": args.config})
     config = config_from_args(args)
     groups = seed_groups_of(args, one_process_files(args.out, args.rounds))
     try:

@@ -47,6 +47,7 @@ __all__ = [
     "available_memory",
     "check_disk",
     "check_distinct",
+    "check_in_paths",
     "check_memory",
     "check_out_dir",
     "check_out_file",
@@ -314,6 +315,22 @@ def check_out_file(
         return
     if _writable_ancestor(p, flag) is None:
         raise UsageError(f"{flag} {_show(p)}: the file cannot be written (no writable folder)")
+
+
+def check_in_paths(paths: Mapping[str, str | Path | None]) -> None:
+    """A :class:`UsageError` naming the option if one of the ``{flag: path}`` inputs (None: not
+    given) cannot name a file at all: a symlink loop, a name or path too long, a NUL byte. A
+    missing or unreadable file is left to its reader, which says what it expected."""
+    for flag, path in paths.items():
+        if path is None:
+            continue
+        try:
+            os.stat(path)
+        except ValueError:  # an embedded NUL byte
+            raise UsageError(f"{flag} {_show(path)!r}: a path holds no NUL byte") from None
+        except OSError as e:
+            if e.errno in _BAD_PATH_ERRNOS:
+                raise _unusable(Path(path), flag, e) from None
 
 
 def check_distinct(

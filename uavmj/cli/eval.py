@@ -14,6 +14,7 @@ from uavmj.cli.errors import (
     UsageError,
     add_quiet,
     check_distinct,
+    check_in_paths,
     check_memory,
     check_out_file,
     count_int,
@@ -86,6 +87,8 @@ def check_defender(stage: str, defender, flag: str = "--defender") -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``uavmj eval``; errors are reported by :func:`uavmj.cli.main`."""
+    check_in_paths({"--scenarios": args.scenarios, "--config": args.config,
+                    "--attacker": args.attacker, "--defender": args.defender})  # fmt: skip
     check_defender(args.stage, args.defender)
     check_out_file(args.json, "--json", JSON_SUFFIXES)
     check_distinct({"--json": args.json}, {"--scenarios": args.scenarios, "--config": args.config})

@@ -11,7 +11,13 @@ import json
 from collections.abc import Sequence
 from pathlib import Path
 
-from uavmj.cli.errors import FIGURE_SUFFIXES, UsageError, check_distinct, check_out_file
+from uavmj.cli.errors import (
+    FIGURE_SUFFIXES,
+    UsageError,
+    check_distinct,
+    check_in_paths,
+    check_out_file,
+)
 from uavmj.experiments.plots import plot_crossplay, plot_curves, plot_outcomes
 
 __all__ = ["add_arguments", "run"]
@@ -56,6 +62,7 @@ def run(args: argparse.Namespace) -> int:
     inputs = {"curves": "runs", "outcomes": "results", "crossplay": "table"}[args.kind]
     given = getattr(args, inputs)
     given = [path for _, path in _labelled(given)] if isinstance(given, list) else [given]
+    check_in_paths({f"{inputs} {i + 1}": p for i, p in enumerate(given)})
     check_distinct({"--out": args.out}, {f"{inputs} {i + 1}": p for i, p in enumerate(given)})
     if args.kind == "curves":
         path = plot_curves(_labelled(args.runs), args.out, column=args.column, title=args.title)

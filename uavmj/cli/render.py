@@ -30,6 +30,7 @@ from uavmj.cli.errors import (
     UsageError,
     add_quiet,
     check_distinct,
+    check_in_paths,
     check_out_file,
     count_int,
     seed_int,
@@ -182,6 +183,8 @@ def run(args: argparse.Namespace) -> int:
     Bad values raise (:class:`RenderCommandError` and the project's errors), reported by
     :func:`uavmj.cli.main` as one line and exit status 2.
     """
+    check_in_paths({"--scenarios": args.scenarios, "--config": args.config,
+                    "--attacker": args.attacker, "--defender": args.defender})  # fmt: skip
     width, height = parse_size(args.size)
     if args.episodes < 1:
         raise RenderCommandError(f"--episodes {args.episodes} must be >= 1")

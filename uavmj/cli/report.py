@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from uavmj.cli.errors import check_out_dir
+from uavmj.cli.errors import check_in_paths, check_out_dir
 from uavmj.experiments.report import write_report
 
 __all__ = ["add_arguments", "run"]
@@ -34,6 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``uavmj report``; errors are reported by :func:`uavmj.cli.main` (one line, exit 2)."""
+    check_in_paths({"sweep": args.sweep})
     check_out_dir(args.out, "--out")
     rep = write_report(
         args.sweep,

@@ -26,6 +26,7 @@ from uavmj.cli.errors import (
     UsageError,
     add_quiet,
     check_distinct,
+    check_in_paths,
     check_out_dir,
     count_int,
     positive_int,
@@ -103,6 +104,7 @@ def run(args: argparse.Namespace) -> int:
         flag = "--shipped" if args.shipped else "--no-train"
         raise UsageError(f"--procs {args.procs} trains: it does not go with {flag}")
     check_out_dir(args.out, "--out")
+    check_in_paths({"--runs": args.runs})
     if not args.shipped:
         check_out_dir(args.runs, "--runs")
         check_distinct({"--out": args.out}, {"--runs": args.runs})

@@ -16,7 +16,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from uavmj.cli.errors import UsageError, add_quiet, check_distinct, check_out_dir, count_int
+from uavmj.cli.errors import (
+    UsageError,
+    add_quiet,
+    check_distinct,
+    check_in_paths,
+    check_out_dir,
+    count_int,
+)
 from uavmj.experiments.robustness import CONDITIONS, ROBUST_ROWS, robustness, sim_to_sim
 
 __all__ = ["add_arguments", "run"]
@@ -67,6 +74,7 @@ def _subset(flag: str, text: str, allowed) -> tuple[str, ...]:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``uavmj robustness``; errors are reported by :func:`uavmj.cli.main`."""
+    check_in_paths({"--runs": args.runs, "--dynamic-runs": args.dynamic_runs})
     check_out_dir(args.out, "--out")
     check_distinct({"--out": args.out}, {"--runs": args.runs, "--dynamic-runs": args.dynamic_runs})
     known = {c.name: c for c in CONDITIONS}

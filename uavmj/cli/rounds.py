@@ -15,7 +15,14 @@ import argparse
 from pathlib import Path
 
 from uavmj.agents.curriculum import MAX_ROUNDS
-from uavmj.cli.errors import add_quiet, check_distinct, check_out_dir, count_int, int_in_range
+from uavmj.cli.errors import (
+    add_quiet,
+    check_distinct,
+    check_in_paths,
+    check_out_dir,
+    count_int,
+    int_in_range,
+)
 from uavmj.experiments.rounds import round_matrix
 
 __all__ = ["add_arguments", "run"]
@@ -43,6 +50,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``uavmj rounds``; errors are reported by :func:`uavmj.cli.main`."""
+    check_in_paths({"--runs": args.runs})
     check_out_dir(args.out, "--out")
     check_distinct({"--out": args.out}, {"--runs": args.runs})
     round_matrix(

@@ -23,6 +23,7 @@ from uavmj.cli.errors import (
     add_quiet,
     check_disk,
     check_distinct,
+    check_in_paths,
     check_out_file,
     seed_int,
 )
@@ -84,6 +85,7 @@ def run(args: argparse.Namespace) -> int:
     if not 1 <= args.n <= MAX_EPISODES:
         raise UsageError(f"--n = {args.n} is not allowed: an integer in [1, 2**32]")
     check_out_file(args.out, "--out", SCENARIO_SUFFIXES)
+    check_in_paths({"--config": args.config})
     check_distinct({"--out": args.out}, {"--config": args.config})
     config = load_config(args.config, args.set)
     per_line = line_bytes(config, args.seed, min(args.n, 32))

@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from uavmj.cli.errors import JSON_SUFFIXES, UsageError, check_out_file
+from uavmj.cli.errors import JSON_SUFFIXES, UsageError, check_in_paths, check_out_file
 from uavmj.experiments.status import duration_text, folder_status, status_markdown
 from uavmj.sim.atomic import atomic_write_json
 
@@ -32,6 +32,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``uavmj status``; errors are reported by :func:`uavmj.cli.main`."""
+    check_in_paths({"folder": args.folder})
     if not args.folder.is_dir():
         raise UsageError(f"folder: {args.folder} is not a folder")
     check_out_file(args.json, "--json", JSON_SUFFIXES)

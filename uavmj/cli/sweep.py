@@ -18,7 +18,14 @@ from pathlib import Path
 
 from uavmj.agents.curriculum import curriculum_specs
 from uavmj.agents.presets import build_config
-from uavmj.cli.errors import MAX_EPISODES, check_out_dir, int_in_range, positive_int, seed_int
+from uavmj.cli.errors import (
+    MAX_EPISODES,
+    check_in_paths,
+    check_out_dir,
+    int_in_range,
+    positive_int,
+    seed_int,
+)
 from uavmj.cli.train import add_config_arguments, check_resources, seed_range
 from uavmj.experiments.distributed import check_address
 from uavmj.experiments.seeds import SweepError
@@ -91,6 +98,7 @@ def run(args: argparse.Namespace) -> int:
     if args.no_ray and args.address:
         raise SweepError("--no-ray and --address exclude each other")
     check_out_dir(args.out, "--out")
+    check_in_paths({"--config": args.config})
     check_address(args.address)
     config = build_config(
         args.preset, args.config, args.set, model=args.model, episodes=args.episodes

@@ -23,6 +23,7 @@ from uavmj.cli.errors import (
     UsageError,
     add_quiet,
     check_distinct,
+    check_in_paths,
     check_out_dir,
     count_int,
     positive_int,
@@ -105,6 +106,7 @@ def run(args: argparse.Namespace) -> int:
         for x in _list(args.counts, "--counts", [str(n) for n in range(1, MAX_DEFENDERS + 1)])
     ]
     kinds = _list(args.kinds, "--kinds", KINDS_HELP)
+    check_in_paths({"--runs": args.runs})
     check_out_dir(args.out, "--out")
     check_distinct({"--out": args.out}, {"--runs": args.runs})
     if not args.runs.is_dir():

@@ -34,6 +34,7 @@ from uavmj.cli.errors import (
     UsageError,
     add_quiet,
     check_disk,
+    check_in_paths,
     check_memory,
     check_out_dir,
     exit_status,
@@ -57,6 +58,10 @@ __all__ = [
     "run",
     "spec_from_args",
 ]
+
+
+#: the options of ``uavmj train`` that name files to read (checked by ``check_in_paths``)
+INPUT_OPTIONS = ("config", "attacker", "defender", "init_actor", "init_agent")
 
 
 def add_config_arguments(parser: argparse.ArgumentParser) -> None:
@@ -352,6 +357,7 @@ def seed_groups_of(args: argparse.Namespace, one_process: list[Path]) -> list[tu
 def run(args: argparse.Namespace) -> int:
     """Train one run; errors are reported by :func:`uavmj.cli.main` (one line, exit 2 / 1)."""
     check_out_dir(args.out, "--out")
+    check_in_paths({f"--{k.replace('_', '-')}": getattr(args, k) for k in INPUT_OPTIONS})
     spec = spec_from_args(args)
     groups = seed_groups_of(args, [Path(args.out) / "checkpoint.pt"])
     check_resources([spec], args.out, "train")
