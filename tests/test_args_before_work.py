@@ -62,10 +62,12 @@ def test_eval_and_scenarios_refuse_before_running(tmp_path, monkeypatch, capsys)
     monkeypatch.setattr(cli_eval, "evaluate", _fail)
     monkeypatch.setattr(cli_scenarios, "write_scenarios", _fail)
     monkeypatch.setattr(errors, "available_memory", lambda: (10**6, "a test's budget"))
-    # 10**6 bytes / 750 bytes an episode: 1333 episodes fit, 1334 do not
+    # 10**6 bytes / (750 bytes an episode + 5500 a world, all in one batch): 160 episodes fit
+    with pytest.raises(AssertionError, match="the work started"):
+        main(["eval", "--episodes", "160", "--quiet"])
     for argv in (
         ["eval", "--json", str(tmp_path / "r.txt")],
-        ["eval", "--episodes", "1334"],
+        ["eval", "--episodes", "161"],
         ["eval", "--seed", "-1"],
         ["scenarios", "--n", "3", "--out", str(tmp_path / "s.json")],
     ):

@@ -28,7 +28,7 @@ from uavmj.cli.errors import (
 )
 from uavmj.experiments.crossplay import crossplay, markdown_table
 from uavmj.experiments.distributed import check_address
-from uavmj.experiments.evaluation import BATCH_SIZE, EPISODE_BYTES
+from uavmj.experiments.evaluation import BATCH_SIZE, EPISODE_BYTES, WORLD_BYTES, memory_bytes
 from uavmj.experiments.plots import plot_crossplay
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 from uavmj.sim.config import load_config
@@ -101,14 +101,15 @@ def run(args: argparse.Namespace) -> int:
     if bad or not models:
         raise UsageError(f"--models {args.models}: each one of kinematic, dynamic")
     check_address(args.address)
+    worlds = min(args.episodes, BATCH_SIZE) if args.backend == "batch" else 1
     if not args.address:  # a cluster's memory is not this machine's; the cells run in turn
         check_memory(
-            EPISODE_BYTES * args.episodes,
-            f"--episodes {args.episodes}: a cell's layouts and outcomes ({EPISODE_BYTES} B each)",
+            memory_bytes(args.episodes, worlds),
+            f"--episodes {args.episodes} a cell ({EPISODE_BYTES} B each kept) in batches of "
+            f"{worlds} worlds ({WORLD_BYTES} B each)",
         )
     config = load_config(args.config, args.set)
     steps = len(attackers) * len(defenders) * args.episodes * config.sim.max_steps
-    worlds = min(args.episodes, BATCH_SIZE) if args.backend == "batch" else 1
     for model in dict.fromkeys(models):
         warn_slow_substeps(config, "crossplay", steps, model, worlds)
     tables = {}

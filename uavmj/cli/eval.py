@@ -23,7 +23,13 @@ from uavmj.cli.errors import (
     warn_slow_substeps,
 )
 from uavmj.experiments.distributed import check_address
-from uavmj.experiments.evaluation import BATCH_SIZE, EPISODE_BYTES, evaluate
+from uavmj.experiments.evaluation import (
+    BATCH_SIZE,
+    EPISODE_BYTES,
+    WORLD_BYTES,
+    evaluate,
+    memory_bytes,
+)
 from uavmj.sim.atomic import atomic_write_json
 from uavmj.sim.config import load_config
 from uavmj.sim.stats import format_summary
@@ -93,14 +99,15 @@ def run(args: argparse.Namespace) -> int:
     check_out_file(args.json, "--json", JSON_SUFFIXES)
     check_distinct({"--json": args.json}, {"--scenarios": args.scenarios, "--config": args.config})
     check_address(args.address)
+    worlds = min(args.episodes, args.batch_size) if args.backend == "batch" else 1
     if not args.address:  # a cluster's memory is not this machine's
         check_memory(
-            EPISODE_BYTES * args.episodes,
-            f"--episodes {args.episodes}: their layouts and outcomes ({EPISODE_BYTES} B each)",
+            memory_bytes(args.episodes, worlds),
+            f"--episodes {args.episodes} ({EPISODE_BYTES} B each kept) in batches of {worlds} "
+            f"worlds ({WORLD_BYTES} B each)",
         )
     config = load_config(args.config, args.set)
     steps = args.episodes * config.sim.max_steps
-    worlds = min(args.episodes, args.batch_size) if args.backend == "batch" else 1
     warn_slow_substeps(config, "eval", steps, args.model, worlds)
     result = evaluate(
         args.stage,

@@ -42,6 +42,15 @@ BATCH_SIZE = 10_000
 #: bytes an evaluation keeps per episode until it ends (its layout, outcome and length):
 #: tracemalloc measured 750 for the paper's 9 obstacles (1,000 and 3,000 stage-1 episodes)
 EPISODE_BYTES = 750
+#: bytes of one world of the batch backend while it flies: the peak RSS of 4,000 episodes in
+#: batches of 4,000 less that in batches of 100, over 3,900 worlds (5.0 kB kinematic, 5.3 kB
+#: dynamic)
+WORLD_BYTES = 5500
+
+
+def memory_bytes(episodes: int, worlds: int) -> int:
+    """About the memory of an evaluation of ``episodes`` episodes, ``worlds`` flown at once."""
+    return EPISODE_BYTES * episodes + WORLD_BYTES * worlds
 
 
 def episode_scenarios(
