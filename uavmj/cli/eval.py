@@ -9,8 +9,27 @@ from __future__ import annotations
 
 import argparse
 
-from uavmj.cli.errors import UsageError, add_quiet, check_out_file, positive_int
-from uavmj.experiments.evaluation import evaluate
+from uavmj.cli.errors import (
+    JSON_SUFFIXES,
+    UsageError,
+    add_quiet,
+    check_distinct,
+    check_in_paths,
+    check_memory,
+    check_out_file,
+    count_int,
+    positive_int,
+    seed_int,
+    warn_slow_substeps,
+)
+from uavmj.experiments.distributed import check_address
+from uavmj.experiments.evaluation import (
+    BATCH_SIZE,
+    EPISODE_BYTES,
+    WORLD_BYTES,
+    evaluate,
+    memory_bytes,
+)
 from uavmj.sim.atomic import atomic_write_json
 from uavmj.sim.config import load_config
 from uavmj.sim.stats import format_summary
@@ -32,14 +51,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="as --attacker (default heuristic); not for stage1, where no defender flies",
     )
-    p.add_argument("--episodes", type=positive_int, default=1000)
+    p.add_argument("--episodes", type=count_int, default=1000)
     p.add_argument(
         "--model",
         choices=("kinematic", "dynamic"),
         default=None,
         help="UAV model (default: the config's, kinematic)",
     )
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_int, default=0, help="layout seed, in [0, 2**32)")
     p.add_argument("--scenarios", help="JSON-lines scenario file; episode k uses line k")
     p.add_argument("--config", help="TOML config file")
     p.add_argument(
@@ -53,7 +72,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--batch-size",
         type=positive_int,
-        default=10_000,
+        default=BATCH_SIZE,
         help="worlds stepped together (memory grows with it)",
     )
     p.add_argument(
@@ -74,9 +93,22 @@ def check_defender(stage: str, defender, flag: str = "--defender") -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``uavmj eval``; errors are reported by :func:`uavmj.cli.main`."""
+    check_in_paths({"--scenarios": args.scenarios, "--config": args.config,
+                    "--attacker": args.attacker, "--defender": args.defender})  # fmt: skip
     check_defender(args.stage, args.defender)
-    check_out_file(args.json, "--json")
+    check_out_file(args.json, "--json", JSON_SUFFIXES)
+    check_distinct({"--json": args.json}, {"--scenarios": args.scenarios, "--config": args.config})
+    check_address(args.address)
+    worlds = min(args.episodes, args.batch_size) if args.backend == "batch" else 1
+    if not args.address:  # a cluster's memory is not this machine's
+        check_memory(
+            memory_bytes(args.episodes, worlds),
+            f"--episodes {args.episodes} ({EPISODE_BYTES} B each kept) in batches of {worlds} "
+            f"worlds ({WORLD_BYTES} B each)",
+        )
     config = load_config(args.config, args.set)
+    steps = args.episodes * config.sim.max_steps
+    warn_slow_substeps(config, "eval", steps, args.model, worlds)
     result = evaluate(
         args.stage,
         attacker=args.attacker,

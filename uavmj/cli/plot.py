@@ -10,7 +10,12 @@ import argparse
 from collections.abc import Sequence
 from pathlib import Path
 
-from uavmj.cli.errors import check_out_file
+from uavmj.cli.errors import (
+    FIGURE_SUFFIXES,
+    check_distinct,
+    check_in_paths,
+    check_out_file,
+)
 from uavmj.experiments.plots import (
     plot_crossplay,
     plot_curves,
@@ -47,7 +52,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``uavmj plot``; errors are reported by :func:`uavmj.cli.main`."""
-    check_out_file(args.out, "--out")
+    check_out_file(args.out, "--out", FIGURE_SUFFIXES)
+    inputs = {"curves": "runs", "outcomes": "results", "crossplay": "table"}[args.kind]
+    given = getattr(args, inputs)
+    given = [path for _, path in _labelled(given)] if isinstance(given, list) else [given]
+    check_in_paths({f"{inputs} {i + 1}": p for i, p in enumerate(given)})
+    check_distinct({"--out": args.out}, {f"{inputs} {i + 1}": p for i, p in enumerate(given)})
     if args.kind == "curves":
         path = plot_curves(_labelled(args.runs), args.out, column=args.column, title=args.title)
     elif args.kind == "outcomes":

@@ -37,6 +37,21 @@ from uavmj.tasks.task import learner_actions
 
 Policy = Callable[[np.ndarray], np.ndarray]
 
+#: worlds the batch backend steps together by default (``uavmj eval --batch-size``)
+BATCH_SIZE = 10_000
+#: bytes an evaluation keeps per episode until it ends (its layout, outcome and length):
+#: tracemalloc measured 750 for the paper's 9 obstacles (1,000 and 3,000 stage-1 episodes)
+EPISODE_BYTES = 750
+#: bytes of one world of the batch backend while it flies: the peak RSS of 4,000 episodes in
+#: batches of 4,000 less that in batches of 100, over 3,900 worlds (5.0 kB kinematic, 5.3 kB
+#: dynamic)
+WORLD_BYTES = 5500
+
+
+def memory_bytes(episodes: int, worlds: int) -> int:
+    """About the memory of an evaluation of ``episodes`` episodes, ``worlds`` flown at once."""
+    return EPISODE_BYTES * episodes + WORLD_BYTES * worlds
+
 
 def episode_scenarios(
     config: Config, seed: int, start: int, count: int, scenarios: list[Scenario] | None = None
@@ -114,7 +129,7 @@ def run_episodes(
     seed: int = 0,
     scenarios: list[Scenario] | None = None,
     backend: str = "batch",
-    batch_size: int = 10_000,
+    batch_size: int = BATCH_SIZE,
     progress: bool = False,
 ) -> dict:
     """Raw results of episodes ``start .. start + count - 1``: the unit of work of a chunk.
@@ -157,7 +172,7 @@ def evaluate(
     scenarios: str | Path | list[Scenario] | None = None,
     config: Config | None = None,
     backend: str = "batch",
-    batch_size: int = 10_000,
+    batch_size: int = BATCH_SIZE,
     progress: bool = False,
     address: str | None = None,
     chunks: int | None = None,
