@@ -268,7 +268,7 @@ ROWS: list[tuple[str, int, tuple[str, ...]]] = [
     ("eval --scenarios {d}/fifo.jsonl", 2, ("scenario file", "fifo.jsonl", "FIFO", "regular")),
     ("eval --config {d}/zero.toml", 2, ("config file", "zero.toml", "character device")),
     ("eval --scenarios {d}/loop.jsonl", 2, ("loop.jsonl", "symlink loop")),
-    ("eval --config {d}/loop.toml", 2, ("config file", "loop.toml", "symlink loop")),
+    ("eval --config {d}/loop.toml", 2, ("--config", "loop.toml", "symlink loop")),
     ("eval --scenarios {d}/dangling.jsonl", 2, ("symlink to", "gone.jsonl", "does not exist")),
     ("eval --config {d}/adir", 2, ("config file", "adir", "is a directory")),
     ("eval --config {d}/binary.toml", 2, ("binary.toml", "not UTF-8", "offset 0")),
