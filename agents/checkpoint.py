@@ -22,8 +22,10 @@ A checkpoint (``checkpoint.pt``) is a ``torch.save`` dict readable with ``weight
      "scenario_index": [int]}             # per seed: the next line of a scenario file
 
 It is written with :func:`uavmj.sim.atomic.atomic_write`, so a ``kill -9`` leaves either the
-previous or the new file, never half of one. A truncated, random or foreign file, or one of
-another run, raises :class:`CheckpointError` naming the file, what it is and what was expected.
+previous or the new file, never half of one, and ends in the SHA-256 of its bytes
+(:func:`uavmj.agents.files.write_checked`, docs/design.md §9). A truncated, random, foreign or
+changed file, a non-finite tensor, a header field of the wrong type, or a file of another run
+raises :class:`CheckpointError` naming the file, what it is and what was expected.
 """
 
 from __future__ import annotations
@@ -35,14 +37,16 @@ from typing import Any
 import numpy as np
 import torch
 
-from uavmj.agents.files import read_versioned
-from uavmj.sim.atomic import atomic_write
+from uavmj.agents.files import read_versioned, write_checked
+from uavmj.agents.headers import check_checkpoint_header
 
 __all__ = [
     "CHECKPOINT_FORMAT",
     "CheckpointError",
     "capture_rng",
+    "check_belongs",
     "describe_run",
+    "init_agent_file",
     "load_checkpoint",
     "restore_rng",
     "save_checkpoint",
@@ -97,7 +101,7 @@ def restore_rng(state: dict, task_random: np.random.RandomState | None = None) -
 def save_checkpoint(path: str | Path, payload: dict) -> Path:
     """Write ``payload`` (the keys of the module docstring) atomically with the format header."""
     data = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, **payload}
-    return atomic_write(path, lambda f: torch.save(data, f))
+    return write_checked(path, data)
 
 
 def load_checkpoint(path: str | Path, *, expect: dict[str, Any] | None = None) -> dict:
@@ -113,7 +117,12 @@ def load_checkpoint(path: str | Path, *, expect: dict[str, Any] | None = None) -
             was expected.
     """
     wanted = f"; expected {describe_run(expect)}" if expect else ""
-    data = read_versioned(
+
+    def check(path: Path, data: dict) -> None:
+        check_checkpoint_header(path, data, CheckpointError)
+        check_belongs(path, data, expect or {})
+
+    return read_versioned(
         path,
         what="checkpoint",
         fmt=CHECKPOINT_FORMAT,
@@ -125,14 +134,38 @@ def load_checkpoint(path: str | Path, *, expect: dict[str, Any] | None = None) -
             "uavmj-policy": " (a policy export: start a new run from it with --init-actor, "
             "or resume from the run's checkpoint.pt)"
         },
+        damaged_hint=f": it changed after it was written{wanted}; delete it or the run "
+        "directory to start over",
+        check=check,
     )
-    for key, want in (expect or {}).items():
+
+
+def check_belongs(path: str | Path, data: dict, expect: dict[str, Any]) -> None:
+    """Raise :class:`CheckpointError` unless the loaded checkpoint ``data`` of ``path`` has
+    every key of ``expect`` (the run resuming it) at the same value."""
+    wanted = f"; expected {describe_run(expect)}" if expect else ""
+    for key, want in expect.items():
         if data.get(key) != want:
             raise CheckpointError(
                 f"checkpoint {path} belongs to another run: {key} = {data.get(key)!r}, "
                 f"this run has {key} = {want!r} (the file is {describe_run(data)}{wanted})"
             )
-    return data
+
+
+def init_agent_file(spec: str | Path) -> tuple[Path, int | None]:
+    """The checkpoint a fine-tuning start (``init_agent``) names, and the one seed it takes:
+    a ``checkpoint.pt``, a run or group folder holding one (None: its seeds), or a group's
+    ``seed_<k>`` folder (``k``: the group's checkpoint, seed ``k`` only)."""
+    path = Path(spec)
+    if path.is_dir():
+        if (path / "checkpoint.pt").is_file():
+            return path / "checkpoint.pt", None
+        if path.name.startswith("seed_") and (path.parent / "checkpoint.pt").is_file():
+            seed = path.name[len("seed_") :]
+            if seed.isdigit():
+                return path.parent / "checkpoint.pt", int(seed)
+        return path / "checkpoint.pt", None
+    return path, None
 
 
 def describe_run(d: dict[str, Any]) -> str:

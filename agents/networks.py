@@ -9,7 +9,8 @@ over both sides' observations and actions.
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import torch
 from torch import nn
@@ -23,6 +24,7 @@ __all__ = [
     "make_adam",
     "mlp",
     "param_hash",
+    "shape_problems",
     "soft_update",
     "widen_inputs",
 ]
@@ -99,24 +101,41 @@ def param_hash(module: nn.Module) -> str:
     return h.hexdigest()
 
 
+def shape_problems(own: dict[str, torch.Tensor], state: Any) -> list[str]:
+    """What keeps ``state`` from loading into a module whose state dict is ``own`` (a
+    ``meta``-device module's works: shapes only): each missing, unexpected, non-tensor, not
+    floating-point or differently shaped entry; empty if it fits."""
+    if not isinstance(state, Mapping):
+        return [f"the weights are a {type(state).__name__}, not a dict of tensors"]
+    problems = []
+    for k in own:
+        if k not in state:
+            problems.append(f"missing {k} (expected shape {tuple(own[k].shape)})")
+        elif not isinstance(state[k], torch.Tensor):
+            problems.append(f"{k} is a {type(state[k]).__name__}, not a tensor")
+        elif not state[k].is_floating_point():
+            problems.append(f"{k} holds {state[k].dtype}, not floating-point numbers")
+        elif tuple(state[k].shape) != tuple(own[k].shape):
+            problems.append(
+                f"{k}: saved shape {tuple(state[k].shape)}, network needs {tuple(own[k].shape)}"
+            )
+    for k in state:
+        if k not in own:
+            shape = tuple(state[k].shape) if isinstance(state[k], torch.Tensor) else None
+            problems.append(f"unexpected {k}" + (f" (shape {shape})" if shape else ""))
+    return problems
+
+
 def load_matching(module: nn.Module, state: dict[str, torch.Tensor], *, what: str) -> None:
     """Load ``state`` into ``module`` after checking every tensor's name and shape.
 
     Raises :class:`ShapeMismatchError` naming ``what`` and each missing, unexpected or
     differently shaped tensor (e.g. an 11-input actor loaded into a 22-input network).
     """
-    own = module.state_dict()
-    problems = []
-    for k in own:
-        if k not in state:
-            problems.append(f"missing {k} (expected shape {tuple(own[k].shape)})")
-        elif tuple(state[k].shape) != tuple(own[k].shape):
-            problems.append(
-                f"{k}: saved shape {tuple(state[k].shape)}, network needs {tuple(own[k].shape)}"
-            )
-    problems += [f"unexpected {k} (shape {tuple(state[k].shape)})" for k in state if k not in own]
+    problems = shape_problems(module.state_dict(), state)
     if problems:
-        raise ShapeMismatchError(f"cannot load {what}: " + "; ".join(problems))
+        more = f"; and {len(problems) - 6} more" if len(problems) > 6 else ""
+        raise ShapeMismatchError(f"cannot load {what}: " + "; ".join(problems[:6]) + more)
     module.load_state_dict(state)
 
 

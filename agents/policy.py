@@ -13,6 +13,11 @@ Export format (``policy.pt``, written by :func:`export_policy`, read with
      "config": {...},                      # uavmj.sim.config.config_to_dict of the training config
      "git": "<revision>" | None}
 
+The file ends in the SHA-256 of its bytes (:func:`uavmj.agents.files.write_checked`). Loading
+rejects, with a :class:`PolicyError` naming the file and what is wrong, a file whose bytes
+changed, non-finite weights, and header fields of the wrong type or out of range, before the
+network is built (:mod:`uavmj.agents.headers`; docs/design.md §9).
+
 :func:`load_policy` takes a path to such a file, a run directory (its ``policy_best.pt`` if it
 kept one, else its ``policy.pt``: :func:`run_policy`),
 ``shipped:NAME`` (``uavmj.assets.path("policies") / "NAME.pt"``), a training
@@ -37,10 +42,10 @@ import numpy as np
 import torch
 
 from uavmj.agents.checkpoint import CheckpointError, load_checkpoint
-from uavmj.agents.files import read_versioned
-from uavmj.agents.networks import Actor, ShapeMismatchError, load_matching, param_hash
+from uavmj.agents.files import read_versioned, write_checked
+from uavmj.agents.headers import build_actor, check_policy_header
+from uavmj.agents.networks import Actor, param_hash
 from uavmj.assets import path as asset_path
-from uavmj.sim.atomic import atomic_write
 from uavmj.sim.config import Config
 from uavmj.tasks.heuristics import HEURISTICS
 from uavmj.tasks.rules import observation_size
@@ -207,7 +212,7 @@ def export_policy(
         if key in payload:
             raise ValueError(f"extra key {key!r} would overwrite the policy's own {key!r}")
         payload[key] = value
-    return atomic_write(path, lambda f: torch.save(payload, f))
+    return write_checked(path, payload)
 
 
 def read_policy_file(path: str | Path) -> dict:
@@ -223,6 +228,8 @@ def read_policy_file(path: str | Path) -> dict:
         format_hints={
             "uavmj-checkpoint": " (a training checkpoint? export one with its run's policy.pt)"
         },
+        damaged_hint=": it changed after it was written; export or copy it again",
+        check=lambda p, d: check_policy_header(p, d, PolicyError),
     )
 
 
@@ -334,7 +341,7 @@ def _heuristic(name: str, config=None) -> Callable[[np.ndarray], np.ndarray]:
 
 def _from_checkpoint(path: Path, data: dict, side: str | None) -> Policy:
     """The current actor of a training checkpoint (MADDPG: of ``side``)."""
-    nets = data["agent"]["nets"]
+    nets = data["agent"].get("nets", {})
     sides = data.get("learner", "").split("+")
     if len(sides) > 1:
         if side is None:
@@ -349,12 +356,16 @@ def _from_checkpoint(path: Path, data: dict, side: str | None) -> Policy:
                 f"but a policy for the {side} is needed here"
             )
         key, side = "actor", sides[0]
-    hidden = tuple(data.get("config", {}).get("ddpg", {}).get("actor_hidden", (128, 64)))
-    actor = Actor(int(data["obs_dim"]), int(data["act_dim"]), hidden)
-    try:
-        load_matching(actor, nets[key], what=f"checkpoint {path} {key}")
-    except ShapeMismatchError as e:
-        raise PolicyError(str(e)) from None
+    ddpg = data.get("config", {}).get("ddpg", {})
+    if not isinstance(ddpg, dict):
+        raise PolicyError(f"checkpoint {path}: config.ddpg = {ddpg!r:.40} must be a dict")
+    hidden = ddpg.get("actor_hidden", (128, 64))
+    if key not in nets:
+        raise PolicyError(f"checkpoint {path} holds no {key} (agent.nets has {list(nets)[:4]})")
+    actor = build_actor(
+        f"checkpoint {path} {key}", data.get("obs_dim"), data.get("act_dim"), hidden,
+        nets[key], PolicyError, "ddpg.actor_hidden",
+    )  # fmt: skip
     meta = {
         "side": side,
         "stage": data.get("stage"),
@@ -439,10 +450,9 @@ def load_policy(
             f"policy {path} flies the {data['side']} (trained in {data['stage']}), "
             f"but a policy for the {side} is needed here"
         )
-    actor = Actor(int(data["obs_dim"]), int(data["act_dim"]), tuple(data["hidden"]))
-    try:
-        load_matching(actor, data["actor"], what=f"policy {path}")
-    except ShapeMismatchError as e:
-        raise PolicyError(str(e)) from None
+    actor = build_actor(
+        f"policy file {path}", data["obs_dim"], data["act_dim"], data["hidden"], data["actor"],
+        PolicyError, "hidden",
+    )  # fmt: skip
     meta = {k: v for k, v in data.items() if k != "actor"}
     return Policy(actor, meta, source=str(path))

@@ -14,7 +14,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from uavmj.agents.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from uavmj.agents.checkpoint import (
+    CheckpointError,
+    check_belongs,
+    init_agent_file,
+    load_checkpoint,
+    save_checkpoint,
+)
 from uavmj.agents.ddpg import NonFiniteError
 from uavmj.agents.exploration import schedule_summary
 from uavmj.agents.networks import load_matching, widen_inputs
@@ -38,10 +44,25 @@ _DAMAGE = (KeyError, TypeError, ValueError, RuntimeError, IndexError, AttributeE
 class RunFiles:
     """The :class:`~uavmj.agents.trainer.Trainer`'s start, checkpoint, resume and export."""
 
+    def read_checkpoint(self) -> None:
+        """Read the checkpoint a resume continues from before anything is built, so that a
+        damaged one is reported at once (its identity is checked by :meth:`resume`)."""
+        self._checkpoint = None
+        if self.spec.resume and self.ckpt_path.exists():
+            known = {"algo": self.spec.algo, "stage": self.spec.stage}
+            known.update(learner="+".join(self.sides), seeds=list(self.seeds))
+            if self.n_seeds == 1:
+                known["seed"] = self.seeds[0]
+            self._checkpoint = load_checkpoint(self.ckpt_path, expect=known)
+
     def resume(self) -> None:
         """Restore the agents, buffers, counters, windows and file positions of the checkpoint."""
         path = self.ckpt_path
-        ck = load_checkpoint(path, expect=self.identity)
+        ck = getattr(self, "_checkpoint", None)
+        self._checkpoint = None
+        if ck is None:
+            ck = load_checkpoint(path, expect=self.identity)
+        check_belongs(path, ck, self.identity)
         old = ck.get("config", {})
         defaults = config_to_dict(Config())
         diff = [
@@ -207,14 +228,7 @@ class RunFiles:
     def _init_agent(self) -> None:
         """Start the agents and buffers from another run's checkpoint (fine-tuning): the same
         stage and algorithm and the same seeds (a group's, or one seed's ``seed_<k>`` dir)."""
-        path, only = Path(self.spec.init_agent), None
-        if path.is_dir():
-            if (path / "checkpoint.pt").is_file():
-                path = path / "checkpoint.pt"
-            elif path.name.startswith("seed_") and (path.parent / "checkpoint.pt").is_file():
-                only, path = int(path.name[len("seed_") :]), path.parent / "checkpoint.pt"
-            else:
-                path = path / "checkpoint.pt"
+        path, only = init_agent_file(self.spec.init_agent)
         keys = ("algo", "stage", "learner", "obs_dim", "act_dim")
         ck = load_checkpoint(path, expect={key: self.identity[key] for key in keys})
         src = [int(s) for s in ck.get("seeds", [])]

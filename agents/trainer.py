@@ -206,6 +206,7 @@ class Trainer(Opponents, RunFiles, Lockstep, RunResults):
     # ------------------------------------------------------------------------- the run
     def run(self) -> RunResult:
         """Build, start, run every seed to the end (evaluating, checkpointing), finish."""
+        self.read_checkpoint()  # a damaged checkpoint stops the run before anything is built
         self.build()
         if self.spec.resume and not self.ckpt_path.exists():
             recorded = self.recorded_finish()

@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from bad_files import make_bad_torch_files
 
 import uavmj  # noqa: F401  (MUJOCO_GL=egl)
 from uavmj.cli import main
@@ -70,6 +71,7 @@ def files(tmp_path_factory) -> Path:
     (d / "broken.toml").write_text("[lidar\nn_rays = 9\n")
     (d / "plain.txt").write_text("a file, not a folder\n")
     (d / "adir").mkdir()
+    make_bad_torch_files(d)
     return d
 
 
@@ -182,6 +184,52 @@ ROWS: list[tuple[str, int, tuple[str, ...]]] = [
     ("rounds --runs {d} --rounds 1", 2, ("--rounds", "[2, 12]")),
     ("curriculum --out {d}/c --pool", 2, ("--pool", "--rounds 4")),
     ("team --runs {d} --counts 0,1", 2, ("--counts",)),
+    # ---- corrupt and non-finite files (issue 29 class 2-3)
+    ("eval --attacker {d}/nan.pt", 2, ("--attacker", "nan.pt", "non-finite", "net.0.weight")),
+    ("eval --attacker {d}/nan.pt --backend single", 2, ("nan.pt", "1 NaN/inf of 88 values")),
+    ("render --quiet --attacker {d}/inf.pt", 2, ("--attacker", "inf.pt", "net.2.bias")),
+    ("train --stage stage1 --init-actor {d}/nan.pt --out {d}/rn1", 2, ("--init-actor", "NaN")),
+    ("train --stage stage2 --attacker {d}/inf.pt --out {d}/rn2", 2, ("--attacker", "non-finite")),
+    ("train --stage stage3 --defender {d}/nan_def.pt --out {d}/rn3", 2, ("--defender", "NaN")),
+    ("eval --stage stage3 --defender {d}/nan_def.pt", 2, ("--defender", "net.2.weight")),
+    (
+        "eval --stage stage3 --set defender.count=2 --defender {d}/team_nan",
+        2,
+        ("--defender", "policy_defender_1.pt", "non-finite"),
+    ),
+    ("crossplay --attackers a={d}/inf.pt --defenders heuristic", 2, ("--attackers", "inf.pt")),
+    ("eval --attacker {d}/flip_data.pt", 2, ("flip_data.pt is damaged", "SHA-256 checksum")),
+    ("eval --attacker {d}/flip_head.pt", 2, ("flip_head.pt is damaged", "SHA-256")),
+    ("eval --attacker {d}/flip_end.pt", 2, ("flip_end.pt is damaged",)),
+    ("eval --attacker {d}/obs_str.pt", 2, ("obs_str.pt", "obs_dim = '11'", "integer in [1, 77]")),
+    ("eval --attacker {d}/obs_neg.pt", 2, ("obs_dim = -3", "[1, 77]")),
+    ("eval --attacker {d}/obs_bool.pt", 2, ("obs_dim = True",)),
+    ("eval --attacker {d}/obs_huge.pt", 2, ("obs_dim = 1000000000000",)),
+    ("eval --attacker {d}/act3.pt", 2, ("act_dim = 3", "must be 2")),
+    ("eval --attacker {d}/hidden_huge.pt", 2, ("hidden[0] = 100000", "[1, 4096]")),
+    ("eval --attacker {d}/hidden_str.pt", 2, ("hidden = '128'", "list of widths")),
+    ("eval --attacker {d}/hidden_empty.pt", 2, ("hidden = []", "non-empty")),
+    ("eval --attacker {d}/hidden_float.pt", 2, ("hidden[0] = 8.5", "integer")),
+    ("eval --attacker {d}/hidden_misfit.pt", 2, ("do not fit", "hidden [16]", "net.0.weight")),
+    ("eval --attacker {d}/actor_list.pt", 2, ("actor = [1, 2, 3]", "must be a dict")),
+    ("eval --attacker {d}/config_list.pt", 2, ("config = [1]", "must be a dict")),
+    ("eval --attacker {d}/lidar_list.pt", 2, ("config.lidar = [7]", "must be a dict")),
+    ("eval --attacker {d}/side_int.pt", 2, ("side = 5", "must be a string")),
+    ("eval --attacker {d}/episodes_neg.pt", 2, ("episodes = -1", "of at least 0")),
+    ("eval --attacker {d}/weights_int.pt", 2, ("net.0.weight holds torch.int32",)),
+    ("eval --attacker {d}/ck_nan/checkpoint.pt", 2, ("ck_nan", "non-finite", "agent.nets")),
+    (
+        "eval --attacker {d}/ck_huge/checkpoint.pt",
+        2,
+        ("ck_huge", "ddpg.actor_hidden[0] = 100000", "[1, 4096]"),
+    ),
+    ("eval --attacker {d}/ck_flip/checkpoint.pt", 2, ("ck_flip", "is damaged", "SHA-256")),
+    ("train --stage stage1 --resume --out {d}/ck_flip", 2, ("checkpoint", "is damaged")),
+    (
+        "train --stage stage1 --init-agent {d}/ck_flip --out {d}/rn4",
+        2,
+        ("--init-agent", "ck_flip", "is damaged"),
+    ),
 ]
 
 

@@ -258,11 +258,18 @@ def spec_from_args(args: argparse.Namespace) -> RunSpec:
 
 
 def check_policies(spec: RunSpec) -> None:
-    """Load the frozen opponent and the ``--init-actor`` policy of ``spec`` once, so that a
-    missing, foreign or misfitting file is reported before the run directory is touched."""
-    # torch loads with uavmj.agents.policy: only when a run starts, not for --help
-    from uavmj.agents.policy import PolicyError, load_policy, resolve_policy
+    """Load the frozen opponent, the ``--init-actor`` policy and the ``--init-agent``
+    checkpoint of ``spec`` once, so that a missing, foreign, damaged, non-finite or misfitting
+    file is reported before the run directory is touched."""
+    # torch loads with uavmj.agents.checkpoint and .policy: only when a run starts, not --help
+    from uavmj.agents.checkpoint import CheckpointError, init_agent_file, load_checkpoint
+    from uavmj.agents.policy import PolicyError, load_policy, resolve_policy  # torch, as above
 
+    if spec.init_agent is not None:  # a damaged or non-finite checkpoint: before the run dir
+        try:
+            load_checkpoint(init_agent_file(spec.init_agent)[0])
+        except CheckpointError as e:
+            raise CheckpointError(f"--init-agent: {e}") from None
     side = STAGES[spec.stage].opponent
     for opponent in dict.fromkeys(map(str, spec.per_seed(spec.opponent))):
         if opponent != "None" and side is not None and isinstance(spec.opponent, (str, Path)):
