@@ -84,15 +84,21 @@ def build_actor(
     """An :class:`Actor` of the checked sizes holding ``state``; ``error`` names ``where`` and
     the first wrong size, or every tensor that does not fit, before the network is built."""
     sizes = _sizes(where, obs_dim, act_dim, hidden, error, key)
+    fits = f"{where}: its weights do not fit obs_dim {sizes[0]}, act_dim {sizes[1]}, {key} "
+    need = 2 * (len(sizes[2]) + 1)  # a weight and a bias per layer
+    if isinstance(state, Mapping) and len(state) != need:  # (before a long list is built)
+        shown = ", ".join(repr(str(k)) for k in list(state)[:3])
+        raise error(
+            fits + f"{_show(list(sizes[2]))}: the file holds {len(state)} tensors"
+            + (f" ({shown}{', ...' if len(state) > 3 else ''})" if shown else "")
+            + f", {len(sizes[2]) + 1} layers need {need}"
+        )  # fmt: skip
     with torch.device("meta"):
         shapes = Actor(*sizes).state_dict()
     problems = shape_problems(shapes, state)
     if problems:
         more = f"; and {len(problems) - 4} more" if len(problems) > 4 else ""
-        raise error(
-            f"{where}: its weights do not fit obs_dim {sizes[0]}, act_dim {sizes[1]}, "
-            f"{key} {list(sizes[2])}: " + "; ".join(problems[:4]) + more
-        )
+        raise error(fits + f"{list(sizes[2])}: " + "; ".join(problems[:4]) + more)
     actor = Actor(*sizes)
     actor.load_state_dict(state)
     return actor

@@ -103,26 +103,29 @@ def param_hash(module: nn.Module) -> str:
 
 def shape_problems(own: dict[str, torch.Tensor], state: Any) -> list[str]:
     """What keeps ``state`` from loading into a module whose state dict is ``own`` (a
-    ``meta``-device module's works: shapes only): each missing, unexpected, non-tensor, not
-    floating-point or differently shaped entry; empty if it fits."""
+    ``meta``-device module's works: shapes only): each non-tensor, not floating-point or
+    differently shaped entry, then each unexpected and each missing one; empty if it fits."""
     if not isinstance(state, Mapping):
         return [f"the weights are a {type(state).__name__}, not a dict of tensors"]
-    problems = []
+    wrong, missing = [], []
     for k in own:
         if k not in state:
-            problems.append(f"missing {k} (expected shape {tuple(own[k].shape)})")
+            missing.append(f"missing {k} (expected shape {tuple(own[k].shape)})")
         elif not isinstance(state[k], torch.Tensor):
-            problems.append(f"{k} is a {type(state[k]).__name__}, not a tensor")
+            wrong.append(f"{k} is a {type(state[k]).__name__}, not a tensor")
         elif not state[k].is_floating_point():
-            problems.append(f"{k} holds {state[k].dtype}, not floating-point numbers")
+            wrong.append(f"{k} holds {state[k].dtype}, not floating-point numbers")
         elif tuple(state[k].shape) != tuple(own[k].shape):
-            problems.append(
+            wrong.append(
                 f"{k}: saved shape {tuple(state[k].shape)}, network needs {tuple(own[k].shape)}"
             )
+    unexpected = []
     for k in state:
         if k not in own:
             shape = tuple(state[k].shape) if isinstance(state[k], torch.Tensor) else None
-            problems.append(f"unexpected {k}" + (f" (shape {shape})" if shape else ""))
+            unexpected.append(f"unexpected {k}" + (f" (shape {shape})" if shape else ""))
+    # an unexpected name often explains the missing ones (another network's, or a placeholder)
+    problems = wrong + unexpected + missing
     return problems
 
 

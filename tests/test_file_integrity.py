@@ -216,8 +216,9 @@ def _policy_with(**fields) -> dict:
         ({"hidden": {"0": 8}}, "hidden = {'0': 8}"),
         ({"hidden": [8, -1]}, r"hidden\[1\] = -1"),
         ({"hidden": [4096, 4096, 4096]}, "do not fit"),  # allowed widths, the file's are 8
-        ({"actor": {"net.0.weight": "w"}}, "net.0.weight is a str"),
-        ({"actor": {}}, "missing net.0.weight"),
+        ({"actor": {**policy_payload()["actor"], "net.0.weight": "w"}}, "net.0.weight is a str"),
+        ({"actor": {}}, "holds 0 tensors, 2 layers need 4"),
+        ({"hidden": [1] * 10**5}, "holds 4 tensors .*100001 layers need 200002"),
         ({"side": "both"}, "side = 'both'"),
         ({"stage": ["stage1"]}, "stage = \\['stage1'\\]"),
         ({"uav": "attacker_2"}, "uav = 'attacker_2'"),
