@@ -16,6 +16,8 @@ module             what it holds
                    references they are tested against)
 ``curriculum``     the five runs of paper Table 1 plus MADDPG
 ``checkpoint``     atomic ``checkpoint.pt`` with everything needed to resume exactly
+``files``          the checked torch files: a SHA-256 of every byte, finite tensors
+``headers``        a policy's or checkpoint's header fields, checked before anything is built
 ``policy``         ``policy.pt`` export and :func:`load_policy` (path, run dir, ``shipped:NAME``,
                    ``heuristic:SIDE``)
 ``presets``        ``paper`` and ``tuned`` config overlays
