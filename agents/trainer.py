@@ -213,6 +213,7 @@ class Trainer(Opponents, RunFiles, Lockstep, RunResults):
             return self._run()
 
     def _run(self) -> RunResult:
+        self.read_checkpoint()  # a damaged checkpoint stops the run before anything is built
         self.build()
         if self.spec.resume and not self.ckpt_path.exists():
             recorded = self.recorded_finish()
