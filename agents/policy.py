@@ -17,7 +17,9 @@ Export format (``policy.pt``, written by :func:`export_policy`, read with
 kept one, else its ``policy.pt``: :func:`run_policy`),
 ``shipped:NAME`` (``uavmj.assets.path("policies") / "NAME.pt"``), a training
 ``checkpoint.pt`` (its current actor; MADDPG needs ``side``) or ``heuristic:attacker`` /
-``heuristic:defender`` (the scripted pilots of :mod:`uavmj.tasks.heuristics`), and returns a
+``heuristic:defender`` (the scripted pilots of :mod:`uavmj.tasks.heuristics`), ``scripted:guard``,
+``scripted:pn`` or ``scripted:pn:N`` (the radar defenders of :mod:`uavmj.tasks.guidance`,
+docs/design.md §3.11), and returns a
 :class:`Policy`: a frozen callable ``(11,) or (n, 11) -> (2,) or (n, 2)`` in [-1, 1]
 (heuristics come back as the pilot object, also such a callable).
 
@@ -42,8 +44,9 @@ from uavmj.agents.networks import Actor, ShapeMismatchError, load_matching, para
 from uavmj.assets import path as asset_path
 from uavmj.sim.atomic import atomic_write
 from uavmj.sim.config import Config
+from uavmj.tasks.guidance import scripted_defender
 from uavmj.tasks.heuristics import HEURISTICS
-from uavmj.tasks.rules import observation_size
+from uavmj.tasks.rules import RADAR_FIELDS, has_radar, observation_size
 
 __all__ = [
     "POLICY_FORMAT",
@@ -242,6 +245,42 @@ def _obs_size(config) -> int:
     return 4 + int(config.lidar.n_rays)
 
 
+def _obs_sizes(side: str, config) -> list[int]:
+    """The input lengths a trained policy of ``side`` may have in a run with ``config``: the
+    prefixes of its observation that end after the state, after the radar numbers (where the
+    side has them, docs/design.md §3.10) and after a defender's team part (§12)."""
+    uav = "defender_0" if side == "defender" else "attacker"
+    state = _obs_size(config)
+    sizes = {state, observation_size(uav, config)}
+    if has_radar(uav, config):
+        sizes.add(state + RADAR_FIELDS)
+    return sorted(sizes)
+
+
+def _scripted(text: str, word: str, name: str, side: str, config, flag: str):
+    """The scripted pilot ``name`` of a SPEC for ``side`` (:class:`PolicyError` otherwise):
+    a side's own (``attacker``, ``defender``) or a radar defender (``guard``, ``pn[:N]``)."""
+    if name in HEURISTICS:
+        if name != side:
+            raise PolicyError(
+                f"{flag} {text}: that pilot flies the {name}, but a policy for the {side} is "
+                f"needed here (use {word} or {word}:{side})"
+            )
+        return HEURISTICS[side](config)
+    try:
+        pilot = scripted_defender(name, config)
+    except ValueError as e:
+        known = ", ".join(f"{word}:{k}" for k in (*HEURISTICS, "guard", "pn", "pn:N"))
+        reason = str(e) if name.startswith("pn:") else "no such scripted pilot"
+        raise PolicyError(f"{flag} {text}: {reason}; one of {word}, {known}") from None
+    if side != "defender":
+        raise PolicyError(
+            f"{flag} {text}: that pilot flies the defender, but a policy for the {side} is "
+            f"needed here (use {word} or {word}:{side})"
+        )
+    return pilot
+
+
 def resolve_policy(
     spec: str | Path | Policy | Callable | None,
     side: str,
@@ -276,16 +315,7 @@ def resolve_policy(
     text = str(spec).strip()
     if is_heuristic_spec(text):
         word, _, name = text.partition(":")
-        name = name or side
-        if name not in HEURISTICS:
-            known = ", ".join(f"{word}:{k}" for k in HEURISTICS)
-            raise PolicyError(f"{flag} {text}: no such scripted pilot; one of {word}, {known}")
-        if name != side:
-            raise PolicyError(
-                f"{flag} {text}: that pilot flies the {name}, but a policy for the {side} is "
-                f"needed here (use {word} or {word}:{side})"
-            )
-        return HEURISTICS[side](config)
+        return _scripted(text, word, name or side, side, config, flag)
     if not text:
         raise PolicyError(
             f"{flag}: empty policy SPEC (a policy.pt, run dir, shipped:NAME or heuristic)"
@@ -298,19 +328,21 @@ def resolve_policy(
     obs_dim = getattr(policy, "obs_dim", want)
     if isinstance(policy, Mapping):
         _check_team(policy, side, config, f"{flag} {text}")
-    # a defender's policy may also read its team-mates' numbers (docs/design.md §12)
-    team = observation_size("defender_0", config) if side == "defender" else want
-    if obs_dim == team:
-        return policy
-    if obs_dim != want:
-        trained = (
-            policy.config.get("lidar", {}).get("n_rays") if hasattr(policy, "config") else None
-        )
-        how = f" (trained with lidar.n_rays = {trained})" if trained is not None else ""
+    # a policy reads a prefix of its observation: the state, then the radar numbers
+    # (docs/design.md §3.10), then a defender's team-mates' numbers (§12)
+    sizes = _obs_sizes(side, config)
+    if obs_dim not in sizes:
+        trained = policy.config if hasattr(policy, "config") else {}
+        how = [f"lidar.n_rays = {n}" for n in [trained.get("lidar", {}).get("n_rays")] if n]
+        radar = trained.get("observation", {}).get("radar")
+        if radar and radar != config.observation.radar:
+            how.append(f"observation.radar = {radar!r}")
+        how_text = f" (trained with {', '.join(how)})" if how else ""
         raise PolicyError(
-            f"{flag} {text}: the policy takes observations of length {obs_dim}{how}, but this "
-            f"run's are of length {want} (lidar.n_rays = {config.lidar.n_rays})"
-            + (f" or {team} with the team-mates' numbers" if team != want else "")
+            f"{flag} {text}: the policy takes observations of length {obs_dim}{how_text}, but "
+            f"this run's are of length {' or '.join(map(str, sizes))} (lidar.n_rays = "
+            f"{config.lidar.n_rays}, observation.radar = {config.observation.radar!r}, "
+            f"defender.count = {config.defender.count})"
         )
     return policy
 
@@ -323,13 +355,6 @@ def _check_team(team: Mapping, side: str, config, where: str) -> None:
             f"{where}: a team of {len(team)} defenders, but this run needs "
             + (f"a policy for the {side}" if side != "defender" else f"{n} (defender.count)")
         )
-
-
-def _heuristic(name: str, config=None) -> Callable[[np.ndarray], np.ndarray]:
-    if name not in HEURISTICS:
-        known = ", ".join(f"heuristic:{k}" for k in HEURISTICS)
-        raise PolicyError(f"heuristic:{name} is unknown: one of {known}")
-    return HEURISTICS[name](config)
 
 
 def _from_checkpoint(path: Path, data: dict, side: str | None) -> Policy:
@@ -420,13 +445,14 @@ def load_policy(
                 f"{text} holds a defender team, but a policy for the {side} is needed"
             )
         return load_team(text)
-    if text.startswith("heuristic:"):
-        name = text[len("heuristic:") :]
-        if side is not None and name != side:
+    if text.startswith(("heuristic:", "scripted:")):
+        word, _, name = text.partition(":")
+        flies = name if name in HEURISTICS else "defender"
+        if side is not None and flies != side:
             raise PolicyError(
-                f"{text} flies the {name}, but a policy for the {side} is needed here"
+                f"{text} flies the {flies}, but a policy for the {side} is needed here"
             )
-        return _heuristic(name, config)
+        return _scripted(text, word, name, flies, config, "policy")
     path = resolve_policy_path(spec)
     if path.name == "checkpoint.pt" and path.is_file():
         try:

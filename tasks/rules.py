@@ -17,8 +17,10 @@ these functions only:
 * :func:`reward`: the guided terms (paper eq. 7-8), the sparse reward (eq. 9,
   :func:`sparse_rewards`, per defender :func:`team_sparse_rewards`) and their weighted sum in
   :data:`REWARD_TERMS` order;
-* :func:`observations`: each UAV's observation, a defender's own state followed by its
-  team-mates' part (:func:`team_part`, §12); :func:`observation_size`.
+* :func:`observations`: each UAV's observation, its own state, its radar numbers when
+  :func:`has_radar` (:func:`radar_rows`, §3.10), then a defender's team-mates' part
+  (:func:`team_part`, §12); :func:`observation_size`; :func:`policy_input` (what a frozen
+  policy reads of it).
 
 The plane geometry (distances, boundary, obstacle circles, heading wrap), the lidar
 measurement and the action scaling live in :mod:`uavmj.sim` (``geometry``, ``lidar`` and
@@ -46,8 +48,12 @@ from uavmj.sim.lidar import (
 )
 from uavmj.sim.models import scale_action
 from uavmj.sim.outcomes import CODE, RUNNING, classify
+from uavmj.sim.radar import RADAR_FIELDS
+from uavmj.tasks.radar_view import has_radar, policy_input, radar_part, radar_rows
+from uavmj.tasks.stages import StageSpec
 
 __all__ = [
+    "RADAR_FIELDS",
     "REWARD_TERMS",
     "TEAM_FIELDS",
     "Events",
@@ -60,6 +66,7 @@ __all__ = [
     "events",
     "goal_position",
     "guided_terms",
+    "has_radar",
     "hit_obstacle",
     "measured_fractions",
     "observation_size",
@@ -67,6 +74,9 @@ __all__ = [
     "observe",
     "observe_uavs",
     "out_of_bounds",
+    "policy_input",
+    "radar_part",
+    "radar_rows",
     "reward",
     "scale_action",
     "sparse_rewards",
@@ -469,11 +479,11 @@ def _others(n: int) -> tuple[np.ndarray, np.ndarray]:
     return rows, cols
 
 
-def observation_size(uav: str, config: Config) -> int:
-    """Length of a UAV's observation: the 11-number state (``4 + lidar.n_rays``), a
-    defender's followed by :data:`TEAM_FIELDS` per team-mate when ``defender.team_obs`` and
-    there are several defenders (docs/design.md §12)."""
-    n = 4 + config.lidar.n_rays
+def observation_size(uav: str, config: Config, stage: StageSpec | str | None = None) -> int:
+    """Length of a UAV's observation: the 11-number state (``4 + lidar.n_rays``), then
+    :data:`RADAR_FIELDS` when :func:`has_radar`, a defender's then :data:`TEAM_FIELDS` per
+    team-mate when ``defender.team_obs`` and there are several defenders (docs/design.md §12)."""
+    n = 4 + config.lidar.n_rays + RADAR_FIELDS * has_radar(uav, config, stage)
     if names.side(uav) == "defender" and config.defender.team_obs:
         n += TEAM_FIELDS * (config.defender.count - 1)
     return n
@@ -484,23 +494,35 @@ def observations(
     positions_km: Mapping[str, np.ndarray],
     flying: Mapping[str, np.ndarray],
     config: Config,
+    radar: Mapping[str, np.ndarray] | None = None,
 ) -> dict[str, np.ndarray]:
-    """Each UAV's observation: its state (paper eq. 4, from :func:`observe`), a defender's
-    followed by :func:`team_part` when :func:`observation_size` says so; the first
-    ``4 + n_rays`` numbers are always the state, so a one-defender policy flies on them."""
+    """Each UAV's observation: its state (paper eq. 4, from :func:`observe`), its entry of
+    ``radar`` (the UAVs that :func:`has_radar`, §3.10), a defender's then :func:`team_part`
+    when :func:`observation_size` says so; the first ``4 + n_rays`` numbers are always the
+    state, so a one-defender policy flies on them."""
+    radar = radar or {}
+    out = {
+        u: np.concatenate([s, radar[u]], axis=-1) if u in radar else s for u, s in states.items()
+    }
     defenders = [u for u in states if names.side(u) == "defender"]
     if not (config.defender.team_obs and config.defender.count > 1 and defenders):
-        return dict(states)
+        return out
     team = team_part(positions_km, flying, config)
-    return {u: np.concatenate([s, team[u]], axis=-1) if u in team else s for u, s in states.items()}
+    return {u: np.concatenate([s, team[u]], axis=-1) if u in team else s for u, s in out.items()}
 
 
 def defender_observations(
-    states: np.ndarray, positions_km: np.ndarray, flying: np.ndarray, config: Config
+    states: np.ndarray,
+    positions_km: np.ndarray,
+    flying: np.ndarray,
+    config: Config,
+    radar: np.ndarray | None = None,
 ) -> np.ndarray:
     """:func:`observations` of N defenders stacked on an axis: states ``(..., N, k)``,
-    positions ``(..., N, 2)``, flying ``(..., N)`` -> ``(..., N, k + 3 (N - 1))`` (the states
-    alone without a team part)."""
+    optional radar ``(..., N, 5)``, positions ``(..., N, 2)``, flying ``(..., N)`` -> ``(...,
+    N, k [+ 5] + 3 (N - 1))`` (the states alone without a radar or team part)."""
+    if radar is not None:
+        states = np.concatenate([states, radar], axis=-1)
     if not (config.defender.team_obs and states.shape[-2] > 1):
         return states
     return np.concatenate([states, team_fields(positions_km, flying, config)], axis=-1)

@@ -38,6 +38,9 @@ class StageSpec:
         init_from_opponent: by default the learner's actor starts from the frozen opponent's
             policy (paper Table 1: the stage-2 defender transfers from the stage-1 attacker).
         description: one line for tables and ``--help``.
+        attacker_radar: with ``observation.radar = "both"`` the attacker's observation
+            carries the radar numbers about the nearest defender (from stage 3 on; the
+            frozen stage-1 attacker of stage 2 flies on its 11, docs/design.md §3.10).
     """
 
     name: str
@@ -49,6 +52,7 @@ class StageSpec:
     wins: frozenset[str]
     init_from_opponent: bool
     description: str
+    attacker_radar: bool = False
 
     @property
     def flying(self) -> tuple[str, ...]:
@@ -124,6 +128,7 @@ STAGES: dict[str, StageSpec] = {
             wins=ATTACKER_WINS,
             init_from_opponent=False,
             description="the attacker learns against a frozen defender its lidar sees",
+            attacker_radar=True,
         ),
         StageSpec(
             name="stage4",
@@ -136,6 +141,7 @@ STAGES: dict[str, StageSpec] = {
             init_from_opponent=False,
             description="the defender learns against a frozen attacker whose lidar sees it "
             "(alternating rounds 4, 6, ...)",
+            attacker_radar=True,
         ),
         StageSpec(
             name="duel",
@@ -147,6 +153,7 @@ STAGES: dict[str, StageSpec] = {
             wins=ATTACKER_WINS,
             init_from_opponent=False,
             description="both UAVs act (MADDPG, cross-play)",
+            attacker_radar=True,
         ),
     )
 }

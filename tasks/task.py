@@ -7,8 +7,9 @@
 * ``duel``: both act (dict actions), rewards per side, for MADDPG and cross-play.
 
 A frozen opponent is any callable from its 11-number observation to an action in [-1, 1]^2
-(one with an ``obs_dim`` attribute gets that many numbers of its observation,
-:func:`frozen_action`); the task only calls it (no noise, no training). With several
+(one with an ``obs_dim`` attribute gets that many numbers of its observation, a radar pilot its
+state and radar numbers, :func:`frozen_action`); the task only calls it (no noise, no
+training). With several
 defenders (``defender.count``, docs/design.md §12) every defender of the frozen or learning side
 flies, each on its own observation.
 """
@@ -63,16 +64,19 @@ class ScenarioSource:
         return sc
 
 
-def frozen_action(policy: Policy, observation: np.ndarray, state_size: int) -> np.ndarray:
+def frozen_action(
+    policy: Policy, observation: np.ndarray, state_size: int, radar=None
+) -> np.ndarray:
     """A frozen policy's action on a UAV's observation ``(..., n)`` (docs/design.md §12).
 
     A policy that says how long its input is (an ``obs_dim`` attribute, as trained policies and
     the scripted pilots have) gets the first ``obs_dim`` numbers; any other callable gets the
     UAV's own ``state_size``-number state. The own state comes first in every observation, so a
-    one-defender policy flies each defender of a team on its own state.
+    one-defender policy flies each defender of a team on its own state. A radar pilot gets its
+    state and ``radar``, the UAV's radar numbers (or a callable giving them; §3.10,
+    :func:`uavmj.tasks.rules.policy_input`).
     """
-    n = getattr(policy, "obs_dim", state_size)
-    return policy(np.asarray(observation)[..., :n])
+    return policy(rules.policy_input(policy, observation, state_size, radar))
 
 
 def learner_actions(task: UavTask, observation: Mapping, policies: Mapping[str, Any]) -> Any:
@@ -89,13 +93,20 @@ def learner_actions(task: UavTask, observation: Mapping, policies: Mapping[str, 
     for u in task.learners:
         p = policies[u] if u in policies else policies[names.side(u)]
         fly[u] = p[u] if isinstance(p, Mapping) else p
+    radar = task.radar_view  # computed only for a radar pilot (§3.10)
     if task.learner is not None:
         state = observation["state"]
         if len(task.learners) == 1:
-            return frozen_action(fly[task.learners[0]], state, size)
-        return np.stack([frozen_action(fly[u], state[i], size) for i, u in enumerate(fly)])
+            u = task.learners[0]
+            return frozen_action(fly[u], state, size, lambda: radar()[u])
+        return np.stack(
+            [
+                frozen_action(fly[u], state[i], size, lambda u=u: radar()[u])
+                for i, u in enumerate(fly)
+            ]
+        )
     return {
-        u: frozen_action(p, observation[f"{u}_state"], size)
+        u: frozen_action(p, observation[f"{u}_state"], size, lambda u=u: radar()[u])
         for u, p in fly.items()
         if task.alive.get(u, True)
     }
@@ -145,6 +156,12 @@ class UavTask(base.Task):
         self.defenders = tuple(u for u in self.active_uavs if names.side(u) == "defender")
         self.attacker_sees_defender = stage.sees_defender(config.lidar.defender_visible_in_duel)
         self.early_end = stage.early_end
+        #: the UAVs whose observations carry the radar numbers (docs/design.md §3.10)
+        self.radar_uavs = tuple(
+            u
+            for u in self.active_uavs
+            if len(self.active_uavs) > 1 and rules.has_radar(u, config, stage)
+        )
         self.scenarios = scenarios or ScenarioSource(None)
         self.scenario: Scenario | None = None
         self.steps = 0
@@ -157,6 +174,7 @@ class UavTask(base.Task):
         self.rewards: dict[str, float] = {}
         self._states: dict[str, np.ndarray] = {}
         self._obs: dict[str, np.ndarray] = {}
+        self._readings: dict[str, Any] = {}
         self._goal_distance: dict[str, float] = {}
         self._noise_episode = 0
         self._to_park: list[str] = []
@@ -187,12 +205,13 @@ class UavTask(base.Task):
         ``<uav>_state`` for every flying UAV (:func:`uavmj.tasks.rules.observation_size`)."""
         out = collections.OrderedDict()
         if self.learner:
-            n = rules.observation_size(self.learners[0], self.config)
+            n = rules.observation_size(self.learners[0], self.config, self.stage)
             shape = (n,) if len(self.learners) == 1 else (len(self.learners), n)
             out["state"] = specs.Array(shape, np.float64, name="state")
         for u in self.active_uavs:
             k = f"{u}_state"
-            out[k] = specs.Array((rules.observation_size(u, self.config),), np.float64, name=k)
+            n = rules.observation_size(u, self.config, self.stage)
+            out[k] = specs.Array((n,), np.float64, name=k)
         return out
 
     # -------------------------------------------------------------- episodes
@@ -266,13 +285,25 @@ class UavTask(base.Task):
             self.config,
         )
         self._states.update({u: o.state for u, o in observed.items()})
+        self._readings = readings
         return readings, observed
+
+    def radar_view(self) -> dict[str, np.ndarray]:
+        """``{uav: (5,)}`` every flying UAV's radar numbers of the latest readings
+        (:func:`uavmj.tasks.rules.radar_part`, docs/design.md §3.10), whatever
+        ``observation.radar`` says: what a radar pilot flies on. Empty without two sides."""
+        r = self._readings
+        return rules.radar_part(r["pos"], r["heading"], r["speed"], self.alive, self.config)
 
     def _compose(self, readings: dict[str, Any], uavs: tuple[str, ...]) -> None:
         """The observations of ``uavs`` (their states, a defender's team part, §12)."""
         flying = dict(self.alive)
+        radar = {}
+        if self.radar_uavs:
+            view = self.radar_view()
+            radar = {u: view[u] for u in self.radar_uavs if u in uavs}
         obs = rules.observations(
-            {u: self._states[u] for u in uavs}, readings["pos"], flying, self.config
+            {u: self._states[u] for u in uavs}, readings["pos"], flying, self.config, radar
         )
         self._obs.update(obs)
         self._fresh = True
@@ -309,7 +340,8 @@ class UavTask(base.Task):
         for uav, policy in self.opponents.items():
             if uav in flying:
                 obs = self._obs[uav].copy()
-                self._command(physics, uav, frozen_action(policy, obs, state_size))
+                radar = lambda u=uav: self.radar_view()[u]  # noqa: E731 - only a radar pilot calls it
+                self._command(physics, uav, frozen_action(policy, obs, state_size, radar))
 
     def after_step(self, physics: UavPhysics) -> None:
         self.steps += 1

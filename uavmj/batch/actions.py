@@ -7,6 +7,8 @@ from typing import Any
 
 import numpy as np
 
+from uavmj.tasks.rules import policy_input
+
 __all__ = ["Policy", "check_finite", "fly_policies", "learner_actions"]
 
 Policy = Callable[[np.ndarray], np.ndarray]
@@ -73,22 +75,38 @@ def check_finite(actions: Mapping[str, np.ndarray], ids: np.ndarray) -> None:
 
 
 def fly_policies(
-    policies: Mapping[str, Policy], obs: Mapping[str, np.ndarray], state_size: int
+    policies: Mapping[str, Policy],
+    obs: Mapping[str, np.ndarray],
+    state_size: int,
+    radar: Callable[[], Mapping[str, np.ndarray]] | None = None,
 ) -> dict[str, np.ndarray]:
     """Actions ``{uav: (B, 2)}`` of frozen policies on the UAVs' observations ``{uav: (B, n)}``.
 
     UAVs that share a policy (the N defenders of a side) are flown by one call on their rows
     stacked; each policy gets its ``obs_dim`` first numbers of an observation, or the
-    ``state_size``-number state (:func:`uavmj.tasks.task.frozen_action`).
+    ``state_size``-number state, a radar pilot its state and its radar numbers ``{uav: (B,
+    5)}`` of ``radar()`` (called once, only for a radar pilot;
+    :func:`uavmj.tasks.rules.policy_input`, docs/design.md §3.10).
     """
+    view: dict[str, Mapping[str, np.ndarray]] = {}
+
+    def radar_of(u: str) -> np.ndarray | None:
+        if radar is None:
+            return None
+        if not view:
+            view["rows"] = radar()
+        return view["rows"].get(u)
+
     groups: dict[int, list[str]] = {}
     for u, p in policies.items():
         groups.setdefault(id(p), []).append(u)
     out = {}
     for uavs in groups.values():
         policy = policies[uavs[0]]
-        n = getattr(policy, "obs_dim", state_size)
-        rows = [np.ascontiguousarray(obs[u][:, :n]) for u in uavs]
+        rows = [
+            np.ascontiguousarray(policy_input(policy, obs[u], state_size, lambda u=u: radar_of(u)))
+            for u in uavs
+        ]
         x = rows[0] if len(rows) == 1 else np.concatenate(rows)
         a = np.asarray(policy(x), dtype=float).reshape(len(x), 2)
         nb = len(rows[0])

@@ -148,7 +148,7 @@ def run_episodes(
             env.reset(eps)
             while env.n_active:
                 before = env.n_active
-                env.step_compact(fly_policies(policies, env.states(), state_size))
+                env.step_compact(fly_policies(policies, env.states(), state_size, env.radar_view))
                 if bar is not None:
                     with lock:
                         bar.update(before - env.n_active)

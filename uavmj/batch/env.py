@@ -174,6 +174,8 @@ class BatchEnv:
         self.attacker_sees_defender = task.attacker_sees_defender
         self.learner: str | None = task.learner
         self._team = len(self.defenders) > 1
+        #: the UAVs whose observations carry the radar numbers (docs/design.md §3.10)
+        self.radar_uavs: tuple[str, ...] = task.radar_uavs
         self.nthread = int(nthread or default_threads())
         self._scenarios = scenario_list(scenarios, "batch", config)
         radii = (
@@ -221,7 +223,7 @@ class BatchEnv:
             defenders=self.defenders,
             n_obstacles=self.sense_model.nmocap,
             state_size=4 + config.lidar.n_rays,
-            obs_size={u: rules.observation_size(u, config) for u in self.active_uavs},
+            obs_size={u: rules.observation_size(u, config, task.stage) for u in self.active_uavs},
             dynamic=self._dynamics is not None,
         )
         # every world's record; the attributes below are its arrays, written in place only
@@ -260,6 +262,19 @@ class BatchEnv:
         """``{uav: (B, n)}`` current observations of the active worlds, in :attr:`active_ids`
         order (the 11-number states; a defender's team part follows, §12)."""
         return {u: s.copy() for u, s in self._worlds.obs.items()}
+
+    def radar_view(self) -> dict[str, np.ndarray]:
+        """``{uav: (B, 5)}`` the active worlds' radar numbers, in :attr:`active_ids` order
+        (:func:`uavmj.tasks.rules.radar_rows`, docs/design.md §3.10), whatever
+        ``observation.radar`` says: what a radar pilot flies on. Empty without two sides."""
+        w = self._worlds
+        if len(self.active_uavs) < 2:
+            return {}
+        fly = np.ones(w.heading.shape, dtype=bool)
+        for d in self.defenders:
+            fly[:, self.active_uavs.index(d)] = w.alive[d]
+        rows = rules.radar_rows(w.qpos[:, :, :2], w.heading, w.speed, fly, self.config)
+        return {u: rows[:, i] for i, u in enumerate(self.active_uavs)}
 
     def observation(self) -> dict[str, np.ndarray]:
         """``{uav: (N, n)}`` every world's latest observation (finished worlds: the final one)."""
@@ -424,16 +439,26 @@ class BatchEnv:
 
     def _compose(self) -> dict[str, np.ndarray]:
         """The observations of the current states (:func:`rules.defender_observations`: a
-        defender's team part masks the crashed team-mates, §12), compact rows."""
+        defender's radar numbers (§3.10), then its team part masking the crashed team-mates,
+        §12; the attacker's radar numbers with ``observation.radar = "both"``), compact rows."""
         w = self._worlds
         out = dict(w.state)
+        radar = self.radar_view() if self.radar_uavs else {}
+        if "attacker" in self.radar_uavs:
+            out["attacker"] = np.concatenate([out["attacker"], radar["attacker"]], axis=-1)
         if self._team:
             cols = self._defender_cols
             flying = np.stack([w.alive[d] for d in self.defenders], axis=1)
             obs = rules.defender_observations(
-                self._observed.state[:, cols], w.qpos[:, cols, :2], flying, self.config
+                self._observed.state[:, cols],
+                w.qpos[:, cols, :2],
+                flying,
+                self.config,
+                np.stack([radar[d] for d in self.defenders], axis=1) if radar else None,
             )
             out.update({d: obs[:, i] for i, d in enumerate(self.defenders)})
+        elif radar:
+            out.update({d: np.concatenate([out[d], radar[d]], axis=-1) for d in self.defenders})
         return out
 
     def _actions(self, actions: Any) -> dict[str, np.ndarray]:
@@ -442,7 +467,7 @@ class BatchEnv:
         out = learner_actions(
             actions, self.task_name, self.learner, self.learners, w.ids, self.n_worlds
         )
-        out.update(fly_policies(self.opponents, w.obs, self._layout.state_size))
+        out.update(fly_policies(self.opponents, w.obs, self._layout.state_size, self.radar_view))
         check_finite(out, w.ids)
         return out
 
@@ -568,7 +593,7 @@ class BatchEnv:
                 }
             w.obs = new
         else:
-            w.obs = dict(w.state)
+            w.obs = self._compose() if self.radar_uavs else dict(w.state)
         return rewards, code, ev.interceptor
 
     def _finish(self, code: np.ndarray, interceptor: np.ndarray) -> None:

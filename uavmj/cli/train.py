@@ -158,7 +158,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--defender",
         metavar="POLICY",
-        help="stage3's frozen defender: policy.pt, run dir, shipped:NAME or heuristic:defender",
+        help="stage3's frozen defender: policy.pt, run dir, shipped:NAME, heuristic:defender "
+        "(pure pursuit) or a radar defender scripted:guard, scripted:pn[:N]",
     )
     parser.add_argument(
         "--init-actor",
@@ -184,11 +185,16 @@ def config_from_args(args: argparse.Namespace) -> Config:
 
 
 def _is_heuristic(spec: str | None) -> bool:
-    return spec is not None and spec.strip().partition(":")[0] in ("heuristic", "scripted")
+    """A SPEC of the task's own scripted pilot (``heuristic``, ``scripted:SIDE``); the radar
+    defenders (``scripted:guard``, ``scripted:pn``) are resolved as policies are."""
+    if spec is None:
+        return False
+    word, _, name = spec.strip().partition(":")
+    return word in ("heuristic", "scripted") and name in ("", "attacker", "defender")
 
 
 def _is_policy_file(spec: str | None) -> bool:
-    return spec is not None and not _is_heuristic(spec)
+    return spec is not None and spec.strip().partition(":")[0] not in ("heuristic", "scripted")
 
 
 def spec_from_args(args: argparse.Namespace) -> RunSpec:

@@ -268,6 +268,16 @@ def team_cells(counts: Sequence[int], kinds: Sequence[str] = KINDS) -> list[tupl
     return [(k, n, a) for k in kinds for n in counts if k in kinds_for(n, kinds) for a in ATTACKERS]
 
 
+def _hashed_settings(cfg: Config) -> dict:
+    """The config as the evaluation cache hashes it: the ``[observation]`` section (the radar
+    option, docs/design.md §3.10) only when it is not the default, so that the evaluations
+    cached before that section existed stay valid."""
+    d = config_to_dict(cfg)
+    if d["observation"] == config_to_dict(Config())["observation"]:
+        del d["observation"]
+    return d
+
+
 def _attacker_file(runs: Path, out: Path, seed: int, kind: str, n: int, attacker: str) -> Path:
     if attacker == "stage3" or (kind == "flown" and n == 1):
         return policy_file(runs / f"seed_{seed}", "stage3_transfer_attacker")
@@ -312,7 +322,7 @@ def _cell(
         if not f.is_file():
             raise ProtocolError(f"{f} is missing: train the team runs first (uavmj team)")
     cfg = apply_overrides(config, [f"defender.count={n}"])
-    settings = json.dumps(config_to_dict(cfg), sort_keys=True).encode()
+    settings = json.dumps(_hashed_settings(cfg), sort_keys=True).encode()
     key = {
         "cell": [kind, n, attacker],
         "config_sha256": hashlib.sha256(settings).hexdigest(),

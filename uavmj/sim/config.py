@@ -33,6 +33,7 @@ __all__ = [
     "DefenderConfig",
     "DynamicsConfig",
     "LidarConfig",
+    "ObservationConfig",
     "ObstacleConfig",
     "RewardConfig",
     "SACConfig",
@@ -51,6 +52,8 @@ __all__ = [
 
 UAV_NAMES = ("attacker", "defender")
 MODEL_NAMES = ("kinematic", "dynamic")
+#: Who carries the radar numbers in its observation (docs/design.md §3.10)
+RADAR_MODES = ("none", "defender", "both")
 INF = math.inf
 
 
@@ -211,6 +214,29 @@ class LidarConfig(_Validated):
 
 
 @dataclass(frozen=True)
+class ObservationConfig(_Validated):
+    """What the observations hold beyond the paper's 11 numbers (docs/design.md §3.10).
+
+    ``radar`` adds 5 numbers after a UAV's 11 (before a defender's team part, §12), about the
+    attacker for a defender and about the nearest flying defender for the attacker:
+    range / arena diagonal (in [0, 1] inside the arena), sin and cos of the bearing from the
+    own heading (counter-clockwise positive), closing speed / (attacker + defender v_max)
+    (positive when closing) and line-of-sight rate / ((attacker + defender v_max) /
+    ``target.kill_radius_km``) (counter-clockwise positive), the last two clipped to [-1, 1]
+    (no running state reaches the clip). Code: ``uavmj.sim.radar``.
+    """
+
+    radar: str = _f(
+        "none",
+        choices=RADAR_MODES,
+        doc="radar numbers after the 11: 'none', 'defender' (each defender's, about the "
+        "attacker) or 'both' (also the attacker's, about the nearest defender, stage 3 on)",
+    )
+
+    _prefix = "observation."
+
+
+@dataclass(frozen=True)
 class TargetConfig(_Validated):
     """The target zone the attacker must reach and the defender's kill radius (Table 3)."""
 
@@ -303,6 +329,7 @@ class Config(_Validated):
     attacker: UavConfig = field(default_factory=_attacker)
     defender: DefenderConfig = field(default_factory=_defender)
     lidar: LidarConfig = field(default_factory=LidarConfig)
+    observation: ObservationConfig = field(default_factory=ObservationConfig)
     target: TargetConfig = field(default_factory=TargetConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
@@ -375,6 +402,7 @@ def _section_type(name: str) -> type:
         "attacker": UavConfig,
         "defender": DefenderConfig,
         "lidar": LidarConfig,
+        "observation": ObservationConfig,
         "target": TargetConfig,
         "reward": RewardConfig,
         "dynamics": DynamicsConfig,
