@@ -64,8 +64,9 @@ def test_track_matches_finite_differences_of_the_geometry():
     assert math.atan2(sin_b, cos_b) == pytest.approx(math.atan2(4, 3) - h)
     assert closing == pytest.approx(-(r2 - r1) / (2 * eps), rel=1e-8)
     assert los == pytest.approx((l2 - l1) / (2 * eps), rel=1e-8)
-    assert closing == pytest.approx(0.277995, abs=1e-6)  # worked out by hand
-    assert los == pytest.approx(-0.0063431, abs=1e-7)
+    # by hand: own velocity 0.1 sqrt2 (1, 1), relative velocity (-0.1 sqrt2, -0.1 - 0.1 sqrt2)
+    assert closing == pytest.approx((0.7 * math.sqrt(2) + 0.4) / 5, abs=1e-15)
+    assert los == pytest.approx((0.1 * math.sqrt(2) - 0.3) / 25, abs=1e-15)
 
 
 def test_fields_are_normalised_with_their_stated_ranges_and_invert():
@@ -148,8 +149,9 @@ def test_eval_on_fixed_layouts_is_as_before(radar):
     pilots that read their 11 numbers fly the same episodes (the radar changes no dynamics)."""
     for n, (codes, lengths, ret, icpt) in BEFORE.items():
         c = replace(Config(), defender={"count": n}, observation={"radar": radar})
-        r = run_episodes("stage3", OptimalRayPilot("attacker", c), 6, seed=11, config=c,
-                         opponent=OptimalRayPilot("defender", c), progress=False, workers=1)  # fmt: skip
+        pilots = {side: OptimalRayPilot(side, c) for side in ("attacker", "defender")}
+        r = run_episodes("stage3", pilots["attacker"], 6, seed=11, config=c,
+                         opponent=pilots["defender"], progress=False, workers=1)  # fmt: skip
         assert r["outcome_codes"].tolist() == codes and r["lengths"].tolist() == lengths
         assert float(r["returns"]["attacker"].sum()) == ret and r["interceptors"].tolist() == icpt
 
@@ -186,7 +188,8 @@ CFG = replace(Config(), defender={"count": 2}, observation={"radar": "both"}, si
 def test_batch_radar_numbers_equal_the_single_tasks():
     """The duel with two defenders and the radar on both sides: world k of the batch and the
     single task given the same actions give the same observations at every step, the radar
-    numbers (entries 11-15, after the state, before the team part) bit for bit; in world 1
+    numbers (entries 11-15, after the state, before the team part) to the last bits (numpy's
+    vectorised sin and cos may differ by an ulp between array shapes); in world 1
     defender_1 turns off the map and crashes, so the attacker's radar switches to defender_0."""
     scs = [episode_scenario(CFG, 5, k) for k in range(2)]
     env = BatchEnv("duel", 2, config=CFG, scenarios=scs)
@@ -209,12 +212,14 @@ def test_batch_radar_numbers_equal_the_single_tasks():
         ts = single.reset()
         for t, (h_obs, h_act) in enumerate(history):
             if t:
-                ts = single.step({u: h_act[u][k] for u in h_act if single.task.alive[u]
-                                  or u == "attacker"})  # fmt: skip
+                alive = single.task.alive
+                ts = single.step({u: h_act[u][k] for u in h_act if alive.get(u, True)})
             for u in env.active_uavs:
                 got, want = ts.observation[f"{u}_state"], h_obs[u][k]
                 assert got.shape == (16 + 3 * (u != "attacker"),)
-                np.testing.assert_array_equal(got[11:16], want[11:16], err_msg=f"{u} step {t}")
+                np.testing.assert_allclose(
+                    got[11:16], want[11:16], rtol=0, atol=1e-14, err_msg=f"{u} step {t}"
+                )
                 np.testing.assert_allclose(got, want, rtol=0, atol=1e-9)
             if ts.last():
                 break
