@@ -122,12 +122,13 @@ class Trainer(Opponents, RunFiles, Lockstep, RunResults):
         )
         self.team_world = len(self.env.defenders) > 1  # defenders may leave mid-episode
         self.scenarios = scenario_list(spec.scenario, "training run", cfg)
-        dims = {observation_size(u, cfg) for u in self.uavs}
+        dims = {observation_size(u, cfg, spec.stage) for u in self.uavs}
         if len(dims) > 1:
             raise ValueError(
                 f"MADDPG needs one observation length for every UAV, these have {sorted(dims)}: "
-                f"set defender.team_obs = false to train {spec.stage} with "
-                f"defender.count = {cfg.defender.count}"
+                f"set defender.team_obs = false (with defender.count = {cfg.defender.count}) "
+                f"or observation.radar = 'both' or 'none' (it is "
+                f"{cfg.observation.radar!r}) to train {spec.stage}"
             )
         obs_dim, act_dim = dims.pop(), 2
         n = len(self.uavs)

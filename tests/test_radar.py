@@ -4,6 +4,7 @@ radar numbers against the single task's, and the spaces and policy checks that f
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -266,3 +267,20 @@ def _wide_file(tmp_path):
     export_policy(path, Actor(16, 2, (8,)), side="defender", stage="stage2", algo="ddpg",
                   config=cfg, episodes=1)  # fmt: skip
     return path
+
+
+def test_a_radar_defender_trains_from_the_paper_actor(tmp_path, capsys):
+    """Stage 2 with ``observation.radar = "defender"``: the learner takes 16 numbers and starts
+    from the stage-1 attacker's 11-input actor with zero weights on the radar numbers, so
+    before any update it flies as that actor does, whatever the radar says."""
+    from uavmj.agents.policy import load_policy
+    from uavmj.cli import main
+
+    out = tmp_path / "s2"
+    argv = ["train", "--stage", "stage2", "--attacker", "shipped:stage1_attacker", "--out"]
+    argv += [str(out), "--episodes", "1", "--no-progress", "--set", "sim.max_steps=5"]
+    assert main(argv + ["--set", "observation.radar=defender"]) == 0, capsys.readouterr().err
+    assert json.loads((out / "run.json").read_text())["obs_dim"] == 16
+    trained, init = load_policy(out / "policy.pt"), load_policy("shipped:stage1_attacker")
+    x = np.random.default_rng(0).uniform(-1, 1, (5, 16))
+    np.testing.assert_allclose(trained(x), init(x[:, :11]), atol=1e-6)
