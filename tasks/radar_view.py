@@ -86,7 +86,7 @@ def radar_part(
         np.stack([np.asarray(headings_rad.get(u, zero), dtype=float) for u in uavs], axis=-1),
         np.stack([np.asarray(speeds_kmps.get(u, zero), dtype=float) for u in uavs], axis=-1),
         np.stack(
-            [np.asarray(flying.get(u, True), bool) & (u in headings_rad) for u in uavs], axis=-1
+            [np.broadcast_to(flying.get(u, True), shape) & (u in headings_rad) for u in uavs], -1
         ),
         config,
     )

@@ -512,17 +512,11 @@ def observations(
 
 
 def defender_observations(
-    states: np.ndarray,
-    positions_km: np.ndarray,
-    flying: np.ndarray,
-    config: Config,
-    radar: np.ndarray | None = None,
+    states: np.ndarray, positions_km: np.ndarray, flying: np.ndarray, config: Config
 ) -> np.ndarray:
-    """:func:`observations` of N defenders stacked on an axis: states ``(..., N, k)``,
-    optional radar ``(..., N, 5)``, positions ``(..., N, 2)``, flying ``(..., N)`` -> ``(...,
-    N, k [+ 5] + 3 (N - 1))`` (the states alone without a radar or team part)."""
-    if radar is not None:
-        states = np.concatenate([states, radar], axis=-1)
+    """:func:`observations` of N defenders stacked on an axis: states ``(..., N, k)`` (with
+    their radar numbers where they have them), positions ``(..., N, 2)``, flying ``(..., N)``
+    -> ``(..., N, k + 3 (N - 1))`` (the states alone without a team part)."""
     if not (config.defender.team_obs and states.shape[-2] > 1):
         return states
     return np.concatenate([states, team_fields(positions_km, flying, config)], axis=-1)

@@ -174,8 +174,7 @@ class BatchEnv:
         self.attacker_sees_defender = task.attacker_sees_defender
         self.learner: str | None = task.learner
         self._team = len(self.defenders) > 1
-        #: the UAVs whose observations carry the radar numbers (docs/design.md §3.10)
-        self.radar_uavs: tuple[str, ...] = task.radar_uavs
+        self.radar_uavs: tuple[str, ...] = task.radar_uavs  # with radar numbers, §3.10
         self.nthread = int(nthread or default_threads())
         self._scenarios = scenario_list(scenarios, "batch", config)
         radii = (
@@ -264,17 +263,11 @@ class BatchEnv:
         return {u: s.copy() for u, s in self._worlds.obs.items()}
 
     def radar_view(self) -> dict[str, np.ndarray]:
-        """``{uav: (B, 5)}`` the active worlds' radar numbers, in :attr:`active_ids` order
-        (:func:`uavmj.tasks.rules.radar_rows`, docs/design.md §3.10), whatever
-        ``observation.radar`` says: what a radar pilot flies on. Empty without two sides."""
-        w = self._worlds
-        if len(self.active_uavs) < 2:
-            return {}
-        fly = np.ones(w.heading.shape, dtype=bool)
-        for d in self.defenders:
-            fly[:, self.active_uavs.index(d)] = w.alive[d]
-        rows = rules.radar_rows(w.qpos[:, :, :2], w.heading, w.speed, fly, self.config)
-        return {u: rows[:, i] for i, u in enumerate(self.active_uavs)}
+        """``{uav: (B, 5)}`` the radar numbers a radar pilot flies on (:func:`rules.radar_part`)."""
+        w, uavs = self._worlds, self.active_uavs
+        pos, head, speed = ({u: a[:, i] for i, u in enumerate(uavs)}
+                            for a in (w.qpos[:, :, :2], w.heading, w.speed))  # fmt: skip
+        return rules.radar_part(pos, head, speed, w.alive, self.config)
 
     def observation(self) -> dict[str, np.ndarray]:
         """``{uav: (N, n)}`` every world's latest observation (finished worlds: the final one)."""
@@ -438,27 +431,18 @@ class BatchEnv:
         w.state = {u: state[:, i] for i, u in enumerate(uavs)}
 
     def _compose(self) -> dict[str, np.ndarray]:
-        """The observations of the current states (:func:`rules.defender_observations`: a
-        defender's radar numbers (§3.10), then its team part masking the crashed team-mates,
-        §12; the attacker's radar numbers with ``observation.radar = "both"``), compact rows."""
+        """The observations, compact rows: each state, its radar numbers (§3.10) and a
+        defender's team part masking the crashed (:func:`rules.defender_observations`, §12)."""
         w = self._worlds
-        out = dict(w.state)
         radar = self.radar_view() if self.radar_uavs else {}
-        if "attacker" in self.radar_uavs:
-            out["attacker"] = np.concatenate([out["attacker"], radar["attacker"]], axis=-1)
+        out = {u: np.concatenate([s, radar[u]], -1) if u in self.radar_uavs else s
+               for u, s in w.state.items()}  # fmt: skip
         if self._team:
             cols = self._defender_cols
             flying = np.stack([w.alive[d] for d in self.defenders], axis=1)
-            obs = rules.defender_observations(
-                self._observed.state[:, cols],
-                w.qpos[:, cols, :2],
-                flying,
-                self.config,
-                np.stack([radar[d] for d in self.defenders], axis=1) if radar else None,
-            )
+            states = np.stack([out[d] for d in self.defenders], axis=1)
+            obs = rules.defender_observations(states, w.qpos[:, cols, :2], flying, self.config)
             out.update({d: obs[:, i] for i, d in enumerate(self.defenders)})
-        elif radar:
-            out.update({d: np.concatenate([out[d], radar[d]], axis=-1) for d in self.defenders})
         return out
 
     def _actions(self, actions: Any) -> dict[str, np.ndarray]:
