@@ -92,6 +92,7 @@ class RadarPilot:
         self.config = config
         self.n_rays = config.lidar.n_rays
         self._offsets = np.array(lidar_offsets_rad(config.lidar.n_rays, config.lidar.fov_deg))
+        self._spacing = float(self._offsets[1] - self._offsets[0])
         #: the input length: 4 + lidar.n_rays own numbers, then the 5 radar numbers
         self.obs_dim = 4 + self.n_rays + RADAR_FIELDS
         d = config.defender
@@ -129,7 +130,10 @@ class RadarPilot:
         going, at most the lidar range); the optimal ray (marked 2, the freest) is free when
         any other ray is. The pilot turns straight to ``want_rad`` when it lies inside the
         fan between two free rays, else toward the free ray nearest to it, else (no ray
-        free) toward the optimal ray. Returns the turn action in [-1, 1].
+        free) toward the optimal ray. Free rays on both sides of ``want_rad`` within one ray
+        spacing of the nearest are a tie (an obstacle right across the way): it goes to the
+        side away from ``want_rad``, so that it keeps turning one way around the obstacle
+        instead of swinging from side to side into it. Returns the turn action in [-1, 1].
         """
         want = wrap_angle(np.asarray(want_rad, dtype=float))
         marked = rays >= OPTIMAL_MARK - 1e-9
@@ -138,7 +142,12 @@ class RadarPilot:
         some = free.any(axis=-1)
         free = free | (marked & some[..., None])
         off = self._offsets
-        gap = np.where(free, np.abs(wrap_angle(off - want[..., None])), np.inf)
+        side = wrap_angle(off - want[..., None])  # > 0: the ray is left of the wanted heading
+        gap = np.where(free, np.abs(side), np.inf)
+        near = gap <= gap.min(axis=-1, keepdims=True) + self._spacing + 1e-9
+        left, right = (near & (side > 0)).any(-1), (near & (side < 0)).any(-1)
+        away = np.where((want < 0)[..., None], side > 0, side < 0)
+        gap = np.where((left & right)[..., None] & ~away, np.inf, gap)
         ray = np.where(some, off[np.argmin(gap, axis=-1)], off[np.argmax(marked, axis=-1)])
         hi = np.clip(np.searchsorted(off, want), 1, len(off) - 1)
         inside = (want >= off[0]) & (want <= off[-1])

@@ -125,21 +125,24 @@ def test_pn_turns_at_n_times_the_los_rate():
 # --------------------------------------------------------------------- obstacle avoidance
 def test_steering_picks_the_free_ray_nearest_to_the_wanted_heading():
     pilot = GuardPilot(CFG)
-    own, att = (80.0, 60.0), (50.0, 30.0)  # head-on: it wants to fly straight on
+    own, att = (80.0, 60.0), (50.0, 30.0)  # head-on: it wants the attacker's direction
     v_att = toward(att, TARGET, V_A)
-    # the three middle rays hit something 2.4 km ahead; the freest ray nearest to the
-    # attacker is the one at -40 deg (the lower of the two ties), marked 2
-    blocked = [1.0, 2, 0.3, 0.3, 0.3, 1, 1]
-    a = pilot(pilot_obs(own, 5 * math.pi / 4, V_D, att, v_att, blocked))
-    assert a == pytest.approx([1.0, -1.0])  # -40 deg: more than one step's turn
-    # what is 2.4 km ahead does not matter when it goes 2 km: straight on
+    h = 5 * math.pi / 4 + 0.05  # it faces 2.9 deg left of it
+    # every ray but the two on the right hits something 2.4 km ahead: the free ray nearest
+    # to the wanted heading is the one at -40 deg (marked 2: the freest nearest the attacker)
+    right = [1.0, 2, 0.3, 0.3, 0.3, 0.3, 0.3]
+    assert pilot(pilot_obs(own, h, V_D, att, v_att, right)) == pytest.approx([1.0, -1.0])
+    # free rays at -40 and +40 deg, the three middle ones blocked: a tie across the way; it
+    # turns away from the wanted heading (left), and keeps doing so as it turns
+    middle = [1.0, 2, 0.3, 0.3, 0.3, 1, 1]
+    assert pilot(pilot_obs(own, h, V_D, att, v_att, middle)) == pytest.approx([1.0, 1.0])
+    # what is 2.4 km ahead does not matter when it goes 2 km: straight to the wanted heading
     near = (own[0] - 3 / math.sqrt(2), own[1] - 3 / math.sqrt(2))
-    a = pilot(pilot_obs(own, 5 * math.pi / 4, V_D, near, v_att, blocked))
-    assert a == pytest.approx([1.0, 0.0], abs=1e-9)
+    a = pilot(pilot_obs(own, h, V_D, near, v_att, middle))
+    assert a == pytest.approx([1.0, -0.05 / OMEGA], abs=1e-9)
     # no ray clear: the optimal (marked) ray, as the pure-pursuit pilot flies
     dark = [0.1, 0.2, 0.3, 0.2, 0.3, 0.1, 2]
-    a = pilot(pilot_obs(own, 5 * math.pi / 4, V_D, att, v_att, dark))
-    assert a == pytest.approx([1.0, 1.0])
+    assert pilot(pilot_obs(own, h, V_D, att, v_att, dark)) == pytest.approx([1.0, 1.0])
 
 
 def test_neither_flies_into_an_obstacle_across_its_heading():
