@@ -34,6 +34,9 @@ __all__ = [
 
 #: proportional navigation's default gain N
 PN_GAIN = 3.0
+#: a tie across the way counts when the rays within one spacing of the wanted heading hit
+#: something closer than this fraction of the lidar range (4 km of the defender's 8)
+TIE_WITHIN = 0.5
 #: the smallest attacker speed the guard plans with (km/s): a standing attacker is a point
 _MIN_SPEED_KMPS = 1e-6
 
@@ -131,9 +134,10 @@ class RadarPilot:
         any other ray is. The pilot turns straight to ``want_rad`` when it lies inside the
         fan between two free rays, else toward the free ray nearest to it, else (no ray
         free) toward the optimal ray. Free rays on both sides of ``want_rad`` within one ray
-        spacing of the nearest are a tie (an obstacle right across the way): it goes to the
-        side away from ``want_rad``, so that it keeps turning one way around the obstacle
-        instead of swinging from side to side into it. Returns the turn action in [-1, 1].
+        spacing of the nearest, with something closer than :data:`TIE_WITHIN` of the range
+        in the way, are a tie (an obstacle right across it): it goes to the side away from
+        ``want_rad``, so that it keeps turning one way around the obstacle instead of swinging
+        from side to side into it. Returns the turn action in [-1, 1].
         """
         want = wrap_angle(np.asarray(want_rad, dtype=float))
         marked = rays >= OPTIMAL_MARK - 1e-9
@@ -147,7 +151,9 @@ class RadarPilot:
         near = gap <= gap.min(axis=-1, keepdims=True) + self._spacing + 1e-9
         left, right = (near & (side > 0)).any(-1), (near & (side < 0)).any(-1)
         away = np.where((want < 0)[..., None], side > 0, side < 0)
-        gap = np.where((left & right)[..., None] & ~away, np.inf, gap)
+        ahead = np.min(np.where(np.abs(side) <= self._spacing, rays, np.inf), axis=-1)
+        tie = left & right & (ahead < TIE_WITHIN)
+        gap = np.where(tie[..., None] & ~away, np.inf, gap)
         ray = np.where(some, off[np.argmin(gap, axis=-1)], off[np.argmax(marked, axis=-1)])
         hi = np.clip(np.searchsorted(off, want), 1, len(off) - 1)
         inside = (want >= off[0]) & (want <= off[-1])
