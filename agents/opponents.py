@@ -116,9 +116,14 @@ class _PoolRows:
     def __init__(self, members: list[Any], trainer: Any) -> None:
         state = 4 + trainer.cfg.lidar.n_rays
         dims = {getattr(m, "obs_dim", state) for m in members}
-        if len(dims) > 1:
-            raise ValueError(f"opponent_pool: members take observations of lengths {sorted(dims)}")
+        radar = {bool(getattr(m, "radar", False)) for m in members}  # radar pilots, §3.10
+        if len(dims) > 1 or len(radar) > 1:
+            raise ValueError(
+                f"opponent_pool: members take observations of lengths {sorted(dims)}"
+                + (" (radar pilots and others)" if len(radar) > 1 else "")
+            )
         self.members, self.trainer, self.obs_dim = members, trainer, dims.pop()
+        self.radar = radar.pop()
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         ids = self.trainer.env.active_ids

@@ -112,6 +112,16 @@ ROWS: list[tuple[str, int, tuple[str, ...]]] = [
     ("eval --attacker {d}/nowhere.pt", 2, ("nowhere.pt", "does not exist")),
     ("eval --attacker shipped:nope", 2, ("--attacker", "no shipped policy 'nope'")),
     ("eval --attacker heuristic:defender", 2, ("--attacker", "flies the defender")),
+    ("eval --attacker scripted:guard", 2, ("--attacker", "flies the defender")),
+    ("eval --stage stage3 --defender scripted:pn:0", 2, ("--defender", "gain N", "[0.5, 20]")),
+    ("eval --stage stage3 --defender scripted:gaurd", 2, ("--defender", "scripted:guard")),
+    ("eval --set observation.radar=all", 2, ("observation.radar", "'defender'", "'both'")),
+    (
+        "eval --stage stage3 --defender {d}/def.pt --set lidar.n_rays=9 "
+        "--set observation.radar=defender",
+        2,
+        ("--defender", "length 11", "of length 13 or 18", "observation.radar = 'defender'"),
+    ),
     ("eval --stage stage3 --defender {d}/att.pt", 2, ("--defender", "flies the attacker")),
     ("render --quiet --attacker {d}/text.pt", 2, ("--attacker", "unreadable")),
     ("crossplay --attackers a={d}/def.pt --defenders heuristic", 2, ("--attackers", "defender")),
