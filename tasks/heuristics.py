@@ -4,6 +4,7 @@ Both read only the UAV's own 11-number observation: the lidar entry marked 2 is 
 (paper Fig. 4), i.e. the freest direction closest to the goal's line of sight. The attacker's goal
 is the target, the defender's the attacker (ground radar), so the same rule gives the lidar
 optimal-heading attacker and a pure-pursuit defender that avoids obstacles through its rays.
+The scripted defenders that fly on the radar numbers are :mod:`uavmj.tasks.guidance`.
 """
 
 from __future__ import annotations
