@@ -174,6 +174,7 @@ class BatchEnv:
         self.attacker_sees_defender = task.attacker_sees_defender
         self.learner: str | None = task.learner
         self._team = len(self.defenders) > 1
+        self.radar_uavs: tuple[str, ...] = task.radar_uavs  # with radar numbers, §3.10
         self.nthread = int(nthread or default_threads())
         self._scenarios = scenario_list(scenarios, "batch", config)
         radii = (
@@ -221,7 +222,7 @@ class BatchEnv:
             defenders=self.defenders,
             n_obstacles=self.sense_model.nmocap,
             state_size=4 + config.lidar.n_rays,
-            obs_size={u: rules.observation_size(u, config) for u in self.active_uavs},
+            obs_size={u: rules.observation_size(u, config, task.stage) for u in self.active_uavs},
             dynamic=self._dynamics is not None,
         )
         # every world's record; the attributes below are its arrays, written in place only
@@ -260,6 +261,13 @@ class BatchEnv:
         """``{uav: (B, n)}`` current observations of the active worlds, in :attr:`active_ids`
         order (the 11-number states; a defender's team part follows, §12)."""
         return {u: s.copy() for u, s in self._worlds.obs.items()}
+
+    def radar_view(self) -> dict[str, np.ndarray]:
+        """``{uav: (B, 5)}`` the radar numbers a radar pilot flies on (:func:`rules.radar_part`)."""
+        w, uavs = self._worlds, self.active_uavs
+        pos, head, speed = ({u: a[:, i] for i, u in enumerate(uavs)}
+                            for a in (w.qpos[:, :, :2], w.heading, w.speed))  # fmt: skip
+        return rules.radar_part(pos, head, speed, w.alive, self.config)
 
     def observation(self) -> dict[str, np.ndarray]:
         """``{uav: (N, n)}`` every world's latest observation (finished worlds: the final one)."""
@@ -423,16 +431,17 @@ class BatchEnv:
         w.state = {u: state[:, i] for i, u in enumerate(uavs)}
 
     def _compose(self) -> dict[str, np.ndarray]:
-        """The observations of the current states (:func:`rules.defender_observations`: a
-        defender's team part masks the crashed team-mates, §12), compact rows."""
+        """The observations, compact rows: each state, its radar numbers (§3.10) and a
+        defender's team part masking the crashed (:func:`rules.defender_observations`, §12)."""
         w = self._worlds
-        out = dict(w.state)
+        radar = self.radar_view() if self.radar_uavs else {}
+        out = {u: np.concatenate([s, radar[u]], -1) if u in self.radar_uavs else s
+               for u, s in w.state.items()}  # fmt: skip
         if self._team:
             cols = self._defender_cols
             flying = np.stack([w.alive[d] for d in self.defenders], axis=1)
-            obs = rules.defender_observations(
-                self._observed.state[:, cols], w.qpos[:, cols, :2], flying, self.config
-            )
+            states = np.stack([out[d] for d in self.defenders], axis=1)
+            obs = rules.defender_observations(states, w.qpos[:, cols, :2], flying, self.config)
             out.update({d: obs[:, i] for i, d in enumerate(self.defenders)})
         return out
 
@@ -442,7 +451,7 @@ class BatchEnv:
         out = learner_actions(
             actions, self.task_name, self.learner, self.learners, w.ids, self.n_worlds
         )
-        out.update(fly_policies(self.opponents, w.obs, self._layout.state_size))
+        out.update(fly_policies(self.opponents, w.obs, self._layout.state_size, self.radar_view))
         check_finite(out, w.ids)
         return out
 
@@ -568,7 +577,7 @@ class BatchEnv:
                 }
             w.obs = new
         else:
-            w.obs = dict(w.state)
+            w.obs = self._compose() if self.radar_uavs else dict(w.state)
         return rewards, code, ev.interceptor
 
     def _finish(self, code: np.ndarray, interceptor: np.ndarray) -> None:
