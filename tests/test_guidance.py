@@ -215,9 +215,17 @@ def test_eval_train_and_teams_take_the_radar_defenders(tmp_path, capsys):
     argv = ["eval", "--stage", "stage2", "--defender", "scripted:guard", "--backend", "single"]
     assert main(argv + short) == 0
     assert "vs defender scripted:guard" in capsys.readouterr().out
-    argv = ["eval", "--stage", "stage3", "--defender", "scripted:pn", "--json", str(tmp_path / "e")]
+    argv = [
+        "eval",
+        "--stage",
+        "stage3",
+        "--defender",
+        "scripted:pn",
+        "--json",
+        str(tmp_path / "e.json"),
+    ]
     assert main(argv + short + ["--set", "defender.count=2"]) == 0
-    assert sum(json.loads((tmp_path / "e").read_text())["outcomes"].values()) == 2
+    assert sum(json.loads((tmp_path / "e.json").read_text())["outcomes"].values()) == 2
     out = tmp_path / "run"
     argv = ["train", "--stage", "stage3", "--defender", "scripted:pn:4", "--out", str(out)]
     argv += ["--episodes", "1", "--no-progress", "--set", "sim.max_steps=5"]
