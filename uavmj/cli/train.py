@@ -382,7 +382,8 @@ def report(result: RunResult) -> str:
         f"{result.out}{group}: {result.episodes} episodes, {result.env_steps} env steps, "
         f"{result.updates} updates in {result.wall_s:.0f} s; mean of last 100 returns: {means}; "
         f"success {result.success100:.1%}; {result.env_steps_per_s:.0f} env-steps/s, "
-        f"{result.updates_per_s:.0f} {'seed-' if k > 1 else ''}updates/s"
+        f"{result.updates_per_s if result.updates else 0:.0f} "
+        f"{'seed-' if k > 1 else ''}updates/s"
     )
 
 

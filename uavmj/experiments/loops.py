@@ -315,7 +315,7 @@ def _plot(per_arm: dict[str, list[dict]], path, config: Config, per_row: int = 4
     import matplotlib.pyplot as plt  # matplotlib: only for the figure
 
     fig, axes = plt.subplots(
-        len(per_arm), per_row, figsize=(3.2 * per_row, 2.7 * len(per_arm)), squeeze=False
+        len(per_arm), per_row, figsize=(3.2 * per_row, 3.0 * len(per_arm)), squeeze=False
     )
     for row, (arm_id, studies) in zip(axes, per_arm.items(), strict=True):
         traces = [t for s in studies for t in s["traces"]][:per_row]
