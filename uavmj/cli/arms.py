@@ -23,7 +23,7 @@ from uavmj.cli.errors import UsageError, add_quiet, check_distinct, check_out_di
 from uavmj.experiments.arms import compare_arms
 from uavmj.experiments.fmt import pct
 
-__all__ = ["add_arguments", "parse_arm", "run"]
+__all__ = ["add_arm_argument", "add_arguments", "parse_arm", "parse_arms", "run"]
 
 
 def parse_arm(text: str) -> dict:
@@ -46,7 +46,8 @@ def parse_arm(text: str) -> dict:
     }
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
+def add_arm_argument(parser: argparse.ArgumentParser) -> None:
+    """``--arm ID=ALGO:FOLDER[:RUN]``, repeatable (``arms`` and ``loops``)."""
     parser.add_argument(
         "--arm",
         action="append",
@@ -54,6 +55,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="ID=ALGO:FOLDER[:RUN]",
         help="an arm: its id, its algorithm and its folder of seed_<k>/ runs (repeatable)",
     )
+
+
+def parse_arms(texts: list[str]) -> list[dict]:
+    """Every ``--arm``, parsed (:func:`parse_arm`), their ids distinct."""
+    arms = [parse_arm(a) for a in texts]
+    ids = [a["id"] for a in arms]
+    if len(set(ids)) != len(ids):
+        raise UsageError(f"--arm: the ids {ids} repeat; give each arm its own")
+    return arms
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_arm_argument(parser)
     parser.add_argument("--baseline", help="the arm the probability of improvement is against")
     parser.add_argument(
         "--episodes",
@@ -66,10 +80,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    arms = [parse_arm(a) for a in args.arm]
+    arms = parse_arms(args.arm)
     ids = [a["id"] for a in arms]
-    if len(set(ids)) != len(ids):
-        raise UsageError(f"--arm: the ids {ids} repeat; give each arm its own")
     if args.baseline is not None and args.baseline not in ids:
         raise UsageError(f"--baseline {args.baseline!r} is not an arm id: one of {', '.join(ids)}")
     check_out_dir(args.out, "--out")

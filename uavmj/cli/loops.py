@@ -16,21 +16,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from uavmj.cli.arms import parse_arm
-from uavmj.cli.errors import UsageError, add_quiet, check_out_dir, int_in_range
+from uavmj.cli.arms import add_arm_argument, parse_arms
+from uavmj.cli.errors import add_quiet, check_out_dir, int_in_range
 from uavmj.experiments.loops import write_loop_study
 
 __all__ = ["add_arguments", "run"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--arm",
-        action="append",
-        required=True,
-        metavar="ID=ALGO:FOLDER[:RUN]",
-        help="an arm: its id, its algorithm and its folder of seed_<k>/ runs (repeatable)",
-    )
+    add_arm_argument(parser)
     parser.add_argument(
         "--episodes",
         type=int_in_range(1, 10**5),
@@ -48,10 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    arms = [parse_arm(a) for a in args.arm]
-    ids = [a["id"] for a in arms]
-    if len(set(ids)) != len(ids):
-        raise UsageError(f"--arm: the ids {ids} repeat; give each arm its own")
+    arms = parse_arms(args.arm)
     check_out_dir(args.out, "--out")
     res = write_loop_study(
         arms, args.out, episodes=args.episodes, traces=args.traces, progress=not args.quiet
