@@ -60,3 +60,30 @@ def test_compare_arms_flies_each_seeds_last_policy_and_caches(tmp_path):
     stamp = cache.stat().st_mtime_ns
     compare_arms(arms, out, episodes=30, baseline="a", progress=False)
     assert cache.stat().st_mtime_ns == stamp  # read back, not flown again
+
+
+def test_arms_on_the_selection_layouts_fly_the_selection_stream(tmp_path):
+    """``layouts="selection"``: each seed flies the selection stream of SELECTION_SEED (for
+    picking an arm), recorded as such, never the results layouts."""
+    from uavmj.experiments.arms import SELECTION_SEED
+    from uavmj.experiments.evaluation import evaluate
+    from uavmj.sim.config import Config
+    from uavmj.sim.layouts import layout
+
+    d = tmp_path / "a" / "seed_0"
+    d.mkdir(parents=True)
+    shutil.copy(asset("policies/stage1_attacker.pt"), d / "policy.pt")
+    arms = [{"id": "a", "algo": "ddpg", "folder": tmp_path / "a"}]
+    res = compare_arms(arms, tmp_path / "out", episodes=20, layouts="selection", progress=False)
+    assert res["layouts"] == "selection" and res["selection_seed"] == SELECTION_SEED
+    cfg = Config()
+    ref = evaluate(
+        "stage1",
+        attacker=str(d / "policy.pt"),
+        episodes=20,
+        scenarios=[layout(cfg, "selection", SELECTION_SEED, e) for e in range(20)],
+    )
+    (cell,) = res["rows"][0]["per_seed"]
+    assert cell["outcomes"] == ref["outcomes"]
+    with pytest.raises(ValueError, match="layouts = 'training'"):
+        compare_arms(arms, tmp_path / "o2", episodes=2, layouts="training", progress=False)

@@ -20,7 +20,7 @@ from pathlib import Path
 
 from uavmj.agents.algorithms import ALGORITHMS
 from uavmj.cli.errors import UsageError, add_quiet, check_distinct, check_out_dir, int_in_range
-from uavmj.experiments.arms import compare_arms
+from uavmj.experiments.arms import LAYOUTS, compare_arms
 from uavmj.experiments.fmt import pct
 
 __all__ = ["add_arm_argument", "add_arguments", "parse_arm", "parse_arms", "run"]
@@ -75,6 +75,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=10_000,
         help="results layouts per seed (default 10000)",
     )
+    parser.add_argument(
+        "--layouts",
+        choices=LAYOUTS,
+        default="results",
+        help="results (what is reported, default) or selection: the selection stream, to pick "
+        "an arm without looking at the results layouts",
+    )
     parser.add_argument("--out", required=True, type=Path, help="results folder")
     add_quiet(parser)
 
@@ -87,7 +94,12 @@ def run(args: argparse.Namespace) -> int:
     check_out_dir(args.out, "--out")
     check_distinct({"--out": args.out}, {f"--arm {a['id']}": a["folder"] for a in arms})
     res = compare_arms(
-        arms, args.out, episodes=args.episodes, baseline=args.baseline, progress=not args.quiet
+        arms,
+        args.out,
+        episodes=args.episodes,
+        baseline=args.baseline,
+        layouts=args.layouts,
+        progress=not args.quiet,
     )
     for row in res["rows"]:
         line = f"{row['id']} ({row['algo']}, {len(row['seeds'])} seeds): mean {pct(row['mean'])}"

@@ -23,6 +23,8 @@ from uavmj.experiments.protocol import cached_evaluation, seed_dirs, sha256_file
 from uavmj.experiments.report import mean_ci
 from uavmj.experiments.reproduce import RESULTS_SEED
 from uavmj.sim.atomic import atomic_write_json
+from uavmj.sim.config import Config
+from uavmj.sim.layouts import selection_scenario
 from uavmj.sim.locks import holds_folder
 
 __all__ = [
@@ -37,6 +39,10 @@ __all__ = [
 
 #: a seed below this win rate is "dead or weak"
 WEAK = 0.90
+#: the layouts an arm can be flown on: the reported ones, or the selection stream
+LAYOUTS = ("results", "selection")
+#: the selection stream's seed for picking an arm
+SELECTION_SEED = 0
 _BOOT = {"n_resamples": 10_000, "confidence_level": 0.95, "method": "percentile"}
 
 
@@ -111,6 +117,7 @@ def compare_arms(
     *,
     episodes: int = 10_000,
     baseline: str | None = None,
+    layouts: str = "results",
     progress: bool = True,
 ) -> dict:
     """Fly every arm's seeds on the same results layouts and write ``out/results.json``
@@ -118,8 +125,17 @@ def compare_arms(
 
     ``arms``: ``{"id", "algo", "folder", "run" (optional), "preset" (optional)}`` each.
     ``baseline``: the arm id the probability of improvement is measured against.
+    ``layouts``: ``"results"`` (what is reported) or ``"selection"``: the selection stream of
+    ``SELECTION_SEED`` (docs/design.md §11), for picking an arm without looking at the results
+    layouts.
     """
+    if layouts not in LAYOUTS:
+        raise ValueError(f"layouts = {layouts!r} is not allowed: one of {', '.join(LAYOUTS)}")
     out = Path(out)
+    scenarios = None
+    if layouts == "selection":
+        config = Config()
+        scenarios = [selection_scenario(config, SELECTION_SEED, e) for e in range(episodes)]
     cells: dict[str, list[dict]] = {}
     todo = [
         (a, s, d)
@@ -135,10 +151,17 @@ def compare_arms(
             "policy": digest,
             "episodes": episodes,
             "results_seed": RESULTS_SEED,
+            **({"layouts": layouts} if scenarios else {}),  # the results caches keep their keys
         }
 
         def fly(policy=policy, digest=digest, seed=seed) -> dict:
-            r = evaluate("stage1", attacker=str(policy), episodes=episodes, seed=RESULTS_SEED)
+            r = evaluate(
+                "stage1",
+                attacker=str(policy),
+                episodes=episodes,
+                seed=RESULTS_SEED,
+                scenarios=scenarios,
+            )
             return {
                 "seed": seed,
                 "rate": r["attacker_win_rate"],
@@ -164,6 +187,7 @@ def compare_arms(
     result = {
         "episodes": episodes,
         "results_seed": RESULTS_SEED,
+        **({"layouts": layouts, "selection_seed": SELECTION_SEED} if scenarios else {}),
         "baseline": baseline,
         "rows": rows,
     }
