@@ -2,8 +2,8 @@
 
 A file's ``obs_dim``, ``act_dim`` and hidden widths decide the sizes of the network built from
 it, so they are checked for type and range first (sizes bounded by the config's own ranges:
-observations of at most ``4 + lidar.n_rays`` plus the team-mates' numbers of the largest team,
-the widths of ``ddpg.actor_hidden``), and the saved weights are compared with the shapes those
+observations of at most ``4 + lidar.n_rays`` plus the radar numbers, the longest action history
+and the team-mates' numbers of the largest team, the widths of ``ddpg.actor_hidden``), and the saved weights are compared with the shapes those
 sizes give on torch's ``meta`` device (no memory) before a real network is built, so that what
 is allocated is never more than what the file holds. Errors name the file and the field.
 """
@@ -19,9 +19,10 @@ import torch
 
 from uavmj.agents.networks import Actor, shape_problems
 from uavmj.sim import names
-from uavmj.sim.config import DefenderConfig, LidarConfig
+from uavmj.sim.config import MAX_PREVIOUS_ACTIONS, DefenderConfig, LidarConfig
 from uavmj.sim.learner_config import DDPGConfig
-from uavmj.tasks.rules import TEAM_FIELDS
+from uavmj.tasks.rules import RADAR_FIELDS, TEAM_FIELDS
+from uavmj.tasks.memory import ACTION_FIELDS
 
 __all__ = [
     "ACT_DIM",
@@ -40,10 +41,15 @@ def _bounds(cls: type, name: str) -> tuple[int, int]:
 
 #: every UAV's action: (acceleration, turn rate) in [-1, 1]^2
 ACT_DIM = 2
-#: the longest observation a config allows: the 4 + lidar.n_rays numbers, and a defender's
-#: team-mates' numbers in the largest team (docs/design.md §12)
+#: the longest observation a config allows: the 4 + lidar.n_rays numbers, the radar numbers
+#: (docs/design.md §3.10), the longest action history (§3.12), and a defender's team-mates'
+#: numbers in the largest team (§12)
 MAX_OBS_DIM = (
-    4 + _bounds(LidarConfig, "n_rays")[1] + TEAM_FIELDS * (_bounds(DefenderConfig, "count")[1] - 1)
+    4
+    + _bounds(LidarConfig, "n_rays")[1]
+    + RADAR_FIELDS
+    + ACTION_FIELDS * MAX_PREVIOUS_ACTIONS
+    + TEAM_FIELDS * (_bounds(DefenderConfig, "count")[1] - 1)
 )
 #: the allowed hidden-layer widths (ddpg.actor_hidden's range)
 WIDTHS = _bounds(DDPGConfig, "actor_hidden")

@@ -51,7 +51,7 @@ from uavmj.assets import path as asset_path
 from uavmj.sim.config import Config
 from uavmj.tasks.guidance import scripted_defender
 from uavmj.tasks.heuristics import HEURISTICS
-from uavmj.tasks.rules import RADAR_FIELDS, has_radar, observation_size
+from uavmj.tasks.rules import RADAR_FIELDS, has_radar, history_size, observation_size
 
 __all__ = [
     "POLICY_FORMAT",
@@ -257,16 +257,45 @@ def _obs_size(config) -> int:
     return 4 + int(config.lidar.n_rays)
 
 
+def _own_sizes(side: str, config) -> set[int]:
+    """The lengths of ``side``'s state and radar numbers in a run with ``config`` (§3.10): what
+    precedes its action history (§3.12). The attacker's both with and without the radar, as
+    the resolver knows no stage and stages 1 and 2 give the attacker none."""
+    uav = "defender_0" if side == "defender" else "attacker"
+    state = _obs_size(config)
+    return {state + RADAR_FIELDS * has_radar(uav, config)} | ({state} if uav == side else set())
+
+
 def _obs_sizes(side: str, config) -> list[int]:
     """The input lengths a trained policy of ``side`` may have in a run with ``config``: the
     prefixes of its observation that end after the state, after the radar numbers (where the
-    side has them, docs/design.md §3.10) and after a defender's team part (§12)."""
+    side has them, docs/design.md §3.10), after its action history (§3.12) and after a
+    defender's team part (§12)."""
     uav = "defender_0" if side == "defender" else "attacker"
-    state = _obs_size(config)
-    sizes = {state, observation_size(uav, config)}
-    if has_radar(uav, config):
-        sizes.add(state + RADAR_FIELDS)
+    own, h = _own_sizes(side, config), history_size(config)
+    sizes = {_obs_size(config), *own, *(n + h for n in own), observation_size(uav, config)}
     return sorted(sizes)
+
+
+def _trained_memory(policy) -> int | None:
+    """``observation.previous_actions`` of a trained policy's training config (0 where the
+    config predates the option), None for a policy that carries no config."""
+    trained = getattr(policy, "config", None)
+    if not isinstance(trained, Mapping) or not trained:
+        return None
+    return int(trained.get("observation", {}).get("previous_actions", 0))
+
+
+def _fits(policy, obs_dim: int, side: str, config) -> bool:
+    """Whether a policy of ``obs_dim`` inputs reads a leading part of this run's observations
+    that means what it meant in training: its length ends a part (:func:`_obs_sizes`), and one
+    that reads past the radar numbers was trained with this run's number of previous actions
+    (a team policy trained without memory would read the history as its team-mates)."""
+    if obs_dim not in _obs_sizes(side, config):
+        return False
+    k = _trained_memory(policy)
+    past = obs_dim > max(_own_sizes(side, config))
+    return k is None or not past or k == config.observation.previous_actions
 
 
 def _scripted(text: str, word: str, name: str, side: str, config, flag: str):
@@ -341,20 +370,25 @@ def resolve_policy(
     if isinstance(policy, Mapping):
         _check_team(policy, side, config, f"{flag} {text}")
     # a policy reads a prefix of its observation: the state, then the radar numbers
-    # (docs/design.md §3.10), then a defender's team-mates' numbers (§12)
-    sizes = _obs_sizes(side, config)
-    if obs_dim not in sizes:
+    # (docs/design.md §3.10), its last actions (§3.12), then a defender's team-mates' numbers
+    # (§12)
+    if not _fits(policy, obs_dim, side, config):
         trained = policy.config if hasattr(policy, "config") else {}
         how = [f"lidar.n_rays = {n}" for n in [trained.get("lidar", {}).get("n_rays")] if n]
         radar = trained.get("observation", {}).get("radar")
         if radar and radar != config.observation.radar:
             how.append(f"observation.radar = {radar!r}")
+        k = _trained_memory(policy)
+        if k is not None and k != config.observation.previous_actions:
+            how.append(f"observation.previous_actions = {k}")
         how_text = f" (trained with {', '.join(how)})" if how else ""
+        obs = config.observation
         raise PolicyError(
             f"{flag} {text}: the policy takes observations of length {obs_dim}{how_text}, but "
-            f"this run's are of length {' or '.join(map(str, sizes))} (lidar.n_rays = "
-            f"{config.lidar.n_rays}, observation.radar = {config.observation.radar!r}, "
-            f"defender.count = {config.defender.count})"
+            f"this run's are of length {' or '.join(map(str, _obs_sizes(side, config)))} "
+            f"(lidar.n_rays = {config.lidar.n_rays}, observation.radar = {obs.radar!r}, "
+            f"observation.previous_actions = {obs.previous_actions}, defender.count = "
+            f"{config.defender.count})"
         )
     return policy
 

@@ -25,7 +25,7 @@ from uavmj.agents.ddpg import NonFiniteError
 from uavmj.agents.exploration import schedule_summary
 from uavmj.agents.networks import load_matching, widen_inputs
 from uavmj.agents.opponents import _param_hash
-from uavmj.agents.policy import _obs_sizes, export_policy, load_policy
+from uavmj.agents.policy import _fits, export_policy, load_policy
 from uavmj.agents.runlog import EpisodeLog, git_revision, machine_info, update_run_info
 from uavmj.sim import names
 from uavmj.sim.config import (
@@ -176,10 +176,10 @@ class RunFiles:
                     raise ValueError(f"init_actor {init!r} is not a trained policy file")
                 what = f"{source.source} into the {s} actor of seed {self.seeds[i]}"
                 src = source.actor
-                if src.obs_dim < self.agent.obs_dim and src.obs_dim in _obs_sizes(
-                    names.side(s), self.cfg
+                if src.obs_dim < self.agent.obs_dim and _fits(
+                    source, src.obs_dim, names.side(s), self.cfg
                 ):
-                    # the radar and team-mates' numbers that follow its inputs: 0 weights
+                    # the radar, memory and team-mates' numbers after its inputs: 0 weights
                     src = widen_inputs(src, self.agent.obs_dim)
                 eager = type(source.actor)(
                     self.agent.obs_dim, self.agent.act_dim, self.hp.actor_hidden

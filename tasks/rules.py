@@ -18,9 +18,9 @@ these functions only:
   :func:`sparse_rewards`, per defender :func:`team_sparse_rewards`) and their weighted sum in
   :data:`REWARD_TERMS` order;
 * :func:`observations`: each UAV's observation, its own state, its radar numbers when
-  :func:`has_radar` (:func:`radar_rows`, §3.10), then a defender's team-mates' part
-  (:func:`team_part`, §12); :func:`observation_size`; :func:`policy_input` (what a frozen
-  policy reads of it).
+  :func:`has_radar` (:func:`radar_rows`, §3.10), its action history (:func:`history_size`,
+  §3.12), then a defender's team-mates' part (:func:`team_part`, §12);
+  :func:`observation_size`; :func:`policy_input` (what a frozen policy reads of it).
 
 The plane geometry (distances, boundary, obstacle circles, heading wrap), the lidar
 measurement and the action scaling live in :mod:`uavmj.sim` (``geometry``, ``lidar`` and
@@ -49,6 +49,7 @@ from uavmj.sim.lidar import (
 from uavmj.sim.models import scale_action
 from uavmj.sim.outcomes import CODE, RUNNING, classify
 from uavmj.sim.radar import RADAR_FIELDS
+from uavmj.tasks.memory import history_size, own_part, push_action, push_rows
 from uavmj.tasks.radar_view import has_radar, policy_input, radar_part, radar_rows
 from uavmj.tasks.stages import StageSpec
 
@@ -67,6 +68,7 @@ __all__ = [
     "goal_position",
     "guided_terms",
     "has_radar",
+    "history_size",
     "hit_obstacle",
     "measured_fractions",
     "observation_size",
@@ -74,7 +76,10 @@ __all__ = [
     "observe",
     "observe_uavs",
     "out_of_bounds",
+    "own_part",
     "policy_input",
+    "push_action",
+    "push_rows",
     "radar_part",
     "radar_rows",
     "reward",
@@ -481,9 +486,11 @@ def _others(n: int) -> tuple[np.ndarray, np.ndarray]:
 
 def observation_size(uav: str, config: Config, stage: StageSpec | str | None = None) -> int:
     """Length of a UAV's observation: the 11-number state (``4 + lidar.n_rays``), then
-    :data:`RADAR_FIELDS` when :func:`has_radar`, a defender's then :data:`TEAM_FIELDS` per
-    team-mate when ``defender.team_obs`` and there are several defenders (docs/design.md §12)."""
+    :data:`RADAR_FIELDS` when :func:`has_radar`, :func:`history_size` (§3.12), a defender's
+    then :data:`TEAM_FIELDS` per team-mate when ``defender.team_obs`` and there are several
+    defenders (docs/design.md §12)."""
     n = 4 + config.lidar.n_rays + RADAR_FIELDS * has_radar(uav, config, stage)
+    n += history_size(config)
     if names.side(uav) == "defender" and config.defender.team_obs:
         n += TEAM_FIELDS * (config.defender.count - 1)
     return n
@@ -495,15 +502,15 @@ def observations(
     flying: Mapping[str, np.ndarray],
     config: Config,
     radar: Mapping[str, np.ndarray] | None = None,
+    history: Mapping[str, np.ndarray] | None = None,
 ) -> dict[str, np.ndarray]:
     """Each UAV's observation: its state (paper eq. 4, from :func:`observe`), its entry of
-    ``radar`` (the UAVs that :func:`has_radar`, §3.10), a defender's then :func:`team_part`
-    when :func:`observation_size` says so; the first ``4 + n_rays`` numbers are always the
-    state, so a one-defender policy flies on them."""
-    radar = radar or {}
-    out = {
-        u: np.concatenate([s, radar[u]], axis=-1) if u in radar else s for u, s in states.items()
-    }
+    ``radar`` (the UAVs that :func:`has_radar`, §3.10), its entry of ``history`` (its last
+    actions, §3.12; :func:`own_part`), a defender's then :func:`team_part` when
+    :func:`observation_size` says so; the first ``4 + n_rays`` numbers are always the state,
+    so a one-defender policy flies on them."""
+    radar, history = radar or {}, history or {}
+    out = {u: own_part(s, radar.get(u), history.get(u)) for u, s in states.items()}
     defenders = [u for u in states if names.side(u) == "defender"]
     if not (config.defender.team_obs and config.defender.count > 1 and defenders):
         return out
@@ -515,7 +522,7 @@ def defender_observations(
     states: np.ndarray, positions_km: np.ndarray, flying: np.ndarray, config: Config
 ) -> np.ndarray:
     """:func:`observations` of N defenders stacked on an axis: states ``(..., N, k)`` (with
-    their radar numbers where they have them), positions ``(..., N, 2)``, flying ``(..., N)``
+    their radar numbers and histories where they have them), positions ``(..., N, 2)``, flying ``(..., N)``
     -> ``(..., N, k + 3 (N - 1))`` (the states alone without a team part)."""
     if not (config.defender.team_obs and states.shape[-2] > 1):
         return states

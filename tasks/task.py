@@ -11,7 +11,9 @@ A frozen opponent is any callable from its 11-number observation to an action in
 state and radar numbers, :func:`frozen_action`); the task only calls it (no noise, no
 training). With several
 defenders (``defender.count``, docs/design.md §12) every defender of the frozen or learning side
-flies, each on its own observation.
+flies, each on its own observation. With ``observation.previous_actions`` every flying UAV's
+observation also carries its own last actions (docs/design.md §3.12), pushed as it is
+commanded (:meth:`UavTask._command`).
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ from uavmj.sim.config import Config
 from uavmj.sim.outcomes import OUTCOMES, RUNNING
 from uavmj.sim.physics import UavPhysics
 from uavmj.sim.scenarios import Scenario, sample_scenario, scenario_list
-from uavmj.tasks import rules
+from uavmj.tasks import memory, rules
 from uavmj.tasks.stages import StageSpec
 
 Policy = Callable[[np.ndarray], np.ndarray]
@@ -175,6 +177,8 @@ class UavTask(base.Task):
         self._states: dict[str, np.ndarray] = {}
         self._obs: dict[str, np.ndarray] = {}
         self._readings: dict[str, Any] = {}
+        #: each flying UAV's last actions, the latest first (docs/design.md §3.12; none: empty)
+        self._history: dict[str, np.ndarray] = {}
         self._goal_distance: dict[str, float] = {}
         self._noise_episode = 0
         self._to_park: list[str] = []
@@ -240,6 +244,8 @@ class UavTask(base.Task):
         self._to_park = []
         self.reward_terms, self.raw_terms, self.rewards = {}, {}, {}
         self._states, self._obs = {}, {}
+        if memory.history_size(self.config):
+            self._history = {u: memory.new_history(self.config) for u in self.active_uavs}
         # the episode's lidar noise stream (docs/design.md §3.9): drawn only when the lidar is
         # noisy, so that a noise-free run's layouts use the random state exactly as before
         self._noise_episode = (
@@ -296,15 +302,15 @@ class UavTask(base.Task):
         return rules.radar_part(r["pos"], r["heading"], r["speed"], self.alive, self.config)
 
     def _compose(self, readings: dict[str, Any], uavs: tuple[str, ...]) -> None:
-        """The observations of ``uavs`` (their states, a defender's team part, §12)."""
+        """The observations of ``uavs`` (their states, radar numbers, §3.10, last actions,
+        §3.12, and a defender's team part, §12)."""
         flying = dict(self.alive)
         radar = {}
         if self.radar_uavs:
             view = self.radar_view()
             radar = {u: view[u] for u in self.radar_uavs if u in uavs}
-        obs = rules.observations(
-            {u: self._states[u] for u in uavs}, readings["pos"], flying, self.config, radar
-        )
+        states = {u: self._states[u] for u in uavs}
+        obs = rules.observations(states, readings["pos"], flying, self.config, radar, self._history)
         self._obs.update(obs)
         self._fresh = True
 
@@ -313,8 +319,11 @@ class UavTask(base.Task):
         self._compose(readings, self._flying())
 
     def _command(self, physics: UavPhysics, uav: str, action) -> None:
+        """Command ``uav`` with ``action`` (2,) in [-1, 1] (clipped) and remember it (§3.12)."""
         cfg = self.config.uav(uav)
         u = np.asarray(action, dtype=float).reshape(2)
+        if self._history:
+            self._history[uav] = memory.push_action(self._history[uav], u)
         accel, turn = rules.scale_action(u, cfg.max_accel_kmps2, cfg.max_turn_rate_radps)
         physics.set_command(uav, accel, turn)
 

@@ -224,6 +224,7 @@ class BatchEnv:
             state_size=4 + config.lidar.n_rays,
             obs_size={u: rules.observation_size(u, config, task.stage) for u in self.active_uavs},
             dynamic=self._dynamics is not None,
+            history_size=rules.history_size(config),
         )
         # every world's record; the attributes below are its arrays, written in place only
         self._records = rec = WorldRecords.new(self._layout, self.n_worlds)
@@ -431,12 +432,12 @@ class BatchEnv:
         w.state = {u: state[:, i] for i, u in enumerate(uavs)}
 
     def _compose(self) -> dict[str, np.ndarray]:
-        """The observations, compact rows: each state, its radar numbers (§3.10) and a
-        defender's team part masking the crashed (:func:`rules.defender_observations`, §12)."""
+        """The observations, compact rows: each state, its radar numbers (§3.10), its last
+        actions (§3.12) and a defender's team part masking the crashed (§12)."""
         w = self._worlds
-        radar = self.radar_view() if self.radar_uavs else {}
-        out = {u: np.concatenate([s, radar[u]], -1) if u in self.radar_uavs else s
-               for u, s in w.state.items()}  # fmt: skip
+        view = self.radar_view() if self.radar_uavs else {}
+        radar = {u: view[u] for u in self.radar_uavs}
+        out = {u: rules.own_part(s, radar.get(u), w.history.get(u)) for u, s in w.state.items()}
         if self._team:
             cols = self._defender_cols
             flying = np.stack([w.alive[d] for d in self.defenders], axis=1)
@@ -505,6 +506,7 @@ class BatchEnv:
             raise RuntimeError("every world is done: call reset()")
         acts = self._actions(actions)
         w = self._worlds
+        w.history = rules.push_rows(w.history, acts, w.alive)  # memory, §3.12 (else {})
         uavs = self.active_uavs
         u_all = np.stack([acts[u] for u in uavs], axis=1)  # (B, U, 2)
         accel, turn = rules.scale_action(u_all, self._accel_max, self._turn_max)
@@ -569,15 +571,13 @@ class BatchEnv:
         rewards = {u: total[:, i] for i, u in enumerate(uavs)}
         if self._team:
             w.alive = {d: alive[d] & ~ev.crashed[d] for d in self.defenders}
-            new = self._compose()
-            if not all_alive:  # a crashed defender's observation stays its last
-                new = {
-                    u: np.where(alive[u][:, None], o, w.obs[u]) if u in alive else o
-                    for u, o in new.items()
-                }
-            w.obs = new
-        else:
-            w.obs = self._compose() if self.radar_uavs else dict(w.state)
+        new = self._compose()  # one defender: the states as they are, unless radar or memory
+        if not all_alive:  # a crashed defender's observation stays its last
+            new = {
+                u: np.where(alive[u][:, None], o, w.obs[u]) if u in alive else o
+                for u, o in new.items()
+            }
+        w.obs = new
         return rewards, code, ev.interceptor
 
     def _finish(self, code: np.ndarray, interceptor: np.ndarray) -> None:

@@ -30,6 +30,7 @@ class Layout:
     state_size: int  # numbers of the rules' state of a UAV
     obs_size: Mapping[str, int]  # uav -> numbers of its observation
     dynamic: bool  # whether the dynamic model's arrays are held
+    history_size: int = 0  # numbers of a UAV's action history (docs/design.md §3.12)
 
     @property
     def team(self) -> bool:
@@ -63,6 +64,9 @@ class ActiveWorlds:
     alive: dict[str, np.ndarray]  # defender -> (B,) bool: still flying
     act: np.ndarray | None = None  # (B, U) thrust activations (dynamic model only)
     warm: np.ndarray | None = None  # (B, U, 3) qacc warm starts (dynamic model only)
+    #: uav -> (B, 2 k) its last actions, the latest first (docs/design.md §3.12); empty
+    #: without memory
+    history: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
 
     @classmethod
     def zeros(cls, layout: Layout, n: int, alive: bool = False) -> ActiveWorlds:
@@ -85,6 +89,9 @@ class ActiveWorlds:
             alive={d: np.full(n, alive) for d in layout.defenders},
             act=np.zeros((n, n_uav)) if layout.dynamic else None,
             warm=np.zeros((n, n_uav, 3)) if layout.dynamic else None,
+            history={u: np.zeros((n, layout.history_size)) for u in layout.uavs}
+            if layout.history_size
+            else {},
         )
 
     @classmethod
@@ -217,7 +224,8 @@ def to_state(layout: Layout, records: WorldRecords, worlds: ActiveWorlds) -> dic
     the restoring env. With several defenders also ``f/interceptor`` ``(N,)``, per defender
     ``alive`` (compact and full) and its compact observation ``obs`` (a crashed defender's is
     frozen): with one defender these carry nothing (it always flies, an interception is by
-    defender 0, its observation is recomputed).
+    defender 0, its observation is recomputed). With memory (docs/design.md §3.12) also per
+    UAV its compact action history ``history`` ``(B, 2 k)``.
     """
     w, r = worlds, records
     st: dict[str, np.ndarray] = {
@@ -246,6 +254,8 @@ def to_state(layout: Layout, records: WorldRecords, worlds: ActiveWorlds) -> dic
         for t in REWARD_TERMS:
             st[f"c/term/{t}/{u}"] = w.terms[t][:, i]
             st[f"f/term/{t}/{u}"] = r.terms[u][t]
+        if layout.history_size:
+            st[f"c/history/{u}"] = w.history[u]
     if layout.team:
         st["f/interceptor"] = r.interceptor
         for d in layout.defenders:
@@ -260,8 +270,8 @@ def from_state(
 ) -> tuple[ActiveWorlds, dict[str, np.ndarray]]:
     """Restore ``records`` (in place) and the active worlds from a :func:`to_state` snapshot.
 
-    Returns the active worlds, their readouts zero (``heading``, ``speed``, ``state``, ``obs``:
-    recompute them from the poses), and the defenders' saved observations (several defenders:
+    Returns the active worlds (their action histories restored), their readouts zero
+    (``heading``, ``speed``, ``state``, ``obs``: recompute them from the poses), and the defenders' saved observations (several defenders:
     a crashed defender's is frozen, not recomputed).
     """
 
@@ -294,6 +304,8 @@ def from_state(
         r.returns[u][:] = st[f"f/returns/{u}"]
         for t in REWARD_TERMS:
             r.terms[u][t][:] = st[f"f/term/{t}/{u}"]
+        if layout.history_size:
+            w.history[u] = get(f"c/history/{u}")
     team_obs = {}
     if layout.team:
         r.interceptor[:] = st["f/interceptor"]

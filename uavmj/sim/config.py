@@ -56,6 +56,8 @@ __all__ = [
 UAV_NAMES = ("attacker", "defender")
 #: Who carries the radar numbers in its observation (docs/design.md §3.10)
 RADAR_MODES = ("none", "defender", "both")
+#: The longest action history an observation may carry (docs/design.md §3.12)
+MAX_PREVIOUS_ACTIONS = 8
 INF = math.inf
 
 
@@ -231,6 +233,10 @@ class ObservationConfig(_Validated):
     (positive when closing) and line-of-sight rate / ((attacker + defender v_max) /
     ``target.kill_radius_km``) (counter-clockwise positive), the last two clipped to [-1, 1]
     (no running state reaches the clip). Code: ``uavmj.sim.radar``.
+
+    ``previous_actions`` (docs/design.md §3.12) adds a UAV's own last k clipped actions after
+    those, the latest first: ``[a_{t-1}, ..., a_{t-k}]``, each (acceleration, turn rate) in
+    [-1, 1], zeros before the first step. Code: ``uavmj.tasks.memory``.
     """
 
     radar: str = _f(
@@ -238,6 +244,13 @@ class ObservationConfig(_Validated):
         choices=RADAR_MODES,
         doc="radar numbers after the 11: 'none', 'defender' (each defender's, about the "
         "attacker) or 'both' (also the attacker's, about the nearest defender, stage 3 on)",
+    )
+    previous_actions: int = _f(
+        0,
+        0,
+        MAX_PREVIOUS_ACTIONS,
+        doc="memory: each UAV's own last k actions (2 numbers each, in [-1, 1], the latest "
+        "first, zeros at the episode start) after the 11 and the radar numbers (§3.12)",
     )
 
     _prefix = "observation."
