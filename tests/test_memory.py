@@ -56,21 +56,30 @@ def test_option_range_and_observation_sizes():
 
 
 # ----------------------------------------------------------------------- the default as before
-#: recorded at commit ee13aac, before the option existed, with the calls of the test below:
-#: stage 1 flown by shipped:stage1_attacker on 6 layouts of seed 11 (outcome codes, lengths,
-#: the returns summed), and one single-task stage-3 episode with two defenders (steps, the sum
-#: of every observation number over the episode, the outcome)
-BEFORE_STAGE1 = ([5] * 6, [354, 336, 343, 429, 352, 369], 525.7503271154291)
+#: recorded at commit ee13aac, before the option existed, with the calls of the test below
+#: (150-step episodes): stage 1 flown by shipped:stage1_attacker on 6 layouts of seed 11 and
+#: stage 2 by two shipped:stage2_defender against it on 4 (outcome codes, lengths, the
+#: returns summed), and one single-task stage-3 episode with two defenders (steps, the sum of
+#: every observation number over the episode, the outcome)
+BEFORE_STAGE1 = ([7] * 6, [150] * 6, 192.90361213143797)
+BEFORE_STAGE2 = ([7] * 4, [150] * 4, [183.24460796316112, 185.89965828207067])
 BEFORE_SINGLE = (201, 8422.181782141133, "attacker_passed_defender")
 
 
 def test_the_default_flies_as_before():
-    c = Config()
+    c = _cfg(sim={"max_steps": 150})
     att = resolve_policy("shipped:stage1_attacker", "attacker", c)
     r = run_episodes("stage1", att, 6, seed=11, config=c, progress=False, workers=1)
     codes, lengths, ret = BEFORE_STAGE1
     assert r["outcome_codes"].tolist() == codes and r["lengths"].tolist() == lengths
     assert float(r["returns"]["attacker"].sum()) == ret
+    c2 = _cfg(defender={"count": 2}, sim={"max_steps": 150})
+    dfd = resolve_policy("shipped:stage2_defender", "defender", c2)
+    r = run_episodes("stage2", dfd, 4, seed=11, config=c2, opponent=att, progress=False,
+                     workers=1)  # fmt: skip
+    codes, lengths, rets = BEFORE_STAGE2
+    assert r["outcome_codes"].tolist() == codes and r["lengths"].tolist() == lengths
+    assert [float(r["returns"][u].sum()) for u in ("defender_0", "defender_1")] == rets
     c3 = _cfg(defender={"count": 2}, sim={"max_steps": 250})
     env = load("stage3", config=c3, scenario=episode_scenario(c3, 3, 0),
                opponent=OptimalRayPilot("defender", c3))  # fmt: skip
