@@ -2,10 +2,11 @@
 
 A file's ``obs_dim``, ``act_dim`` and hidden widths decide the sizes of the network built from
 it, so they are checked for type and range first (sizes bounded by the config's own ranges:
-observations of at most ``4 + lidar.n_rays`` plus the radar numbers, the longest action history
-and the team-mates' numbers of the largest team, the widths of ``ddpg.actor_hidden``), and the saved weights are compared with the shapes those
-sizes give on torch's ``meta`` device (no memory) before a real network is built, so that what
-is allocated is never more than what the file holds. Errors name the file and the field.
+observations of at most ``4 + lidar.n_rays`` plus the radar numbers, the longest action
+history and the team-mates' numbers of the largest team, the widths of ``ddpg.actor_hidden``),
+and the saved weights are compared with the shapes those sizes give on torch's ``meta`` device
+(no memory) before a real network is built, so that what is allocated is never more than what
+the file holds. Errors name the file and the field.
 """
 
 from __future__ import annotations
@@ -21,8 +22,8 @@ from uavmj.agents.networks import Actor, shape_problems
 from uavmj.sim import names
 from uavmj.sim.config import MAX_PREVIOUS_ACTIONS, DefenderConfig, LidarConfig
 from uavmj.sim.learner_config import DDPGConfig
-from uavmj.tasks.rules import RADAR_FIELDS, TEAM_FIELDS
 from uavmj.tasks.memory import ACTION_FIELDS
+from uavmj.tasks.rules import RADAR_FIELDS, TEAM_FIELDS
 
 __all__ = [
     "ACT_DIM",

@@ -522,8 +522,9 @@ def defender_observations(
     states: np.ndarray, positions_km: np.ndarray, flying: np.ndarray, config: Config
 ) -> np.ndarray:
     """:func:`observations` of N defenders stacked on an axis: states ``(..., N, k)`` (with
-    their radar numbers and histories where they have them), positions ``(..., N, 2)``, flying ``(..., N)``
-    -> ``(..., N, k + 3 (N - 1))`` (the states alone without a team part)."""
+    their radar numbers and histories where they have them), positions ``(..., N, 2)``,
+    flying ``(..., N)`` -> ``(..., N, k + 3 (N - 1))`` (the states alone without a team
+    part)."""
     if not (config.defender.team_obs and states.shape[-2] > 1):
         return states
     return np.concatenate([states, team_fields(positions_km, flying, config)], axis=-1)

@@ -66,6 +66,14 @@ def files(tmp_path_factory) -> Path:
             d / f"{name}.pt", Actor(obs, 2, (8,)), side=side, stage="stage1", algo="ddpg",
             config={"lidar": {"n_rays": obs - 4}}, episodes=1,
         )  # fmt: skip
+    for name, side, obs, config in (  # memory (docs/design.md §3.12): 2 actions; a team of 3
+        ("mem2", "attacker", 15, {"observation": {"previous_actions": 2}}),
+        ("team3", "defender", 17, {"defender": {"count": 3}}),
+    ):
+        export_policy(
+            d / f"{name}.pt", Actor(obs, 2, (8,)), side=side, stage="stage2", algo="ddpg",
+            config={"lidar": {"n_rays": 7}, **config}, episodes=1,
+        )  # fmt: skip
     good = (d / "att.pt").read_bytes()
     (d / "truncated.pt").write_bytes(good[: len(good) // 2])
     (d / "random.pt").write_bytes(os.urandom(2000))
@@ -183,6 +191,18 @@ ROWS: list[tuple[str, int, tuple[str, ...]]] = [
         ("--defender", "length 11", "of length 13 or 18", "observation.radar = 'defender'"),
     ),
     ("eval --stage stage3 --defender {d}/att.pt", 2, ("--defender", "flies the attacker")),
+    ("eval --set observation.previous_actions=9", 2, ("observation.previous_actions", "[0, 8]")),
+    (
+        "eval --attacker {d}/mem2.pt",
+        2,
+        ("--attacker", "length 15", "observation.previous_actions = 2", "of length 11"),
+    ),
+    (
+        "eval --stage stage3 --defender {d}/team3.pt --set defender.count=3 "
+        "--set observation.previous_actions=3",
+        2,
+        ("--defender", "length 17", "previous_actions = 0)", "of length 11 or 17 or 23"),
+    ),
     ("render --quiet --attacker {d}/text.pt", 2, ("--attacker", "unreadable")),
     ("crossplay --attackers a={d}/def.pt --defenders heuristic", 2, ("--attackers", "defender")),
     ("train --stage stage2 --attacker {d}/def.pt --out {d}/run1", 2, ("--attacker", "defender")),
@@ -192,6 +212,11 @@ ROWS: list[tuple[str, int, tuple[str, ...]]] = [
         ("--attacker", "length 11", "lidar.n_rays = 9"),
     ),
     ("train --stage stage1 --init-actor {d}/random.pt --out {d}/run3", 2, ("--init-actor",)),
+    (
+        "train --stage stage1 --init-actor {d}/mem2.pt --out {d}/run4",
+        2,
+        ("--init-actor", "length 15", "of length 11", "observation.previous_actions = 0"),
+    ),
     # ---- config values
     ("eval --set lidar.n_rays=1", 2, ("lidar.n_rays",)),
     ("eval --set lidar.rays=9", 2, ("lidar.rays",)),

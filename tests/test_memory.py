@@ -9,6 +9,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 from helpers import SMALL, set_flags
 
 from uavmj.agents.checkpoint import load_checkpoint
@@ -23,6 +24,16 @@ from uavmj.tasks.heuristics import OptimalRayPilot
 from uavmj.tasks.task import learner_actions
 
 K2 = {"previous_actions": 2}
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """One torch thread, as training uses (two crawl on a shared 2-core box; a batched actor's
+    last bits depend on the thread count, so the recorded figures are of one)."""
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
 
 
 def _cfg(**sections) -> Config:
@@ -57,11 +68,12 @@ def test_option_range_and_observation_sizes():
 
 # ----------------------------------------------------------------------- the default as before
 #: recorded at commit ee13aac, before the option existed, with the calls of the test below
-#: (150-step episodes): stage 1 flown by shipped:stage1_attacker on 6 layouts of seed 11 and
-#: stage 2 by two shipped:stage2_defender against it on 4 (outcome codes, lengths, the
-#: returns summed), and one single-task stage-3 episode with two defenders (steps, the sum of
-#: every observation number over the episode, the outcome)
-BEFORE_STAGE1 = ([7] * 6, [150] * 6, 192.90361213143797)
+#: (150-step episodes; one torch thread, as a batched actor call rounds by thread count):
+#: stage 1 flown by shipped:stage1_attacker on 6 layouts of seed 11 and stage 2 by two
+#: shipped:stage2_defender against it on 4 (outcome codes, lengths, the returns summed), and
+#: one single-task stage-3 episode with two defenders (steps, the sum of every observation
+#: number over the episode, the outcome)
+BEFORE_STAGE1 = ([7] * 6, [150] * 6, 192.9036171245366)
 BEFORE_STAGE2 = ([7] * 4, [150] * 4, [183.24460796316112, 185.89965828207067])
 BEFORE_SINGLE = (201, 8422.181782141133, "attacker_passed_defender")
 

@@ -271,8 +271,9 @@ def from_state(
     """Restore ``records`` (in place) and the active worlds from a :func:`to_state` snapshot.
 
     Returns the active worlds (their action histories restored), their readouts zero
-    (``heading``, ``speed``, ``state``, ``obs``: recompute them from the poses), and the defenders' saved observations (several defenders:
-    a crashed defender's is frozen, not recomputed).
+    (``heading``, ``speed``, ``state``, ``obs``: recompute them from the poses), and the
+    defenders' saved observations (several defenders: a crashed defender's is frozen, not
+    recomputed).
     """
 
     def get(key: str, dtype: Any = float) -> np.ndarray:

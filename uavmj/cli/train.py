@@ -314,7 +314,13 @@ def check_policies(spec: RunSpec) -> None:
     file is reported before the run directory is touched."""
     # torch loads with uavmj.agents.checkpoint and .policy: only when a run starts, not --help
     from uavmj.agents.checkpoint import CheckpointError, init_agent_file, load_checkpoint
-    from uavmj.agents.policy import PolicyError, load_policy, resolve_policy  # torch, as above
+    from uavmj.agents.policy import (  # torch, as above
+        PolicyError,
+        _fits,
+        _obs_sizes,
+        load_policy,
+        resolve_policy,
+    )
 
     if spec.init_agent is not None:  # a damaged or non-finite checkpoint: before the run dir
         try:
@@ -332,12 +338,18 @@ def check_policies(spec: RunSpec) -> None:
             source = load_policy(init)
         except PolicyError as e:
             raise PolicyError(f"--init-actor: {e}") from None
-        want = 4 + spec.config.lidar.n_rays
-        if getattr(source, "obs_dim", want) != want:
+        # a leading part of the learners' observations: the state, the radar numbers, the
+        # action history (docs/design.md §3.10, §3.12); the rest starts at zero weights
+        cfg, want = spec.config, 4 + spec.config.lidar.n_rays
+        n = getattr(source, "obs_dim", want)
+        sides = STAGES[spec.stage].learners
+        if n != want and not all(_fits(source, n, s, cfg) for s in sides):
+            sizes = sorted({m for s in sides for m in _obs_sizes(s, cfg)})
             raise PolicyError(
-                f"--init-actor {init}: the policy takes observations of length "
-                f"{source.obs_dim}, but this run's are of length {want} "
-                f"(lidar.n_rays = {spec.config.lidar.n_rays})"
+                f"--init-actor {init}: the policy takes observations of length {n}, but this "
+                f"run's are of length {' or '.join(map(str, sizes))} (lidar.n_rays = "
+                f"{cfg.lidar.n_rays}, observation.radar = {cfg.observation.radar!r}, "
+                f"observation.previous_actions = {cfg.observation.previous_actions})"
             )
 
 
