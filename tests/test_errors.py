@@ -448,6 +448,12 @@ ROWS: list[tuple[str, int, tuple[str, ...]]] = [
         2,
         ("--init-agent", "ck_flip", "is damaged"),
     ),
+    # ---- uavmj defence (issue 30 part 5)
+    ("defence --attacker heuristic --defender pn --out {d}/df", 2, ("--defender", "ID=SPEC")),
+    ("defence --attacker heuristic --defender a=heuristic --defender a=scripted:pn --out {d}/df",
+     2, ("--defender", "'a' repeats")),
+    ("defence --stage stage1 --attacker heuristic --defender a=heuristic --out {d}/df", 2,
+     ("--stage", "stage1")),
 ]  # fmt: skip
 
 

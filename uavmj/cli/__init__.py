@@ -47,6 +47,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "learning arms compared over seeds on stage 1 (IQM, P(improvement))",
     ),
     "loops": ("uavmj.cli.loops", "why stage-1 attackers time out: loops, turns away, detours"),
+    "defence": ("uavmj.cli.defence", "what a defender's losses are made of: ends, interceptions"),
 }
 
 
