@@ -272,6 +272,9 @@ def _obs_sizes(side: str, config) -> list[int]:
 def _scripted(text: str, word: str, name: str, side: str, config, flag: str):
     """The scripted pilot ``name`` of a SPEC for ``side`` (:class:`PolicyError` otherwise):
     a side's own (``attacker``, ``defender``) or a radar defender (``guard``, ``pn[:N]``)."""
+    known = ", ".join(f"{word}:{k}" for k in (*HEURISTICS, "guard", "pn", "pn:N"))
+    if not name.strip():  # "heuristic:": a ':' with nothing after it is a SPEC cut short
+        raise PolicyError(f"{flag} {text}: no pilot named after ':'; one of {word}, {known}")
     if name in HEURISTICS:
         if name != side:
             raise PolicyError(
@@ -282,7 +285,6 @@ def _scripted(text: str, word: str, name: str, side: str, config, flag: str):
     try:
         pilot = scripted_defender(name, config)
     except ValueError as e:
-        known = ", ".join(f"{word}:{k}" for k in (*HEURISTICS, "guard", "pn", "pn:N"))
         reason = str(e) if name.startswith("pn:") else "no such scripted pilot"
         raise PolicyError(f"{flag} {text}: {reason}; one of {word}, {known}") from None
     if side != "defender":
@@ -326,8 +328,8 @@ def resolve_policy(
         return spec
     text = str(spec).strip()
     if is_heuristic_spec(text):
-        word, _, name = text.partition(":")
-        return _scripted(text, word, name or side, side, config, flag)
+        word, colon, name = text.partition(":")
+        return _scripted(text, word, name if colon else side, side, config, flag)
     if not text:
         raise PolicyError(
             f"{flag}: empty policy SPEC (a policy.pt, run dir, shipped:NAME or heuristic)"
@@ -413,13 +415,17 @@ def resolve_policy_path(spec: str | Path) -> Path:
     if text.startswith("shipped:"):
         name = text[len("shipped:") :]
         root = asset_path("policies")
-        candidates = [root / name, root / f"{name}.pt", root / name / "policy.pt"]
+        # a name, not a path: shipped:../x or shipped:/etc/passwd must not leave the folder
+        plain = name not in ("", ".", "..") and Path(name).name == name and "\\" not in name
+        candidates = [root / name, root / f"{name}.pt", root / name / "policy.pt"] if plain else []
         for c in candidates:
             if c.is_file():
                 return c
         shipped = sorted(p.stem for p in root.glob("*.pt")) if root.is_dir() else []
         raise PolicyError(
-            f"no shipped policy {name!r} in {root}: shipped are "
+            f"no shipped policy {name!r} in {root}"
+            + ("" if plain or not name else " (a name of that folder, not a path)")
+            + ": shipped are "
             + (", ".join(shipped) if shipped else "none")
         )
     path = Path(text)
@@ -464,7 +470,7 @@ def load_policy(
     if text.startswith(("heuristic:", "scripted:")):
         word, _, name = text.partition(":")
         flies = name if name in HEURISTICS else "defender"
-        if side is not None and flies != side:
+        if side is not None and flies != side and name.strip():
             raise PolicyError(
                 f"{text} flies the {flies}, but a policy for the {side} is needed here"
             )

@@ -4,7 +4,6 @@ exported policies (docs/design.md §10)."""
 from __future__ import annotations
 
 import dataclasses
-import json
 import sys
 import time
 from collections.abc import Mapping
@@ -26,7 +25,13 @@ from uavmj.agents.exploration import schedule_summary
 from uavmj.agents.networks import load_matching, widen_inputs
 from uavmj.agents.opponents import _param_hash
 from uavmj.agents.policy import _obs_sizes, export_policy, load_policy
-from uavmj.agents.runlog import EpisodeLog, git_revision, machine_info, update_run_info
+from uavmj.agents.runlog import (
+    EpisodeLog,
+    git_revision,
+    machine_info,
+    read_run_info_if_any,
+    update_run_info,
+)
 from uavmj.sim import names
 from uavmj.sim.config import (
     Config,
@@ -133,12 +138,13 @@ class RunFiles:
         )
         for d in self.dirs:
             info_path = d / "run.json"
-            info = json.loads(info_path.read_text()) if info_path.is_file() else {}
+            info = read_run_info_if_any(info_path) or {}
+            before = info.get("extended")
             update_run_info(
                 info_path,
                 episodes=self.hp.episodes,
                 extended=[
-                    *info.get("extended", []),
+                    *(before if isinstance(before, list) else []),
                     {"at_episode": k, "from": old_episodes, "to": self.hp.episodes},
                 ],
             )

@@ -4,7 +4,6 @@ session or from the finished seed folders alone."""
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import time
 from collections import deque
@@ -12,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from uavmj.agents.runlog import update_run_info
+from uavmj.agents.runlog import read_run_info, update_run_info
 from uavmj.agents.spec import RunResult
 from uavmj.sim.config import (
     ConfigError,
@@ -38,7 +37,7 @@ class RunResults:
         init_hashes = self._init_hashes()
         for i, d in enumerate(self.dirs):
             try:
-                info = json.loads((d / "run.json").read_text())
+                info = read_run_info(d / "run.json")
                 recorded_cfg = config_to_dict(load_config(d / "config.toml"))
             except (OSError, ValueError, ConfigError):
                 return None

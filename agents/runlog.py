@@ -22,7 +22,6 @@ import csv
 import dataclasses
 import functools
 import io
-import json
 import os
 import platform
 import shutil
@@ -34,11 +33,13 @@ from typing import Any
 
 import uavmj
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
+from uavmj.sim.fields import shown
 from uavmj.sim.inputs import InputFileError, load_json_file, read_csv_rows
 from uavmj.sim.learner_config import DDPGConfig
 
 __all__ = [
     "EPISODE_LOG_ROWS",
+    "RUN_INFO_FIELDS",
     "RUN_INFO_LIMIT",
     "EpisodeLog",
     "copy_run_folder",
@@ -48,6 +49,7 @@ __all__ = [
     "machine_info",
     "read_episode_log",
     "read_run_info",
+    "read_run_info_if_any",
     "update_run_info",
     "write_episode_rows",
 ]
@@ -128,9 +130,10 @@ def copy_run_folder(src: str | Path, dst: str | Path) -> None:
 
 
 def update_run_info(path: str | Path, **fields: Any) -> dict:
-    """Merge ``fields`` into the JSON file ``path`` (created if absent), atomically."""
+    """Merge ``fields`` into the JSON file ``path`` (created if absent), atomically; a file
+    there that is not a ``run.json`` (:func:`read_run_info`) is an error, not overwritten."""
     path = Path(path)
-    info = json.loads(path.read_text()) if path.is_file() else {}
+    info = read_run_info_if_any(path) or {}
     info.update(fields)
     atomic_write_json(path, info)
     return info
@@ -173,11 +176,17 @@ class EpisodeLog:
 
     def _truncate(self, episodes: int) -> None:
         with self.path.open(newline="") as f:
-            rows = list(csv.reader(f))
+            rows = list(csv.reader(line for line in f if line.endswith("\n")))
         if not rows:
             return
         self.columns = rows[0]
-        keep = [r for r in rows[1:] if r and r[0].isdigit() and int(r[0]) < episodes]
+        # only whole rows: a last line without its newline is the row being appended when the
+        # run was killed (its episode number may be cut short: "1" of "12")
+        keep = [
+            r
+            for r in rows[1:]
+            if len(r) == len(self.columns) and r[0].isdigit() and int(r[0]) < episodes
+        ]
         buf = io.StringIO()
         writer = csv.writer(buf)
         writer.writerow(self.columns)
@@ -227,16 +236,72 @@ EPISODE_LOG_ROWS = next(
 )
 
 
+#: The ``run.json`` fields uavmj reads and the JSON types each may hold (null: absent). A
+#: field not listed (a later version's) is kept as it is; a listed one of another type is an
+#: error naming it, so that no reader meets a list where it expects a count.
+_COUNT, _NAME, _NUMBER = "a count (an integer of at least 0)", "a string", "a number"
+RUN_INFO_FIELDS: dict[str, str] = {
+    **dict.fromkeys(("seed", "episodes", "episodes_done", "env_steps", "updates"), _COUNT),
+    **dict.fromkeys(("status", "algo", "stage", "learner", "preset"), _NAME),
+    **dict.fromkeys(("opponent", "init_actor", "init_agent"), _NAME),
+    **dict.fromkeys(("wall_s", "success100"), _NUMBER),
+    "mean100": "an object",
+    "group": "an object",
+    "extended": "a list",
+    "opponent_hash": "a string or a list",
+}
+
+
+def _json_is(value: Any, kind: str) -> bool:
+    if value is None:
+        return True
+    if kind == _COUNT:
+        return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+    if kind == _NUMBER:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if kind == _NAME:
+        return isinstance(value, str)
+    if kind == "a list":
+        return isinstance(value, list)
+    if kind == "an object":
+        return isinstance(value, dict)
+    return isinstance(value, (str, list))
+
+
 def read_run_info(path: str | Path) -> dict[str, Any]:
     """A run's ``run.json`` as a dict: a regular file of at most :data:`RUN_INFO_LIMIT` bytes
-    holding a JSON object, else :class:`~uavmj.sim.inputs.InputFileError` naming the file."""
-    return load_json_file(path, "run file", RUN_INFO_LIMIT)
+    holding a JSON object whose fields of :data:`RUN_INFO_FIELDS` have their types (``group``
+    with ``seeds`` a list of counts), else :class:`~uavmj.sim.inputs.InputFileError` naming
+    the file and the field."""
+    info = load_json_file(path, "run file", RUN_INFO_LIMIT)
+    bad = [
+        (k, info[k], kind) for k, kind in RUN_INFO_FIELDS.items() if not _json_is(info.get(k), kind)
+    ]
+    group = info.get("group") or {} if not bad else {}
+    seeds = group.get("seeds")
+    if seeds is not None and not (
+        isinstance(seeds, list) and all(_json_is(s, _COUNT) and s is not None for s in seeds)
+    ):
+        bad.append(("group.seeds", seeds, "a list of counts"))
+    if not _json_is(group.get("out"), _NAME):
+        bad.append(("group.out", group["out"], _NAME))
+    if bad:
+        key, value, kind = bad[0]
+        raise InputFileError(f"run file {path}: {key} = {shown(value)} must be {kind}")
+    return info
+
+
+def read_run_info_if_any(path: str | Path) -> dict[str, Any] | None:
+    """:func:`read_run_info` of ``path``, or None where nothing is there (a FIFO, a folder or a
+    dangling symlink there is an error naming it, not "no run.json")."""
+    return read_run_info(path) if os.path.lexists(path) else None
 
 
 def read_episode_log(path: str | Path) -> Iterator[dict[str, str]]:
     """The rows of an ``episodes.csv`` (``csv.DictReader``), streamed with the bounds of
-    :func:`uavmj.sim.inputs.read_csv_rows`."""
-    return read_csv_rows(path, "episode log", EPISODE_LOG_ROWS)
+    :func:`uavmj.sim.inputs.read_csv_rows`; a last row without its newline (the run was killed
+    while writing it, or is writing it now) is left out."""
+    return read_csv_rows(path, "episode log", EPISODE_LOG_ROWS, torn_tail=True)
 
 
 def episode_number(row: dict[str, str], path: str | Path) -> int:

@@ -243,10 +243,10 @@ PN_GAIN_RANGE = (0.5, 20.0)
 def scripted_defender(name: str, config: Config | None = None) -> RadarPilot:
     """The radar pilot of a SPEC name: ``guard``, ``pn`` or ``pn:N`` (N in
     :data:`PN_GAIN_RANGE`); a ValueError names the allowed ones."""
-    word, _, arg = name.partition(":")
-    if word not in SCRIPTED_DEFENDERS or (arg and word != "pn"):
+    word, colon, arg = name.partition(":")
+    if word not in SCRIPTED_DEFENDERS or (colon and word != "pn"):
         raise ValueError(f"no scripted defender {name!r}: one of guard, pn, pn:N")
-    if not arg:
+    if not colon:
         return SCRIPTED_DEFENDERS[word](config)
     lo, hi = PN_GAIN_RANGE
     try:

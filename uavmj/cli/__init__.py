@@ -50,6 +50,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+#: the destinations whose value may be empty (a figure without a title)
+EMPTY_ALLOWED = frozenset({"title"})
+
+
 def _load(module: str):
     try:
         return importlib.import_module(module)
@@ -77,6 +81,19 @@ class Parser(argparse.ArgumentParser):
         if extras:  # name the command whose options they were not
             parser.error(f"unrecognized arguments: {' '.join(extras)}")
         return ns
+
+    def _get_values(self, action, arg_strings):
+        """An empty value (``--out ""``, ``--only ""``) is refused by name: argparse would take
+        it as ``.`` (a path: the current folder) or as "all", which nobody means. A title may
+        be empty."""
+        if (
+            action.nargs not in (argparse.PARSER, argparse.REMAINDER)
+            and action.dest not in EMPTY_ALLOWED
+            and any(not s.strip() for s in arg_strings)
+        ):
+            name = "/".join(action.option_strings) or action.metavar or action.dest
+            self.error(f"argument {name}: an empty value: give one, or leave the option out")
+        return super()._get_values(action, arg_strings)
 
     def _unknown_options(self) -> list[str]:
         """The options given to this parser that it does not know (argparse reports a missing

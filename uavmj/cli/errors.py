@@ -18,14 +18,17 @@ make a run absurdly slow (:func:`warn_slow_substeps`).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import errno
 import os
 import resource
 import shutil
 import sys
+import tempfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
+from uavmj.sim.fields import decimal_int
 from uavmj.sim.layouts import SEED_LIMIT
 
 __all__ = [
@@ -163,7 +166,7 @@ SCENARIO_SUFFIXES = (".jsonl", ".ndjson")
 
 def _int_between(lo: int, hi: int, text: str, what: str = "") -> int:
     try:
-        value = int(text)
+        value = decimal_int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
     if value < lo:
@@ -213,7 +216,7 @@ def int_in_range(lo: int, hi: int):
 
     def parse(text: str) -> int:
         try:
-            value = int(text)
+            value = decimal_int(text)
         except ValueError:
             value = lo - 1
         if not lo <= value <= hi:
@@ -265,12 +268,28 @@ def _stat(path: Path, flag: str) -> os.stat_result | None:
         raise _unusable(path, flag, e) from None
 
 
+def _can_create_in(folder: Path) -> bool:
+    """Whether a file can be made in the existing directory ``folder``: tried with an empty
+    temporary file, removed at once. ``os.access`` alone says yes to root on a read-only mount
+    or in ``/proc``, where every write later fails (after the work it was to save)."""
+    if not (os.path.isdir(folder) and os.access(folder, os.W_OK | os.X_OK)):
+        return False
+    try:
+        fd, name = tempfile.mkstemp(dir=folder, prefix=".uavmj-probe-")
+    except OSError:
+        return False
+    os.close(fd)
+    with contextlib.suppress(OSError):
+        os.unlink(name)
+    return True
+
+
 def _writable_ancestor(path: Path, flag: str) -> Path | None:
-    """The nearest existing ancestor of ``path`` if it is a writable directory, else None."""
+    """The nearest existing ancestor of ``path`` if files can be made in it, else None."""
     p = path.absolute().parent
     while _stat(p, flag) is None:
         p = p.parent
-    return p if os.path.isdir(p) and os.access(p, os.W_OK | os.X_OK) else None
+    return p if _can_create_in(p) else None
 
 
 def check_out_dir(path: str | Path | None, flag: str = "--out") -> None:
@@ -282,7 +301,7 @@ def check_out_dir(path: str | Path | None, flag: str = "--out") -> None:
     if st is not None:
         if not os.path.isdir(p):
             raise UsageError(f"{flag} {_show(p)} is an existing file, but a directory is expected")
-        if not os.access(p, os.W_OK | os.X_OK):
+        if not _can_create_in(p):
             raise UsageError(f"{flag} {_show(p)}: the directory cannot be written")
         return
     if _writable_ancestor(p, flag) is None:
@@ -312,7 +331,7 @@ def check_out_file(
                 f"{flag} {_show(p)}: the file must end in {_one_of(allowed)} (its suffix: {got})"
             )
     if st is not None:
-        if not os.access(p, os.W_OK) or not os.access(p.parent, os.W_OK | os.X_OK):
+        if not os.access(p, os.W_OK) or not _can_create_in(p.absolute().parent):
             raise UsageError(f"{flag} {_show(p)}: the file cannot be written")
         return
     if _writable_ancestor(p, flag) is None:

@@ -25,16 +25,17 @@ Layouts: training, selection and results layouts come from disjoint streams by c
 from __future__ import annotations
 
 import hashlib
-import json
+import os
 import re
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 from uavmj.agents.algorithms import algorithm, default_algorithm, single_algorithms
-from uavmj.agents.runlog import machine_info
+from uavmj.agents.runlog import machine_info, read_run_info_if_any
 from uavmj.sim.atomic import atomic_write_json
 from uavmj.sim.config import load_config
+from uavmj.sim.inputs import RESULT_FILE_LIMIT, load_json_file
 from uavmj.sim.layouts import PURPOSES, assert_disjoint, padded_entropy
 from uavmj.tasks.stages import stage_spec
 
@@ -254,9 +255,8 @@ def seed_dirs(runs: Path) -> dict[int, Path]:
     } if runs.is_dir() else {}  # fmt: skip
     if found:
         return dict(sorted(found.items()))
-    info = runs / "stage1" / "run.json"
-    seed = json.loads(info.read_text()).get("seed", 0) if info.is_file() else 0
-    return {int(seed or 0): runs}
+    info = read_run_info_if_any(runs / "stage1" / "run.json") or {}
+    return {int(info.get("seed") or 0): runs}
 
 
 def policy_file(seed_dir: Path, name: str) -> Path:
@@ -287,8 +287,8 @@ def cached_evaluation(cache: Path, key: dict, compute: Callable[[], dict]) -> di
     very key (the policies' SHA-256 and the settings), else computed and written there
     atomically with the machine that computed it (:func:`~uavmj.agents.runlog.machine_info`:
     a few close episodes of 10,000 can end otherwise on another kind of CPU)."""
-    if cache.is_file():
-        data = json.loads(cache.read_text())
+    if os.path.lexists(cache):
+        data = load_json_file(cache, "evaluation cache", RESULT_FILE_LIMIT)
         if data.get("key") == key:
             return data
     data = {"key": key, **compute(), "machine": machine_info()}
@@ -307,9 +307,10 @@ def sha256_file(path: Path) -> str:
 
 def _run_info(run_dir: Path) -> dict:
     path = Path(run_dir) / "run.json"
-    if not path.is_file():
+    info = read_run_info_if_any(path)
+    if info is None:
         raise ProtocolError(f"{path} is missing: the run has not started")
-    return json.loads(path.read_text())
+    return info
 
 
 def trained_against(run_dir: Path) -> dict:
@@ -319,7 +320,8 @@ def trained_against(run_dir: Path) -> dict:
     hashes = info.get("opponent_hash")
     if isinstance(hashes, list):
         seeds = (info.get("group") or {}).get("seeds") or [info.get("seed")]
-        hashes = hashes[seeds.index(info.get("seed"))] if info.get("seed") in seeds else None
+        i = seeds.index(info.get("seed")) if info.get("seed") in seeds else len(hashes)
+        hashes = hashes[i] if i < len(hashes) else None
     return {"path": info.get("opponent"), "param_hash": hashes}
 
 

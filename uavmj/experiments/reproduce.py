@@ -41,13 +41,14 @@ from __future__ import annotations
 
 import copy
 import json
+import os
 from pathlib import Path
 
 from tqdm import tqdm
 
 from uavmj.agents.curriculum import run_curriculum
 from uavmj.agents.presets import build_config
-from uavmj.agents.runlog import machine_info
+from uavmj.agents.runlog import RUN_INFO_LIMIT, machine_info
 from uavmj.experiments.evaluation import evaluate
 from uavmj.experiments.fmt import pct
 from uavmj.experiments.plots import plot_curves, plot_outcomes
@@ -83,6 +84,7 @@ from uavmj.experiments.ship import policies_dir
 from uavmj.experiments.status import last_logged_row
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 from uavmj.sim.config import Config, apply_overrides
+from uavmj.sim.inputs import load_json_file
 from uavmj.sim.locks import holds_folder
 from uavmj.sim.stats import wilson_interval
 
@@ -128,8 +130,8 @@ class Source:
             meta = {}
             for name in POLICIES:
                 p = root / f"{name}.json"
-                if (root / f"{name}.pt").is_file() and p.is_file():
-                    meta[name] = json.loads(p.read_text())
+                if (root / f"{name}.pt").is_file() and os.path.lexists(p):
+                    meta[name] = load_json_file(p, "provenance file", RUN_INFO_LIMIT)
             seeds = {m.get("seed") for m in meta.values()}
             if not meta:
                 raise ProtocolError(

@@ -12,13 +12,14 @@ seeds: a resume with another grouping is refused (:class:`GroupError`).
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Sequence
 from pathlib import Path
 
 from uavmj.experiments.distributed import chunk_bounds
 from uavmj.sim.atomic import atomic_write_json
+from uavmj.sim.fields import decimal_int
+from uavmj.sim.inputs import load_json_file
 from uavmj.sim.layouts import SEED_LIMIT
 
 __all__ = [
@@ -39,6 +40,9 @@ __all__ = [
 ]
 
 GROUPS_FILE = "groups.json"
+#: Largest ``groups.json`` read: 1 MiB, about 12 times the largest one uavmj writes (1000
+#: seeds in 1000 groups, 86 kB).
+GROUPS_FILE_LIMIT = 1 << 20
 #: the most seeds one ``--seeds`` may name: every seed is a member of the stacked learners with
 #: its own replay (about 10 MB at the paper's buffer) and world, so a thousand is already far
 #: past any machine's sweep (16 here); the bound stops a typo such as ``0-99999999`` before a
@@ -69,7 +73,7 @@ def parse_seeds(text: str) -> list[int]:
             continue
         try:
             lo, sep, hi = part.partition("-") if not part.startswith("-") else (part, "", "")
-            lo, hi = int(lo), int(hi if sep else lo)
+            lo, hi = decimal_int(lo), decimal_int(hi if sep else lo)
         except ValueError:
             raise SweepError(
                 f"--seeds {text!r}: {part!r} is not a seed or range (examples: 0-9, 0,3,5, 4)"
@@ -135,10 +139,10 @@ def default_group_size(n_seeds: int, cpus: int) -> int:
 def read_groups(out: str | Path) -> list[tuple[int, ...]] | None:
     """The grouping ``out/groups.json`` recorded, or None when there is none."""
     path = Path(out) / GROUPS_FILE
-    if not path.is_file():
+    if not os.path.lexists(path):
         return None
+    data = load_json_file(path, "groups file", GROUPS_FILE_LIMIT, GroupError)
     try:
-        data = json.loads(path.read_text())
         if data.get("format") != GROUPS_FORMAT:
             raise ValueError(f"format {data.get('format')!r}")
         return [tuple(int(s) for s in g["seeds"]) for g in data["groups"]]

@@ -3,11 +3,10 @@
 
 from __future__ import annotations
 
-import json
 import shutil
 from pathlib import Path
 
-from uavmj.agents.runlog import episode_rows, write_episode_rows
+from uavmj.agents.runlog import episode_rows, read_run_info, write_episode_rows
 from uavmj.assets import path as asset_path
 from uavmj.experiments.protocol import (
     POLICIES,
@@ -38,7 +37,7 @@ def representative_seed(results: dict) -> int:
 def _provenance(name: str, seed: int, seed_dir: Path, shipped_file: Path) -> dict:
     ref = POLICIES[name]
     run = seed_dir / ref.run
-    info = json.loads((run / "run.json").read_text())
+    info = read_run_info(run / "run.json")
     opp = trained_against(run)
     opp_path = opp["path"]
     opp_sha = None

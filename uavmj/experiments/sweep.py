@@ -24,7 +24,6 @@ time may use it (:mod:`uavmj.sim.locks`: the sweep holds its folder, each job it
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 import os
 import socket
@@ -35,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from uavmj.agents.algorithms import default_algorithm
+from uavmj.agents.runlog import read_run_info
 from uavmj.agents.training import train
 from uavmj.experiments import distributed
 from uavmj.experiments.evaluation import evaluate
@@ -49,6 +49,7 @@ from uavmj.experiments.sweep_plan import (
 )
 from uavmj.sim.atomic import atomic_write_json
 from uavmj.sim.config import Config, config_diff, config_to_dict
+from uavmj.sim.inputs import RESULT_FILE_LIMIT, load_json_file
 from uavmj.sim.locks import folder_lock
 
 __all__ = ["Manifest", "evaluate_job", "run_sweep", "train_job"]
@@ -106,9 +107,9 @@ def evaluate_job(run_dir: Path, eval_args: dict) -> dict:
     """Evaluate a finished run into ``run_dir/eval.json`` (skipped when current)."""
     path = Path(run_dir) / EVAL_FILE
     if eval_is_current(run_dir, eval_args):
-        ev = json.loads(path.read_text())
+        ev = load_json_file(path, "evaluation file", RESULT_FILE_LIMIT)
     else:
-        info = json.loads((Path(run_dir) / "run.json").read_text())
+        info = read_run_info(Path(run_dir) / "run.json")
         ev = evaluate(**eval_args)
         ev.pop("episode_outcomes", None)
         ev["trained_episodes"] = info.get("episodes_done")
@@ -124,16 +125,8 @@ class Manifest:
     def __init__(self, out: Path, config_dict: dict, algo: str | None = None, **fields) -> None:
         algo = algo or default_algorithm(False)
         self.path = Path(out) / MANIFEST
-        old: dict = {}
-        if self.path.is_file():
-            try:
-                old = json.loads(self.path.read_text())
-            except ValueError:
-                raise SweepError(
-                    f"{self.path} is not valid JSON: repair or delete it (the runs are kept)"
-                ) from None
-            if old.get("format") != MANIFEST_FORMAT:
-                raise SweepError(f"{self.path} is not a uavmj sweep manifest")
+        old = read_manifest(self.path)
+        if old is not None:
             # a key missing from the manifest is read as its default, not as a difference
             diff = [
                 d
@@ -160,13 +153,13 @@ class Manifest:
         self.data = {
             "format": MANIFEST_FORMAT,
             "version": 1,
-            "created": old.get("created", time.strftime("%Y-%m-%dT%H:%M:%S%z")),
+            "created": (old or {}).get("created", time.strftime("%Y-%m-%dT%H:%M:%S%z")),
             "algo": algo,
             **fields,
             "config": config_dict,
-            "seeds": sorted(set(old.get("seeds", [])) | set(fields.get("seeds", []))),
-            "jobs": old.get("jobs", {}),
-            "sessions": old.get("sessions", []),
+            "seeds": sorted(set((old or {}).get("seeds", [])) | set(fields.get("seeds", []))),
+            "jobs": (old or {}).get("jobs", {}),
+            "sessions": (old or {}).get("sessions", []),
         }
 
     def job(self, key: str, **fields) -> None:
@@ -432,8 +425,37 @@ def run_sweep(
 
 
 def _old(out: Path) -> dict:
-    """The folder's manifest as it was (empty when there is none or it does not read)."""
+    """The folder's manifest as it was (empty when there is none or it does not read: the
+    :class:`Manifest` then says why)."""
     try:
-        return dict(json.loads((out / MANIFEST).read_text()))
-    except (OSError, ValueError, TypeError):
+        return read_manifest(out / MANIFEST) or {}
+    except SweepError:
         return {}
+
+
+#: the fields of a manifest the driver reads, and their JSON types
+_MANIFEST_FIELDS = {"config": dict, "jobs": dict, "sessions": list, "seeds": list, "runs": list}
+
+
+def read_manifest(path: Path) -> dict | None:
+    """A ``sweep.json`` (None where there is none): a regular file of at most
+    :data:`~uavmj.sim.inputs.RESULT_FILE_LIMIT` bytes holding a uavmj manifest, else a
+    :class:`SweepError` naming it."""
+    if not os.path.lexists(path):
+        return None
+    old = load_json_file(path, "sweep manifest", RESULT_FILE_LIMIT, SweepError)
+    if old.get("format") != MANIFEST_FORMAT:
+        raise SweepError(f"{path} is not a uavmj sweep manifest: repair or delete it")
+    for key, kind in _MANIFEST_FIELDS.items():
+        if not isinstance(old.get(key, kind()), kind):
+            raise SweepError(
+                f"sweep manifest {path}: {key} must be a JSON "
+                f"{'object' if kind is dict else 'array'}: repair or delete it (the runs are kept)"
+            )
+    size = old.get("group_size")
+    counts = [*old.get("seeds", []), *([] if size is None else [size])]
+    if not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in counts):
+        raise SweepError(
+            f"sweep manifest {path}: seeds and group_size must be integers: repair or delete it"
+        )
+    return old

@@ -27,14 +27,15 @@ that began it).
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from uavmj.agents.curriculum import CURRICULUM, RUN_NAMES, curriculum_specs
+from uavmj.agents.runlog import read_run_info
 from uavmj.agents.training import policy_paths
 from uavmj.experiments.seeds import SweepError, group_name, seed_groups
+from uavmj.sim.inputs import RESULT_FILE_LIMIT, load_json_file
 from uavmj.tasks.stages import stage_spec
 
 __all__ = [
@@ -95,12 +96,13 @@ def _dir_finished(run_dir: Path, spec) -> bool:
     """Whether ``run_dir`` (one seed's folder of ``spec``) holds a finished run of its length
     and algorithm."""
     try:
-        info = json.loads((Path(run_dir) / "run.json").read_text())
-    except (OSError, ValueError):
+        info = read_run_info(Path(run_dir) / "run.json")
+    except (OSError, ValueError):  # none there, or not a run.json: not finished
         return False
-    if info.get("status") != "done" or info.get("algo", spec.algo) != spec.algo:
+    if info.get("status") != "done" or (info.get("algo") or spec.algo) != spec.algo:
         return False
-    if int(info.get("episodes_done", -1)) < spec.config.ddpg.episodes:
+    done = info.get("episodes_done")
+    if done is None or done < spec.config.ddpg.episodes:
         return False
     sides = stage_spec(spec.stage).learners
     return all(p.is_file() for p in policy_paths(Path(run_dir), spec.algo, sides).values())
@@ -143,10 +145,10 @@ def _check_membership(job: Job) -> None:
     discard that seed's episodes."""
     for seed, run_dir in zip(job.seeds, job.seed_dirs, strict=True):
         try:
-            info = json.loads((run_dir / "run.json").read_text())
+            info = read_run_info(run_dir / "run.json")
         except (OSError, ValueError):
             continue
-        if info.get("algo", job.spec.algo) != job.spec.algo:
+        if (info.get("algo") or job.spec.algo) != job.spec.algo:
             raise SweepError(
                 f"{run_dir} holds a {info['algo']} run, not {job.spec.algo}: choose another "
                 f"--out (or --algo {info['algo']})"
@@ -236,8 +238,8 @@ def plan_sweep(
 def eval_is_current(run_dir: Path, eval_args: dict) -> bool:
     """Whether ``run_dir/eval.json`` evaluated the run's current policy with these settings."""
     try:
-        ev = json.loads((Path(run_dir) / EVAL_FILE).read_text())
-        info = json.loads((Path(run_dir) / "run.json").read_text())
+        ev = load_json_file(Path(run_dir) / EVAL_FILE, "evaluation file", RESULT_FILE_LIMIT)
+        info = read_run_info(Path(run_dir) / "run.json")
     except (OSError, ValueError):
         return False
     return (

@@ -54,7 +54,7 @@ import numpy as np
 from tqdm import tqdm
 
 from uavmj.agents.policy import TeamPolicy, load_policy
-from uavmj.agents.runlog import copy_run_folder
+from uavmj.agents.runlog import copy_run_folder, read_run_info_if_any
 from uavmj.agents.training import RunResult, RunSpec, train
 from uavmj.experiments.evaluation import evaluate
 from uavmj.experiments.fmt import pct
@@ -175,8 +175,7 @@ SAME_AS_ROUND: dict[str, str] = {
 def _finished(run: Path) -> bool:
     """Whether ``run`` has finished: its ``run.json`` says done (a run still training exports
     its policies at every checkpoint, so the files alone do not tell)."""
-    info = run / "run.json"
-    return info.is_file() and json.loads(info.read_text()).get("status") == "done"
+    return (read_run_info_if_any(run / "run.json") or {}).get("status") == "done"
 
 
 def adopt_rounds(

@@ -4,10 +4,24 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from dataclasses import field
 from typing import Any
 
-__all__ = ["ConfigError", "Validated", "range_text", "ranged", "shown"]
+__all__ = ["ConfigError", "Validated", "decimal_int", "range_text", "ranged", "shown"]
+
+#: an integer as TOML writes one in decimal: ASCII digits, a sign, ``_`` between digits
+_DECIMAL = re.compile(r"[+-]?[0-9](?:_?[0-9])*", re.ASCII)
+
+
+def decimal_int(text: str) -> int:
+    """``text`` (surrounding blanks dropped) as an integer written in decimal as TOML writes
+    one (``-0``, ``1_000``), else ValueError: no ``0x10``, ``1e3`` or non-ASCII digits, which
+    Python's ``int`` would take or refuse differently than a config file does."""
+    text = str(text).strip()
+    if not _DECIMAL.fullmatch(text):
+        raise ValueError(f"{text!r} is not a decimal integer")
+    return int(text)
 
 
 class ConfigError(ValueError):

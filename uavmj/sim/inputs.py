@@ -143,7 +143,10 @@ def open_input(
         mode = os.fstat(fd).st_mode
         if not stat.S_ISREG(mode):  # replaced between the stat and the open
             raise error(f"{what} {path} is {_kind(mode)}, not a regular file")
-        yield f
+        try:
+            yield f
+        except OSError as e:  # a read that fails: /proc/self/mem (EIO), a disk error
+            raise error(f"{what} {path} cannot be read ({e.strerror or e})") from None
 
 
 def read_input_bytes(
@@ -306,16 +309,33 @@ def read_csv_rows(
     max_rows: int | None = None,
     error: Error = InputFileError,
     row_limit: int = CSV_ROW_LIMIT,
+    torn_tail: bool = False,
 ) -> Iterator[dict[str, str]]:
     """The rows of a CSV file with a header (``csv.DictReader``), streamed: each line at most
-    ``row_limit`` bytes of UTF-8, at most ``max_rows`` rows after the header. Memory is bounded
-    by what the caller keeps."""
+    ``row_limit`` bytes of UTF-8, at most ``max_rows`` rows after the header, each row with as
+    many fields as the header. Memory is bounded by what the caller keeps.
+
+    ``torn_tail``: a last line without its newline is left out: the row a writer was appending
+    when it was killed (or is appending now: a log read while its run trains). uavmj's logs end
+    every row with a newline, so only such a row lacks one."""
     where = f"{what} {path}"
     with open_input(path, what, None, error) as f:
         limit = None if max_rows is None else max_rows + 1
-        lines = (text for _, text in iter_input_lines(f, where, row_limit, limit, error))
+        lines = (
+            text
+            for _, text in iter_input_lines(f, where, row_limit, limit, error)
+            if not torn_tail or text.endswith("\n")
+        )
         reader = csv.DictReader(lines)
         try:
-            yield from reader
+            for row in reader:
+                header, extra = reader.fieldnames or [], row.get(None) or []
+                missing = sum(row.get(k) is None for k in header)
+                if missing or extra:
+                    raise error(
+                        f"{where}:{reader.line_num}: a row of {len(header) - missing + len(extra)}"
+                        f" fields, but the header has {len(header)}"
+                    )
+                yield row
         except csv.Error as e:
             raise error(f"{where}:{reader.line_num}: not a CSV row ({e})") from None
