@@ -10,37 +10,58 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
 from uavmj.sim.atomic import atomic_write_text
+from uavmj.sim.fields import decimal_int
 from uavmj.sim.layouts import SEED_LIMIT
 
 from .bench_batch import format_report, run_suite
 
 MODELS = ("kinematic", "dynamic")
+#: the most episodes a path may fly: 100 times the default (10,000), about an hour a path here;
+#: the NumPy reference holds every episode's state at once
+MAX_N = 1_000_000
+#: the most threads (``--workers``, ``--nthread``) and interleaved runs (``--repeat``): far past
+#: any machine's CPUs; a typo of 100000 would start that many threads
+MAX_THREADS, MAX_REPEAT = 1024, 100
+#: the most single-env episodes and seconds of DDPG updates timed (the defaults: 3 and 3 s)
+MAX_SINGLE_EPISODES, MAX_DDPG_SECONDS = 1000, 600.0
 
 
-def _positive(text: str) -> int:
-    """argparse ``type=``: an integer >= 1 (a bad value is argparse's one-line error)."""
+def _int_in(lo: int, hi: int, what: str = "an integer", span: str = ""):
+    """argparse ``type=``: a decimal integer in ``[lo, hi]`` (a bad value is argparse's
+    one-line error naming the option)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = decimal_int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(
+                f"{value} is not allowed: {what} in {span or f'[{lo}, {hi}]'}"
+            )
+        return value
+
+    return parse
+
+
+_positive = _int_in(1, MAX_N)
+_seed = _int_in(0, SEED_LIMIT - 1, "a seed is an integer", "[0, 2**32)")
+
+
+def _seconds(text: str) -> float:
+    """argparse ``type=``: seconds of DDPG updates, a number in ``(0, MAX_DDPG_SECONDS]``."""
     try:
-        value = int(text)
+        value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} must be at least 1")
-    return value
-
-
-def _seed(text: str) -> int:
-    """argparse ``type=``: a layout seed in ``[0, 2**32)`` (``uavmj.sim.layouts.SEED_LIMIT``)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if not 0 <= value < SEED_LIMIT:
+        value = math.nan
+    if not 0 < value <= MAX_DDPG_SECONDS:
         raise argparse.ArgumentTypeError(
-            f"{value} is not allowed: a seed is an integer in [0, 2**32)"
+            f"{text!r} is not allowed: a number of seconds in (0, {MAX_DDPG_SECONDS:g}]"
         )
     return value
 
@@ -59,7 +80,10 @@ def model_list(text: str) -> tuple[str, ...]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--n", type=_positive, default=None, help="episodes per path (default 10000; --quick: 500)"
+        "--n",
+        type=_positive,
+        default=None,
+        help=f"episodes per path, at most {MAX_N:,} (default 10000; --quick: 500)",
     )
     parser.add_argument(
         "--quick", action="store_true", help="small run: 500 episodes, 1 single-env episode"
@@ -73,19 +97,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="comma-separated UAV models for the batch and single-env paths",
     )
     parser.add_argument(
-        "--single-episodes", type=int, default=None, help="episodes timed in the single env"
+        "--single-episodes",
+        type=_int_in(1, MAX_SINGLE_EPISODES),
+        default=None,
+        help="episodes timed in the single env",
     )
     parser.add_argument(
-        "--ddpg-seconds", type=float, default=None, help="seconds of DDPG updates to time"
+        "--ddpg-seconds", type=_seconds, default=None, help="seconds of DDPG updates to time"
     )
     parser.add_argument(
         "--repeat",
-        type=int,
+        type=_int_in(1, MAX_REPEAT),
         default=1,
         help="interleaved runs of the NumPy and batch paths; the fastest of each is reported",
     )
-    parser.add_argument("--workers", type=int, default=None, help="uavmj.batch worker threads")
-    parser.add_argument("--nthread", type=int, default=None, help="CPU threads for uavmj.batch")
+    parser.add_argument(
+        "--workers", type=_int_in(1, MAX_THREADS), default=None, help="uavmj.batch worker threads"
+    )
+    parser.add_argument(
+        "--nthread", type=_int_in(1, MAX_THREADS), default=None, help="CPU threads for uavmj.batch"
+    )
     parser.add_argument(
         "--rays", default="ray", choices=("ray", "sensor"), help="uavmj.batch ray backend"
     )
@@ -104,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
         nthread=args.nthread,
         rays=args.rays,
         models=models,
-        repeat=max(1, args.repeat),
+        repeat=args.repeat,
         log=lambda msg: print(msg, file=sys.stderr, flush=True),
     )
     print(format_report(results))

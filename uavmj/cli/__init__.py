@@ -1,9 +1,10 @@
 """The ``uavmj`` command line: train, curriculum, eval, crossplay, render, reproduce, bench.
 
-Each subcommand is a module of :mod:`uavmj.cli` (``bench``: :mod:`uavmj.benchmarks.__main__`)
-that provides ``add_arguments(parser)`` and ``run(args) -> int`` and calls the library below it
-(:mod:`uavmj.experiments`, :mod:`uavmj.agents`, ...); no command module imports torch, ray or
-matplotlib at import time, so that ``uavmj --help`` stays fast.
+Each subcommand is a module of :mod:`uavmj.cli` (``bench``: :mod:`uavmj.cli.bench`, over the
+suite of :mod:`uavmj.benchmarks.__main__`) that provides ``add_arguments(parser)`` and
+``run(args) -> int`` and calls the library below it (:mod:`uavmj.experiments`,
+:mod:`uavmj.agents`, ...); no command module imports torch, ray or matplotlib at import time, so
+that ``uavmj --help`` stays fast.
 
 Errors end a command with one line on stderr, ``uavmj <command>: error: <message>``, and exit
 status 2 (bad input), 1 (other failure) or 130 (Ctrl-C); ``--debug`` or ``UAVMJ_DEBUG=1`` shows
@@ -28,7 +29,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "crossplay": ("uavmj.cli.crossplay", "win-rate matrix of attackers against defenders"),
     "render": ("uavmj.cli.render", "render duels to mp4 / gif / png"),
     "reproduce": ("uavmj.cli.reproduce", "train or reuse policies and rebuild the results table"),
-    "bench": ("uavmj.benchmarks.__main__", "run the benchmark suite"),
+    "bench": ("uavmj.cli.bench", "run the benchmark suite"),
     "plot": ("uavmj.cli.plot", "plot training curves and win rates"),
     "sweep": ("uavmj.cli.sweep", "the curriculum over many seeds as Ray tasks (or in-process)"),
     "rounds": ("uavmj.cli.rounds", "round x round win-rate matrix of alternating rounds"),

@@ -33,6 +33,7 @@ from uavmj.cli.errors import (
     check_in_paths,
     check_out_file,
     count_int,
+    int_in_range,
     seed_int,
     warn_slow_substeps,
 )
@@ -52,8 +53,13 @@ __all__ = [
 ]
 
 
-#: the highest ``--fps``: far past the rate of any display
-MAX_FPS = 1000.0
+#: the highest ``--fps``: far past the rate of any display; the lowest: a frame every 10 s (the
+#: video writer passes the rate to ffmpeg as a fraction of denominator at most 10**6, which
+#: rounds a rate near 1e-6 to 0)
+MIN_FPS, MAX_FPS = 0.1, 1000.0
+#: the most MSAA samples ``--antialias`` may ask for: 16 (GL drivers offer 4 to 32; 4 is already
+#: smooth, and a negative count makes MuJoCo's off-screen buffer fail with a fatal error)
+MAX_ANTIALIAS = 16
 
 
 class RenderCommandError(UsageError):
@@ -151,7 +157,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     o.add_argument("--no-hud", action="store_true", help="no HUD line")
     o.add_argument("--no-rays", action="store_true", help="do not draw the lidar rays")
     o.add_argument(
-        "--antialias", type=int, default=0, metavar="N", help="MSAA samples (0 fastest, 4 smooth)"
+        "--antialias",
+        type=int_in_range(0, MAX_ANTIALIAS),
+        default=0,
+        metavar="N",
+        help=f"MSAA samples (0 fastest, 4 smooth; at most {MAX_ANTIALIAS})",
     )
     add_quiet(o)
 
@@ -192,9 +202,19 @@ def run(args: argparse.Namespace) -> int:
         raise RenderCommandError(
             f"--defender {args.defender}: no defender flies in {args.stage} (only the attacker)"
         )
-    if not 0 < args.fps <= MAX_FPS:
-        raise RenderCommandError(f"--fps {args.fps} is not allowed: a number in (0, {MAX_FPS}]")
-    kind, chased = parse_camera(args.camera)
+    if not MIN_FPS <= args.fps <= MAX_FPS:
+        raise RenderCommandError(
+            f"--fps {args.fps:g} is not allowed: a number in [{MIN_FPS:g}, {MAX_FPS:g}]"
+        )
+    try:
+        kind, chased = parse_camera(args.camera)
+    except ValueError as e:
+        raise RenderCommandError(f"--camera: {e}") from None
+    if kind == "fixed":  # the world has one fixed camera, the top one
+        raise RenderCommandError(
+            f"--camera {args.camera!r} is not a camera of the world: top, chase:attacker, "
+            "chase:defender or chase:defender_<i>"
+        )
     flying = stage_spec(args.stage).flying
     out = Path(args.out) if args.out else None
     if out is None and args.still is None:

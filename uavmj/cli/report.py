@@ -13,7 +13,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from uavmj.cli.errors import check_in_paths, check_out_dir
+from uavmj.agents.runlog import EPISODE_LOG_ROWS
+from uavmj.cli.errors import check_in_paths, check_out_dir, int_in_range
 from uavmj.experiments.report import write_report
 
 __all__ = ["add_arguments", "run"]
@@ -26,7 +27,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--threshold", type=float, default=0.9, help="success share for episodes-to-threshold"
     )
     parser.add_argument(
-        "--window", type=int, default=100, help="episodes of the moving window (default 100)"
+        "--window",
+        type=int_in_range(1, EPISODE_LOG_ROWS),
+        default=100,
+        help=f"episodes of the moving window (default 100; at most {EPISODE_LOG_ROWS:.0e}, the "
+        "longest run)",
     )
     parser.add_argument("--out", type=Path, help="where to write (default: the sweep folder)")
     parser.add_argument("--no-plots", action="store_true", help="tables only")

@@ -17,7 +17,6 @@ import numpy as np
 from tqdm import tqdm
 
 from uavmj.cli.errors import (
-    MAX_EPISODES,
     SCENARIO_SUFFIXES,
     UsageError,
     add_quiet,
@@ -25,18 +24,24 @@ from uavmj.cli.errors import (
     check_distinct,
     check_in_paths,
     check_out_file,
+    int_in_range,
     seed_int,
 )
 from uavmj.sim.atomic import atomic_write
 from uavmj.sim.config import load_config
-from uavmj.sim.scenarios import sample_scenario, validate_scenario
+from uavmj.sim.scenarios import MAX_SCENARIOS, sample_scenario, validate_scenario
 
 __all__ = ["add_arguments", "line_bytes", "run", "write_scenarios"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--n", type=int, required=True, metavar="N", help="number of layouts, 1 to 2**32"
+        "--n",
+        type=int_in_range(1, MAX_SCENARIOS),
+        required=True,
+        metavar="N",
+        help=f"number of layouts, 1 to {MAX_SCENARIOS:,} (the most lines a scenario file may "
+        "hold, so that uavmj reads every file it writes)",
     )
     parser.add_argument(
         "--seed", type=seed_int, default=0, help="sampling seed, in [0, 2**32) (default 0)"
@@ -82,8 +87,8 @@ def line_bytes(config, seed: int, n: int = 32) -> float:
 
 
 def run(args: argparse.Namespace) -> int:
-    if not 1 <= args.n <= MAX_EPISODES:
-        raise UsageError(f"--n = {args.n} is not allowed: an integer in [1, 2**32]")
+    if not 1 <= args.n <= MAX_SCENARIOS:  # a caller that built its own Namespace
+        raise UsageError(f"--n = {args.n} is not allowed: an integer in [1, {MAX_SCENARIOS}]")
     check_out_file(args.out, "--out", SCENARIO_SUFFIXES)
     check_in_paths({"--config": args.config})
     check_distinct({"--out": args.out}, {"--config": args.config})

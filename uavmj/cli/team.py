@@ -28,7 +28,7 @@ from uavmj.cli.errors import (
     count_int,
     positive_int,
 )
-from uavmj.cli.train import seed_range
+from uavmj.cli.train import check_resources, seed_range
 from uavmj.experiments.groups import GroupRunner
 from uavmj.experiments.protocol import seed_dirs
 from uavmj.experiments.seeds import plan_groups
@@ -121,6 +121,7 @@ def run(args: argparse.Namespace) -> int:
         one = [args.out / "groups" / n / "checkpoint.pt" for n in names]
         groups = plan_groups(args.out, seeds, args.procs, one_process=one)
         options["train_fn"] = GroupRunner(args.out, groups)
+        options["check_specs"] = lambda specs: check_resources(specs, args.out, "team")
     result = team_experiment(
         args.runs,
         args.out,

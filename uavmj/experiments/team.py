@@ -373,10 +373,12 @@ def team_experiment(
     skip_training: bool = False,
     train_fn: Callable[[RunSpec], RunResult] = train,
     progress: bool = True,
+    check_specs: Callable[[list[RunSpec]], None] | None = None,
     **options: Any,
 ) -> dict:
     """Train what is missing (unless ``skip_training``), evaluate every cell, write the tables
-    (module docstring). Returns the ``team.json`` dict."""
+    (module docstring). Returns the ``team.json`` dict. ``check_specs`` sees the runs before
+    any trains (the command refuses those that would not fit this machine's memory)."""
     runs, out = Path(runs).absolute(), Path(out).absolute()
     found = seed_dirs(runs)
     seeds = sorted(found) if seeds is None else sorted(int(s) for s in seeds)
@@ -393,6 +395,8 @@ def team_experiment(
         print(f"team: from the curriculum's rounds 4-5: {', '.join(adopted)}", flush=True)
     if not skip_training:
         specs = run_specs(runs, out, seeds, config, counts, kinds, progress=progress, **options)
+        if check_specs is not None and specs:
+            check_specs(specs)
         done = train_runs(specs, train_fn)
         if len(done) < len(specs):
             return {"rows": [], "stopped": True}

@@ -29,6 +29,7 @@ import inspect
 import json
 import os
 import socket
+import stat
 import sys
 import threading
 import time
@@ -74,12 +75,18 @@ _guard = threading.Lock()
 def read_holder(folder: str | Path) -> dict[str, Any] | None:
     """The record in ``folder``'s lock file (``pid``, ``host``, ``started``, ``command``), or
     None when there is none or it is unreadable. Says nothing about whether it is still held."""
-    try:
-        text = (Path(folder) / LOCK_FILE).read_text()
-        data = json.loads(text)
-    except (OSError, ValueError):
+    try:  # a record is one short line: a FIFO or a device there is no record (and no hang)
+        fd = os.open(Path(folder) / LOCK_FILE, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except OSError:
         return None
-    return data if isinstance(data, dict) and isinstance(data.get("pid"), int) else None
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            return None
+        return _parse(os.pread(fd, 4096, 0))
+    except OSError:
+        return None
+    finally:
+        os.close(fd)
 
 
 def _who(rec: dict[str, Any] | None) -> str:
@@ -125,12 +132,25 @@ class _Busy(Exception):
     """Another process holds the lock (turned into :class:`FolderLockedError` by the caller)."""
 
 
+def _not_a_lock(folder: Path, lock: Path, kind: str) -> FolderLockedError:
+    return FolderLockedError(
+        f"{folder}: its lock file {lock} is {kind}, not a regular file: remove it (uavmj makes "
+        "a new one)"
+    )
+
+
 def _lock_file(folder: Path) -> int | None:
     """An fd holding the exclusive flock of ``folder``'s lock file, its record written; None
     where the filesystem cannot lock. Raises :class:`_Busy` when another process holds it."""
     lock = folder / LOCK_FILE
     for _ in range(100):
-        fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC | _NOFOLLOW, 0o644)
+        try:
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC | _NOFOLLOW, 0o644)
+        except IsADirectoryError:
+            raise _not_a_lock(folder, lock, "a directory") from None
+        if not stat.S_ISREG(os.fstat(fd).st_mode):  # a FIFO or a device: no record fits there
+            os.close(fd)
+            raise _not_a_lock(folder, lock, "a FIFO or a device")
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
