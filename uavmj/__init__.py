@@ -1,6 +1,7 @@
 """uavmj: MuJoCo-physics 1-vs-1 UAV attack/defence duels among lidar-sensed obstacles.
 
-Importing sets ``MUJOCO_GL=egl`` unless the user chose a backend, so that rendering works headless.
+Importing sets ``MUJOCO_GL=egl`` unless the user chose a backend, so that rendering works headless
+(a backend's name in capitals or with blanks around it, ``EGL``, is written as mujoco reads it).
 A ``MUJOCO_GL`` that names no backend makes mujoco's own import fail; :func:`gl_backend_error`
 says so in one line, listing the backends, before anything imports mujoco (``uavmj`` checks it
 first).
@@ -22,6 +23,10 @@ GL_BACKENDS = ("egl", "osmesa", "glfw")
 #: what mujoco and dm_control accept besides the backends: aliases and the on / off switches
 _GL_ALIASES = ("", "enable", "enabled", "on", "true", "1")
 _GL_OFF = ("disable", "disabled", "off", "false", "0")
+# " egl" or "EGL" names egl, but dm_control compares the exact text and fails at its import
+_gl = os.environ["MUJOCO_GL"].strip().lower()
+if _gl != os.environ["MUJOCO_GL"] and _gl in GL_BACKENDS + _GL_ALIASES + _GL_OFF:
+    os.environ["MUJOCO_GL"] = _gl
 
 
 def available_gl_backends() -> tuple[str, ...]:

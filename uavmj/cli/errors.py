@@ -312,6 +312,25 @@ def _one_of(items: tuple[str, ...]) -> str:
     return items[0] if len(items) == 1 else f"{', '.join(items[:-1])} or {items[-1]}"
 
 
+#: the files of a run folder that no output option may replace (the run's own records: its
+#: state, logs and config, :data:`uavmj.agents.runlog.RUN_RECORDS`), and those of a sweep's
+#: or a group's folder
+RUN_RECORD_FILES = ("run.json", "config.toml", "episodes.csv", "evals.csv", "checkpoint.pt")
+FOLDER_RECORD_FILES = ("sweep.json", "groups.json")
+
+
+def _run_record(path: Path) -> str | None:
+    """What ``path`` (an existing file) is if uavmj keeps a run's or a sweep's state in it
+    (``status --json RUN/run.json`` would replace the run's record), else None."""
+    name, folder = path.name, path.absolute().parent
+    if name in FOLDER_RECORD_FILES:
+        return f"the {name} record of {_show(folder)}"
+    is_policy = name.startswith("policy") and path.suffix == ".pt"
+    if (name in RUN_RECORD_FILES or is_policy) and os.path.lexists(folder / "run.json"):
+        return f"a record of the run in {_show(folder)}"
+    return None
+
+
 def check_out_file(
     path: str | Path | None, flag: str = "--out", suffixes: Iterable[str] | None = None
 ) -> None:
@@ -331,6 +350,11 @@ def check_out_file(
                 f"{flag} {_show(p)}: the file must end in {_one_of(allowed)} (its suffix: {got})"
             )
     if st is not None:
+        record = _run_record(p)
+        if record is not None:
+            raise UsageError(
+                f"{flag} {_show(p)} is {record}: writing there would replace it; give another path"
+            )
         if not os.access(p, os.W_OK) or not _can_create_in(p.absolute().parent):
             raise UsageError(f"{flag} {_show(p)}: the file cannot be written")
         return
