@@ -76,6 +76,7 @@ def files(tmp_path_factory) -> Path:
     _special_files(d)
     (d / "outloop").symlink_to("outloop")  # a symlink loop
     make_bad_torch_files(d)
+    _hostile_files(d)
     return d
 
 
@@ -133,7 +134,51 @@ def _special_files(d: Path) -> None:
     (d / "sweep_evalarr/seed_0/stage1/eval.json").write_text("[0.5]")
 
 
-# (argv with {d} for the folder, exit status, fragments of the error line)
+def _hostile_files(d: Path) -> None:
+    """Hostile pass 2 (issue 29): curriculum folders whose run records are broken, a sweep
+    manifest and a groups file that are not files uavmj wrote, lock files that are no files."""
+    att, dfn = (d / "att.pt").read_bytes(), (d / "def.pt").read_bytes()
+    files = {"stage1": ("policy.pt", att), "stage2": ("policy.pt", dfn),
+             "stage3_transfer": ("policy.pt", att), "stage3_scratch": ("policy.pt", att)}  # fmt: skip
+    for name, info in (("curr_bin", b"\xff\xfe{"), ("curr_arr", b"[1]"), ("curr_fifo", None)):
+        for run, (policy, data) in files.items():
+            folder = d / name / "seed_0" / run
+            folder.mkdir(parents=True)
+            (folder / policy).write_bytes(data)
+            if info is None:
+                os.mkfifo(folder / "run.json")  # a read would block for ever
+            else:
+                (folder / "run.json").write_bytes(info)
+        maddpg = d / name / "seed_0" / "maddpg"
+        maddpg.mkdir()
+        (maddpg / "policy_attacker.pt").write_bytes(att)
+        (maddpg / "policy_defender.pt").write_bytes(dfn)
+        (maddpg / "run.json").write_bytes(info or b"{}")
+    (d / "single" / "stage1").mkdir(parents=True)  # a one-seed curriculum, run.json torn
+    (d / "single" / "stage1" / "run.json").write_text('{"seed": 0, "status": "do')
+    good_log = "episode,success,mean100_return,success100\n0,1,0.5,1\n"
+    for name, info in (("good", "{}"), ("groupseeds", '{"group": {"seeds": "0-7"}}'),
+                       ("episodes_done", '{"episodes_done": "many"}'),
+                       ("groupout", '{"group": {"out": 5, "seeds": [0]}}')):  # fmt: skip
+        (d / "runs" / name).mkdir()
+        (d / "runs" / name / "episodes.csv").write_text(good_log)
+        (d / "runs" / name / "run.json").write_text(info)
+    for name, manifest in (("sw_fifo", None), ("sw_array", "[1]"),
+                           ("sw_jobs", '{"format": "uavmj-sweep", "jobs": []}')):  # fmt: skip
+        (d / name).mkdir()
+        if manifest is None:
+            os.mkfifo(d / name / "sweep.json")
+        else:
+            (d / name / "sweep.json").write_text(manifest)
+    (d / "grp_fifo").mkdir()
+    os.mkfifo(d / "grp_fifo" / "groups.json")
+    (d / "lock_fifo").mkdir()
+    os.mkfifo(d / "lock_fifo" / ".uavmj.lock")
+    (d / "lock_dir" / ".uavmj.lock").mkdir(parents=True)
+
+
+# (argv with {d} for the folder and '' for an empty argument, exit status, fragments of the
+# error line)
 ROWS: list[tuple[str, int, tuple[str, ...]]] = [
     # ---- scenario files
     ("eval --scenarios {d}/json.jsonl", 2, ("json.jsonl:2", "not valid JSON")),
@@ -355,12 +400,11 @@ ROWS: list[tuple[str, int, tuple[str, ...]]] = [
     ("curriculum --seeds 0-99999999 --out {d}/cu", 2, ("--seeds", "more than 1000")),
     # counts: episodes are 32-bit indices; memory and disk of this machine
     ("eval --episodes 4294967297", 2, ("--episodes", "at most 4294967296")),
-    ("scenarios --n 4294967297 --out {d}/s.jsonl", 2, ("--n", "[1, 2**32]")),
+    ("scenarios --n 100001 --out {d}/s.jsonl", 2, ("--n", "'100001'", "[1, 100000]")),
     ("robustness --shipped --episodes 4294967297 --out {d}/rb", 2, ("--episodes",)),
     ("eval --episodes 4294967296", 2, ("--episodes 4294967296", "of memory", "available")),
     ("crossplay --attackers heuristic --defenders heuristic --episodes 4294967296", 2,
      ("--episodes", "of memory")),
-    ("scenarios --n 4294967296 --out {d}/big.jsonl", 2, ("--n 4294967296", "of disk", "free")),
     ("train --seeds 0-999 --set ddpg.buffer_size=100000000 --out {d}/big", 2,
      ("1000 replay buffers", "ddpg.buffer_size = 100000000", "104 bytes", "of memory")),
     ("curriculum --seeds 0-999 --set ddpg.buffer_size=100000000 --out {d}/bigc", 2,
@@ -423,6 +467,73 @@ ROWS: list[tuple[str, int, tuple[str, ...]]] = [
         2,
         ("--init-agent", "ck_flip", "is damaged"),
     ),
+    # ---- hostile pass 2 (issue 29)
+    # policy SPECs cut short or leaving their folder
+    ("eval --attacker heuristic:", 2, ("--attacker heuristic:", "no pilot named after ':'")),
+    ("eval --attacker scripted:", 2, ("--attacker scripted:", "scripted:attacker")),
+    ("eval --stage stage3 --defender scripted:pn:", 2, ("--defender", "gain N", "[0.5, 20]")),
+    ("crossplay --attackers a=heuristic: --defenders heuristic", 2, ("--attackers", "after ':'")),
+    ("eval --attacker shipped:../policies/stage1_attacker", 2, ("not a path", "stage1_attacker")),
+    ("eval --attacker shipped:/etc/passwd", 2, ("shipped policy '/etc/passwd'", "not a path")),
+    # an empty value: argparse would take it as "." (the current folder) or as "all"
+    ("train --out '' --episodes 2", 2, ("--out", "an empty value")),
+    ("curriculum --only '' --out {d}/cu", 2, ("--only", "an empty value")),
+    ("status ''", 2, ("argument folder", "an empty value")),
+    ("eval --scenarios ''", 2, ("--scenarios", "an empty value")),
+    ("crossplay --attackers heuristic --defenders heuristic --models ''", 2, ("--models",)),
+    ("plot curves {d}/runs/good --out {d}/o.png --column ''", 2, ("--column", "empty value")),
+    ("render --quiet --camera ''", 2, ("--camera", "an empty value")),
+    # integers as TOML writes them: no hex, exponent or non-ASCII digits
+    ("eval --seed 0x10", 2, ("--seed", "'0x10' is not an integer")),
+    ("eval --seed \uff15", 2, ("--seed", "is not an integer")),
+    ("train --seeds \uff15 --out {d}/t", 2, ("--seeds", "is not a seed or range")),
+    ("eval --episodes 1e3", 2, ("--episodes", "'1e3'")),
+    # files whose read fails (EIO), outputs nobody can create, a run's records as outputs
+    ("eval --scenarios /proc/self/mem", 2, ("scenario file /proc/self/mem", "cannot be read")),
+    ("eval --config /proc/self/mem", 2, ("config file /proc/self/mem", "cannot be read")),
+    ("plot crossplay /proc/self/mem --out {d}/o.png", 2, ("/proc/self/mem", "cannot be read")),
+    ("eval --json /proc/uavmj.json", 2, ("--json", "cannot be written")),
+    ("scenarios --n 3 --out /proc/uavmj.jsonl", 2, ("--out", "cannot be written")),
+    ("status {d}/runs/good --json {d}/runs/good/run.json", 2, ("--json", "record of the run")),
+    ("eval --json {d}/runs/good/run.json", 2, ("--json", "good/run.json", "replace it")),
+    ("crossplay --attackers heuristic --defenders heuristic --json {d}/sw_array/sweep.json", 2,
+     ("--json", "the sweep.json record")),
+    # run records of a curriculum, a sweep, a group: broken, of another type, not files
+    ("reproduce --no-train --runs {d}/curr_bin --out {d}/rp", 2, ("curr_bin/seed_0/", "UTF-8")),
+    ("reproduce --no-train --runs {d}/curr_arr --out {d}/rp", 2, ("run.json", "JSON array")),
+    ("reproduce --no-train --runs {d}/curr_fifo --out {d}/rp", 2, ("run.json", "FIFO")),
+    ("team --runs {d}/curr_bin --out {d}/tm --no-train", 2, ("stage2/run.json", "not UTF-8")),
+    ("team --runs {d}/curr_fifo --out {d}/tm --no-train", 2, ("stage2/run.json", "FIFO")),
+    ("robustness --runs {d}/curr_arr --out {d}/rb", 2, ("run.json", "JSON array")),
+    ("arms --arm a=ddpg:{d}/single:stage1 --out {d}/ar", 2, ("single/stage1/run.json",
+                                                              "not a JSON file")),
+    ("status {d}/runs/groupseeds", 2, ("group.seeds = '0-7'", "a list of counts")),
+    ("status {d}/runs/episodes_done", 2, ("episodes_done = 'many'", "a count")),
+    ("status {d}/runs/groupout", 2, ("group.out = 5", "a string")),
+    ("sweep --no-ray --seeds 0 --out {d}/sw_fifo", 2, ("sweep manifest", "FIFO")),
+    ("sweep --no-ray --seeds 0 --out {d}/sw_array", 2, ("sweep.json", "JSON array")),
+    ("sweep --no-ray --seeds 0 --out {d}/sw_jobs", 2, ("sweep.json", "jobs must be a JSON object")),
+    ("train --seeds 0-1 --procs 1 --resume --out {d}/grp_fifo", 2, ("groups file", "FIFO")),
+    ("train --episodes 1 --out {d}/lock_fifo", 2, ("lock file", "a FIFO or a device")),
+    ("train --episodes 1 --out {d}/lock_dir", 2, ("lock file", "is a directory")),
+    # bench: bounded options, its --json checked before the suite runs (minutes)
+    ("bench --json {d}/adir", 2, ("--json", "is a directory")),
+    ("bench --json {d}/bench.txt", 2, ("--json", "must end in .json")),
+    ("bench --n 1000001", 2, ("--n", "[1, 1000000]")),
+    ("bench --workers 0", 2, ("--workers", "[1, 1024]")),
+    ("bench --nthread 0", 2, ("--nthread", "[1, 1024]")),
+    ("bench --repeat 0", 2, ("--repeat", "[1, 100]")),
+    ("bench --single-episodes -1", 2, ("--single-episodes", "[1, 1000]")),
+    ("bench --ddpg-seconds nan", 2, ("--ddpg-seconds", "(0, 600]")),
+    ("bench --ddpg-seconds inf", 2, ("--ddpg-seconds", "'inf'")),
+    ("bench --ddpg-seconds -1", 2, ("--ddpg-seconds", "'-1'")),
+    # render and report ranges
+    ("render --quiet --antialias -1", 2, ("--antialias", "[0, 16]")),
+    ("render --quiet --antialias 1000", 2, ("--antialias", "'1000'")),
+    ("render --quiet --camera chase:nobody", 2, ("--camera", "chase needs one of")),
+    ("render --quiet --camera side", 2, ("--camera 'side'", "top, chase:attacker")),
+    ("render --quiet --fps 1e-9", 2, ("--fps", "[0.1, 1000]")),
+    ("report {d}/sweep_eval --no-plots --window 10000001", 2, ("--window", "[1, 10000000]")),
 ]  # fmt: skip
 
 
@@ -450,7 +561,7 @@ def _time_limit(seconds: float):
 @pytest.mark.parametrize("row", ROWS, ids=[r[0][:60] for r in ROWS])
 def test_bad_input_is_one_line_and_an_exit_status(files, capsys, row):
     argv, status, fragments = row
-    args = [a.replace("{d}", str(files)) for a in argv.split()]
+    args = ["" if a == "''" else a.replace("{d}", str(files)) for a in argv.split()]
     if args[0] == "eval":
         args += ["--quiet", "--episodes", "2"] if "--episodes" not in args else ["--quiet"]
     try:
@@ -722,3 +833,42 @@ def test_the_longest_scenario_line_fits_the_line_bound(tmp_path):
     (tmp_path / "more.jsonl").write_text(json.dumps(line) + "\n")
     with pytest.raises(ScenarioError, match="65 obstacles; at most 64"):
         load_scenarios(tmp_path / "more.jsonl")
+
+
+def test_a_torn_last_row_is_left_out_and_a_short_row_is_named(tmp_path):
+    """A run killed while appending a row leaves it without its newline: readers (status,
+    report, plot) leave it out, and a resume drops it even where its episode number was cut
+    short ("1" of "12"), instead of keeping a one-field row; a short row inside is an error."""
+    from uavmj.agents.runlog import EpisodeLog, read_episode_log
+    from uavmj.experiments.report import read_run
+    from uavmj.experiments.status import run_rows
+    from uavmj.sim.inputs import InputFileError
+
+    run = tmp_path / "run"
+    run.mkdir()
+    head = "episode,success,mean100_return,success100\r\n"
+    rows = [f"{k},{k % 2},{k / 10},{(k + 1) // 2 / (k + 1)}\r\n" for k in range(12)]
+    log = run / "episodes.csv"
+    log.write_text(head + "".join(rows) + "1", newline="")  # row 12 torn after its "1"
+    (run / "run.json").write_text('{"status": "running", "episodes": 20}')
+    assert [r["episode"] for r in read_episode_log(log)] == [str(k) for k in range(12)]
+    (row,) = run_rows(run)
+    assert row["episodes_done"] == 12 and row["success100"] == pytest.approx(6 / 12)
+    assert read_run(run)["successes"] == [bool(k % 2) for k in range(12)]
+    EpisodeLog(log, resume_from=12).close()  # a resume from the checkpoint at episode 12
+    assert log.read_bytes().decode() == head + "".join(rows)
+    log.write_text(head + rows[0] + "1,0\r\n" + rows[2], newline="")
+    with pytest.raises(InputFileError, match=r"episodes.csv:3: a row of 2 fields, but the header "
+                       r"has 4"):  # fmt: skip
+        list(read_episode_log(log))
+
+
+def test_mujoco_gl_in_capitals_or_with_blanks_is_the_backend_mujoco_reads():
+    """dm_control compares ``MUJOCO_GL`` as written: ``" EGL"`` would end its import in a
+    traceback; uavmj writes it as ``egl``, and leaves a name it does not know as it is (the
+    one-line error names it)."""
+    code = "import os, uavmj; print(repr(os.environ['MUJOCO_GL']))"
+    for given, seen in ((" EGL", "'egl'"), ("OSMesa", "'osmesa'"), ("eg l", "'eg l'")):
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                           timeout=60, cwd=ROOT, env={**os.environ, "MUJOCO_GL": given})  # fmt: skip
+        assert r.returncode == 0 and r.stdout.strip() == seen, (given, r.stdout, r.stderr)

@@ -60,7 +60,11 @@ def test_config_file_and_overrides(tmp_path):
 def test_errors_exit_2(tmp_path, capsys, extra, fragment):
     out = tmp_path / "s.jsonl"
     argv = ["scenarios", "--n", "5", "--out", str(out), "--no-progress", *extra]
-    assert main(argv) == 2
+    try:
+        rc = main(argv)
+    except SystemExit as e:  # --n is checked by argparse (its range: MAX_SCENARIOS)
+        rc = e.code
+    assert rc == 2
     assert fragment in capsys.readouterr().err
     assert not out.exists()  # nothing half-written
 

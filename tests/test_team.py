@@ -247,3 +247,30 @@ def test_rounds_4_and_5_are_the_one_defender_team_runs(tmp_path):
     for name, round_name in pairs.items():
         same = (runs / "seed_1" / round_name / "policy.pt").read_bytes()
         assert (kept / "seed_1" / name / "policy.pt").read_bytes() == same
+
+
+def test_team_refuses_replay_buffers_that_do_not_fit_before_training(trained, tmp_path, capsys):
+    """The team runs' replay buffers (2 seeds x ddpg.buffer_size transitions) are estimated
+    before any run trains: under an address-space limit of what is mapped plus 1 GiB, a
+    buffer of 1e7 transitions a seed is refused in one line with the estimate, nothing
+    written."""
+    import resource
+
+    from uavmj.cli import main
+
+    runs, _ = trained
+    out = tmp_path / "big"
+    with open("/proc/self/status") as f:
+        mapped = next(int(x.split()[1]) * 1024 for x in f if x.startswith("VmSize:"))
+    soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+    resource.setrlimit(resource.RLIMIT_AS, (mapped + (1 << 30), hard))
+    try:
+        rc = main(["team", "--runs", str(runs), "--out", str(out), "--counts", "1",
+                   "--kinds", "pursuit", "--set", "ddpg.buffer_size=10000000", "--quiet"])  # fmt: skip
+    finally:
+        resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1, err
+    assert err[0].startswith("uavmj team: error: 2 replay buffers of ddpg.buffer_size = 10000000")
+    assert "of memory" in err[0] and "ulimit -v" in err[0]
+    assert not (out / "groups").exists()
