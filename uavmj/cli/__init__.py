@@ -1,9 +1,10 @@
 """The ``uavmj`` command line: train, curriculum, eval, crossplay, render, reproduce, bench.
 
-Each subcommand is a module of :mod:`uavmj.cli` (``bench``: :mod:`uavmj.benchmarks.__main__`)
-that provides ``add_arguments(parser)`` and ``run(args) -> int`` and calls the library below it
-(:mod:`uavmj.experiments`, :mod:`uavmj.agents`, ...); no command module imports torch, ray or
-matplotlib at import time, so that ``uavmj --help`` stays fast.
+Each subcommand is a module of :mod:`uavmj.cli` (``bench``: :mod:`uavmj.cli.bench`, over the
+suite of :mod:`uavmj.benchmarks.__main__`) that provides ``add_arguments(parser)`` and
+``run(args) -> int`` and calls the library below it (:mod:`uavmj.experiments`,
+:mod:`uavmj.agents`, ...); no command module imports torch, ray or matplotlib at import time, so
+that ``uavmj --help`` stays fast.
 
 Errors end a command with one line on stderr, ``uavmj <command>: error: <message>``, and exit
 status 2 (bad input), 1 (other failure) or 130 (Ctrl-C); ``--debug`` or ``UAVMJ_DEBUG=1`` shows
@@ -28,7 +29,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "crossplay": ("uavmj.cli.crossplay", "win-rate matrix of attackers against defenders"),
     "render": ("uavmj.cli.render", "render duels to mp4 / gif / png"),
     "reproduce": ("uavmj.cli.reproduce", "train or reuse policies and rebuild the results table"),
-    "bench": ("uavmj.benchmarks.__main__", "run the benchmark suite"),
+    "bench": ("uavmj.cli.bench", "run the benchmark suite"),
     "plot": ("uavmj.cli.plot", "plot training curves and win rates"),
     "sweep": ("uavmj.cli.sweep", "the curriculum over many seeds as Ray tasks (or in-process)"),
     "rounds": ("uavmj.cli.rounds", "round x round win-rate matrix of alternating rounds"),
@@ -49,6 +50,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "loops": ("uavmj.cli.loops", "why stage-1 attackers time out: loops, turns away, detours"),
     "defence": ("uavmj.cli.defence", "what a defender's losses are made of: ends, interceptions"),
 }
+
+
+#: the destinations whose value may be empty (a figure without a title)
+EMPTY_ALLOWED = frozenset({"title"})
 
 
 def _load(module: str):
@@ -78,6 +83,19 @@ class Parser(argparse.ArgumentParser):
         if extras:  # name the command whose options they were not
             parser.error(f"unrecognized arguments: {' '.join(extras)}")
         return ns
+
+    def _get_values(self, action, arg_strings):
+        """An empty value (``--out ""``, ``--only ""``) is refused by name: argparse would take
+        it as ``.`` (a path: the current folder) or as "all", which nobody means. A title may
+        be empty."""
+        if (
+            action.nargs not in (argparse.PARSER, argparse.REMAINDER)
+            and action.dest not in EMPTY_ALLOWED
+            and any(not s.strip() for s in arg_strings)
+        ):
+            name = "/".join(action.option_strings) or action.metavar or action.dest
+            self.error(f"argument {name}: an empty value: give one, or leave the option out")
+        return super()._get_values(action, arg_strings)
 
     def _unknown_options(self) -> list[str]:
         """The options given to this parser that it does not know (argparse reports a missing

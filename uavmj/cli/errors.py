@@ -18,14 +18,17 @@ make a run absurdly slow (:func:`warn_slow_substeps`).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import errno
 import os
 import resource
 import shutil
 import sys
+import tempfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
+from uavmj.sim.fields import decimal_int
 from uavmj.sim.layouts import SEED_LIMIT
 
 __all__ = [
@@ -163,7 +166,7 @@ SCENARIO_SUFFIXES = (".jsonl", ".ndjson")
 
 def _int_between(lo: int, hi: int, text: str, what: str = "") -> int:
     try:
-        value = int(text)
+        value = decimal_int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
     if value < lo:
@@ -213,7 +216,7 @@ def int_in_range(lo: int, hi: int):
 
     def parse(text: str) -> int:
         try:
-            value = int(text)
+            value = decimal_int(text)
         except ValueError:
             value = lo - 1
         if not lo <= value <= hi:
@@ -265,12 +268,28 @@ def _stat(path: Path, flag: str) -> os.stat_result | None:
         raise _unusable(path, flag, e) from None
 
 
+def _can_create_in(folder: Path) -> bool:
+    """Whether a file can be made in the existing directory ``folder``: tried with an empty
+    temporary file, removed at once. ``os.access`` alone says yes to root on a read-only mount
+    or in ``/proc``, where every write later fails (after the work it was to save)."""
+    if not (os.path.isdir(folder) and os.access(folder, os.W_OK | os.X_OK)):
+        return False
+    try:
+        fd, name = tempfile.mkstemp(dir=folder, prefix=".uavmj-probe-")
+    except OSError:
+        return False
+    os.close(fd)
+    with contextlib.suppress(OSError):
+        os.unlink(name)
+    return True
+
+
 def _writable_ancestor(path: Path, flag: str) -> Path | None:
-    """The nearest existing ancestor of ``path`` if it is a writable directory, else None."""
+    """The nearest existing ancestor of ``path`` if files can be made in it, else None."""
     p = path.absolute().parent
     while _stat(p, flag) is None:
         p = p.parent
-    return p if os.path.isdir(p) and os.access(p, os.W_OK | os.X_OK) else None
+    return p if _can_create_in(p) else None
 
 
 def check_out_dir(path: str | Path | None, flag: str = "--out") -> None:
@@ -282,7 +301,7 @@ def check_out_dir(path: str | Path | None, flag: str = "--out") -> None:
     if st is not None:
         if not os.path.isdir(p):
             raise UsageError(f"{flag} {_show(p)} is an existing file, but a directory is expected")
-        if not os.access(p, os.W_OK | os.X_OK):
+        if not _can_create_in(p):
             raise UsageError(f"{flag} {_show(p)}: the directory cannot be written")
         return
     if _writable_ancestor(p, flag) is None:
@@ -291,6 +310,25 @@ def check_out_dir(path: str | Path | None, flag: str = "--out") -> None:
 
 def _one_of(items: tuple[str, ...]) -> str:
     return items[0] if len(items) == 1 else f"{', '.join(items[:-1])} or {items[-1]}"
+
+
+#: the files of a run folder that no output option may replace (the run's own records: its
+#: state, logs and config, :data:`uavmj.agents.runlog.RUN_RECORDS`), and those of a sweep's
+#: or a group's folder
+RUN_RECORD_FILES = ("run.json", "config.toml", "episodes.csv", "evals.csv", "checkpoint.pt")
+FOLDER_RECORD_FILES = ("sweep.json", "groups.json")
+
+
+def _run_record(path: Path) -> str | None:
+    """What ``path`` (an existing file) is if uavmj keeps a run's or a sweep's state in it
+    (``status --json RUN/run.json`` would replace the run's record), else None."""
+    name, folder = path.name, path.absolute().parent
+    if name in FOLDER_RECORD_FILES:
+        return f"the {name} record of {_show(folder)}"
+    is_policy = name.startswith("policy") and path.suffix == ".pt"
+    if (name in RUN_RECORD_FILES or is_policy) and os.path.lexists(folder / "run.json"):
+        return f"a record of the run in {_show(folder)}"
+    return None
 
 
 def check_out_file(
@@ -312,7 +350,12 @@ def check_out_file(
                 f"{flag} {_show(p)}: the file must end in {_one_of(allowed)} (its suffix: {got})"
             )
     if st is not None:
-        if not os.access(p, os.W_OK) or not os.access(p.parent, os.W_OK | os.X_OK):
+        record = _run_record(p)
+        if record is not None:
+            raise UsageError(
+                f"{flag} {_show(p)} is {record}: writing there would replace it; give another path"
+            )
+        if not os.access(p, os.W_OK) or not _can_create_in(p.absolute().parent):
             raise UsageError(f"{flag} {_show(p)}: the file cannot be written")
         return
     if _writable_ancestor(p, flag) is None:
