@@ -138,8 +138,12 @@ def _hostile_files(d: Path) -> None:
     """Hostile pass 2 (issue 29): curriculum folders whose run records are broken, a sweep
     manifest and a groups file that are not files uavmj wrote, lock files that are no files."""
     att, dfn = (d / "att.pt").read_bytes(), (d / "def.pt").read_bytes()
-    files = {"stage1": ("policy.pt", att), "stage2": ("policy.pt", dfn),
-             "stage3_transfer": ("policy.pt", att), "stage3_scratch": ("policy.pt", att)}  # fmt: skip
+    files = {
+        "stage1": ("policy.pt", att),
+        "stage2": ("policy.pt", dfn),
+        "stage3_transfer": ("policy.pt", att),
+        "stage3_scratch": ("policy.pt", att),
+    }
     for name, info in (("curr_bin", b"\xff\xfe{"), ("curr_arr", b"[1]"), ("curr_fifo", None)):
         for run, (policy, data) in files.items():
             folder = d / name / "seed_0" / run
@@ -869,6 +873,8 @@ def test_mujoco_gl_in_capitals_or_with_blanks_is_the_backend_mujoco_reads():
     one-line error names it)."""
     code = "import os, uavmj; print(repr(os.environ['MUJOCO_GL']))"
     for given, seen in ((" EGL", "'egl'"), ("OSMesa", "'osmesa'"), ("eg l", "'eg l'")):
-        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                           timeout=60, cwd=ROOT, env={**os.environ, "MUJOCO_GL": given})  # fmt: skip
+        env = {**os.environ, "MUJOCO_GL": given}
+        r = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=env
+        )
         assert r.returncode == 0 and r.stdout.strip() == seen, (given, r.stdout, r.stderr)

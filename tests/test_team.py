@@ -265,8 +265,9 @@ def test_team_refuses_replay_buffers_that_do_not_fit_before_training(trained, tm
     soft, hard = resource.getrlimit(resource.RLIMIT_AS)
     resource.setrlimit(resource.RLIMIT_AS, (mapped + (1 << 30), hard))
     try:
+        big = "ddpg.buffer_size=10000000"
         rc = main(["team", "--runs", str(runs), "--out", str(out), "--counts", "1",
-                   "--kinds", "pursuit", "--set", "ddpg.buffer_size=10000000", "--quiet"])  # fmt: skip
+                   "--kinds", "pursuit", "--set", big, "--quiet"])  # fmt: skip
     finally:
         resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
     err = capsys.readouterr().err.strip().splitlines()
