@@ -904,12 +904,8 @@ def test_mujoco_gl_in_capitals_or_with_blanks_is_the_backend_mujoco_reads():
     one-line error names it)."""
     code = "import os, uavmj; print(repr(os.environ['MUJOCO_GL']))"
     for given, seen in ((" EGL", "'egl'"), ("OSMesa", "'osmesa'"), ("eg l", "'eg l'")):
+        env = {**os.environ, "MUJOCO_GL": given}
         r = subprocess.run(
-            [sys.executable, "-c", code],
-            capture_output=True,
-            text=True,
-            timeout=60,
-            cwd=ROOT,
-            env={**os.environ, "MUJOCO_GL": given},
+            [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=env
         )
         assert r.returncode == 0 and r.stdout.strip() == seen, (given, r.stdout, r.stderr)
