@@ -37,6 +37,7 @@ from uavmj.sim.config import Config
 from uavmj.sim.layouts import layout
 from uavmj.sim.lidar import OPTIMAL_MARK
 from uavmj.sim.outcomes import CODE
+from uavmj.sim.world import lidar_offsets_rad
 from uavmj.tasks.heuristics import optimal_heading_attacker
 
 __all__ = [
@@ -202,7 +203,7 @@ def loop_study(
     config = config or Config()
     res = run_episodes("stage1", policy, episodes, config=config, seed=seed, progress=progress)
     timeouts = np.flatnonzero(res["outcome_codes"] == CODE["timeout"])
-    offsets = np.asarray(tasks.load("stage1", config=config).physics.ray_offsets())
+    offsets = np.asarray(lidar_offsets_rad(config.lidar.n_rays, config.lidar.fov_deg))
     pilot = optimal_heading_attacker(config)
     traces, classes = [], {"loop": 0, "turned_away": 0, "detour": 0}
     pilot_wins = 0
@@ -215,7 +216,6 @@ def loop_study(
         classes[trace.outcome] += 1
         traces.append(trace)
     loops = [lp for t in traces for lp in t.loops]
-    n = max(len(loops), 1)
     marks = np.bincount([lp["marked_ray"] for lp in loops], minlength=len(offsets))
     return {
         "episodes": episodes,
@@ -227,9 +227,7 @@ def loop_study(
         "pilot_wins_traced": pilot_wins,
         "loops": {
             "count": len(loops),
-            "around_obstacle": sum(lp["around_obstacle"] for lp in loops) / n,
-            "target_in_view": sum(lp["target_in_view"] for lp in loops) / n,
-            "target_ray_blocked": sum(lp["target_ray_blocked"] for lp in loops) / n,
+            **_shares(loops, ("around_obstacle", "target_in_view", "target_ray_blocked")),
             "marked_ray_hist": [int(v) for v in marks],
             "follows_mark": float(np.mean([lp["follows_mark"] for lp in loops])) if loops else None,
             "median_to_target_km": float(np.median([lp["to_target_km"] for lp in loops]))
@@ -245,6 +243,12 @@ def loop_study(
     }
 
 
+def _shares(loops: list[dict], keys: tuple[str, ...]) -> dict[str, float]:
+    """The mean of each of ``keys`` over ``loops`` (0 where there is no loop)."""
+    n = max(len(loops), 1)
+    return {k: sum(lp[k] for lp in loops) / n for k in keys}
+
+
 def _merge(studies: list[dict]) -> dict:
     """Counts summed over seeds; the loop shares weighted by each seed's loops."""
     out = {
@@ -255,13 +259,11 @@ def _merge(studies: list[dict]) -> dict:
         "classes": {k: sum(s["classes"][k] for s in studies) for k in studies[0]["classes"]},
     }
     loops = [lp for s in studies for t in s["traces"] for lp in t.loops]
-    n = max(len(loops), 1)
     out["loops"] = {
         "count": len(loops),
-        **{
-            k: sum(lp[k] for lp in loops) / n
-            for k in ("around_obstacle", "target_in_view", "target_ray_blocked", "follows_mark")
-        },
+        **_shares(
+            loops, ("around_obstacle", "target_in_view", "target_ray_blocked", "follows_mark")
+        ),
         "median_to_target_km": float(np.median([lp["to_target_km"] for lp in loops]))
         if loops
         else None,
