@@ -101,17 +101,25 @@ def test_loops_command_on_a_circling_policy(tmp_path, capsys):
         for p in actor.parameters():
             p.zero_()
         actor.net[-1].bias.copy_(torch.tensor([0.0, math.atanh(0.95)]))  # 0.95 of the turn rate
-    export_policy(tmp_path / "arm" / "seed_3" / "policy.pt", actor, side="attacker",
-                  stage="stage1", algo="ddpg", config={}, episodes=1)  # fmt: skip
+    for seed in (3, 4):  # two seeds: the merged row is the sum of the per-seed ones
+        export_policy(tmp_path / "arm" / f"seed_{seed}" / "policy.pt", actor, side="attacker",
+                      stage="stage1", algo="ddpg", config={}, episodes=1)  # fmt: skip
     out = tmp_path / "out"
     rc = main(["loops", "--arm", f"circle=ddpg:{tmp_path / 'arm'}", "--episodes", "2",
                "--traces", "1", "--out", str(out), "--quiet"])  # fmt: skip
     assert rc == 0, capsys.readouterr().err
     res = json.loads((out / "loops.json").read_text())
     (arm,) = res["arms"]
-    assert arm["timeouts"] == 2 and arm["traced"] == 1 and arm["classes"]["loop"] == 1
-    assert arm["loops"]["count"] > 10  # circling at about a 0.9-km radius all episode
+    assert arm["timeouts"] == 4 and arm["traced"] == 2 and arm["classes"]["loop"] == 2
+    assert arm["loops"]["count"] > 20  # circling at about a 0.9-km radius all episode
     assert arm["loops"]["around_obstacle"] == 0.0  # the start corner is clear of obstacles
-    assert arm["pilot_wins_traced"] == 1
+    assert arm["pilot_wins_traced"] == 2
+    per_seed = [s["loops"] for s in arm["per_seed"]]
+    assert [s["seed"] for s in arm["per_seed"]] == [3, 4]
+    assert arm["loops"]["count"] == sum(s["count"] for s in per_seed)
+    hist = arm["loops"]["marked_ray_hist"]
+    assert hist == [a + b for a, b in zip(*(s["marked_ray_hist"] for s in per_seed), strict=True)]
+    assert len(hist) == 7 and sum(hist) == arm["loops"]["count"]
+    assert arm["loops"]["median_to_obstacle_edge_km"] is not None
     assert (out / "loops.png").stat().st_size > 1000
     assert "loop 100%" in capsys.readouterr().out

@@ -35,21 +35,21 @@ NEAR_MISS_KM = 3.0
 
 def episode_end(env, stage: str, policies: dict[str, Callable], index: int) -> dict:
     """Play one episode; its outcome, the attacker's final distance from the target's centre
-    (km) and the closest the nearest defender came to the attacker over the episode (km)."""
-    rec = play_episode(env, stage, policies, index)
-    physics = env.physics
-    closest = np.inf
-    defenders = [u for u in physics.present_uavs() if u != "attacker"]
-    for state in rec.states:
-        physics.set_state(state)
-        physics.forward()
+    (km) and the closest the nearest defender came to the attacker over the episode (km),
+    measured at every state as the episode is played."""
+    closest = [np.inf]
+
+    def nearest(physics) -> None:
+        defenders = [u for u in physics.present_uavs() if u != "attacker"]
         gap = min(physics.distance_between_uavs("attacker", d) for d in defenders)
-        closest = min(closest, gap)
+        closest[0] = min(closest[0], gap)
+
+    rec = play_episode(env, stage, policies, index, on_step=nearest)
     return {
         "outcome": rec.outcome,
         "steps": rec.steps,
-        "to_target_km": float(physics.distance_to_target("attacker")),
-        "closest_km": float(closest),
+        "to_target_km": float(env.physics.distance_to_target("attacker")),
+        "closest_km": float(closest[0]),
     }
 
 

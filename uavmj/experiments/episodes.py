@@ -51,17 +51,28 @@ def make_env(
     )
 
 
-def play_episode(env, stage: str, policies: dict[str, Callable], index: int = 0) -> EpisodeRecord:
-    """Play one episode headless, recording the physics state after reset and every step."""
+def play_episode(
+    env,
+    stage: str,
+    policies: dict[str, Callable],
+    index: int = 0,
+    on_step: Callable | None = None,
+) -> EpisodeRecord:
+    """Play one episode headless, recording the physics state after reset and every step;
+    ``on_step(physics)``, if given, is called at each of those states."""
     physics = env.physics
     ts = env.reset()
     rec = EpisodeRecord(index)
     rec.states.append(physics.get_state().copy())
     rec.times.append(float(physics.data.time))
+    if on_step is not None:
+        on_step(physics)
     while not ts.last():
         ts = env.step(learner_actions(env.task, ts.observation, policies))
         rec.states.append(physics.get_state().copy())
         rec.times.append(float(physics.data.time))
+        if on_step is not None:
+            on_step(physics)
     rec.outcome = env.task.outcome
     return rec
 

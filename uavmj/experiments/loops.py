@@ -55,6 +55,8 @@ __all__ = [
 NEAR_KM = 15.0
 #: "turned away": ended this much farther from the target than its closest approach (km)
 AWAY_KM = 5.0
+#: the yes/no fields of a loop whose share over the loops is reported
+LOOP_SHARES = ("around_obstacle", "target_in_view", "target_ray_blocked")
 
 
 @dataclass
@@ -216,7 +218,6 @@ def loop_study(
         classes[trace.outcome] += 1
         traces.append(trace)
     loops = [lp for t in traces for lp in t.loops]
-    marks = np.bincount([lp["marked_ray"] for lp in loops], minlength=len(offsets))
     return {
         "episodes": episodes,
         "seed": seed,
@@ -225,50 +226,45 @@ def loop_study(
         "traced": len(traces),
         "classes": classes,
         "pilot_wins_traced": pilot_wins,
-        "loops": {
-            "count": len(loops),
-            **_shares(loops, ("around_obstacle", "target_in_view", "target_ray_blocked")),
-            "marked_ray_hist": [int(v) for v in marks],
-            "follows_mark": float(np.mean([lp["follows_mark"] for lp in loops])) if loops else None,
-            "median_to_target_km": float(np.median([lp["to_target_km"] for lp in loops]))
-            if loops
-            else None,
-            "median_to_obstacle_edge_km": float(
-                np.median([lp["to_obstacle_edge_km"] for lp in loops])
-            )
-            if loops
-            else None,
-        },
+        "loops": _loop_summary(loops, len(offsets)),
         "traces": traces,
     }
 
 
-def _shares(loops: list[dict], keys: tuple[str, ...]) -> dict[str, float]:
-    """The mean of each of ``keys`` over ``loops`` (0 where there is no loop)."""
+def _median(loops: list[dict], key: str) -> float | None:
+    return float(np.median([lp[key] for lp in loops])) if loops else None
+
+
+def _loop_summary(loops: list[dict], n_rays: int) -> dict:
+    """What the loops have in common: their count, the share of each yes/no field, where the
+    optimal-ray mark stood at their start (a count per ray), the mean share of steps turning
+    toward the mark, and the median distances (None where there is no loop)."""
     n = max(len(loops), 1)
-    return {k: sum(lp[k] for lp in loops) / n for k in keys}
+    shares = {k: sum(lp[k] for lp in loops) / n for k in LOOP_SHARES}
+    return {
+        "count": len(loops),
+        **shares,
+        "marked_ray_hist": np.bincount(
+            [lp["marked_ray"] for lp in loops], minlength=n_rays
+        ).tolist(),
+        "follows_mark": float(np.mean([lp["follows_mark"] for lp in loops])) if loops else None,
+        "median_to_target_km": _median(loops, "to_target_km"),
+        "median_to_obstacle_edge_km": _median(loops, "to_obstacle_edge_km"),
+    }
 
 
 def _merge(studies: list[dict]) -> dict:
-    """Counts summed over seeds; the loop shares weighted by each seed's loops."""
-    out = {
+    """Counts summed over seeds; the loop summary over every seed's loops together."""
+    n_rays = len(studies[0]["loops"]["marked_ray_hist"])
+    loops = [lp for s in studies for t in s["traces"] for lp in t.loops]
+    return {
         "episodes": sum(s["episodes"] for s in studies),
         "timeouts": sum(s["timeouts"] for s in studies),
         "traced": sum(s["traced"] for s in studies),
         "pilot_wins_traced": sum(s["pilot_wins_traced"] for s in studies),
         "classes": {k: sum(s["classes"][k] for s in studies) for k in studies[0]["classes"]},
+        "loops": _loop_summary(loops, n_rays),
     }
-    loops = [lp for s in studies for t in s["traces"] for lp in t.loops]
-    out["loops"] = {
-        "count": len(loops),
-        **_shares(
-            loops, ("around_obstacle", "target_in_view", "target_ray_blocked", "follows_mark")
-        ),
-        "median_to_target_km": float(np.median([lp["to_target_km"] for lp in loops]))
-        if loops
-        else None,
-    }
-    return out
 
 
 def write_loop_study(
