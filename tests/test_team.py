@@ -14,7 +14,13 @@ from uavmj.agents.policy import TeamPolicy, load_policy
 from uavmj.experiments.evaluation import evaluate
 from uavmj.experiments.protocol import trained_against
 from uavmj.experiments.reproduce import RESULTS_SEED
-from uavmj.experiments.team import KINDS, team_cells, team_experiment, team_runs
+from uavmj.experiments.team import (
+    DEFAULT_KINDS,
+    adopt_rounds,
+    team_cells,
+    team_experiment,
+    team_runs,
+)
 
 SEEDS = (0, 2)
 COUNTS = (1, 2)
@@ -24,7 +30,7 @@ LONG = ("sim.max_steps=400",)
 
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory):
+def curriculum(tmp_path_factory):
     from uavmj.cli import main
 
     runs = tmp_path_factory.mktemp("curriculum")
@@ -32,6 +38,14 @@ def trained(tmp_path_factory):
     args = ["curriculum", "--seeds", "0,2", "--procs", "1", "--out", str(runs), "--episodes",
             "3", "--only", only, "--no-progress", *set_flags()]  # fmt: skip
     assert main(args) == 0
+    return runs
+
+
+@pytest.fixture(scope="module")
+def trained(curriculum, tmp_path_factory):
+    from uavmj.cli import main
+
+    runs = curriculum
     out = tmp_path_factory.mktemp("team")
     args = ["team", "--runs", str(runs), "--out", str(out), "--counts", "1,2", "--procs", "2",
             "--eval-episodes", "4", "--quiet"]  # fmt: skip
@@ -88,7 +102,7 @@ def test_cells_equal_direct_evaluations(trained, result):
 
     rows = {(r["kind"], r["count"], r["attacker"]): r for r in result["rows"]}
     assert list(rows) == team_cells(COUNTS) and result["overrides"] == list(LONG)
-    assert {k for k, _, _ in rows} == set(KINDS)
+    assert {k for k, _, _ in rows} == set(DEFAULT_KINDS)
     for s in SEEDS:
         c, d = runs / f"seed_{s}", out / f"seed_{s}"
         base = load_config(c / "stage3_transfer" / "config.toml")
@@ -275,3 +289,65 @@ def test_team_refuses_replay_buffers_that_do_not_fit_before_training(trained, tm
     assert err[0].startswith("uavmj team: error: 2 replay buffers of ddpg.buffer_size = 10000000")
     assert "of memory" in err[0] and "ulimit -v" in err[0]
     assert not (out / "groups").exists()
+
+
+def test_radar_guards_and_a_td3_team(curriculum, tmp_path):
+    """``--kinds guard,pn`` fly the scripted radar defenders on every defender and retrain the
+    attacker against the guard; ``--algo td3`` trains the shared team and the attackers with
+    TD3 (MADDPG untouched); with the radar on, every cell equals an evaluation made directly."""
+    from uavmj.sim.config import apply_overrides, load_config
+    from uavmj.tasks.guidance import scripted_defender
+
+    runs = curriculum
+    out = tmp_path / "radar"
+    radar = (*LONG, "observation.radar=defender")
+    assert [r.name for r in team_runs((1, 2), ("guard", "pn", "shared"), "td3")] == [
+        "team1_shared", "team2_shared",
+        "attacker_vs_guard1", "attacker_vs_pn1", "attacker_vs_shared1",
+        "attacker_vs_guard2", "attacker_vs_pn2", "attacker_vs_shared2",
+    ]  # fmt: skip
+    kinds = ("guard", "shared")
+    got = team_experiment(runs, out, counts=(1, 2), kinds=kinds, algo="td3", overrides=radar,
+                          eval_episodes=EPISODES, progress=False)  # fmt: skip
+    assert got["algo"] == "td3" and [r["id"] for r in got["rows"]] == [
+        f"{k}{n}_vs_{a}_attacker" for k in kinds for n in (1, 2) for a in ("stage3", "retrained")
+    ]
+    guard = scripted_defender("guard").param_hash()
+    for s in SEEDS:
+        d, c = out / f"seed_{s}", runs / f"seed_{s}"
+        for name in ("team1_shared", "team2_shared", "attacker_vs_guard1", "attacker_vs_shared2"):
+            info = json.loads((d / name / "run.json").read_text())
+            assert info["algo"] == "td3", name
+            assert 'radar = "defender"' in (d / name / "config.toml").read_text()
+        for n in (1, 2):
+            assert trained_against(d / f"attacker_vs_guard{n}")["param_hash"] == guard
+        base = load_config(c / "stage3_transfer" / "config.toml")
+        for (n, a_file, defender) in (
+            (1, c / "stage3_transfer" / "policy.pt", "scripted:guard"),
+            (2, d / "attacker_vs_guard2" / "policy.pt", "scripted:guard"),
+            (1, d / "attacker_vs_shared1" / "policy.pt", str(d / "team1_shared")),
+        ):  # fmt: skip
+            cfg = apply_overrides(base, [*radar, f"defender.count={n}"])
+            ref = evaluate("stage3", attacker=str(a_file), defender=defender,
+                           episodes=EPISODES, seed=RESULTS_SEED, config=cfg)  # fmt: skip
+            kind = "guard" if defender.startswith("scripted") else "shared"
+            att = "stage3" if a_file.parent.name == "stage3_transfer" else "retrained"
+            row = next(r for r in got["rows"] if r["id"] == f"{kind}{n}_vs_{att}_attacker")
+            cell = next(x for x in row["per_seed"] if x["seed"] == s)
+            assert cell["rate"] == ref["attacker_win_rate"], (kind, n, att)
+            assert cell["policies"]["defenders"] == (
+                "scripted:guard" if kind == "guard" else cell["policies"]["defenders"]
+            )
+    pairs = {(p["a"], p["b"]) for p in got["paired"]}
+    assert ("shared1_vs_stage3_attacker", "guard1_vs_stage3_attacker") in pairs
+    assert "scripted intercept-point guards" in (out / "team.md").read_text()
+    assert "shared-parameter TD3" in (out / "team.md").read_text()
+
+
+def test_rounds_of_another_algorithm_are_not_adopted(tmp_path):
+    runs, out = tmp_path / "runs", tmp_path / "out"
+    src = runs / "seed_0" / "round4_defender"
+    src.mkdir(parents=True)
+    (src / "run.json").write_text(json.dumps({"status": "done", "algo": "ddpg", "seed": 0}))
+    assert adopt_rounds(runs, out, [0], algo="td3") == []
+    assert adopt_rounds(runs, out, [0], algo="ddpg") == ["seed_0/team1_shared"]

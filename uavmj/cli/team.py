@@ -28,15 +28,14 @@ from uavmj.cli.errors import (
     count_int,
     positive_int,
 )
-from uavmj.cli.train import check_resources, seed_range
+from uavmj.cli.train import add_algo_argument, check_resources, seed_range
 from uavmj.experiments.groups import GroupRunner
 from uavmj.experiments.protocol import seed_dirs
 from uavmj.experiments.seeds import plan_groups
+from uavmj.experiments.team_kinds import DEFAULT_KINDS, KINDS, SCRIPTED
 from uavmj.sim.names import MAX_DEFENDERS
 
 __all__ = ["add_arguments", "run"]
-
-KINDS_HELP = ("pursuit", "flown", "shared", "maddpg")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -52,9 +51,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--kinds",
-        default=",".join(KINDS_HELP),
+        default=",".join(DEFAULT_KINDS),
         metavar="K,K",
-        help="defender teams, a subset of " + ", ".join(KINDS_HELP),
+        help="defender teams, a subset of "
+        + ", ".join(KINDS)
+        + f" (default {','.join(DEFAULT_KINDS)}; "
+        + ", ".join(f"{k}: {v}" for k, v in SCRIPTED.items() if k != "pursuit")
+        + " on every defender)",
+    )
+    add_algo_argument(
+        p, "the shared teams and the retrained attackers (the maddpg teams stay MADDPG's)"
     )
     p.add_argument(
         "--episodes",
@@ -105,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
         int(x)
         for x in _list(args.counts, "--counts", [str(n) for n in range(1, MAX_DEFENDERS + 1)])
     ]
-    kinds = _list(args.kinds, "--kinds", KINDS_HELP)
+    kinds = _list(args.kinds, "--kinds", KINDS)
     check_in_paths({"--runs": args.runs})
     check_out_dir(args.out, "--out")
     check_distinct({"--out": args.out}, {"--runs": args.runs})
@@ -117,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
         overrides.append(f"ddpg.episodes={args.episodes}")
     options = {}
     if not args.no_train:
-        names = [r.name for r in team_runs(counts, kinds)]
+        names = [r.name for r in team_runs(counts, kinds, args.algo)]
         one = [args.out / "groups" / n / "checkpoint.pt" for n in names]
         groups = plan_groups(args.out, seeds, args.procs, one_process=one)
         options["train_fn"] = GroupRunner(args.out, groups)
@@ -128,6 +134,7 @@ def run(args: argparse.Namespace) -> int:
         seeds=seeds,
         counts=counts,
         kinds=kinds,
+        algo=args.algo,
         overrides=overrides,
         eval_episodes=args.eval_episodes,
         skip_training=args.no_train,

@@ -99,15 +99,16 @@ def one_side_algorithm(text: str) -> str:
     return text
 
 
-def add_algo_argument(parser: argparse.ArgumentParser) -> None:
-    """``--algo`` of the curriculum's one-side runs (``uavmj sweep``, ``uavmj reproduce``)."""
+def add_algo_argument(parser: argparse.ArgumentParser, what: str | None = None) -> None:
+    """``--algo`` of the one-side runs, ``what`` (``uavmj sweep``, ``reproduce``, ``team``)."""
     one = default_algorithm(False)
+    what = what or f"stages 1-3 (the duel stays {default_algorithm(True)}'s)"
     parser.add_argument(
         "--algo",
         type=one_side_algorithm,
         default=one,
         metavar="|".join(single_algorithms()),
-        help=f"the algorithm of stages 1-3 (the duel stays {default_algorithm(True)}'s): "
+        help=f"the algorithm of {what}: "
         + "; ".join(f"{a}: {algorithm(a).summary}" for a in single_algorithms())
         + f" (default {one})",
     )

@@ -2,16 +2,26 @@
 
 From a multi-seed curriculum (``uavmj curriculum --seeds`` / ``uavmj sweep``: ``RUNS/seed_<k>/``
 with ``stage2`` and ``stage3_transfer``), for each seed ``k`` and team size ``N`` of
-``counts``, four kinds of defender teams (:data:`KINDS`) meet two attackers:
+``counts``, kinds of defender teams (:data:`KINDS`; :data:`DEFAULT_KINDS` unless chosen) meet
+two attackers:
 
 =========  ====================================================================================
 kind       the N defenders
 =========  ====================================================================================
 pursuit    the scripted pure-pursuit pilot on every defender
+guard      the scripted radar guard (``scripted:guard``, docs/design.md §3.11) on every defender
+pn         scripted proportional navigation (``scripted:pn``, N = 3) on every defender
 flown      seed k's stage-2 defender (one-defender DDPG) on every defender, no retraining
 shared     trained as a team with shared-parameter DDPG (run ``team<N>_shared``)
 maddpg     trained as a team with MADDPG, an actor per defender (run ``team<N>_maddpg``, N >= 2)
 =========  ====================================================================================
+
+``algo`` (``uavmj team --algo td3``) trains the ``shared`` teams and the retrained attackers
+with TD3 or SAC instead of DDPG (the same seam, :mod:`uavmj.agents.algorithms`); MADDPG stays
+MADDPG. With ``--set observation.radar=defender`` every defender reads the radar numbers
+(docs/design.md §3.10): on a curriculum whose stage 2 trained with them, ``shared`` with N = 1
+is the radar defender of stage 4, and ``guard`` and ``pn`` are its scripted counterparts on
+the same layouts.
 
 The team runs are ``stage4`` (the defenders learn against seed k's stage-3 attacker, whose lidar
 sees them, as it did when it learned), and every actor starts from seed k's stage-2 defender
@@ -53,6 +63,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from uavmj.agents.algorithms import algorithm, single_algorithms
 from uavmj.agents.policy import TeamPolicy, load_policy
 from uavmj.agents.runlog import copy_run_folder, read_run_info_if_any
 from uavmj.agents.training import RunResult, RunSpec, train
@@ -69,12 +80,14 @@ from uavmj.experiments.protocol import (
 )
 from uavmj.experiments.report import bootstrap_ci, mean_ci, points_text, t_method
 from uavmj.experiments.reproduce import RESULTS_SEED, paired_difference, pooled_outcomes
+from uavmj.experiments.team_kinds import DEFAULT_KINDS, KINDS, SCRIPTED, TRAINED, kind_text
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 from uavmj.sim.config import Config, apply_overrides, config_to_dict, load_config
 from uavmj.sim.locks import holds_folder
 
 __all__ = [
     "ATTACKERS",
+    "DEFAULT_KINDS",
     "KINDS",
     "SAME_AS_ROUND",
     "TeamRun",
@@ -85,20 +98,11 @@ __all__ = [
     "team_experiment",
 ]
 
-#: the defender teams, in table order
-KINDS: tuple[str, ...] = ("pursuit", "flown", "shared", "maddpg")
 #: the attackers every team meets
 ATTACKERS: tuple[str, ...] = ("stage3", "retrained")
 #: each attacker, for tables and figures
 ATTACKER_TEXT = {"stage3": "stage-3", "retrained": "retrained"}
-#: what each kind is, for tables
-KIND_TEXT = {
-    "pursuit": "pure-pursuit pilots",
-    "flown": "1v1 stage-2 DDPG defender flown as a team (no retraining)",
-    "shared": "team-trained, shared-parameter DDPG",
-    "maddpg": "team-trained, MADDPG (an actor per defender, centralised critics)",
-}
-HEURISTIC = "heuristic"
+HEURISTIC = SCRIPTED["pursuit"]
 #: each seed's curriculum policies the experiment starts from (per-seed SPECs, see TeamRun)
 _SEED_DIR = Path("{runs}") / "seed_{seed}"
 ATTACKER = str(policy_file(_SEED_DIR, "stage3_transfer_attacker"))
@@ -131,33 +135,41 @@ def defender_spec(kind: str, n: int) -> str | None:
     """The defenders of ``kind`` as a per-seed SPEC (None: the scripted pilot)."""
     return {
         "pursuit": None,
+        "guard": SCRIPTED["guard"],
+        "pn": SCRIPTED["pn"],
         "flown": DEFENDER_1V1,
         "shared": "{out}/seed_{seed}/" + _team_name("shared", n) + "/policy.pt",
         "maddpg": "{out}/seed_{seed}/" + _team_name("maddpg", n),
     }[kind]
 
 
-def kinds_for(n: int, kinds: Sequence[str] = KINDS) -> list[str]:
+def _scripted(spec: str | None) -> bool:
+    """Whether a defender SPEC is a scripted radar pilot (no file behind it)."""
+    return spec is not None and spec.startswith("scripted:")
+
+
+def kinds_for(n: int, kinds: Sequence[str] = DEFAULT_KINDS) -> list[str]:
     """The kinds that exist for ``n`` defenders (MADDPG needs a team)."""
     return [k for k in kinds if not (k == "maddpg" and n < 2)]
 
 
-def team_runs(counts: Sequence[int], kinds: Sequence[str] = KINDS) -> list[TeamRun]:
-    """The training runs, in order: the teams first, then the retrained attackers."""
+def team_runs(
+    counts: Sequence[int], kinds: Sequence[str] = DEFAULT_KINDS, algo: str = "ddpg"
+) -> list[TeamRun]:
+    """The training runs, in order: the teams first, then the retrained attackers; ``algo``
+    trains the shared teams and the attackers."""
     runs = []
     for n in counts:
         for kind in kinds_for(n, kinds):
-            if kind in ("shared", "maddpg"):
-                algo = "ddpg" if kind == "shared" else "maddpg"
-                runs.append(TeamRun(_team_name(kind, n), "stage4", algo, n, ATTACKER, DEFENDER_1V1))
+            if kind in TRAINED:
+                who = algo if kind == "shared" else "maddpg"
+                runs.append(TeamRun(_team_name(kind, n), "stage4", who, n, ATTACKER, DEFENDER_1V1))
     for n in counts:
         for kind in kinds_for(n, kinds):
             if kind == "flown" and n == 1:
                 continue  # stage3_transfer trained against exactly this defender
             runs.append(
-                TeamRun(
-                    _retrain_name(kind, n), "stage3", "ddpg", n, defender_spec(kind, n), ATTACKER
-                )
+                TeamRun(_retrain_name(kind, n), "stage3", algo, n, defender_spec(kind, n), ATTACKER)
             )
     return runs
 
@@ -179,14 +191,18 @@ def _finished(run: Path) -> bool:
 
 
 def adopt_rounds(
-    runs: Path, out: Path, seeds: Sequence[int], names: Sequence[str] | None = None
+    runs: Path,
+    out: Path,
+    seeds: Sequence[int],
+    names: Sequence[str] | None = None,
+    algo: str = "ddpg",
 ) -> list[str]:
     """Copy each finished curriculum round of :data:`SAME_AS_ROUND` (of the team runs
     ``names``, default all) into the team run it equals (``out/seed_<k>/<team run>/``) where
     that folder does not exist yet; return the ``seed_<k>/<team run>`` copied. The trainer
     then skips a copy only if its records match the team run exactly (opponent and start
     hashes, config; see :meth:`uavmj.agents.trainer.Trainer.recorded_finish`) and trains it
-    anew otherwise."""
+    anew otherwise. A round another algorithm trained than ``algo`` is not copied."""
     adopted = []
     for name, round_name in SAME_AS_ROUND.items():
         if names is not None and name not in names:
@@ -194,6 +210,8 @@ def adopt_rounds(
         for s in seeds:
             src, dst = runs / f"seed_{s}" / round_name, out / f"seed_{s}" / name
             if dst.exists() or not _finished(src):
+                continue
+            if (read_run_info_if_any(src / "run.json") or {}).get("algo", "ddpg") != algo:
                 continue
             copy_run_folder(src, dst)
             adopted.append(f"seed_{s}/{name}")
@@ -218,12 +236,13 @@ def run_specs(
     seeds: Sequence[int],
     config: Config,
     counts: Sequence[int],
-    kinds: Sequence[str] = KINDS,
+    kinds: Sequence[str] = DEFAULT_KINDS,
+    algo: str = "ddpg",
     **options: Any,
 ) -> list[RunSpec]:
     """The :class:`RunSpec` of every training run (all seeds at once, resumable)."""
     specs = []
-    for r in team_runs(counts, kinds):
+    for r in team_runs(counts, kinds, algo):
         cfg = apply_overrides(config, [f"defender.count={r.count}"])
         specs.append(
             RunSpec(
@@ -251,7 +270,7 @@ def train_runs(
     for spec in specs:
         for need in (spec.opponent, spec.init_actor):
             for path in spec.per_seed(need):
-                if path is not None and not Path(path).exists():
+                if path is not None and not _scripted(str(path)) and not Path(path).exists():
                     raise FileNotFoundError(
                         f"team run {spec.name} needs {path}: train {Path(path).parent.name} "
                         "first (it has not finished)"
@@ -263,7 +282,9 @@ def train_runs(
 
 
 # ----------------------------------------------------------------------------- evaluation
-def team_cells(counts: Sequence[int], kinds: Sequence[str] = KINDS) -> list[tuple[str, int, str]]:
+def team_cells(
+    counts: Sequence[int], kinds: Sequence[str] = DEFAULT_KINDS
+) -> list[tuple[str, int, str]]:
     """Every ``(kind, N, attacker)`` row of the table, in order."""
     return [(k, n, a) for k in kinds for n in counts if k in kinds_for(n, kinds) for a in ATTACKERS]
 
@@ -286,7 +307,7 @@ def _attacker_file(runs: Path, out: Path, seed: int, kind: str, n: int, attacker
 
 def _defender_files(runs: Path, out: Path, seed: int, kind: str, n: int) -> list[Path]:
     spec = _fill(defender_spec(kind, n), runs, out)
-    if spec is None:
+    if spec is None or _scripted(spec):
         return []
     path = Path(spec.format(seed=seed))
     return sorted(path.glob("policy_defender_*.pt")) if path.is_dir() else [path]
@@ -327,7 +348,7 @@ def _cell(
         "cell": [kind, n, attacker],
         "config_sha256": hashlib.sha256(settings).hexdigest(),
         "attacker": sha256_file(a_file),
-        "defenders": [sha256_file(f) for f in d_files] or HEURISTIC,
+        "defenders": [sha256_file(f) for f in d_files] or SCRIPTED.get(kind, HEURISTIC),
         "episodes": episodes,
         "results_seed": RESULTS_SEED,
     }
@@ -367,7 +388,8 @@ def team_experiment(
     *,
     seeds: Sequence[int] | None = None,
     counts: Sequence[int] = (1, 2, 3),
-    kinds: Sequence[str] = KINDS,
+    kinds: Sequence[str] = DEFAULT_KINDS,
+    algo: str = "ddpg",
     overrides: Sequence[str] = (),
     eval_episodes: int = 2000,
     skip_training: bool = False,
@@ -379,6 +401,9 @@ def team_experiment(
     """Train what is missing (unless ``skip_training``), evaluate every cell, write the tables
     (module docstring). Returns the ``team.json`` dict. ``check_specs`` sees the runs before
     any trains (the command refuses those that would not fit this machine's memory)."""
+    if algorithm(algo).joint:
+        raise ProtocolError(f"algo = {algo!r} trains both sides: the team runs need one of "
+                            + ", ".join(map(repr, single_algorithms())))  # fmt: skip
     runs, out = Path(runs).absolute(), Path(out).absolute()
     found = seed_dirs(runs)
     seeds = sorted(found) if seeds is None else sorted(int(s) for s in seeds)
@@ -390,11 +415,13 @@ def team_experiment(
     config = base_config(runs, found[seeds[0]], overrides)
     # copying in a finished round is not training: --no-train takes them too, so that a fresh
     # clone's kept team runs (kept without these copies) evaluate to the whole table
-    adopted = adopt_rounds(runs, out, seeds, [r.name for r in team_runs(counts, kinds)])
+    adopted = adopt_rounds(runs, out, seeds, [r.name for r in team_runs(counts, kinds, algo)], algo)
     if adopted and progress:
         print(f"team: from the curriculum's rounds 4-5: {', '.join(adopted)}", flush=True)
     if not skip_training:
-        specs = run_specs(runs, out, seeds, config, counts, kinds, progress=progress, **options)
+        specs = run_specs(
+            runs, out, seeds, config, counts, kinds, algo, progress=progress, **options
+        )
         if check_specs is not None and specs:
             check_specs(specs)
         done = train_runs(specs, train_fn)
@@ -429,7 +456,7 @@ def team_experiment(
             {
                 "id": _row_id(kind, n, attacker),
                 "kind": kind,
-                "description": KIND_TEXT[kind],
+                "description": kind_text(kind, algo),
                 "count": n,
                 "attacker": attacker,
                 "seeds": seeds,
@@ -449,6 +476,7 @@ def team_experiment(
     bar.close()
     result = {
         "rows": rows,
+        "algo": algo,  # trained the shared teams and the retrained attackers
         "runs": str(runs),
         "seeds": seeds,
         "counts": list(counts),
@@ -471,6 +499,9 @@ KIND_PAIRS = (
     ("shared", "flown", "what team training adds: shared-parameter DDPG minus the 1v1 flown team"),
     ("maddpg", "flown", "what team training adds: MADDPG minus the 1v1 flown team"),
     ("maddpg", "shared", "MADDPG minus shared-parameter DDPG"),
+    ("guard", "pursuit", "the scripted radar guard minus pure pursuit"),
+    ("pn", "guard", "proportional navigation minus the scripted guard"),
+    ("shared", "guard", "the team-trained defenders minus the scripted radar guard"),
 )
 
 
@@ -546,7 +577,8 @@ def team_markdown(result: dict) -> str:
             if all(c == "-" for c in cells):
                 continue
             who = "stage-3" if attacker == "stage3" else "retrained vs this team"
-            lines.append(f"| {KIND_TEXT[kind]} | {who} | " + " | ".join(cells) + " |")
+            text = kind_text(kind, result.get("algo", "ddpg"))
+            lines.append(f"| {text} | {who} | " + " | ".join(cells) + " |")
     if result.get("paired"):
         lines += [
             "",
