@@ -461,7 +461,8 @@ def team_experiment(
                 "attacker": attacker,
                 "seeds": seeds,
                 "per_seed": [
-                    {k: c[k] for k in ("seed", "rate", "episodes", "interceptions", "policies")}
+                    {k: c[k] for k in ("seed", "rate", "episodes", "outcomes", "interceptions",
+                                       "policies")}  # fmt: skip
                     for c in per
                 ],
                 "mean": stat["mean"],
