@@ -35,6 +35,7 @@ from uavmj.cli.errors import (
     int_in_range,
 )
 from uavmj.experiments.defence import loss_anatomy
+from uavmj.experiments.defence_rows import defence_results
 from uavmj.experiments.fmt import pct
 from uavmj.tasks.stages import STAGES
 
@@ -83,8 +84,6 @@ def _defenders(texts: list[str]) -> dict[str, str]:
 
 
 def _block(args: argparse.Namespace) -> int:
-    from uavmj.experiments.defence_rows import defence_results  # torch: keep --help fast
-
     if args.attacker or args.defender:
         raise UsageError("--runs builds the defence block: leave out --attacker and --defender")
     if args.team is None:

@@ -68,7 +68,6 @@ from uavmj.agents.policy import TeamPolicy, load_policy
 from uavmj.agents.runlog import copy_run_folder, read_run_info_if_any
 from uavmj.agents.training import RunResult, RunSpec, train
 from uavmj.experiments.evaluation import evaluate
-from uavmj.experiments.fmt import pct
 from uavmj.experiments.protocol import (
     ProtocolError,
     cached_evaluation,
@@ -78,9 +77,19 @@ from uavmj.experiments.protocol import (
     seed_dirs,
     sha256_file,
 )
-from uavmj.experiments.report import bootstrap_ci, mean_ci, points_text, t_method
+from uavmj.experiments.report import bootstrap_ci, mean_ci, t_method
 from uavmj.experiments.reproduce import RESULTS_SEED, paired_difference, pooled_outcomes
-from uavmj.experiments.team_kinds import DEFAULT_KINDS, KINDS, SCRIPTED, TRAINED, kind_text
+from uavmj.experiments.team_kinds import (
+    ATTACKER_TEXT,
+    ATTACKERS,
+    DEFAULT_KINDS,
+    KINDS,
+    SCRIPTED,
+    TRAINED,
+    kind_text,
+    row_id,
+)
+from uavmj.experiments.team_tables import team_figure, team_markdown
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 from uavmj.sim.config import Config, apply_overrides, config_to_dict, load_config
 from uavmj.sim.locks import holds_folder
@@ -98,10 +107,6 @@ __all__ = [
     "team_experiment",
 ]
 
-#: the attackers every team meets
-ATTACKERS: tuple[str, ...] = ("stage3", "retrained")
-#: each attacker, for tables and figures
-ATTACKER_TEXT = {"stage3": "stage-3", "retrained": "retrained"}
 HEURISTIC = SCRIPTED["pursuit"]
 #: each seed's curriculum policies the experiment starts from (per-seed SPECs, see TeamRun)
 _SEED_DIR = Path("{runs}") / "seed_{seed}"
@@ -313,10 +318,6 @@ def _defender_files(runs: Path, out: Path, seed: int, kind: str, n: int) -> list
     return sorted(path.glob("policy_defender_*.pt")) if path.is_dir() else [path]
 
 
-def _row_id(kind: str, n: int, attacker: str) -> str:
-    return f"{kind}{n}_vs_{attacker}_attacker"
-
-
 def _cell_runs(out: Path, seed: int, kind: str, n: int, attacker: str) -> list[Path]:
     """The run folders of this experiment that cell ``(kind, n, attacker)`` of ``seed`` flies
     (its team run, its retrained attacker); the curriculum's policies are checked apart."""
@@ -437,7 +438,7 @@ def team_experiment(
         if not pending:
             cells.append(cell)
         elif skip_training:  # --no-train on a partial experiment: the finished cells only
-            not_trained.append({"id": _row_id(*cell), "unfinished_runs": pending})
+            not_trained.append({"id": row_id(*cell), "unfinished_runs": pending})
         else:
             raise ProtocolError(
                 f"{out / pending[0]} has not finished: run uavmj team again to resume"
@@ -454,15 +455,24 @@ def team_experiment(
         stat = mean_ci(rates, bounds=(0, 1))
         rows.append(
             {
-                "id": _row_id(kind, n, attacker),
+                "id": row_id(kind, n, attacker),
                 "kind": kind,
                 "description": kind_text(kind, algo),
                 "count": n,
                 "attacker": attacker,
                 "seeds": seeds,
                 "per_seed": [
-                    {k: c[k] for k in ("seed", "rate", "episodes", "outcomes", "interceptions",
-                                       "policies")}  # fmt: skip
+                    {
+                        k: c[k]
+                        for k in (
+                            "seed",
+                            "rate",
+                            "episodes",
+                            "outcomes",
+                            "interceptions",
+                            "policies",
+                        )
+                    }  # fmt: skip
                     for c in per
                 ],
                 "mean": stat["mean"],
@@ -490,7 +500,7 @@ def team_experiment(
     }
     atomic_write_json(out / "team.json", result)
     atomic_write_text(out / "team.md", team_markdown(result))
-    _figure(out / "team.png", result)
+    team_figure(out / "team.png", result)
     return result
 
 
@@ -540,90 +550,3 @@ def paired_rows(rows: Sequence[dict]) -> list[dict]:
         {"a": a["id"], "b": b["id"], "description": text, **paired_difference(a, b)}
         for a, b, text in pairs
     ]
-
-
-def team_markdown(result: dict) -> str:
-    """The attacker's win rate per team (rows) and team size (columns), both attackers."""
-    counts = result["counts"]
-    by = {(r["kind"], r["count"], r["attacker"]): r for r in result["rows"]}
-    missing = {x["id"] for x in result.get("not_trained", [])}
-    lines = [
-        f"Attacker's win rate against N defenders: mean over seeds {result['seeds']} "
-        f"[Student-t 95% interval over seeds, cut to [0, 100]%; per-seed values and a "
-        "percentile-bootstrap interval in team.json]; "
-        f"{result['eval_episodes']} results layouts per "
-        f"seed and cell (seed {result['results_seed']}); every run {result['episodes_per_run']} "
-        "episodes, no selection; settings: the curriculum's"
-        + (f", with {', '.join(result['overrides'])}" if result.get("overrides") else "")
-        + ".",
-        "",
-        "| defenders | attacker | " + " | ".join(f"N = {n}" for n in counts) + " |",
-        "|---|---|" + "---|" * len(counts),
-    ]
-    for kind in KINDS:
-        for attacker in ATTACKERS:
-            cells = []
-            for n in counts:
-                r = by.get((kind, n, attacker))
-                if r is None:
-                    cells.append(
-                        "not trained yet" if _row_id(kind, n, attacker) in missing else "-"
-                    )
-                    continue
-                ci = r["ci95"]
-                cells.append(
-                    pct(r["mean"], 1)
-                    + (f" [{pct(ci[0], 1)}, {pct(ci[1], 1)}]" if ci is not None else "")
-                )
-            if all(c == "-" for c in cells):
-                continue
-            who = "stage-3" if attacker == "stage3" else "retrained vs this team"
-            text = kind_text(kind, result.get("algo", "ddpg"))
-            lines.append(f"| {text} | {who} | " + " | ".join(cells) + " |")
-    if result.get("paired"):
-        lines += [
-            "",
-            "Paired by seed, the attacker's win rate in a minus b (points; below 0: team a holds "
-            "better) [Student-t 95% interval over seeds] (seeds above / below / at 0):",
-            "",
-            "| a - b | difference | seeds |",
-            "|---|---|---|",
-        ]
-        for d in result["paired"]:
-            lines.append(
-                f"| {d['description']} | {points_text(d)} | "
-                f"{d['above']} / {d['below']} / {d['zero']} |"
-            )
-    if missing:
-        runs = sorted({Path(r).name for x in result["not_trained"] for r in x["unfinished_runs"]})
-        lines += ["", f"Not trained yet (runs unfinished in some seed): {', '.join(runs)}."]
-    return "\n".join(lines) + "\n"
-
-
-def _figure(path: Path, result: dict) -> None:
-    # matplotlib loads slowly: only when a figure is drawn
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # after choosing the Agg backend
-
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6), sharey=True)
-    for ax, attacker in zip(axes, ATTACKERS, strict=True):
-        for kind in KINDS:
-            rows = [r for r in result["rows"] if r["kind"] == kind and r["attacker"] == attacker]
-            if not rows:
-                continue
-            x = [r["count"] for r in rows]
-            y = [100 * r["mean"] for r in rows]
-            lo = [100 * (r["mean"] - r["ci95"][0]) if r["ci95"] else 0 for r in rows]
-            hi = [100 * (r["ci95"][1] - r["mean"]) if r["ci95"] else 0 for r in rows]
-            ax.errorbar(x, y, yerr=[lo, hi], marker="o", capsize=3, label=kind)
-        ax.set_title(f"vs the {ATTACKER_TEXT[attacker]} attacker")
-        ax.set_xlabel("defenders N")
-        ax.set_xticks(result["counts"])
-    axes[0].set_ylabel("attacker win rate (%)")
-    axes[0].legend(fontsize=8)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)

@@ -13,6 +13,10 @@ SCRIPTED: dict[str, str] = {
     "guard": "scripted:guard",
     "pn": "scripted:pn",
 }
+#: the attackers every team meets
+ATTACKERS: tuple[str, ...] = ("stage3", "retrained")
+#: each attacker, for tables and figures
+ATTACKER_TEXT = {"stage3": "stage-3", "retrained": "retrained"}
 #: the kinds trained as a team by the one-side algorithm (``--algo``) or by MADDPG
 TRAINED: tuple[str, ...] = ("shared", "maddpg")
 
@@ -28,3 +32,8 @@ def kind_text(kind: str, algo: str = "ddpg") -> str:
         "shared": f"team-trained, shared-parameter {name}",
         "maddpg": "team-trained, MADDPG (an actor per defender, centralised critics)",
     }[kind]
+
+
+def row_id(kind: str, n: int, attacker: str) -> str:
+    """The id of the team table's row of ``n`` ``kind`` defenders against ``attacker``."""
+    return f"{kind}{n}_vs_{attacker}_attacker"
