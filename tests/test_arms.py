@@ -44,7 +44,8 @@ def test_compare_arms_flies_each_seeds_last_policy_and_caches(tmp_path):
             d = tmp_path / arm / f"seed_{seed}"
             d.mkdir(parents=True)
             shutil.copy(asset("policies/stage1_attacker.pt"), d / "policy.pt")
-            (d / "run.json").write_text(json.dumps({"episodes_done": 1500}))
+            preset = "tuned" if arm == "b" else "paper"
+            (d / "run.json").write_text(json.dumps({"episodes_done": 1500, "preset": preset}))
     arms = [{"id": a, "algo": "ddpg", "folder": tmp_path / a} for a in ("a", "b")]
     out = tmp_path / "out"
     res = compare_arms(arms, out, episodes=30, baseline="a", progress=False)
@@ -56,6 +57,7 @@ def test_compare_arms_flies_each_seeds_last_policy_and_caches(tmp_path):
     assert len({c["rate"] for c in a["per_seed"] + b["per_seed"]}) == 1
     assert b["p_improvement"] == pytest.approx(0.5) and "p_improvement" not in a
     assert set(a) >= {"id", "algo", "seeds", "per_seed", "mean", "ci95", "iqm", "iqm_ci95"}
+    assert (a["preset"], b["preset"]) == ("paper", "tuned")  # what the seeds' run.json record
     cache = out / "evals" / "a" / "seed_3.json"
     stamp = cache.stat().st_mtime_ns
     compare_arms(arms, out, episodes=30, baseline="a", progress=False)

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from uavmj.agents.runlog import read_run_info_if_any
 from uavmj.experiments.evaluation import evaluate
 from uavmj.experiments.protocol import cached_evaluation, seed_dirs, sha256_file
 from uavmj.experiments.report import mean_ci
@@ -110,6 +111,14 @@ def arm_seeds(folder: Path, run: str | None = None) -> dict[int, Path]:
     return {s: d / run if run else d for s, d in dirs.items()}
 
 
+def _recorded_preset(arm: dict) -> str | None:
+    """The preset every seed's ``run.json`` of ``arm`` records ("a, b" where they differ)."""
+    seeds = arm_seeds(Path(arm["folder"]), arm.get("run"))
+    found = {(read_run_info_if_any(d / "run.json") or {}).get("preset") for d in seeds.values()}
+    found.discard(None)
+    return ", ".join(sorted(found)) or None
+
+
 @holds_folder("out")
 def compare_arms(
     arms: list[dict],
@@ -182,7 +191,7 @@ def compare_arms(
         row = arm_row(
             arm["id"], arm["algo"], cells[arm["id"]], None if arm["id"] == baseline else base
         )
-        row["preset"] = arm.get("preset")
+        row["preset"] = arm.get("preset") or _recorded_preset(arm)
         rows.append(row)
     result = {
         "episodes": episodes,
