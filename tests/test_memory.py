@@ -102,7 +102,11 @@ def test_the_default_flies_as_before():
         if ts.last():
             break
         ts = env.step(learner_actions(env.task, ts.observation, {"attacker": att}))
-    assert (n, total, env.task.outcome) == BEFORE_SINGLE
+    steps, before, outcome = BEFORE_SINGLE
+    assert (n, env.task.outcome) == (steps, outcome)
+    # the single task calls the actor on one observation, whose matmul kernel (and so its last
+    # bits) depends on the CPU: recorded on AVX2, an AVX-512 machine sums 2.4e-9 apart
+    assert total == pytest.approx(before, rel=1e-8, abs=0)
 
 
 # ------------------------------------------------------------- the history by hand
