@@ -52,6 +52,7 @@ __all__ = [
     "check_algorithm",
     "check_layouts",
     "check_stage2_opponent",
+    "one_side_algorithm",
     "policy_file",
     "recipe_block",
     "recipe_rows",
@@ -163,15 +164,16 @@ ROWS: tuple[Row, ...] = (
 )  # fmt: skip
 
 
-def _recipe_algo(algo: str) -> str:
-    """``algo`` checked against the registry: a one-side algorithm (ProtocolError otherwise)."""
+def one_side_algorithm(algo: str, what: str = "the curriculum's one-side runs") -> str:
+    """``algo`` checked against the registry: a one-side algorithm (ProtocolError otherwise,
+    saying that ``what`` need one)."""
     try:
         if not algorithm(algo).joint:
             return algo
     except ValueError as e:
         raise ProtocolError(str(e)) from None
     raise ProtocolError(
-        f"algo = {algo!r} trains both sides: the curriculum's one-side runs need one of "
+        f"algo = {algo!r} trains both sides: {what} need one of "
         + ", ".join(map(repr, single_algorithms()))
     )
 
@@ -179,7 +181,7 @@ def _recipe_algo(algo: str) -> str:
 def recipe_block(algo: str) -> str:
     """The block of the paper's rows when ``algo`` trained the one-side runs: ``paper`` for the
     paper's DDPG, else ``beyond_<algo>``."""
-    return "paper" if _recipe_algo(algo) == default_algorithm(False) else f"beyond_{algo}"
+    return "paper" if one_side_algorithm(algo) == default_algorithm(False) else f"beyond_{algo}"
 
 
 def row_id(algo: str, base: str) -> str:

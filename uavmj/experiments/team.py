@@ -63,7 +63,6 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from uavmj.agents.algorithms import algorithm, single_algorithms
 from uavmj.agents.policy import TeamPolicy, load_policy
 from uavmj.agents.runlog import copy_run_folder, read_run_info_if_any
 from uavmj.agents.training import RunResult, RunSpec, train
@@ -73,6 +72,7 @@ from uavmj.experiments.protocol import (
     cached_evaluation,
     check_finished,
     check_layouts,
+    one_side_algorithm,
     policy_file,
     seed_dirs,
     sha256_file,
@@ -149,8 +149,9 @@ def defender_spec(kind: str, n: int) -> str | None:
 
 
 def _scripted(spec: str | None) -> bool:
-    """Whether a defender SPEC is a scripted radar pilot (no file behind it)."""
-    return spec is not None and spec.startswith("scripted:")
+    """Whether a defender SPEC is one of the scripted pilots of :data:`SCRIPTED` (no file
+    behind it)."""
+    return spec in SCRIPTED.values()
 
 
 def kinds_for(n: int, kinds: Sequence[str] = DEFAULT_KINDS) -> list[str]:
@@ -402,9 +403,7 @@ def team_experiment(
     """Train what is missing (unless ``skip_training``), evaluate every cell, write the tables
     (module docstring). Returns the ``team.json`` dict. ``check_specs`` sees the runs before
     any trains (the command refuses those that would not fit this machine's memory)."""
-    if algorithm(algo).joint:
-        raise ProtocolError(f"algo = {algo!r} trains both sides: the team runs need one of "
-                            + ", ".join(map(repr, single_algorithms())))  # fmt: skip
+    one_side_algorithm(algo, "the team runs")
     runs, out = Path(runs).absolute(), Path(out).absolute()
     found = seed_dirs(runs)
     seeds = sorted(found) if seeds is None else sorted(int(s) for s in seeds)
