@@ -27,13 +27,12 @@ from pathlib import Path
 
 from uavmj.experiments.fmt import pct
 from uavmj.experiments.protocol import ProtocolError, Row, check_layouts, seed_dirs
-from uavmj.experiments.report import bootstrap_ci, mean_ci, t_method
+from uavmj.experiments.report import seed_row_stats
 from uavmj.experiments.reproduce import (
     RESULTS_SEED,
     Source,
     evaluate_rows,
     paired_difference,
-    pooled_outcomes,
 )
 from uavmj.sim.atomic import atomic_write_json, atomic_write_text
 from uavmj.sim.config import load_config
@@ -114,8 +113,6 @@ def _team_row(row: DefenceRow, team: dict) -> dict | None:
         won = sum(v for k, v in c["outcomes"].items() if k in wins)
         per_seed.append({"seed": c["seed"], "rate": won / c["episodes"], "episodes": c["episodes"],
                          "outcomes": c["outcomes"], "policies": c["policies"]})  # fmt: skip
-    rates = [c["rate"] for c in per_seed]
-    stat = mean_ci(rates, bounds=(0, 1))
     return {
         "id": row.id,
         "block": "defence",
@@ -127,12 +124,7 @@ def _team_row(row: DefenceRow, team: dict) -> dict | None:
         "paper": None,
         "seeds": [c["seed"] for c in per_seed],
         "per_seed": per_seed,
-        "mean": stat["mean"],
-        "std": stat["std"],
-        "ci95": stat["ci95"],
-        "ci_method": t_method(stat) if stat["ci95"] is not None else None,
-        "ci95_bootstrap": bootstrap_ci(rates),
-        "outcomes": pooled_outcomes(per_seed),
+        **seed_row_stats(per_seed),
     }
 
 

@@ -130,6 +130,33 @@ def bootstrap_ci(
     return [float(lo), float(hi)]
 
 
+def pooled_outcomes(cells: list[dict]) -> dict[str, int]:
+    """The outcome counts of evaluation cells (``{"outcomes": {label: count}}``), summed."""
+    pooled: dict[str, int] = {}
+    for c in cells:
+        for k, v in c["outcomes"].items():
+            pooled[k] = pooled.get(k, 0) + int(v)
+    return pooled
+
+
+def seed_row_stats(cells: list[dict]) -> dict:
+    """The over-seeds part of a results row, from its per-seed cells (each with ``rate`` in
+    [0, 1] and ``outcomes``): ``mean``, ``std``, ``ci95`` (Student t, cut to [0, 1]; None for
+    one seed), ``ci_method``, ``ci95_bootstrap`` (None for one seed) and the pooled
+    ``outcomes``. The one definition of these fields for reproduce's, team's and defence's
+    rows."""
+    rates = [c["rate"] for c in cells]
+    stat = mean_ci(rates, bounds=(0, 1))
+    return {
+        "mean": stat["mean"],
+        "std": stat["std"],
+        "ci95": stat["ci95"],
+        "ci_method": t_method(stat) if stat["ci95"] is not None else None,
+        "ci95_bootstrap": bootstrap_ci(rates),
+        "outcomes": pooled_outcomes(cells),
+    }
+
+
 def final_rate(successes, window: int = 100) -> float | None:
     """Share of successes among the last ``window`` episodes (all of them if fewer)."""
     s = list(successes)[-window:]

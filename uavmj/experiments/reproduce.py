@@ -75,8 +75,9 @@ from uavmj.experiments.report import (
     bootstrap_ci,
     episodes_to_threshold,
     mean_ci,
+    pooled_outcomes,
     read_run,
-    t_method,
+    seed_row_stats,
 )
 from uavmj.experiments.report import plot_curves as plot_seed_bands
 from uavmj.experiments.results_md import ci_text, results_markdown
@@ -297,25 +298,12 @@ def evaluate_rows(
     return {r.id: _aggregate(r, results[r.id], seed_list) for r in rows}
 
 
-def pooled_outcomes(cells: list[dict]) -> dict[str, int]:
-    """The outcome counts of evaluation cells (``{"outcomes": {label: count}}``), summed."""
-    pooled: dict[str, int] = {}
-    for c in cells:
-        for k, v in c["outcomes"].items():
-            pooled[k] = pooled.get(k, 0) + int(v)
-    return pooled
-
-
 def _aggregate(row: Row, cells: list[dict], seeds: list[int]) -> dict:
-    pooled = pooled_outcomes(cells)
-    rates = [c["rate"] for c in cells]
-    stat = mean_ci(rates, bounds=(0, 1))
-    if stat["ci95"] is not None:
-        ci, method = stat["ci95"], t_method(stat)
-    else:
-        wins = round(rates[0] * cells[0]["episodes"])
-        ci = list(wilson_interval(wins, cells[0]["episodes"]))
-        method = (
+    stats = seed_row_stats(cells)
+    if stats["ci95"] is None:  # one cell: the interval over its episodes
+        wins = round(cells[0]["rate"] * cells[0]["episodes"])
+        stats["ci95"] = list(wilson_interval(wins, cells[0]["episodes"]))
+        stats["ci_method"] = (
             "Wilson over episodes (a scripted pilot: no training seed)"
             if not row.policies
             else "Wilson over episodes (one seed: evaluation noise only)"
@@ -335,12 +323,12 @@ def _aggregate(row: Row, cells: list[dict], seeds: list[int]) -> dict:
         "paper": row.paper,
         "seeds": [] if not row.policies else list(seeds),
         "per_seed": per_seed,
-        "mean": stat["mean"],
-        "std": stat["std"],
-        "ci95": ci,
-        "ci_method": method,
-        "ci95_bootstrap": bootstrap_ci(rates) if stat["ci95"] is not None else None,
-        "outcomes": pooled,
+        "mean": stats["mean"],
+        "std": stats["std"],
+        "ci95": stats["ci95"],
+        "ci_method": stats["ci_method"],
+        "ci95_bootstrap": stats["ci95_bootstrap"],
+        "outcomes": stats["outcomes"],
         "model": cells[0]["model"],
     }
 

@@ -77,8 +77,8 @@ from uavmj.experiments.protocol import (
     seed_dirs,
     sha256_file,
 )
-from uavmj.experiments.report import bootstrap_ci, mean_ci, t_method
-from uavmj.experiments.reproduce import RESULTS_SEED, paired_difference, pooled_outcomes
+from uavmj.experiments.report import seed_row_stats
+from uavmj.experiments.reproduce import RESULTS_SEED, paired_difference
 from uavmj.experiments.team_kinds import (
     ATTACKER_TEXT,
     ATTACKERS,
@@ -450,8 +450,6 @@ def team_experiment(
             bar.set_postfix_str(f"{kind} N={n} vs {attacker} attacker, seed {s}")
             per.append(_cell(runs, out, s, kind, n, attacker, config, eval_episodes))
             bar.update()
-        rates = [c["rate"] for c in per]
-        stat = mean_ci(rates, bounds=(0, 1))
         rows.append(
             {
                 "id": row_id(kind, n, attacker),
@@ -474,12 +472,7 @@ def team_experiment(
                     }  # fmt: skip
                     for c in per
                 ],
-                "mean": stat["mean"],
-                "std": stat["std"],
-                "ci95": stat["ci95"],
-                "ci_method": t_method(stat),
-                "ci95_bootstrap": bootstrap_ci(rates),
-                "outcomes": pooled_outcomes(per),
+                **seed_row_stats(per),
                 "interceptions": np.sum([c["interceptions"] for c in per], axis=0).tolist(),
             }
         )
