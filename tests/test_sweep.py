@@ -394,6 +394,29 @@ def test_bootstrap_interval_of_a_mean_of_seeds_that_learn_or_do_not():
     assert two["clipped"] is True and two["ci95"] == [0.0, 1.0]
 
 
+def test_a_rows_over_seed_fields_come_from_its_cells():
+    """``seed_row_stats``, the one builder of reproduce's, team's and defence's row statistics,
+    against the t-interval written again and the outcome counts summed by hand."""
+    from uavmj.experiments.report import bootstrap_ci, seed_row_stats
+
+    cells = [
+        {"rate": 0.75, "outcomes": {"success": 3, "timeout": 1}},
+        {"rate": 0.5, "outcomes": {"success": 2, "collision": 2}},
+        {"rate": 1.0, "outcomes": {"success": 4}},
+    ]
+    stats = seed_row_stats(cells)
+    mean, ci = reference_stats([0.75, 0.5, 1.0], bounds=(0, 1))
+    assert list(stats) == ["mean", "std", "ci95", "ci_method", "ci95_bootstrap", "outcomes"]
+    assert stats["mean"] == pytest.approx(mean) and stats["ci95"] == pytest.approx(list(ci))
+    assert stats["std"] == pytest.approx(0.25)
+    assert stats["ci_method"] == "Student t over 3 seeds, cut to [0, 100]%"
+    assert stats["ci95_bootstrap"] == bootstrap_ci([0.75, 0.5, 1.0])
+    assert stats["outcomes"] == {"success": 9, "timeout": 1, "collision": 2}
+    one = seed_row_stats(cells[:1])
+    assert one["mean"] == 0.75 and one["std"] is None
+    assert one["ci95"] is None and one["ci_method"] is None and one["ci95_bootstrap"] is None
+
+
 def test_settings_reach_the_sweep_its_training_opponents_and_evaluations(tmp_path, capsys):
     """Nine rays and another top speed: stage2's frozen attacker (stage1's policy, 13 inputs)
     and each run's evaluation fly with the run's config."""
