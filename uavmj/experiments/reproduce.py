@@ -323,12 +323,7 @@ def _aggregate(row: Row, cells: list[dict], seeds: list[int]) -> dict:
         "paper": row.paper,
         "seeds": [] if not row.policies else list(seeds),
         "per_seed": per_seed,
-        "mean": stats["mean"],
-        "std": stats["std"],
-        "ci95": stats["ci95"],
-        "ci_method": stats["ci_method"],
-        "ci95_bootstrap": stats["ci95_bootstrap"],
-        "outcomes": stats["outcomes"],
+        **stats,
         "model": cells[0]["model"],
     }
 
