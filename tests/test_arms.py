@@ -89,3 +89,42 @@ def test_arms_on_the_selection_layouts_fly_the_selection_stream(tmp_path):
     assert cell["outcomes"] == ref["outcomes"]
     with pytest.raises(ValueError, match="layouts = 'training'"):
         compare_arms(arms, tmp_path / "o2", episodes=2, layouts="training", progress=False)
+
+
+def test_a_memory_arm_is_flown_with_its_previous_actions(tmp_path):
+    """An arm trained with ``observation.previous_actions = 2`` is flown with its history (the
+    protocol's world otherwise: its run's short episodes are not taken), equal to a direct
+    evaluation under that one option; its cache key says so, a paper arm's does not."""
+    from helpers import SMALL, set_flags
+
+    from uavmj.cli import main
+    from uavmj.experiments.arms import flown_config
+    from uavmj.experiments.evaluation import evaluate
+    from uavmj.experiments.reproduce import RESULTS_SEED
+    from uavmj.sim.config import Config, replace
+
+    run = tmp_path / "mem" / "seed_5"
+    argv = ["train", "--stage", "stage1", "--out", str(run), "--episodes", "2", "--no-progress"]
+    assert main(argv + set_flags(SMALL) + ["--set", "observation.previous_actions=2"]) == 0
+    paper = tmp_path / "paper" / "seed_5"
+    paper.mkdir(parents=True)
+    shutil.copy(asset("policies/stage1_attacker.pt"), paper / "policy.pt")
+    config, changed = flown_config(run)
+    assert changed == {"previous_actions": 2}
+    assert config == replace(Config(), observation={"previous_actions": 2})
+    assert config.sim == Config().sim  # the run's sim.max_steps = 40 is not the protocol's
+    assert flown_config(paper) == (Config(), {})
+
+    arms = [{"id": a, "algo": "ddpg", "folder": tmp_path / a} for a in ("mem", "paper")]
+    out = tmp_path / "out"
+    rows = compare_arms(arms, out, episodes=12, progress=False)["rows"]
+    ref = evaluate("stage1", attacker=str(run / "policy.pt"), episodes=12, seed=RESULTS_SEED,
+                   config=config)  # fmt: skip
+    assert rows[0]["per_seed"][0]["rate"] == ref["attacker_win_rate"]
+    assert rows[0]["per_seed"][0]["outcomes"] == ref["outcomes"]
+    with pytest.raises(Exception, match="previous_actions"):  # what flying it bare would do
+        evaluate("stage1", attacker=str(run / "policy.pt"), episodes=2, seed=RESULTS_SEED)
+    keys = {a: json.loads((out / "evals" / a / "seed_5.json").read_text())["key"] for a in
+            ("mem", "paper")}  # fmt: skip
+    assert keys["mem"]["observation"] == {"previous_actions": 2}
+    assert "observation" not in keys["paper"]

@@ -3,7 +3,9 @@ protocol, with the statistics of Agarwal et al. (2021) beside the mean.
 
 An arm is a folder of ``seed_<k>/`` run folders (or of ``seed_<k>/<run>/``, with ``run``),
 each holding the **last** ``policy.pt`` of its run: no best-actor selection, no pilot prior.
-Every seed flies the same results layouts (``RESULTS_SEED``, 10,000 episodes by default). Per
+Every seed flies the same results layouts (``RESULTS_SEED``, 10,000 episodes by default), in
+the protocol's world, with only the observation options its run was trained with
+(:func:`flown_config`: a memory arm's policies read their previous actions). Per
 arm: the mean with its Student-t interval, the interquartile mean (``scipy.stats.trim_mean``
 0.25) with a bootstrap interval over seeds (``scipy.stats.bootstrap``, percentile), the seeds
 below 90% ("dead or weak"), and the probability of improvement over a baseline arm, P(X > Y)
@@ -24,7 +26,7 @@ from uavmj.experiments.protocol import cached_evaluation, seed_dirs, sha256_file
 from uavmj.experiments.report import mean_ci
 from uavmj.experiments.reproduce import RESULTS_SEED
 from uavmj.sim.atomic import atomic_write_json
-from uavmj.sim.config import Config
+from uavmj.sim.config import Config, config_to_dict, load_config, replace
 from uavmj.sim.layouts import selection_scenario
 from uavmj.sim.locks import holds_folder
 
@@ -33,6 +35,7 @@ __all__ = [
     "arm_row",
     "arm_seeds",
     "compare_arms",
+    "flown_config",
     "iqm",
     "probability_of_improvement",
     "profile",
@@ -111,6 +114,20 @@ def arm_seeds(folder: Path, run: str | None = None) -> dict[int, Path]:
     return {s: d / run if run else d for s, d in dirs.items()}
 
 
+def flown_config(run_dir: Path) -> tuple[Config, dict]:
+    """The config a run's policy is flown in: the protocol's default world and rules, with the
+    ``observation`` section of the run's ``config.toml`` (memory, radar: what the policy's
+    inputs are), and that section where it differs from the default ({} otherwise)."""
+    base = Config()
+    file = Path(run_dir) / "config.toml"
+    if not file.is_file():
+        return base, {}
+    observation = config_to_dict(load_config(file))["observation"]
+    default = config_to_dict(base)["observation"]
+    changed = {k: v for k, v in observation.items() if v != default[k]}
+    return (replace(base, observation=changed) if changed else base), changed
+
+
 def _recorded_preset(arm: dict) -> str | None:
     """The preset every seed's ``run.json`` of ``arm`` records ("a, b" where they differ)."""
     seeds = arm_seeds(Path(arm["folder"]), arm.get("run"))
@@ -155,21 +172,24 @@ def compare_arms(
     for arm, seed, run_dir in todo:
         policy = run_dir / "policy.pt"
         digest = sha256_file(policy)
+        config, observation = flown_config(run_dir)
         key = {
             "arm": arm["id"],
             "policy": digest,
             "episodes": episodes,
             "results_seed": RESULTS_SEED,
             **({"layouts": layouts} if scenarios else {}),  # the results caches keep their keys
+            **({"observation": observation} if observation else {}),
         }
 
-        def fly(policy=policy, digest=digest, seed=seed) -> dict:
+        def fly(policy=policy, digest=digest, seed=seed, config=config) -> dict:
             r = evaluate(
                 "stage1",
                 attacker=str(policy),
                 episodes=episodes,
                 seed=RESULTS_SEED,
                 scenarios=scenarios,
+                config=config,
             )
             return {
                 "seed": seed,

@@ -30,7 +30,7 @@ from tqdm import tqdm
 
 from uavmj import tasks
 from uavmj.batch.driver import run_episodes
-from uavmj.experiments.arms import arm_seeds
+from uavmj.experiments.arms import arm_seeds, flown_config
 from uavmj.experiments.reproduce import RESULTS_SEED
 from uavmj.sim.atomic import atomic_write, atomic_write_json
 from uavmj.sim.config import Config
@@ -282,7 +282,10 @@ def write_loop_study(
     per_arm: dict[str, list[dict]] = {}
     for arm, seed, run_dir in todo:
         policy = load_policy(run_dir / "policy.pt", side="attacker")
-        study = loop_study(policy, episodes=episodes, seed=RESULTS_SEED, max_traces=traces)
+        config, _ = flown_config(run_dir)
+        study = loop_study(
+            policy, episodes=episodes, seed=RESULTS_SEED, max_traces=traces, config=config
+        )
         study["seed"] = seed
         per_arm.setdefault(arm["id"], []).append(study)
         bar.update()
