@@ -97,6 +97,7 @@ def test_a_memory_arm_is_flown_with_its_previous_actions(tmp_path):
     evaluation under that one option; its cache key says so, a paper arm's does not."""
     from helpers import SMALL, set_flags
 
+    from uavmj.agents.policy import PolicyError
     from uavmj.cli import main
     from uavmj.experiments.arms import flown_config
     from uavmj.experiments.evaluation import evaluate
@@ -122,7 +123,7 @@ def test_a_memory_arm_is_flown_with_its_previous_actions(tmp_path):
                    config=config)  # fmt: skip
     assert rows[0]["per_seed"][0]["rate"] == ref["attacker_win_rate"]
     assert rows[0]["per_seed"][0]["outcomes"] == ref["outcomes"]
-    with pytest.raises(Exception, match="previous_actions"):  # what flying it bare would do
+    with pytest.raises(PolicyError, match="previous_actions"):  # what flying it bare would do
         evaluate("stage1", attacker=str(run / "policy.pt"), episodes=2, seed=RESULTS_SEED)
     keys = {a: json.loads((out / "evals" / a / "seed_5.json").read_text())["key"] for a in
             ("mem", "paper")}  # fmt: skip
