@@ -153,6 +153,22 @@ def test_td3_delays_the_actor_and_targets_per_seed():
     assert a.shape == (3, 1, ACT) and 0 < np.abs(a[:, 0] - mu).max() < 0.6
 
 
+@pytest.mark.parametrize("algo", ["td3", "sac"])
+def test_target_updates_record_no_autograd_graph(algo):
+    """The soft updates (TD3's from inside its update, with a per-seed mask) leave every target
+    parameter a plain tensor: no autograd node chained on at each step, a graph that grew for
+    the whole of a run and held its memory."""
+    stack = (StackedTD3 if algo == "td3" else StackedSAC)(SEEDS, OBS, ACT, td3_config())
+    stack.updates[:] = [0, 1, 1]  # TD3 (delay 2): seeds 1 and 2 step their actor and targets
+    targets = [p for net in stack._target_modules() for p in net.parameters()]
+    before = [t.detach().clone() for t in targets]
+    for step in range(3):
+        stack.update(batch_of(3, step))
+        stack.update_targets(np.array([True, False, True]))
+    assert any(not torch.equal(a, t) for a, t in zip(before, targets, strict=True))
+    assert all(t.grad_fn is None and not t.requires_grad for t in targets)
+
+
 # ---------------------------------------------------------------------------------------- SAC
 def test_squashed_log_prob_equals_torch_distributions():
     g = torch.Generator().manual_seed(0)

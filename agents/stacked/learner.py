@@ -293,7 +293,12 @@ class StackedLearner:
         elif np.any(due):
             self._soft_update(np.asarray(due, bool))
 
+    @torch.no_grad()
     def _soft_update(self, due: np.ndarray | None) -> None:
+        # no_grad here, not only in update_targets: TD3 calls this from inside its update, where
+        # lerping toward parameters that require grad would chain an autograd node onto every
+        # target parameter at every step, a graph that grows for the whole run (the values are
+        # the same either way)
         tau = self.cfg.tau
         if due is None:
             torch._foreach_lerp_(self._targets, self._online, tau)
