@@ -277,7 +277,6 @@ class StackedLearner:
         grads = torch.autograd.grad((loss * weight).sum(), params)
         opt.step(grads, active)
 
-    @torch.no_grad()
     def update_targets(
         self, ready: np.ndarray | None = None, env_steps: np.ndarray | None = None
     ) -> None:
@@ -295,10 +294,9 @@ class StackedLearner:
 
     @torch.no_grad()
     def _soft_update(self, due: np.ndarray | None) -> None:
-        # no_grad here, not only in update_targets: TD3 calls this from inside its update, where
-        # lerping toward parameters that require grad would chain an autograd node onto every
-        # target parameter at every step, a graph that grows for the whole run (the values are
-        # the same either way)
+        # no_grad on the one writer of the targets, as on networks.soft_update: TD3 calls this
+        # from inside its update, where lerping toward parameters that require grad would chain
+        # an autograd node onto every target parameter at each step, for the whole run
         tau = self.cfg.tau
         if due is None:
             torch._foreach_lerp_(self._targets, self._online, tau)
