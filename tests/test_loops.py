@@ -123,3 +123,42 @@ def test_loops_command_on_a_circling_policy(tmp_path, capsys):
     assert arm["loops"]["median_to_obstacle_edge_km"] is not None
     assert (out / "loops.png").stat().st_size > 1000
     assert "loop 100%" in capsys.readouterr().out
+
+
+def test_a_memory_arm_is_traced_and_its_pilot_flies_the_paper_observation(tmp_path, capsys):
+    """A policy trained with memory (19 inputs: the 11 and four previous actions) is traced in
+    its own observation; the rays recorded are the 7 lidar numbers, not the memory after them,
+    and the pilot beside it flies the same layouts on the paper's 11 numbers."""
+    import torch
+
+    from uavmj.agents.networks import Actor
+    from uavmj.agents.policy import export_policy
+    from uavmj.cli import main
+    from uavmj.experiments.arms import flown_config
+    from uavmj.experiments.loops import loop_study
+
+    actor = Actor(19, 2, (8,))
+    with torch.no_grad():
+        for p in actor.parameters():
+            p.zero_()
+        actor.net[-1].bias.copy_(torch.tensor([0.0, math.atanh(0.95)]))  # circles
+    run = tmp_path / "arm" / "seed_0"
+    export_policy(run / "policy.pt", actor, side="attacker", stage="stage1", algo="td3",
+                  config={"observation": {"previous_actions": 4}}, episodes=1)  # fmt: skip
+    (run / "config.toml").write_text("[observation]\nprevious_actions = 4\n")
+    out = tmp_path / "out"
+    rc = main(["loops", "--arm", f"mem=td3:{tmp_path / 'arm'}", "--episodes", "1",
+               "--traces", "1", "--out", str(out), "--quiet"])  # fmt: skip
+    assert rc == 0, capsys.readouterr().err
+    (arm,) = json.loads((out / "loops.json").read_text())["arms"]
+    assert arm["timeouts"] == 1 and arm["classes"]["loop"] == 1
+    assert arm["pilot_wins_traced"] == 1  # the paper's pilot wins the layout the policy circled
+
+    from uavmj.agents.policy import load_policy
+
+    cfg, changed = flown_config(run)
+    assert changed == {"previous_actions": 4}
+    study = loop_study(load_policy(run / "policy.pt", side="attacker"), config=cfg,
+                       episodes=1, max_traces=1)  # fmt: skip
+    (trace,) = study["traces"]
+    assert trace.rays.shape == (len(trace.xy), 7)  # the lidar, without the 8 memory numbers

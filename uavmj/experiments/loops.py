@@ -22,7 +22,7 @@ layout the scripted optimal-ray pilot, which reads the very same 11 numbers, win
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +33,7 @@ from uavmj.batch.driver import run_episodes
 from uavmj.experiments.arms import arm_seeds, flown_config
 from uavmj.experiments.reproduce import RESULTS_SEED
 from uavmj.sim.atomic import atomic_write, atomic_write_json
-from uavmj.sim.config import Config
+from uavmj.sim.config import Config, ObservationConfig
 from uavmj.sim.layouts import layout
 from uavmj.sim.lidar import OPTIMAL_MARK
 from uavmj.sim.outcomes import CODE
@@ -168,7 +168,7 @@ def fly_trace(policy, config: Config, seed: int, episode: int) -> EpisodeTrace:
         rows["xy"].append(ph.position("attacker").copy())
         rows["heading"].append(ph.heading("attacker"))
         rows["speed"].append(ph.speed("attacker"))
-        rows["rays"].append(np.asarray(obs[4:], float))
+        rows["rays"].append(np.asarray(obs[4 : 4 + config.lidar.n_rays], float))  # not memory
         if ts.last():
             break
         action = np.asarray(policy(obs[None]), float).reshape(-1)
@@ -206,12 +206,15 @@ def loop_study(
     res = run_episodes("stage1", policy, episodes, config=config, seed=seed, progress=progress)
     timeouts = np.flatnonzero(res["outcome_codes"] == CODE["timeout"])
     offsets = np.asarray(lidar_offsets_rad(config.lidar.n_rays, config.lidar.fov_deg))
-    pilot = optimal_heading_attacker(config)
+    # The pilot reads the paper's 11 numbers: it flies the same layouts without the policy's
+    # extra inputs (memory, radar), which change the observation and not the world.
+    pilot_config = replace(config, observation=ObservationConfig())
+    pilot = optimal_heading_attacker(pilot_config)
     traces, classes = [], {"loop": 0, "turned_away": 0, "detour": 0}
     pilot_wins = 0
     for e in timeouts[:max_traces]:
         trace = fly_trace(policy, config, seed, int(e))
-        pilot_wins += fly_trace(pilot, config, seed, int(e)).outcome == "target_reached"
+        pilot_wins += fly_trace(pilot, pilot_config, seed, int(e)).outcome == "target_reached"
         if trace.outcome != "timeout":  # the batch and the single task agree (tested)
             raise RuntimeError(f"episode {e}: the single task ended {trace.outcome}")
         trace.outcome = classify(trace, offsets)
